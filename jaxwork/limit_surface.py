@@ -1,0 +1,140 @@
+"""6D ellipsoidal limit surface of an area contact (Xu et al., T-RO 2019), and its linearisation.
+
+A patch carrying normal force ``F`` admits friction wrenches ``f`` with ``fᵀ A f ≤ F²``. ``A ⪰ 0`` is
+fitted to the sampled wrenches of unit normal force (`friction.friction_wrenches`) by least squares on
+``fᵀ A f = 1`` over the 21 entries of a symmetric matrix, in scaled coordinates ``(force, torque / L)``
+so that float32 works. Directions the samples do not span (a flat patch has no out-of-plane torque or
+normal friction) get a stiff finite value, semi-axis `NULL_SEMI_AXIS` times the largest, so no
+friction leaks there and nothing is infinite.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import lru_cache
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._numerics import eps, safe_div
+
+NULL_SEMI_AXIS = 1e-3  # semi-axis of unspanned directions, relative to the data's largest extent
+_ROWS, _COLS = np.triu_indices(6)  # the 21 free entries of a symmetric 6×6 matrix
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class LimitSurface:
+    """Fitted ellipsoid ``fᵀ A f ≤ F²`` of one patch (leading batch axes ``*`` allowed).
+
+    Attributes:
+        A_scaled: ``(*, 6, 6)`` for wrenches ``(force, torque / L)`` about the pressure centre.
+        length_scale: ``L`` (m), ``(*,)``.
+        center: pressure centre the torques refer to, ``(*, 3)``.
+        residual: RMS of ``fᵀ A f − 1`` over the samples, ``(*,)``.
+        psd_shift: diagonal shift added to keep ``A`` positive definite (0 when the fit was PD), ``(*,)``.
+        num_null: number of directions the samples did not span, ``(*,)``.
+        valid: the patch had contact, ``(*,)``.
+    """
+
+    A_scaled: jax.Array
+    length_scale: jax.Array
+    center: jax.Array
+    residual: jax.Array
+    psd_shift: jax.Array
+    num_null: jax.Array
+    valid: jax.Array
+
+    @property
+    def scaling(self) -> jax.Array:
+        """``diag(1, 1, 1, 1/L, 1/L, 1/L)`` as a vector ``(*, 6)``."""
+        ones = jnp.ones_like(self.length_scale)[..., None]
+        inv = (1.0 / self.length_scale)[..., None]
+        return jnp.concatenate([ones, ones, ones, inv, inv, inv], axis=-1)
+
+    @property
+    def A(self) -> jax.Array:
+        """``A`` in SI units (force N, torque N·m, per unit normal force), ``(*, 6, 6)``."""
+        s = self.scaling
+        return s[..., :, None] * self.A_scaled * s[..., None, :]
+
+
+def _quadratic_features(w: jax.Array) -> jax.Array:
+    """Rows ``φ(f)`` with ``φ(f) · θ = fᵀ A f`` for ``θ`` the upper-triangle entries: ``(T, 21)``."""
+    factor = jnp.where(_ROWS == _COLS, 1.0, 2.0).astype(w.dtype)
+    return factor * w[:, _ROWS] * w[:, _COLS]
+
+
+def fit_limit_surface(wrenches_scaled: jax.Array, length_scale: jax.Array, center: jax.Array,
+                      valid: jax.Array, ridge: float = 1e-9) -> LimitSurface:
+    """Fit ``A`` to scaled friction wrenches ``(T, 6)`` of one patch (unit normal force).
+
+    Least squares ``min Σ_t (f_tᵀ A f_t − 1)²`` over symmetric ``A`` with a tiny ridge (relative ``ridge``),
+    solved in the principal basis of the samples so that unspanned directions can be pinned. The basis and
+    the null-direction choice are held constant under differentiation (eigenvector gradients are singular
+    for the repeated eigenvalues of symmetric patches). If the fit is not positive definite a diagonal shift
+    makes it so (`LimitSurface.psd_shift`, also not differentiated).
+    """
+    dtype = wrenches_scaled.dtype
+    w = jnp.where(valid, wrenches_scaled, 0.0)
+    second_moment = w.T @ w / w.shape[0]
+    evals, basis = jnp.linalg.eigh(jax.lax.stop_gradient(second_moment))
+    top = jnp.maximum(evals[-1], jnp.finfo(dtype).tiny)
+    top = jnp.where(valid, top, 1.0)
+    null = evals <= 100 * eps(dtype) * top  # (6,) directions the samples do not span
+    g = w @ basis  # wrenches in the principal basis
+    X = _quadratic_features(g)
+    gram = X.T @ X
+    data_scale = jnp.maximum(jnp.trace(gram) / 21, jnp.finfo(dtype).tiny)
+    pinned = null[_ROWS] | null[_COLS]  # (21,)
+    # Prior for pinned entries: diagonal 1/(ν² top), off-diagonal 0; weights dominate the (empty) data there.
+    prior = jnp.where((_ROWS == _COLS) & pinned, 1.0 / (NULL_SEMI_AXIS**2 * top), 0.0).astype(dtype)
+    lam = jnp.where(pinned, data_scale, ridge * data_scale).astype(dtype)
+    theta = jnp.linalg.solve(gram + jnp.diag(lam), X.T @ jnp.ones(w.shape[0], dtype) + lam * prior)
+    A_basis = jnp.zeros((6, 6), dtype).at[_ROWS, _COLS].set(theta)
+    A_basis = A_basis + A_basis.T - jnp.diag(jnp.diag(A_basis))
+    A = basis @ A_basis @ basis.T
+    A = 0.5 * (A + A.T)
+    # Keep A positive definite: floor its smallest eigenvalue at a small fraction of the largest.
+    a_evals = jnp.linalg.eigvalsh(jax.lax.stop_gradient(A))
+    floor = 1e3 * eps(dtype) * jnp.maximum(a_evals[-1], 1.0)
+    shift = jnp.maximum(floor - a_evals[0], 0.0)
+    A = A + shift * jnp.eye(6, dtype=dtype)
+    quad = jnp.einsum("ti,ij,tj->t", w, A, w)
+    spanned = jnp.sum(w**2, axis=-1) > 0
+    residual = jnp.sqrt(safe_div(jnp.sum(jnp.where(spanned, (quad - 1) ** 2, 0.0)), jnp.sum(spanned)))
+    return LimitSurface(A, length_scale, center, residual, shift, jnp.sum(null), jnp.asarray(valid))
+
+
+@lru_cache(maxsize=16)
+def _sphere_points_6d(num: int, seed: int) -> np.ndarray:
+    """``num`` nearly even unit vectors in R⁶: Gaussian draws spread by a few rounds of repulsion."""
+    rng = np.random.default_rng(seed)
+    u = rng.normal(size=(num, 6))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    for _ in range(50):
+        diff = u[:, None] - u[None]
+        d2 = np.sum(diff**2, -1) + np.eye(num)
+        push = np.sum(diff / d2[..., None] ** 2, axis=1)
+        u = u + 0.01 * push / np.max(np.linalg.norm(push, axis=1))
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+    return u
+
+
+def ellipsoid_directions(num: int = 256, seed: int = 0, dtype=jnp.float32) -> jax.Array:
+    """Fixed, nearly even unit directions ``(M, 6)`` for `linearize`."""
+    return jnp.asarray(_sphere_points_6d(int(num), int(seed)), dtype)
+
+
+def linearize(surface: LimitSurface, directions: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The paper's M-hyperplane linearisation of one fitted ellipsoid (scaled coordinates).
+
+    With ``A = R Rᵀ`` (Cholesky), points ``p_m = R⁻ᵀ u_m`` lie on ``pᵀ A p = 1`` and ``n_m = A p_m = R u_m``
+    are the outward normals; the friction set becomes ``n_m · f ≤ F n_m · p_m``. This polytope contains the
+    ellipsoid (it overestimates friction). Returns ``points, normals``, each ``(M, 6)``.
+    """
+    chol = jnp.linalg.cholesky(surface.A_scaled)
+    points = jax.scipy.linalg.solve_triangular(chol.T, directions.T, lower=False).T
+    normals = directions @ chol.T
+    return points, normals
