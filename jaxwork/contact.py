@@ -6,12 +6,17 @@ first touches the object at the nearest hit, then presses in by ``contact_depth`
 lies within that depth is in contact, with pad deformation ``δ_j = t_first + contact_depth − t_j`` and a
 pressure weight proportional to ``δ_j`` (each sample stands for one equal pad cell); weights sum to 1.
 
-Ray casting against a 30k-face mesh must be fast and batch with ``vmap``, so the mesh is baked once
-(`bake_mesh`) into spatially coherent clusters of ``C`` triangles with bounding spheres. Per jaw, the
-``K`` clusters that overlap the pad's swept prism and are nearest along the closing direction are gathered,
-and every pad ray is tested against those ``K·C`` triangles at once: since all rays of a pad are parallel,
-the test is a 2D barycentric map per triangle evaluated on the pad grid (a small matrix product). A patch
-whose contact window reaches past the ``K``-th cluster sets ``culling_overflow`` (raise ``max_clusters``).
+Ray casting against a 30k-face mesh must be fast and batch with ``vmap``. All rays of a pad are parallel,
+so casting them is rasterising the mesh into the pad's grid (a z-buffer):
+
+* `bake_mesh` (host, once per object and gripper) subdivides the mesh until every edge is shorter than the
+  pad-sample spacing, so a triangle covers at most one sample, and groups triangles into clusters (``C``
+  triangles) and groups of clusters (``G``), each with a bounding sphere.
+* Per jaw, the ``K_g`` groups nearest along the closing direction that meet the pad's swept prism are
+  chosen, then up to ``K`` of their clusters that meet it; each gathered triangle tests its one candidate
+  sample, and a scatter-min over packed (depth, triangle) keys keeps each sample's first hit. The winning
+  triangle's depth is then recomputed exactly, so values and gradients are those of an exact ray cast.
+* A patch whose contact window may reach past what was gathered sets ``culling_overflow``.
 """
 
 from __future__ import annotations
@@ -28,23 +33,26 @@ from ._numerics import big, safe_div, safe_normalize
 from .gripper import JAW_SIDES, Grasp, ParallelJawGripper
 
 _GRAZING_COS = 0.05  # cap on the surface-area stretch 1/|cos θ| of a grazing pad cell
-TILE = 4  # pad rays per tile side
 
 
-@partial(jax.tree_util.register_dataclass, meta_fields=("max_clusters", "tile_clusters"),
-         data_fields=("v0", "e1", "e2", "normals", "valid", "cluster_centers", "cluster_radii", "face_index"))
+@partial(jax.tree_util.register_dataclass,
+         data_fields=("v0", "e1", "e2", "normals", "valid", "cluster_centers", "cluster_radii",
+                      "group_centers", "group_radii"),
+         meta_fields=("max_groups", "max_clusters", "max_edge"))
 @dataclasses.dataclass(frozen=True)
 class MeshGeometry:
-    """A triangle mesh baked for batched ray casts: ``N_c`` clusters of ``C`` triangles each.
+    """A triangle mesh baked for batched pad ray casts: ``N_g`` groups of ``G`` clusters of ``C`` triangles.
 
     Attributes:
-        v0, e1, e2: first vertex and the two edges ``v1 − v0``, ``v2 − v0`` of every triangle, ``(N_c, C, 3)``.
+        v0, e1, e2: first vertex and the edges ``v1 − v0``, ``v2 − v0`` of every triangle, ``(N_c, C, 3)``.
         normals: outward unit face normals, ``(N_c, C, 3)``.
         valid: ``(N_c, C)``; False for padding triangles.
-        cluster_centers: bounding-sphere centres ``(N_c, 3)``; cluster_radii: their radii ``(N_c,)``.
-        face_index: index of each triangle in the source mesh, ``(N_c, C)`` (−1 for padding).
+        cluster_centers, cluster_radii: bounding spheres of clusters, ``(N_c, 3)`` and ``(N_c,)``;
+            ``N_c = N_g · G`` (padding clusters have radius −1 and never meet a pad).
+        group_centers, group_radii: bounding spheres of groups, ``(N_g, 3)`` and ``(N_g,)``.
+        max_groups: groups gathered per pad, ``K_g`` (static).
         max_clusters: clusters gathered per pad, ``K`` (static).
-        tile_clusters: clusters ray-tested per tile of pad rays, ``K_t`` (static).
+        max_edge: longest triangle edge after subdivision (m, static); must stay below the pad spacing.
     """
 
     v0: jax.Array
@@ -54,42 +62,30 @@ class MeshGeometry:
     valid: jax.Array
     cluster_centers: jax.Array
     cluster_radii: jax.Array
-    face_index: jax.Array
+    group_centers: jax.Array
+    group_radii: jax.Array
+    max_groups: int
     max_clusters: int
-    tile_clusters: int
+    max_edge: float
+
+    @property
+    def group_size(self) -> int:
+        """Clusters per group, ``G``."""
+        return self.cluster_centers.shape[0] // self.group_centers.shape[0]
+
+    @property
+    def num_triangles(self) -> int:
+        return int(np.asarray(self.valid).sum())
 
     def astype(self, dtype) -> MeshGeometry:
         """The same geometry with floating arrays in ``dtype``."""
-        cast = lambda a: jnp.asarray(a, dtype) if jnp.issubdtype(a.dtype, jnp.floating) else a  # noqa: E731
-        return dataclasses.replace(self, **{f: cast(getattr(self, f)) for f in
-                                           ("v0", "e1", "e2", "normals", "cluster_centers", "cluster_radii")})
-
-
-@dataclasses.dataclass(frozen=True)
-class _Tiling:
-    centers: np.ndarray  # (tiles, 2) tile centres on the pad (m)
-    size: tuple[float, float]  # tile extent (m)
-    rays: np.ndarray  # (tiles, R) pad-sample indices per tile
-    inverse: np.ndarray  # (P,) position of each pad sample in the tile-major order
-
-
-def _tiling(gripper: ParallelJawGripper, tile_clusters: int | None = None, max_tile: int = TILE) -> tuple[_Tiling, int]:
-    """Split the pad grid into tiles of up to 4 × 4 rays, each tested against its own clusters."""
-    n_y, n_z = gripper.grid
-    t_y = max(d for d in range(1, max_tile + 1) if n_y % d == 0)
-    t_z = max(d for d in range(1, max_tile + 1) if n_z % d == 0)
-    index = np.arange(n_y * n_z).reshape(n_y, n_z)
-    rays = index.reshape(n_y // t_y, t_y, n_z // t_z, t_z).transpose(0, 2, 1, 3).reshape(-1, t_y * t_z)
-    samples = gripper.pad_samples
-    centers = samples[rays].mean(axis=1)
-    size = (gripper.pad_width / n_y * t_y, gripper.pad_height / n_z * t_z)
-    inverse = np.argsort(rays.reshape(-1))
-    return _Tiling(centers, size, rays, inverse), int(tile_clusters or 0)
+        fields = ("v0", "e1", "e2", "normals", "cluster_centers", "cluster_radii", "group_centers", "group_radii")
+        return dataclasses.replace(self, **{f: jnp.asarray(getattr(self, f), dtype) for f in fields})
 
 
 def _spatial_order(points: np.ndarray, leaf: int) -> np.ndarray:
-    """Order points ``(N, 3)`` so that consecutive runs of ``leaf`` are compact: recursive median splits
-    along the longest axis, each cut at a multiple of ``leaf`` (a kd-tree's leaves)."""
+    """Order points ``(N, 3)`` so that every aligned run of ``leaf·2^k`` is compact: recursive median splits
+    along the longest axis, cut at multiples of ``leaf`` (the leaves of a kd-tree, left to right)."""
     order = np.empty(len(points), dtype=np.int64)
     stack = [(np.arange(len(points)), 0)]
     while stack:
@@ -106,43 +102,26 @@ def _spatial_order(points: np.ndarray, leaf: int) -> np.ndarray:
     return order
 
 
-def _calibrate_budgets(mesh, centers, radii, gripper, placements, seed) -> tuple[int, int]:
-    """Clusters per pad and per tile that random pad placements need, from exact (Embree) first touches.
+def _bounding_spheres(points: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Spheres around point sets ``(N, M, 3)`` (masked ``(N, M)``): AABB centre, farthest-point radius;
+    an empty set gets radius −1."""
+    empty = ~mask.any(axis=1, keepdims=True)
+    lo = np.where(mask[..., None], points, np.inf).min(axis=1)
+    hi = np.where(mask[..., None], points, -np.inf).max(axis=1)
+    center = 0.5 * (np.where(empty, 0.0, lo) + np.where(empty, 0.0, hi))
+    dist = np.where(mask, np.linalg.norm(points - center[:, None], axis=-1), 0.0).max(axis=1)
+    radius = np.where(empty[:, 0], -1.0, dist * (1 + 1e-9) + 1e-12)
+    return center, radius
 
-    Placements: a pad centred near a random surface point, closing along its inward normal tilted by up to
-    25°, rolled at random, offset across the pad by up to half its size (so rims and edges are included).
+
+def _prism_entry(centers, radii, half_w, half_h, travel_max, far):
+    """Entry depth of bounding spheres into a pad's swept prism, ``far`` where they miss it.
+
+    ``centers`` are in the pad frame: (across the width, across the height, along the closing direction).
     """
-    rng = np.random.default_rng(seed)
-    points, faces = trimesh.sample.sample_surface(mesh, placements, seed=seed)
-    normals = mesh.face_normals[faces]
-    tiles, _ = _tiling(gripper)
-    samples = gripper.pad_samples
-    travel = 0.5 * gripper.max_opening
-    need_pad, need_tile = 1, 1
-    for p, n in zip(points, normals, strict=True):
-        d = -n + np.tan(np.deg2rad(25)) * rng.uniform(0, 1) * _unit_perpendicular(n, rng)
-        d /= np.linalg.norm(d)
-        a = _unit_perpendicular(d, rng)
-        rows = np.stack([a, np.cross(d, a), d])
-        shift = rng.uniform(-0.5, 0.5, size=2) * (gripper.pad_width, gripper.pad_height)
-        origin = p - travel * 0.5 * d - shift @ rows[:2]
-        ray_origins = origin + samples @ rows[:2]
-        hits, ray_index, _ = mesh.ray.intersects_location(ray_origins, np.tile(d, (len(samples), 1)),
-                                                           multiple_hits=False)
-        t_hit = (hits - ray_origins[ray_index]) @ d
-        t_hit = t_hit[(t_hit >= 0) & (t_hit <= travel)]
-        if len(t_hit) == 0:
-            continue
-        window_end = t_hit.min() + gripper.contact_depth
-        local = (centers - origin) @ rows.T
-        half = 0.5 * np.array([gripper.pad_width, gripper.pad_height])
-        lateral = np.all(np.abs(local[:, :2]) <= half + radii[:, None], axis=1)
-        relevant = lateral & (local[:, 2] + radii >= 0) & (local[:, 2] - radii <= window_end)
-        need_pad = max(need_pad, int(relevant.sum()))
-        for c in tiles.centers:
-            in_tile = np.all(np.abs(local[:, :2] - c) <= 0.5 * np.array(tiles.size) + radii[:, None], axis=1)
-            need_tile = max(need_tile, int((relevant & in_tile).sum()))
-    return need_pad, need_tile
+    overlaps = ((jnp.abs(centers[..., 0]) <= half_w + radii) & (jnp.abs(centers[..., 1]) <= half_h + radii)
+                & (centers[..., 2] + radii >= 0) & (centers[..., 2] - radii <= travel_max) & (radii >= 0))
+    return jnp.where(overlaps, centers[..., 2] - radii, far)
 
 
 def _unit_perpendicular(v, rng):
@@ -151,50 +130,104 @@ def _unit_perpendicular(v, rng):
     return w / np.linalg.norm(w)
 
 
+def random_pad_placements(mesh, gripper, num, seed=0):
+    """``num`` pad frames ``(origin (3,), rows (3, 3))`` near random surface points of ``mesh``: closing along
+    the inward normal tilted by up to 25°, rolled at random, shifted across the pad by up to half its size
+    (so rims and edges are included). Host side; used to calibrate culling budgets."""
+    rng = np.random.default_rng(seed)
+    points, faces = trimesh.sample.sample_surface(mesh, num, seed=seed)
+    placements = []
+    for p, n in zip(points, mesh.face_normals[faces], strict=True):
+        d = -n + np.tan(np.deg2rad(25)) * rng.uniform() * _unit_perpendicular(n, rng)
+        d /= np.linalg.norm(d)
+        a = _unit_perpendicular(d, rng)
+        rows = np.stack([a, np.cross(d, a), d])
+        shift = rng.uniform(-0.5, 0.5, size=2) * (gripper.pad_width, gripper.pad_height)
+        placements.append((p - 0.25 * gripper.max_opening * d - shift @ rows[:2], rows))
+    return placements
+
+
+def _calibrate_budgets(mesh, cluster_spheres, group_spheres, group_size, gripper, placements, seed):
+    """Groups and clusters per pad that random placements need, from exact (Embree) first touches."""
+    samples = gripper.pad_samples
+    travel = 0.5 * gripper.max_opening
+    half = 0.5 * np.array([gripper.pad_width, gripper.pad_height])
+    need_groups, need_clusters = 1, 1
+    for origin, rows in random_pad_placements(mesh, gripper, placements, seed):
+        ray_origins = origin + samples @ rows[:2]
+        hits, ray_index, _ = mesh.ray.intersects_location(
+            ray_origins, np.tile(rows[2], (len(samples), 1)), multiple_hits=False)
+        t_hit = (hits - ray_origins[ray_index]) @ rows[2]
+        t_hit = t_hit[(t_hit >= 0) & (t_hit <= travel)]
+        if len(t_hit) == 0:
+            continue
+        window_end = t_hit.min() + gripper.contact_depth
+
+        def meets(spheres, origin=origin, rows=rows):
+            local = (spheres[0] - origin) @ rows.T
+            r = spheres[1]
+            return (np.all(np.abs(local[:, :2]) <= half + r[:, None], axis=1) & (local[:, 2] + r >= 0)
+                    & (local[:, 2] - r <= travel) & (r >= 0)), local[:, 2] - r
+
+        group_meets, group_entry = meets(group_spheres)
+        relevant = group_meets & (group_entry <= window_end)
+        need_groups = max(need_groups, int(relevant.sum()))
+        cluster_meets, _ = meets(cluster_spheres)
+        need_clusters = max(need_clusters, int((cluster_meets.reshape(-1, group_size) & relevant[:, None]).sum()))
+    return need_groups, need_clusters
+
+
 def bake_mesh(mesh: trimesh.Trimesh, gripper: ParallelJawGripper | None = None, cluster_size: int = 16,
-              max_clusters: int | None = None, tile_clusters: int | None = None,
+              group_size: int = 16, max_groups: int | None = None, max_clusters: int | None = None,
               calibration_placements: int = 256, seed: int = 0) -> MeshGeometry:
-    """Host side, once per object and gripper: cluster the mesh for `contact_patch` (float64 arrays).
+    """Host side, once per object and gripper: subdivide and cluster the mesh for `contact_patch`.
 
     Args:
-        mesh: a watertight triangle mesh in the object frame (m), outward normals.
-        gripper: the pad the budgets are calibrated for (default `ParallelJawGripper()`).
-        cluster_size: triangles per cluster, ``C``.
-        max_clusters, tile_clusters: clusters gathered per pad (``K``) and ray-tested per tile of pad rays
-            (``K_t``). By default 1.25 × the most that ``calibration_placements`` random pad placements need,
-            found with exact Embree ray casts; `ContactPatch.culling_overflow` flags a patch that needed more.
+        mesh: a watertight triangle mesh in the object frame (m) with outward normals.
+        gripper: the pad the geometry is baked for (default `ParallelJawGripper()`): edges are subdivided
+            below 0.9 × its sample spacing, and the budgets are calibrated for its pad.
+        cluster_size, group_size: triangles per cluster ``C``, clusters per group ``G``.
+        max_groups, max_clusters: groups (``K_g``) and clusters (``K``) gathered per pad. By default
+            1.25 × the most that ``calibration_placements`` random pad placements need, from exact Embree
+            ray casts; `ContactPatch.culling_overflow` flags a patch that needed more.
     """
     gripper = gripper or ParallelJawGripper()
-    triangles = np.asarray(mesh.triangles, dtype=np.float64)
-    normals = np.asarray(mesh.face_normals, dtype=np.float64)
+    spacing = min(gripper.pad_width / gripper.grid[0], gripper.pad_height / gripper.grid[1])
+    vertices, faces = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, 0.9 * spacing)
+    fine = trimesh.Trimesh(vertices, faces, process=False)
+    triangles = np.asarray(fine.triangles, dtype=np.float64)
+    normals = np.asarray(fine.face_normals, dtype=np.float64)
     order = _spatial_order(triangles.mean(axis=1), cluster_size)
-    num_faces = len(order)
-    num_clusters = -(-num_faces // cluster_size)
+    block = cluster_size * group_size
+    num_groups = -(-len(order) // block)
+    num_clusters = num_groups * group_size
     index = np.full(num_clusters * cluster_size, -1, dtype=np.int64)
-    index[:num_faces] = order
-    valid = index >= 0
-    # Padding repeats a real triangle of the same cluster (so spheres stay tight) but is masked out.
-    safe_index = np.where(valid, index, order[-1])
-    tri = triangles[safe_index].reshape(num_clusters, cluster_size, 3, 3)
-    corners = tri.reshape(num_clusters, -1, 3)
-    centers = 0.5 * (corners.min(axis=1) + corners.max(axis=1))
-    radii = np.linalg.norm(corners - centers[:, None], axis=-1).max(axis=1) * (1 + 1e-9) + 1e-12
-    if max_clusters is None or tile_clusters is None:
-        need_pad, need_tile = _calibrate_budgets(mesh, centers, radii, gripper, calibration_placements, seed)
-        max_clusters = max_clusters or int(np.ceil(1.25 * need_pad))
-        tile_clusters = tile_clusters or int(np.ceil(1.25 * need_tile))
-    max_clusters = int(min(max_clusters, num_clusters))
+    index[:len(order)] = order
+    valid = (index >= 0).reshape(num_clusters, cluster_size)
+    tri = triangles[np.maximum(index, 0)].reshape(num_clusters, cluster_size, 3, 3)
+    cluster_spheres = _bounding_spheres(tri.reshape(num_clusters, -1, 3), np.repeat(valid, 3, axis=1))
+    group_spheres = _bounding_spheres(tri.reshape(num_groups, -1, 3),
+                                      np.repeat(valid.reshape(num_groups, -1), 3, axis=1))
+    if max_groups is None or max_clusters is None:
+        need_groups, need_clusters = _calibrate_budgets(fine, cluster_spheres, group_spheres, group_size,
+                                                        gripper, calibration_placements, seed)
+        max_groups = max_groups or int(np.ceil(1.25 * need_groups))
+        max_clusters = max_clusters or int(np.ceil(1.25 * need_clusters))
+    max_groups = int(min(max_groups, num_groups))
+    edges = np.linalg.norm(triangles - np.roll(triangles, 1, axis=1), axis=-1)
     return MeshGeometry(
         v0=jnp.asarray(tri[:, :, 0]),
         e1=jnp.asarray(tri[:, :, 1] - tri[:, :, 0]),
         e2=jnp.asarray(tri[:, :, 2] - tri[:, :, 0]),
-        normals=jnp.asarray(normals[safe_index].reshape(num_clusters, cluster_size, 3)),
-        valid=jnp.asarray(valid.reshape(num_clusters, cluster_size)),
-        cluster_centers=jnp.asarray(centers),
-        cluster_radii=jnp.asarray(radii),
-        face_index=jnp.asarray(index.reshape(num_clusters, cluster_size).astype(np.int32)),
-        max_clusters=max_clusters,
-        tile_clusters=int(min(tile_clusters, max_clusters)),
+        normals=jnp.asarray(normals[np.maximum(index, 0)].reshape(num_clusters, cluster_size, 3)),
+        valid=jnp.asarray(valid),
+        cluster_centers=jnp.asarray(cluster_spheres[0]),
+        cluster_radii=jnp.asarray(cluster_spheres[1]),
+        group_centers=jnp.asarray(group_spheres[0]),
+        group_radii=jnp.asarray(group_spheres[1]),
+        max_groups=max_groups,
+        max_clusters=int(min(max_clusters, max_groups * group_size)),
+        max_edge=float(edges.max()),
     )
 
 
@@ -206,7 +239,8 @@ class ContactPatch:
     Attributes:
         points: contact points on the object surface, ``(*, P, 3)`` (object frame, m). Samples out of contact
             hold their ray's point at full travel, so every entry is finite.
-        normals: inward unit surface normals (into the object), ``(*, P, 3)``.
+        normals: inward unit surface normals (into the object), ``(*, P, 3)``; the closing direction out of
+            contact.
         areas: object-surface area each sample stands for, ``(*, P)`` (m²); 0 out of contact.
         weights: pressure weights, ``(*, P)``, proportional to pad deformation, summing to 1 (0 if no contact).
         deformation: pad deformation ``δ_j`` (m), ``(*, P)``.
@@ -215,7 +249,7 @@ class ContactPatch:
         travel: pad travel from the open position to first touch (m), ``(*,)``.
         touches: the jaw touches the object within its travel, ``(*,)``.
         too_wide: some pad sample starts inside the object: it is wider than the opening there, ``(*,)``.
-        culling_overflow: the contact window may reach clusters that were not gathered, ``(*,)``.
+        culling_overflow: the contact window may reach triangles that were not gathered, ``(*,)``.
     """
 
     points: jax.Array
@@ -237,10 +271,9 @@ class ContactPatch:
 
     @property
     def center_of_pressure(self) -> jax.Array:
-        """Pressure-weighted centre ``c = Σ w_j r_j``, ``(*, 3)``; the pad centre's ray point if empty."""
-        empty = ~self.touches[..., None]
+        """Pressure-weighted centre ``c = Σ w_j r_j``, ``(*, 3)``; the mean ray point if empty."""
         cop = jnp.sum(self.weights[..., None] * self.points, axis=-2)
-        return jnp.where(empty, jnp.mean(self.points, axis=-2), cop)
+        return jnp.where(self.touches[..., None], cop, jnp.mean(self.points, axis=-2))
 
     @property
     def mean_normal(self) -> jax.Array:
@@ -256,124 +289,119 @@ class ContactPatch:
         return jnp.concatenate([force, torque], axis=-1)
 
 
-def _pad_frame(grasp: Grasp, jaw: int):
-    """Pad origin ``(3,)`` and rotation rows ``(3, 3)`` = (gripper y, gripper z, closing direction)."""
+def pad_frame(grasp: Grasp, jaw: int) -> tuple[jax.Array, jax.Array]:
+    """Pad origin ``(3,)`` of jaw ``jaw`` before closing, and rotation rows ``(3, 3)``: gripper ``y``,
+    gripper ``z`` and the closing direction, all in the object frame."""
     axes = grasp.axes
-    x, y, z = axes[:, 0], axes[:, 1], axes[:, 2]
     side = JAW_SIDES[jaw]
-    origin = grasp.center + side * 0.5 * grasp.width * x
-    return origin, jnp.stack([y, z, -side * x])
+    origin = grasp.center + side * 0.5 * grasp.width * axes[:, 0]
+    return origin, jnp.stack([axes[:, 1], axes[:, 2], -side * axes[:, 0]])
 
 
-def _prism_entry(centers, radii, half_w, half_h, travel_max, far):
-    """Entry depth of bounding spheres into a pad prism (``far`` where they miss it); centres in pad frame."""
-    overlaps = ((jnp.abs(centers[..., 0]) <= half_w + radii) & (jnp.abs(centers[..., 1]) <= half_h + radii)
-                & (centers[..., 2] + radii >= 0) & (centers[..., 2] - radii <= travel_max))
-    return jnp.where(overlaps, centers[..., 2] - radii, far)
+def _sortable_keys(depth: jax.Array, index: jax.Array, index_bits: int) -> jax.Array:
+    """Integer keys ordered like ``depth ≥ 0`` whose low ``index_bits`` bits carry ``index`` (float32 keeps
+    ``23 − index_bits`` mantissa bits: ties closer than ~1e-3 relative resolve by index)."""
+    int_dtype = jnp.int64 if depth.dtype == jnp.float64 else jnp.int32
+    bits = jax.lax.bitcast_convert_type(depth, int_dtype)  # monotonic for non-negative floats
+    return (bits >> index_bits << index_bits) | index.astype(int_dtype)
 
 
 def contact_patch(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Grasp, jaw: int) -> ContactPatch:
     """REACH contact patch of jaw ``jaw`` (0 or 1) for one grasp. Differentiable in the grasp pose.
 
-    ``jit``/``vmap`` over grasps at the call site; ``geometry`` should share the grasp's dtype
-    (`MeshGeometry.astype`) and come from `bake_mesh` with the same gripper.
+    ``jit``/``vmap`` over grasps at the call site; ``geometry`` must come from `bake_mesh` with the same
+    gripper and share the grasp's dtype (`MeshGeometry.astype`).
     """
     dtype = grasp.width.dtype
     far = big(dtype)
-    origin, rows = _pad_frame(grasp, jaw)
+    origin, rows = pad_frame(grasp, jaw)
     travel_max = 0.5 * grasp.width  # jaws close symmetrically and meet at the centre
     half_w, half_h = 0.5 * gripper.pad_width, 0.5 * gripper.pad_height
-    num_clusters, cluster_size = geometry.valid.shape
+    n_y, n_z = gripper.grid
+    num_samples = n_y * n_z
+    group_size = geometry.group_size
+    to_pad = lambda p: (p - origin) @ rows.T  # noqa: E731
+
+    # 1. Nearest groups along the closing direction that meet the pad's swept prism (top_k sorts them).
+    num_groups = geometry.group_centers.shape[0]
+    k_g = geometry.max_groups
+    group_entry = _prism_entry(jax.lax.stop_gradient(to_pad(geometry.group_centers)), geometry.group_radii,
+                               half_w, half_h, travel_max, far)
+    neg_entry, groups = jax.lax.top_k(-group_entry, min(k_g + 1, num_groups))
+    next_group_entry = -neg_entry[k_g] if num_groups > k_g else jnp.asarray(far, dtype)
+    groups, group_entry = groups[:k_g], -neg_entry[:k_g]
+
+    # 2. Their clusters that meet the prism, nearest groups first, up to K.
+    candidates = (groups[:, None] * group_size + jnp.arange(group_size)).reshape(-1)
+    cluster_entry = _prism_entry(jax.lax.stop_gradient(to_pad(geometry.cluster_centers[candidates])),
+                                 geometry.cluster_radii[candidates], half_w, half_h, travel_max, far)
+    candidate_group_entry = jnp.repeat(group_entry, group_size)
+    meets = (cluster_entry < far) & (candidate_group_entry < far)
     k = geometry.max_clusters
-    tiles, tile_k = _tiling(gripper, geometry.tile_clusters)
-    num_tiles = tiles.centers.shape[0]
+    num_candidates = candidates.shape[0]
+    picked = jnp.nonzero(meets, size=k + 1, fill_value=num_candidates)[0]
+    first_dropped, picked = picked[k], picked[:k]
+    picked_ok = picked < num_candidates
+    clusters = candidates[jnp.minimum(picked, num_candidates - 1)]
+    dropped_entry = jnp.where(first_dropped < num_candidates,
+                              candidate_group_entry[jnp.minimum(first_dropped, num_candidates - 1)], far)
 
-    # 1. Clusters whose bounding sphere meets the pad's swept prism, nearest entry first (sorted by top_k).
-    centers = jax.lax.stop_gradient((geometry.cluster_centers - origin) @ rows.T)
-    radii = geometry.cluster_radii
-    entry = _prism_entry(centers, radii, half_w, half_h, travel_max, far)
-    neg_entry, chosen = jax.lax.top_k(-entry, min(k + 1, num_clusters))
-    pad_next = -neg_entry[k] if num_clusters > k else jnp.asarray(far, dtype)
-    chosen, chosen_entry = chosen[:k], -neg_entry[:k]
+    # 3. Rasterise: each triangle tests the one pad sample its footprint can hold.
+    v0 = to_pad(geometry.v0[clusters]).reshape(-1, 3)
+    e1 = (geometry.e1[clusters] @ rows.T).reshape(-1, 3)
+    e2 = (geometry.e2[clusters] @ rows.T).reshape(-1, 3)
+    normals = geometry.normals[clusters].reshape(-1, 3)
+    facing = normals @ rows[2]  # < 0: the face looks back at the pad
+    usable = (geometry.valid[clusters] & picked_ok[:, None]).reshape(-1)
+    lo = jnp.minimum(jnp.minimum(0.0, e1[:, :2]), e2[:, :2]) + v0[:, :2]
+    hi = jnp.maximum(jnp.maximum(0.0, e1[:, :2]), e2[:, :2]) + v0[:, :2]
+    step = jnp.asarray([gripper.pad_width / n_y, gripper.pad_height / n_z], dtype)
+    first = jnp.asarray([-half_w, -half_h], dtype) + 0.5 * step
+    cell = jnp.ceil((lo - first) / step)
+    q = first + cell * step  # (T, 2): the only sample this triangle can contain
+    cell = cell.astype(jnp.int32)
+    usable &= jnp.all((cell >= 0) & (cell < jnp.asarray([n_y, n_z])) & (q <= hi), axis=1)
+    lam1, lam2, h = _barycentric_depth(v0, e1, e2, q)
+    hit = usable & (lam1 >= 0) & (lam2 >= 0) & (lam1 + lam2 <= 1) & (h >= 0) & (h <= travel_max)
+    sample = jnp.where(hit, cell[:, 0] * n_z + cell[:, 1], num_samples)  # misses go to a spare slot
 
-    # 2. Per tile of pad rays, the nearest chosen clusters that meet the tile's own prism (order kept).
-    tile_centers = centers[chosen][None] - jnp.concatenate(
-        [jnp.asarray(tiles.centers, dtype), jnp.zeros((num_tiles, 1), dtype)], axis=1)[:, None]
-    tile_entry = _prism_entry(tile_centers, radii[chosen][None], 0.5 * tiles.size[0], 0.5 * tiles.size[1],
-                              travel_max, far)
-    tile_entry = jnp.where(chosen_entry[None] < far, tile_entry, far)
-    meets = tile_entry < far
-    picked = jax.vmap(lambda m: jnp.nonzero(m, size=tile_k + 1, fill_value=k)[0])(meets)  # (tiles, tile_k+1)
-    padded_entry = jnp.concatenate([tile_entry, jnp.full((num_tiles, 1), far, dtype)], axis=1)
-    tile_next = jnp.take_along_axis(padded_entry, picked[:, tile_k:], axis=1)[:, 0]
-    picked = picked[:, :tile_k]
-    tile_ok = jnp.take_along_axis(padded_entry, picked, axis=1) < far  # (tiles, tile_k)
-    cluster_ids = jnp.concatenate([chosen, chosen[:1]])[picked]  # (tiles, tile_k)
+    num_tri = v0.shape[0]
+    index_bits = max(1, int(np.ceil(np.log2(num_tri + 1))))
+    keys = _sortable_keys(jax.lax.stop_gradient(jnp.maximum(h, 0.0)), jnp.arange(num_tri), index_bits)
+    none = jnp.iinfo(keys.dtype).max
+    first_front = jnp.full(num_samples + 1, none, keys.dtype).at[sample].min(jnp.where(facing < 0, keys, none))
+    first_any = jnp.full(num_samples + 1, none, keys.dtype).at[sample].min(keys)
+    first_front, first_any = first_front[:-1], first_any[:-1]
+    index_mask = (1 << index_bits) - 1
+    has_front = first_front != none
+    has_any = first_any != none
+    winner = jnp.where(has_front, first_front & index_mask, 0).astype(jnp.int32)
+    any_winner = jnp.where(has_any, first_any & index_mask, 0).astype(jnp.int32)
+    inside = has_any & (first_any < first_front) & (facing[any_winner] >= 0)  # first hit is a back face
 
-    # 3. Gathered triangles in the pad frame: (a, b) across the pad, h along the closing direction.
-    v0 = (geometry.v0[cluster_ids] - origin) @ rows.T  # (tiles, tile_k, C, 3)
-    e1 = geometry.e1[cluster_ids] @ rows.T
-    e2 = geometry.e2[cluster_ids] @ rows.T
-    n_out = geometry.normals[cluster_ids]
-    usable = geometry.valid[cluster_ids] & tile_ok[..., None]
-    shape = (num_tiles, tile_k * cluster_size)
-    v0, e1, e2, n_out = (a.reshape(*shape, 3) for a in (v0, e1, e2, n_out))
-    usable = usable.reshape(shape)
-    facing = n_out @ rows[2]  # < 0: the face looks back at the pad (front-facing)
-
-    # Barycentric coordinates as affine maps of the ray position q = (a, b): λ = M⁻¹ (q − v0_ab).
-    det = e1[..., 0] * e2[..., 1] - e2[..., 0] * e1[..., 1]
-    scale = jnp.abs(e1[..., 0] * e2[..., 1]) + jnp.abs(e2[..., 0] * e1[..., 1])
-    usable = usable & (jnp.abs(det) > 1e3 * jnp.finfo(dtype).eps * scale)
-    inv = safe_div(1.0, jnp.where(usable, det, 1.0))
-    l1_a, l1_b = e2[..., 1] * inv, -e2[..., 0] * inv
-    l2_a, l2_b = -e1[..., 1] * inv, e1[..., 0] * inv
-    l1_c = -(l1_a * v0[..., 0] + l1_b * v0[..., 1])
-    l2_c = -(l2_a * v0[..., 0] + l2_b * v0[..., 1])
-    samples = jnp.asarray(gripper.pad_samples, dtype)[tiles.rays]  # (tiles, R, 2)
-    qa, qb = samples[..., 0, None], samples[..., 1, None]  # (tiles, R, 1): broadcast against (tiles, 1, T)
-    affine = lambda ca, cb, cc: ca[:, None] * qa + cb[:, None] * qb + cc[:, None]  # noqa: E731
-    lam1 = affine(l1_a, l1_b, l1_c)
-    lam2 = affine(l2_a, l2_b, l2_c)
-    h = affine(l1_a * e1[..., 2] + l2_a * e2[..., 2], l1_b * e1[..., 2] + l2_b * e2[..., 2],
-               v0[..., 2] + l1_c * e1[..., 2] + l2_c * e2[..., 2])  # (tiles, R, T)
-    hit = usable[:, None] & (lam1 >= 0) & (lam2 >= 0) & (lam1 + lam2 <= 1) & (h >= 0) & (h <= travel_max)
-
-    t_any = jnp.min(jnp.where(hit, h, far), axis=-1)
-    front = hit & (facing[:, None] < 0)
-    t_front_all = jnp.where(front, h, far)
-    best = jnp.argmin(t_front_all, axis=-1)  # (tiles, R)
-    t_front = jnp.take_along_axis(t_front_all, best[..., None], axis=-1)[..., 0]
-    n_in = -jnp.take_along_axis(n_out, best.reshape(num_tiles, -1)[..., None], axis=1)
-    # Back to pad-sample order.
-    inverse = jnp.asarray(tiles.inverse)
-    t_any, t_front = t_any.reshape(-1)[inverse], t_front.reshape(-1)[inverse]
-    n_in = n_in.reshape(-1, 3)[inverse]
+    # 4. Exact, differentiable depth of each sample's first front-facing hit.
     samples = jnp.asarray(gripper.pad_samples, dtype)
-    inside = (t_any < far) & (t_any < t_front)  # first hit is a back face: the sample starts inside
-    t = jnp.where(inside, jnp.zeros_like(t_front), t_front)
-    has_hit = inside | (t_front < far)
+    _, _, t_front = _barycentric_depth(v0[winner], e1[winner], e2[winner], samples)
+    t = jnp.where(inside, 0.0, jnp.where(has_front, t_front, far))
+    has_hit = inside | has_front
 
-    # 4. REACH window: first touch, then press in by contact_depth.
+    # 5. REACH window: first touch, then press in by contact_depth.
     t_first = jnp.min(jnp.where(has_hit, t, far))
     touches = jnp.any(has_hit)
     depth = gripper.contact_depth
     in_contact = has_hit & (t <= t_first + depth)
     deformation = jnp.where(in_contact, t_first + depth - t, 0.0)
     weights = safe_div(deformation, jnp.sum(deformation))
-    # Any triangle that was not gathered lies deeper than the next unchosen entry; if that is still inside
-    # the window, the patch may be incomplete.
-    window_end = jnp.min(t_any) + depth
-    overflow = touches & ((pad_next <= window_end) | jnp.any(tile_next <= window_end))
+    # Triangles not gathered lie at least as deep as the first entry that was dropped.
+    window_end = jnp.minimum(t_first, jnp.min(jnp.where(has_any, h.min(), far))) + depth
+    overflow = touches & ((next_group_entry <= window_end) | (dropped_entry <= window_end))
 
-    cos = jnp.abs(n_in @ rows[2])
-    areas = jnp.where(in_contact, gripper.cell_area / jnp.maximum(cos, _GRAZING_COS), 0.0)
+    n_in = -normals[winner]
+    areas = jnp.where(in_contact, gripper.cell_area / jnp.maximum(jnp.abs(n_in @ rows[2]), _GRAZING_COS), 0.0)
     t_point = jnp.where(has_hit, t, travel_max)
-    points = origin + samples @ rows[:2] + t_point[:, None] * rows[2]
-    normals = jnp.where(in_contact[:, None], n_in, rows[2])
     return ContactPatch(
-        points=points,
-        normals=normals,
+        points=origin + samples @ rows[:2] + t_point[:, None] * rows[2],
+        normals=jnp.where(in_contact[:, None], n_in, rows[2]),
         areas=areas,
         weights=weights,
         deformation=deformation,
@@ -384,6 +412,20 @@ def contact_patch(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Gr
         too_wide=jnp.any(inside),
         culling_overflow=overflow,
     )
+
+
+def _barycentric_depth(v0, e1, e2, q):
+    """Barycentric coordinates and depth where rays along the pad normal through ``q = (a, b)`` meet
+    triangles (pad frame): solve ``[e1_ab e2_ab] λ = q − v0_ab``, then ``h = v0_h + λ·(e1_h, e2_h)``.
+    Edge-on triangles (no projected area) return λ = −1, a miss."""
+    det = e1[..., 0] * e2[..., 1] - e2[..., 0] * e1[..., 1]
+    scale = jnp.abs(e1[..., 0] * e2[..., 1]) + jnp.abs(e2[..., 0] * e1[..., 1])
+    ok = jnp.abs(det) > 1e3 * jnp.finfo(det.dtype).eps * scale
+    inv = safe_div(1.0, jnp.where(ok, det, 1.0))
+    da, db = q[..., 0] - v0[..., 0], q[..., 1] - v0[..., 1]
+    lam1 = jnp.where(ok, (e2[..., 1] * da - e2[..., 0] * db) * inv, -1.0)
+    lam2 = jnp.where(ok, (e1[..., 0] * db - e1[..., 1] * da) * inv, -1.0)
+    return lam1, lam2, v0[..., 2] + lam1 * e1[..., 2] + lam2 * e2[..., 2]
 
 
 def grasp_patches(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Grasp) -> ContactPatch:
