@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 from functools import partial
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -36,16 +37,17 @@ _GRAZING_COS = 0.05  # cap on the surface-area stretch 1/|cos θ| of a grazing p
 
 
 @partial(jax.tree_util.register_dataclass,
-         data_fields=("v0", "e1", "e2", "normals", "valid", "cluster_centers", "cluster_radii",
-                      "group_centers", "group_radii"),
+         data_fields=("triangles", "valid", "cluster_centers", "cluster_radii", "group_centers",
+                      "group_radii"),
          meta_fields=("max_groups", "max_clusters", "max_edge"))
 @dataclasses.dataclass(frozen=True)
 class MeshGeometry:
     """A triangle mesh baked for batched pad ray casts: ``N_g`` groups of ``G`` clusters of ``C`` triangles.
 
     Attributes:
-        v0, e1, e2: first vertex and the edges ``v1 − v0``, ``v2 − v0`` of every triangle, ``(N_c, C, 3)``.
-        normals: outward unit face normals, ``(N_c, C, 3)``.
+        triangles: per cluster, nine rows of ``C`` numbers, ``(N_c, 9, C)``: the first vertex ``v0`` and the
+            edges ``v1 − v0``, ``v2 − v0``, x/y/z each, wound so that ``e1 × e2`` points out of the object (one
+            contiguous block per cluster, so a gather reads it at once and the arithmetic runs on whole rows).
         valid: ``(N_c, C)``; False for padding triangles.
         cluster_centers, cluster_radii: bounding spheres of clusters, ``(N_c, 3)`` and ``(N_c,)``;
             ``N_c = N_g · G`` (padding clusters have radius −1 and never meet a pad).
@@ -55,10 +57,7 @@ class MeshGeometry:
         max_edge: longest triangle edge after subdivision (m, static); must stay below the pad spacing.
     """
 
-    v0: jax.Array
-    e1: jax.Array
-    e2: jax.Array
-    normals: jax.Array
+    triangles: jax.Array
     valid: jax.Array
     cluster_centers: jax.Array
     cluster_radii: jax.Array
@@ -79,7 +78,7 @@ class MeshGeometry:
 
     def astype(self, dtype) -> MeshGeometry:
         """The same geometry with floating arrays in ``dtype``."""
-        fields = ("v0", "e1", "e2", "normals", "cluster_centers", "cluster_radii", "group_centers", "group_radii")
+        fields = ("triangles", "cluster_centers", "cluster_radii", "group_centers", "group_radii")
         return dataclasses.replace(self, **{f: jnp.asarray(getattr(self, f), dtype) for f in fields})
 
 
@@ -196,7 +195,6 @@ def bake_mesh(mesh: trimesh.Trimesh, gripper: ParallelJawGripper | None = None, 
     vertices, faces = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, 0.9 * spacing)
     fine = trimesh.Trimesh(vertices, faces, process=False)
     triangles = np.asarray(fine.triangles, dtype=np.float64)
-    normals = np.asarray(fine.face_normals, dtype=np.float64)
     order = _spatial_order(triangles.mean(axis=1), cluster_size)
     block = cluster_size * group_size
     num_groups = -(-len(order) // block)
@@ -215,11 +213,9 @@ def bake_mesh(mesh: trimesh.Trimesh, gripper: ParallelJawGripper | None = None, 
         max_clusters = max_clusters or int(np.ceil(1.25 * need_clusters))
     max_groups = int(min(max_groups, num_groups))
     edges = np.linalg.norm(triangles - np.roll(triangles, 1, axis=1), axis=-1)
+    rows = np.concatenate([tri[:, :, 0], tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0]], axis=-1)
     return MeshGeometry(
-        v0=jnp.asarray(tri[:, :, 0]),
-        e1=jnp.asarray(tri[:, :, 1] - tri[:, :, 0]),
-        e2=jnp.asarray(tri[:, :, 2] - tri[:, :, 0]),
-        normals=jnp.asarray(normals[np.maximum(index, 0)].reshape(num_clusters, cluster_size, 3)),
+        triangles=jnp.asarray(rows.transpose(0, 2, 1)),
         valid=jnp.asarray(valid),
         cluster_centers=jnp.asarray(cluster_spheres[0]),
         cluster_radii=jnp.asarray(cluster_spheres[1]),
@@ -346,26 +342,31 @@ def contact_patch(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Gr
     dropped_entry = jnp.where(first_dropped < num_candidates,
                               candidate_group_entry[jnp.minimum(first_dropped, num_candidates - 1)], far)
 
-    # 3. Rasterise: each triangle tests the one pad sample its footprint can hold.
-    v0 = to_pad(geometry.v0[clusters]).reshape(-1, 3)
-    e1 = (geometry.e1[clusters] @ rows.T).reshape(-1, 3)
-    e2 = (geometry.e2[clusters] @ rows.T).reshape(-1, 3)
-    normals = geometry.normals[clusters].reshape(-1, 3)
-    facing = normals @ rows[2]  # < 0: the face looks back at the pad
+    # 3. Rasterise: each triangle tests the one pad sample its footprint can hold. Structure-of-arrays
+    #    (every coordinate its own (K·C,) row, in the pad frame) keeps this one elementwise loop on CPU.
+    block = geometry.triangles[clusters]  # (K, 9, C)
+    coord = lambda i: block[:, i].reshape(-1)  # noqa: E731
+    rotate = lambda i, r: coord(i) * rows[r, 0] + coord(i + 1) * rows[r, 1] + coord(i + 2) * rows[r, 2]  # noqa: E731
+    shift = rows @ origin
+    tri = _PadTriangles(*(rotate(0, r) - shift[r] for r in range(3)), *(rotate(3, r) for r in range(3)),
+                        *(rotate(6, r) for r in range(3)))
+    # In the pad frame det = (e1 × e2)·(a × b) and a × b = ±closing direction (rows are left-handed for jaw 1),
+    # so its sign tells whether the outward normal faces the pad.
+    handedness = -JAW_SIDES[jaw]
+    facing = handedness * tri.det()  # < 0: the face looks back at the pad
     usable = (geometry.valid[clusters] & picked_ok[:, None]).reshape(-1)
-    lo = jnp.minimum(jnp.minimum(0.0, e1[:, :2]), e2[:, :2]) + v0[:, :2]
-    hi = jnp.maximum(jnp.maximum(0.0, e1[:, :2]), e2[:, :2]) + v0[:, :2]
-    step = jnp.asarray([gripper.pad_width / n_y, gripper.pad_height / n_z], dtype)
-    first = jnp.asarray([-half_w, -half_h], dtype) + 0.5 * step
-    cell = jnp.ceil((lo - first) / step)
-    q = first + cell * step  # (T, 2): the only sample this triangle can contain
-    cell = cell.astype(jnp.int32)
-    usable &= jnp.all((cell >= 0) & (cell < jnp.asarray([n_y, n_z])) & (q <= hi), axis=1)
-    lam1, lam2, h = _barycentric_depth(v0, e1, e2, q)
+    step_a, step_b = gripper.pad_width / n_y, gripper.pad_height / n_z
+    cell_a = jnp.ceil((tri.min_a() + half_w) / step_a - 0.5)
+    cell_b = jnp.ceil((tri.min_b() + half_h) / step_b - 0.5)
+    q_a = (cell_a + 0.5) * step_a - half_w  # the only sample this triangle can contain
+    q_b = (cell_b + 0.5) * step_b - half_h
+    usable &= ((cell_a >= 0) & (cell_a < n_y) & (cell_b >= 0) & (cell_b < n_z)
+               & (q_a <= tri.max_a()) & (q_b <= tri.max_b()))
+    lam1, lam2, h = tri.barycentric_depth(q_a, q_b)
     hit = usable & (lam1 >= 0) & (lam2 >= 0) & (lam1 + lam2 <= 1) & (h >= 0) & (h <= travel_max)
-    sample = jnp.where(hit, cell[:, 0] * n_z + cell[:, 1], num_samples)  # misses go to a spare slot
+    sample = jnp.where(hit, cell_a.astype(jnp.int32) * n_z + cell_b.astype(jnp.int32), num_samples)
 
-    num_tri = v0.shape[0]
+    num_tri = facing.shape[0]
     index_bits = max(1, int(np.ceil(np.log2(num_tri + 1))))
     keys = _sortable_keys(jax.lax.stop_gradient(jnp.maximum(h, 0.0)), jnp.arange(num_tri), index_bits)
     none = jnp.iinfo(keys.dtype).max
@@ -381,7 +382,7 @@ def contact_patch(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Gr
 
     # 4. Exact, differentiable depth of each sample's first front-facing hit.
     samples = jnp.asarray(gripper.pad_samples, dtype)
-    _, _, t_front = _barycentric_depth(v0[winner], e1[winner], e2[winner], samples)
+    _, _, t_front = tri.take(winner).barycentric_depth(samples[:, 0], samples[:, 1])
     t = jnp.where(inside, 0.0, jnp.where(has_front, t_front, far))
     has_hit = inside | has_front
 
@@ -393,10 +394,12 @@ def contact_patch(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Gr
     deformation = jnp.where(in_contact, t_first + depth - t, 0.0)
     weights = safe_div(deformation, jnp.sum(deformation))
     # Triangles not gathered lie at least as deep as the first entry that was dropped.
-    window_end = jnp.minimum(t_first, jnp.min(jnp.where(has_any, h.min(), far))) + depth
+    _, _, t_any = tri.take(any_winner).barycentric_depth(samples[:, 0], samples[:, 1])
+    window_end = jax.lax.stop_gradient(jnp.min(jnp.where(has_any, t_any, far))) + depth
     overflow = touches & ((next_group_entry <= window_end) | (dropped_entry <= window_end))
 
-    n_in = -normals[winner]
+    normals = handedness * tri.take(winner).unit_normals() @ rows  # pad frame -> object frame
+    n_in = -normals
     areas = jnp.where(in_contact, gripper.cell_area / jnp.maximum(jnp.abs(n_in @ rows[2]), _GRAZING_COS), 0.0)
     t_point = jnp.where(has_hit, t, travel_max)
     return ContactPatch(
@@ -414,18 +417,57 @@ def contact_patch(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Gr
     )
 
 
-def _barycentric_depth(v0, e1, e2, q):
-    """Barycentric coordinates and depth where rays along the pad normal through ``q = (a, b)`` meet
-    triangles (pad frame): solve ``[e1_ab e2_ab] λ = q − v0_ab``, then ``h = v0_h + λ·(e1_h, e2_h)``.
-    Edge-on triangles (no projected area) return λ = −1, a miss."""
-    det = e1[..., 0] * e2[..., 1] - e2[..., 0] * e1[..., 1]
-    scale = jnp.abs(e1[..., 0] * e2[..., 1]) + jnp.abs(e2[..., 0] * e1[..., 1])
-    ok = jnp.abs(det) > 1e3 * jnp.finfo(det.dtype).eps * scale
-    inv = safe_div(1.0, jnp.where(ok, det, 1.0))
-    da, db = q[..., 0] - v0[..., 0], q[..., 1] - v0[..., 1]
-    lam1 = jnp.where(ok, (e2[..., 1] * da - e2[..., 0] * db) * inv, -1.0)
-    lam2 = jnp.where(ok, (e1[..., 0] * db - e1[..., 1] * da) * inv, -1.0)
-    return lam1, lam2, v0[..., 2] + lam1 * e1[..., 2] + lam2 * e2[..., 2]
+class _PadTriangles(NamedTuple):
+    """Triangles in a pad frame, one row per coordinate: ``a`` across the width, ``b`` across the height,
+    ``h`` along the closing direction; ``v0`` a vertex, ``e1``, ``e2`` the edges from it. Each ``(T,)``."""
+
+    v0_a: jax.Array
+    v0_b: jax.Array
+    v0_h: jax.Array
+    e1_a: jax.Array
+    e1_b: jax.Array
+    e1_h: jax.Array
+    e2_a: jax.Array
+    e2_b: jax.Array
+    e2_h: jax.Array
+
+    def min_a(self):
+        return self.v0_a + jnp.minimum(jnp.minimum(0.0, self.e1_a), self.e2_a)
+
+    def max_a(self):
+        return self.v0_a + jnp.maximum(jnp.maximum(0.0, self.e1_a), self.e2_a)
+
+    def min_b(self):
+        return self.v0_b + jnp.minimum(jnp.minimum(0.0, self.e1_b), self.e2_b)
+
+    def max_b(self):
+        return self.v0_b + jnp.maximum(jnp.maximum(0.0, self.e1_b), self.e2_b)
+
+    def det(self):
+        return self.e1_a * self.e2_b - self.e2_a * self.e1_b
+
+    def unit_normals(self) -> jax.Array:
+        """Unit ``e1 × e2`` in pad coordinates, ``(T, 3)``; sign flipped by the pad frame's handedness."""
+        cross = jnp.stack([self.e1_b * self.e2_h - self.e1_h * self.e2_b,
+                           self.e1_h * self.e2_a - self.e1_a * self.e2_h,
+                           self.e1_a * self.e2_b - self.e1_b * self.e2_a], axis=-1)
+        return safe_normalize(cross)[0]
+
+    def take(self, index: jax.Array) -> _PadTriangles:
+        return _PadTriangles(*(row[index] for row in self))
+
+    def barycentric_depth(self, q_a, q_b):
+        """Barycentric coordinates and depth where the ray through ``(q_a, q_b)`` along the closing direction
+        meets each triangle: solve ``[e1 e2]_ab λ = q − v0_ab``, then ``h = v0_h + λ · (e1_h, e2_h)``.
+        Edge-on triangles (no projected area) return λ = −1, a miss."""
+        det = self.det()
+        scale = jnp.abs(self.e1_a * self.e2_b) + jnp.abs(self.e2_a * self.e1_b)
+        ok = jnp.abs(det) > 1e3 * jnp.finfo(det.dtype).eps * scale
+        inv = safe_div(1.0, jnp.where(ok, det, 1.0))
+        da, db = q_a - self.v0_a, q_b - self.v0_b
+        lam1 = jnp.where(ok, (self.e2_b * da - self.e2_a * db) * inv, -1.0)
+        lam2 = jnp.where(ok, (self.e1_a * db - self.e1_b * da) * inv, -1.0)
+        return lam1, lam2, self.v0_h + lam1 * self.e1_h + lam2 * self.e2_h
 
 
 def grasp_patches(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Grasp) -> ContactPatch:
