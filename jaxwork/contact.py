@@ -399,7 +399,7 @@ def contact_patch(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Gr
     overflow = touches & ((next_group_entry <= window_end) | (dropped_entry <= window_end))
 
     normals = handedness * tri.take(winner).unit_normals() @ rows  # pad frame -> object frame
-    n_in = -normals
+    n_in = jnp.where(has_front[:, None], -normals, rows[2])
     areas = jnp.where(in_contact, gripper.cell_area / jnp.maximum(jnp.abs(n_in @ rows[2]), _GRAZING_COS), 0.0)
     t_point = jnp.where(has_hit, t, travel_max)
     return ContactPatch(
