@@ -4,8 +4,9 @@ A patch carrying normal force ``F`` admits friction wrenches ``f`` with ``fᵀ A
 fitted to the sampled wrenches of unit normal force (`friction.friction_wrenches`) by least squares on
 ``fᵀ A f = 1`` over the 21 entries of a symmetric matrix, in scaled coordinates ``(force, torque / L)``
 so that float32 works. Directions the samples do not span (a flat patch has no out-of-plane torque or
-normal friction) get a stiff finite value, semi-axis `NULL_SEMI_AXIS` times the largest, so no
-friction leaks there and nothing is infinite.
+normal friction) get a stiff finite value, semi-axis `NULL_SEMI_AXIS` times the largest (1 % in float32,
+0.1 % in float64, so that A stays well conditioned in its dtype), so almost no friction leaks there and
+nothing is infinite.
 """
 
 from __future__ import annotations
@@ -19,7 +20,8 @@ import numpy as np
 
 from ._numerics import eps, safe_div
 
-NULL_SEMI_AXIS = 1e-3  # semi-axis of unspanned directions, relative to the data's largest extent
+NULL_SEMI_AXIS = {"float32": 1e-2, "float64": 1e-3}  # unspanned directions' semi-axis, relative to the largest
+
 _ROWS, _COLS = np.triu_indices(6)  # the 21 free entries of a symmetric 6×6 matrix
 
 
@@ -89,7 +91,8 @@ def fit_limit_surface(wrenches_scaled: jax.Array, length_scale: jax.Array, cente
     data_scale = jnp.maximum(jnp.trace(gram) / 21, jnp.finfo(dtype).tiny)
     pinned = null[_ROWS] | null[_COLS]  # (21,)
     # Prior for pinned entries: diagonal 1/(ν² top), off-diagonal 0; weights dominate the (empty) data there.
-    prior = jnp.where((_ROWS == _COLS) & pinned, 1.0 / (NULL_SEMI_AXIS**2 * top), 0.0).astype(dtype)
+    nu = NULL_SEMI_AXIS[jnp.dtype(dtype).name]
+    prior = jnp.where((_ROWS == _COLS) & pinned, 1.0 / (nu**2 * top), 0.0).astype(dtype)
     lam = jnp.where(pinned, data_scale, ridge * data_scale).astype(dtype)
     theta = jnp.linalg.solve(gram + jnp.diag(lam), X.T @ jnp.ones(w.shape[0], dtype) + lam * prior)
     A_basis = jnp.zeros((6, 6), dtype).at[_ROWS, _COLS].set(theta)
@@ -98,12 +101,12 @@ def fit_limit_surface(wrenches_scaled: jax.Array, length_scale: jax.Array, cente
     A = 0.5 * (A + A.T)
     # Keep A positive definite: floor its smallest eigenvalue at a small fraction of the largest.
     a_evals = jnp.linalg.eigvalsh(jax.lax.stop_gradient(A))
-    floor = 1e3 * eps(dtype) * jnp.maximum(a_evals[-1], 1.0)
+    floor = 10 * eps(dtype) * jnp.maximum(a_evals[-1], 1.0)
     shift = jnp.maximum(floor - a_evals[0], 0.0)
     A = A + shift * jnp.eye(6, dtype=dtype)
     quad = jnp.einsum("ti,ij,tj->t", w, A, w)
     spanned = jnp.sum(w**2, axis=-1) > 0
-    residual = jnp.sqrt(safe_div(jnp.sum(jnp.where(spanned, (quad - 1) ** 2, 0.0)), jnp.sum(spanned)))
+    residual = jnp.sqrt(safe_div(jnp.sum(jnp.where(spanned, (quad - 1) ** 2, 0.0)), jnp.sum(spanned).astype(dtype)))
     return LimitSurface(A, length_scale, center, residual, shift, jnp.sum(null), jnp.asarray(valid))
 
 
@@ -138,3 +141,14 @@ def linearize(surface: LimitSurface, directions: jax.Array) -> tuple[jax.Array, 
     points = jax.scipy.linalg.solve_triangular(chol.T, directions.T, lower=False).T
     normals = directions @ chol.T
     return points, normals
+
+
+def patch_limit_surface(patch, twists, friction: float | jax.Array = 0.5) -> LimitSurface:
+    """Friction wrenches of one patch for ``twists`` and the ellipsoid fitted to them (unit normal force).
+
+    ``patch`` is a single `contact.ContactPatch` (no batch axes); ``vmap`` over jaws and grasps.
+    """
+    from .friction import friction_wrenches, patch_length
+
+    wrenches = friction_wrenches(patch, twists, friction)
+    return fit_limit_surface(wrenches, patch_length(patch), patch.center_of_pressure, patch.touches)

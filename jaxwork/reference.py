@@ -1,0 +1,303 @@
+"""Slow, simple numpy/scipy/trimesh versions of the JAX pipeline, one grasp at a time, to check it.
+
+This module is independent of `contact`, `friction` and `limit_surface`: it shares only the gripper's
+parameters (`gripper.ParallelJawGripper`, its `pad_samples`, `JAW_SIDES`) and the written conventions.
+
+- `reference_patch`: REACH contact patch of one jaw from exact Embree ray casts on the original mesh
+  (``mesh.ray.intersects_location`` with every hit along each pad ray).
+- `reference_friction_wrenches`: friction wrenches of a patch for screw twists, by plain loops.
+- `reference_limit_surface`: least-squares ellipsoid ``fᵀ A f = 1`` with `numpy.linalg.lstsq`.
+- `reference_grasp`: both jaws of one grasp, end to end; also the per-grasp host baseline for benchmarks
+  (vectorised numpy where natural, nothing cached across grasps).
+
+Everything is host side and float64.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import trimesh
+
+from .gripper import JAW_SIDES, ParallelJawGripper
+
+GRAZING_COS = 0.05
+"""Cap on the surface-area stretch ``1/|cos θ|`` of a pad cell meeting the surface at a grazing angle."""
+
+MIN_PATCH_LENGTH = 1e-4
+"""m; floor of the characteristic patch length ``L``."""
+
+NULL_SEMI_AXIS = 1e-3
+"""Semi-axis of the limit-surface directions the wrench samples do not span, relative to the largest."""
+
+_MIN_TANGENTIAL = 1e-12  # a sample whose tangential velocity is below this gets no friction
+
+
+@dataclasses.dataclass
+class ReferencePatch:
+    """One jaw's contact patch, numpy arrays over the ``P`` pad samples (object frame, SI units).
+
+    Attributes:
+        points: contact points ``(P, 3)``; a sample with no hit holds its ray's point at full travel.
+        normals: inward unit normals ``(P, 3)`` (into the object) for samples in contact; the closing
+            direction elsewhere.
+        areas: object-surface area per sample ``(P,)`` (m²), 0 out of contact.
+        weights: pressure weights ``(P,)``, proportional to `deformation`, summing to 1 (all 0 without touch).
+        deformation: pad deformation ``δ_j`` ``(P,)`` (m).
+        mask: samples in contact ``(P,)``.
+        touches: some sample meets the object within the travel.
+        too_wide: some sample starts inside the object.
+        travel: pad travel to first touch (m); half the width without touch.
+        closing_direction: the jaw's closing direction ``(3,)``.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    areas: np.ndarray
+    weights: np.ndarray
+    deformation: np.ndarray
+    mask: np.ndarray
+    touches: bool
+    too_wide: bool
+    travel: float
+    closing_direction: np.ndarray
+
+    @property
+    def area(self) -> float:
+        """Contact area (m²)."""
+        return float(np.sum(self.areas))
+
+    @property
+    def center_of_pressure(self) -> np.ndarray:
+        """``Σ w_j r_j`` ``(3,)``; the mean of the points without touch."""
+        if not self.touches:
+            return self.points.mean(axis=0)
+        return self.weights @ self.points
+
+    @property
+    def mean_normal(self) -> np.ndarray:
+        """Normalised ``Σ w_j n_j`` ``(3,)``; the closing direction without touch."""
+        if not self.touches:
+            return self.closing_direction.copy()
+        n = self.weights @ self.normals
+        norm = np.linalg.norm(n)
+        return n / norm if norm > 0 else self.closing_direction.copy()
+
+    def normal_wrench(self) -> np.ndarray:
+        """Wrench of unit normal pressure ``(6,)``: force ``Σ w n``, torque ``Σ w (r − c) × n`` about the
+        centre of pressure ``c``."""
+        force = self.weights @ self.normals
+        torque = self.weights @ np.cross(self.points - self.center_of_pressure, self.normals)
+        return np.concatenate([force, torque])
+
+
+def reference_patch(mesh: trimesh.Trimesh, gripper: ParallelJawGripper, T_object_gripper: np.ndarray,
+                    width: float, jaw: int) -> ReferencePatch:
+    """REACH patch of jaw ``jaw`` (0 or 1) for the gripper pose ``T_object_gripper: (4, 4)`` and opening
+    ``width`` (m), from Embree ray casts.
+
+    Sample ``j`` at pad position ``(y_j, z_j)`` casts a ray from ``o_j = centre + side·(width/2)·x + y_j·y +
+    z_j·z`` along the closing direction ``d = −side·x`` (``side = JAW_SIDES[jaw]``); hits at distances
+    ``0 ≤ t ≤ width/2`` count. A ray whose first hit is a back face (normal · d ≥ 0) starts inside the
+    object (``t_j = 0``); otherwise ``t_j`` is its first hit. The inward normal is minus the normal of the
+    first front-facing hit (``d`` if none). With ``t_first`` the least ``t_j`` of samples that hit, samples
+    with ``t_j ≤ t_first + δ_max`` are in contact with deformation ``t_first + δ_max − t_j``.
+    """
+    T = np.asarray(T_object_gripper, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"T_object_gripper must be (4, 4), got {T.shape}.")
+    x, y, z = T[:3, 0], T[:3, 1], T[:3, 2]
+    side = JAW_SIDES[jaw]
+    d = -side * x
+    half = 0.5 * float(width)
+    samples = np.asarray(gripper.pad_samples, dtype=np.float64)
+    num = len(samples)
+    origins = T[:3, 3] + side * half * x + samples[:, :1] * y + samples[:, 1:] * z
+    directions = np.tile(d, (num, 1))
+
+    locations, ray, tri = mesh.ray.intersects_location(origins, directions, multiple_hits=True)
+    t = np.einsum("ij,j->i", locations - origins[ray], d)
+    keep = (t >= 0) & (t <= half)
+    t, ray, tri = t[keep], ray[keep], tri[keep]
+    front = mesh.face_normals[tri] @ d < 0
+
+    order = np.lexsort((t, ray))  # by ray, then by distance
+    t, ray, tri, front = t[order], ray[order], tri[order], front[order]
+    first_any = np.full(num, -1)  # index of each ray's earliest hit, -1 (the sentinel below) if none
+    first_front = np.full(num, -1)
+    rays, first = np.unique(ray, return_index=True)
+    first_any[rays] = first
+    front_hits = np.flatnonzero(front)
+    rays, first = np.unique(ray[front_hits], return_index=True)
+    first_front[rays] = front_hits[first]
+    t, tri, front = np.append(t, np.inf), np.append(tri, 0), np.append(front, True)  # sentinel "no hit"
+    has_front = first_front >= 0
+    inside = (first_any >= 0) & ~front[first_any]  # the first hit is a back face
+    has_hit = inside | has_front
+    t_j = np.where(inside, 0.0, t[first_front])
+    n_in = np.where(has_front[:, None], -mesh.face_normals[tri[first_front]], d)
+
+    touches = bool(has_hit.any())
+    depth = gripper.contact_depth
+    t_first = float(t_j[has_hit].min()) if touches else half
+    mask = has_hit & (t_j <= t_first + depth)
+    deformation = np.where(mask, t_first + depth - t_j, 0.0)
+    total = deformation.sum()
+    weights = deformation / total if total > 0 else np.zeros(num)
+    areas = np.where(mask, gripper.cell_area / np.maximum(np.abs(n_in @ d), GRAZING_COS), 0.0)
+    reach = np.where(has_hit, t_j, half)
+    return ReferencePatch(
+        points=origins + reach[:, None] * d,
+        normals=np.where(mask[:, None], n_in, d),
+        areas=areas,
+        weights=weights,
+        deformation=deformation,
+        mask=mask,
+        touches=touches,
+        too_wide=bool(inside.any()),
+        travel=t_first,
+        closing_direction=d,
+    )
+
+
+def reference_patch_length(points: np.ndarray, weights: np.ndarray) -> float:
+    """``L = sqrt(Σ w_j |r_j − c|² + L_min²)`` (m) with ``c = Σ w_j r_j``."""
+    c = weights @ points
+    return float(np.sqrt(weights @ np.sum((points - c) ** 2, axis=1) + MIN_PATCH_LENGTH**2))
+
+
+def reference_friction_wrenches(points, normals, weights, directions, offsets, pitch_angles, mu=0.5,
+                                loop_points: bool = False) -> tuple[np.ndarray, float]:
+    """Friction wrenches of one patch for ``T`` screw twists, unit normal force, scaled torques.
+
+    For twist ``(ŝ, q̃, φ)`` sample ``j`` moves with ``u_j = sin φ ŝ + cos φ ŝ × ((r_j − c)/L − q̃)``;
+    its friction is ``f_j = −μ w_j û_t`` (``u_t = u − (u·n) n``; none where ``|u_t| < 1e-12``). Returns
+    ``(wrenches (T, 6), L)``: rows ``(Σ f_j, Σ (r_j − c)/L × f_j)``.
+
+    Args:
+        points, normals: ``(P, 3)``; weights: ``(P,)`` summing to 1 (or all 0).
+        directions, offsets: ``(T, 3)``; pitch_angles: ``(T,)``.
+        loop_points: loop over samples too (slower, for the doubtful).
+    """
+    points, normals = np.asarray(points, np.float64), np.asarray(normals, np.float64)
+    weights = np.asarray(weights, np.float64)
+    directions, offsets = np.asarray(directions, np.float64), np.asarray(offsets, np.float64)
+    pitch_angles = np.asarray(pitch_angles, np.float64)
+    c = weights @ points
+    length = reference_patch_length(points, weights)
+    arm = (points - c) / length
+    out = np.zeros((len(directions), 6))
+    for i, (s, q, phi) in enumerate(zip(directions, offsets, pitch_angles, strict=True)):
+        if loop_points:
+            for j in range(len(points)):
+                u = np.sin(phi) * s + np.cos(phi) * np.cross(s, arm[j] - q)
+                u_t = u - (u @ normals[j]) * normals[j]
+                norm = np.linalg.norm(u_t)
+                if norm < _MIN_TANGENTIAL:
+                    continue
+                f = -mu * weights[j] * u_t / norm
+                out[i, :3] += f
+                out[i, 3:] += np.cross(arm[j], f)
+        else:
+            u = np.sin(phi) * s + np.cos(phi) * np.cross(s, arm - q)
+            u_t = u - np.sum(u * normals, axis=1, keepdims=True) * normals
+            norm = np.linalg.norm(u_t, axis=1, keepdims=True)
+            ok = norm >= _MIN_TANGENTIAL
+            f = np.where(ok, -mu * weights[:, None] * u_t / np.where(ok, norm, 1.0), 0.0)
+            out[i, :3] = f.sum(axis=0)
+            out[i, 3:] = np.cross(arm, f).sum(axis=0)
+    return out, length
+
+
+def reference_limit_surface(wrenches_scaled: np.ndarray) -> np.ndarray:
+    """Least-squares ellipsoid ``A_scaled (6, 6)`` with ``fᵀ A f ≈ 1`` on the wrench rows ``(T, 6)``.
+
+    In the eigenbasis of ``M = WᵀW / T``, directions with eigenvalue ``≤ 100 eps · max`` are null; the
+    spanned block is fitted by `numpy.linalg.lstsq` over its symmetric entries; null diagonal entries are
+    ``1 / (NULL_SEMI_AXIS² · max)``, null off-diagonals 0. If the result is not positive definite, a
+    diagonal shift lifts its smallest eigenvalue to ``1e3 eps · max(largest, 1)``. Without data
+    (all-zero wrenches) ``max`` is taken as 1.
+    """
+    W = np.asarray(wrenches_scaled, dtype=np.float64)
+    eps = np.finfo(np.float64).eps
+    evals, basis = np.linalg.eigh(W.T @ W / len(W))
+    top = evals[-1] if evals[-1] > 0 else 1.0
+    spanned = evals > 100 * eps * top
+    A_basis = np.diag(np.where(spanned, 0.0, 1.0 / (NULL_SEMI_AXIS**2 * top)))
+    idx = np.flatnonzero(spanned)
+    if len(idx):
+        g = (W @ basis)[:, idx]
+        rows, cols = np.triu_indices(len(idx))
+        features = np.where(rows == cols, 1.0, 2.0) * g[:, rows] * g[:, cols]
+        theta = np.linalg.lstsq(features, np.ones(len(W)), rcond=None)[0]
+        block = np.zeros((len(idx), len(idx)))
+        block[rows, cols] = theta
+        block[cols, rows] = theta
+        A_basis[np.ix_(idx, idx)] = block
+    A = basis @ A_basis @ basis.T
+    A = 0.5 * (A + A.T)
+    a_evals = np.linalg.eigvalsh(A)
+    floor = 1e3 * eps * max(a_evals[-1], 1.0)
+    if a_evals[0] < floor:
+        A = A + (floor - a_evals[0]) * np.eye(6)
+    return A
+
+
+def reference_fit_residual(A: np.ndarray, wrenches: np.ndarray) -> float:
+    """RMS of ``wᵀ A w − 1`` over the rows of ``wrenches (T, 6)`` with nonzero norm (0 if none)."""
+    W = np.asarray(wrenches, dtype=np.float64)
+    rows = W[np.linalg.norm(W, axis=1) > 0]
+    if len(rows) == 0:
+        return 0.0
+    quad = np.einsum("ti,ij,tj->t", rows, A, rows)
+    return float(np.sqrt(np.mean((quad - 1) ** 2)))
+
+
+@dataclasses.dataclass
+class ReferenceGrasp:
+    """Both jaws of one grasp (index 0, 1 = jaw).
+
+    Attributes:
+        patches: the two `ReferencePatch` es.
+        wrenches_scaled: friction wrenches ``(2, T, 6)`` (force, torque / L) about each centre of pressure.
+        length_scales: ``L`` per jaw ``(2,)`` (m).
+        A_scaled: fitted limit surfaces ``(2, 6, 6)`` (identity-like pins for a jaw without touch).
+        residuals: fit residuals ``(2,)``.
+    """
+
+    patches: tuple[ReferencePatch, ReferencePatch]
+    wrenches_scaled: np.ndarray
+    length_scales: np.ndarray
+    A_scaled: np.ndarray
+    residuals: np.ndarray
+
+
+def _twist_arrays(twists):
+    if hasattr(twists, "directions"):
+        return (np.asarray(twists.directions), np.asarray(twists.offsets), np.asarray(twists.pitch_angles))
+    directions, offsets, pitch_angles = twists
+    return np.asarray(directions), np.asarray(offsets), np.asarray(pitch_angles)
+
+
+def reference_grasp(mesh: trimesh.Trimesh, gripper: ParallelJawGripper, T_object_gripper: np.ndarray,
+                    width: float, twists, mu: float = 0.5) -> ReferenceGrasp:
+    """Patches, friction wrenches and limit surfaces of both jaws of one grasp.
+
+    ``twists``: ``(directions (T, 3), offsets (T, 3), pitch_angles (T,))`` as numpy arrays, or anything with
+    those attributes (a `friction.ScrewTwists`, converted with `numpy.asarray`).
+    """
+    directions, offsets, pitch_angles = _twist_arrays(twists)
+    patches, wrenches, lengths, fits, residuals = [], [], [], [], []
+    for jaw in (0, 1):
+        patch = reference_patch(mesh, gripper, T_object_gripper, width, jaw)
+        w, length = reference_friction_wrenches(patch.points, patch.normals, patch.weights, directions,
+                                                offsets, pitch_angles, mu)
+        A = reference_limit_surface(w)
+        patches.append(patch)
+        wrenches.append(w)
+        lengths.append(length)
+        fits.append(A)
+        residuals.append(reference_fit_residual(A, w))
+    return ReferenceGrasp(tuple(patches), np.stack(wrenches), np.array(lengths), np.stack(fits),
+                          np.array(residuals))
