@@ -39,7 +39,7 @@ _GRAZING_COS = 0.05  # cap on the surface-area stretch 1/|cos θ| of a grazing p
 @partial(jax.tree_util.register_dataclass,
          data_fields=("triangles", "valid", "cluster_centers", "cluster_radii", "group_centers",
                       "group_radii"),
-         meta_fields=("max_groups", "max_clusters", "max_edge"))
+         meta_fields=("max_groups", "max_clusters", "max_edge", "candidates"))
 @dataclasses.dataclass(frozen=True)
 class MeshGeometry:
     """A triangle mesh baked for batched pad ray casts: ``N_g`` groups of ``G`` clusters of ``C`` triangles.
@@ -54,7 +54,8 @@ class MeshGeometry:
         group_centers, group_radii: bounding spheres of groups, ``(N_g, 3)`` and ``(N_g,)``.
         max_groups: groups gathered per pad, ``K_g`` (static).
         max_clusters: clusters gathered per pad, ``K`` (static).
-        max_edge: longest triangle edge after subdivision (m, static); must stay below the pad spacing.
+        max_edge: longest triangle edge after subdivision (m, static).
+        candidates: pad samples per axis a triangle can hold, ``n`` (static): ``max_edge < n · spacing``.
     """
 
     triangles: jax.Array
@@ -66,6 +67,7 @@ class MeshGeometry:
     max_groups: int
     max_clusters: int
     max_edge: float
+    candidates: int = 1
 
     @property
     def group_size(self) -> int:
@@ -192,7 +194,11 @@ def bake_mesh(mesh: trimesh.Trimesh, gripper: ParallelJawGripper | None = None, 
     """
     gripper = gripper or ParallelJawGripper()
     spacing = min(gripper.pad_width / gripper.grid[0], gripper.pad_height / gripper.grid[1])
-    vertices, faces = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, 0.9 * spacing)
+    # A triangle whose edges are shorter than n·spacing holds at most n samples per pad axis and tests n²
+    # candidates. Subdivide for n = 1 unless that multiplies the triangles by more than 2.5 (then n = 2).
+    options = [trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, 0.95 * n * spacing) for n in (1, 2)]
+    candidates = 1 if len(options[0][1]) <= 2.5 * len(options[1][1]) else 2
+    vertices, faces = options[candidates - 1]
     fine = trimesh.Trimesh(vertices, faces, process=False)
     triangles = np.asarray(fine.triangles, dtype=np.float64)
     order = _spatial_order(triangles.mean(axis=1), cluster_size)
@@ -224,6 +230,7 @@ def bake_mesh(mesh: trimesh.Trimesh, gripper: ParallelJawGripper | None = None, 
         max_groups=max_groups,
         max_clusters=int(min(max_clusters, max_groups * group_size)),
         max_edge=float(edges.max()),
+        candidates=candidates,
     )
 
 
@@ -356,21 +363,25 @@ def contact_patch(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Gr
     facing = handedness * tri.det()  # < 0: the face looks back at the pad
     usable = (geometry.valid[clusters] & picked_ok[:, None]).reshape(-1)
     step_a, step_b = gripper.pad_width / n_y, gripper.pad_height / n_z
-    cell_a = jnp.ceil((tri.min_a() + half_w) / step_a - 0.5)
-    cell_b = jnp.ceil((tri.min_b() + half_h) / step_b - 0.5)
-    q_a = (cell_a + 0.5) * step_a - half_w  # the only sample this triangle can contain
+    n_c = geometry.candidates
+    offsets = jnp.arange(n_c, dtype=dtype)
+    cell_a = (jnp.ceil((tri.min_a() + half_w) / step_a - 0.5)[:, None] + offsets).repeat(n_c, axis=1)
+    cell_b = jnp.tile(jnp.ceil((tri.min_b() + half_h) / step_b - 0.5)[:, None] + offsets, (1, n_c))
+    q_a = (cell_a + 0.5) * step_a - half_w  # (T, n_c²): the only samples this triangle can contain
     q_b = (cell_b + 0.5) * step_b - half_h
-    usable &= ((cell_a >= 0) & (cell_a < n_y) & (cell_b >= 0) & (cell_b < n_z)
-               & (q_a <= tri.max_a()) & (q_b <= tri.max_b()))
-    lam1, lam2, h = tri.barycentric_depth(q_a, q_b)
-    hit = usable & (lam1 >= 0) & (lam2 >= 0) & (lam1 + lam2 <= 1) & (h >= 0) & (h <= travel_max)
-    sample = jnp.where(hit, cell_a.astype(jnp.int32) * n_z + cell_b.astype(jnp.int32), num_samples)
+    ok = (usable[:, None] & (cell_a >= 0) & (cell_a < n_y) & (cell_b >= 0) & (cell_b < n_z)
+          & (q_a <= tri.max_a()[:, None]) & (q_b <= tri.max_b()[:, None]))
+    lam1, lam2, h = _PadTriangles(*(row[:, None] for row in tri)).barycentric_depth(q_a, q_b)
+    hit = ok & (lam1 >= 0) & (lam2 >= 0) & (lam1 + lam2 <= 1) & (h >= 0) & (h <= travel_max)
+    sample = jnp.where(hit, cell_a.astype(jnp.int32) * n_z + cell_b.astype(jnp.int32), num_samples).reshape(-1)
 
     num_tri = facing.shape[0]
     index_bits = max(1, int(np.ceil(np.log2(num_tri + 1))))
-    keys = _sortable_keys(jax.lax.stop_gradient(jnp.maximum(h, 0.0)), jnp.arange(num_tri), index_bits)
+    triangle = jnp.arange(num_tri).repeat(n_c * n_c)
+    keys = _sortable_keys(jax.lax.stop_gradient(jnp.maximum(h, 0.0)).reshape(-1), triangle, index_bits)
     none = jnp.iinfo(keys.dtype).max
-    first_front = jnp.full(num_samples + 1, none, keys.dtype).at[sample].min(jnp.where(facing < 0, keys, none))
+    facing_pair = facing.repeat(n_c * n_c)
+    first_front = jnp.full(num_samples + 1, none, keys.dtype).at[sample].min(jnp.where(facing_pair < 0, keys, none))
     first_any = jnp.full(num_samples + 1, none, keys.dtype).at[sample].min(keys)
     first_front, first_any = first_front[:-1], first_any[:-1]
     index_mask = (1 << index_bits) - 1

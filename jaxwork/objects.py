@@ -58,12 +58,21 @@ class ObjectModel:
     center_of_mass: np.ndarray
     stiffness: StiffnessMap
 
-    @functools.cached_property
+    @property
     def geometry(self):
-        """The mesh baked for the JAX contact model (`contact.bake_mesh`), computed once."""
-        from .contact import bake_mesh
+        """The mesh baked for the JAX contact model and the default gripper (`geometry_for`)."""
+        return self.geometry_for(None)
 
-        return bake_mesh(self.mesh)
+    def geometry_for(self, gripper=None):
+        """The mesh baked by `contact.bake_mesh` for ``gripper`` (default `ParallelJawGripper()`), once each."""
+        from .contact import bake_mesh
+        from .gripper import ParallelJawGripper
+
+        gripper = gripper or ParallelJawGripper()
+        cache = self.__dict__.setdefault("_geometry_cache", {})
+        if gripper not in cache:
+            cache[gripper] = bake_mesh(self.mesh, gripper)
+        return cache[gripper]
 
 
 # ---------------------------------------------------------------------------------------------- loading

@@ -210,14 +210,14 @@ def reference_friction_wrenches(points, normals, weights, directions, offsets, p
     return out, length
 
 
-def reference_limit_surface(wrenches_scaled: np.ndarray) -> np.ndarray:
+def reference_limit_surface(wrenches_scaled: np.ndarray, return_shift: bool = False):
     """Least-squares ellipsoid ``A_scaled (6, 6)`` with ``fᵀ A f ≈ 1`` on the wrench rows ``(T, 6)``.
 
     In the eigenbasis of ``M = WᵀW / T``, directions with eigenvalue ``≤ 100 eps · max`` are null; the
     spanned block is fitted by `numpy.linalg.lstsq` over its symmetric entries; null diagonal entries are
     ``1 / (NULL_SEMI_AXIS² · max)``, null off-diagonals 0. If the result is not positive definite, a
     diagonal shift lifts its smallest eigenvalue to ``1e3 eps · max(largest, 1)``. Without data
-    (all-zero wrenches) ``max`` is taken as 1.
+    (all-zero wrenches) ``max`` is taken as 1. With ``return_shift`` returns ``(A, shift)``.
     """
     W = np.asarray(wrenches_scaled, dtype=np.float64)
     eps = np.finfo(np.float64).eps
@@ -239,9 +239,9 @@ def reference_limit_surface(wrenches_scaled: np.ndarray) -> np.ndarray:
     A = 0.5 * (A + A.T)
     a_evals = np.linalg.eigvalsh(A)
     floor = 1e3 * eps * max(a_evals[-1], 1.0)
-    if a_evals[0] < floor:
-        A = A + (floor - a_evals[0]) * np.eye(6)
-    return A
+    shift = max(floor - a_evals[0], 0.0)
+    A = A + shift * np.eye(6)
+    return (A, shift) if return_shift else A
 
 
 def reference_fit_residual(A: np.ndarray, wrenches: np.ndarray) -> float:

@@ -1,0 +1,161 @@
+"""REACH contact patches: analytic cases, invariances, degenerate input, gradients, no NaN."""
+
+import functools
+import os
+
+import jax
+import jax.numpy as jnp
+import jaxlie
+import numpy as np
+import pytest
+import trimesh
+from jax.test_util import check_grads
+
+from jaxwork import objects
+from jaxwork.contact import bake_mesh, grasp_patches
+from jaxwork.friction import sample_screw_twists
+from jaxwork.gripper import Grasp, ParallelJawGripper
+from jaxwork.limit_surface import patch_limit_surface
+
+GRIPPER = ParallelJawGripper()
+
+
+@functools.lru_cache(maxsize=None)
+def baked(name):
+    meshes = {
+        "box": lambda: trimesh.creation.box(extents=(0.05, 0.06, 0.08)),
+        "sphere": lambda: trimesh.creation.icosphere(subdivisions=5, radius=0.03),
+        "cup": lambda: objects.cup().mesh,
+    }
+    mesh = meshes[name]()
+    return mesh, bake_mesh(mesh, GRIPPER)
+
+
+def patches_of(geometry, grasp, gripper=GRIPPER):
+    return jax.jit(lambda g: grasp_patches(geometry, gripper, g))(grasp)
+
+
+def x_grasp(center=(0.0, 0.0, 0.0), width=0.085, dtype=jnp.float64):
+    return Grasp.from_axis(jnp.asarray(center, dtype), jnp.asarray([1.0, 0.0, 0.0], dtype), 0.0, width)
+
+
+def test_flat_box_face_gives_full_pad_uniform_patch():
+    _, geometry = baked("box")
+    p = patches_of(geometry, x_grasp())
+    assert bool(p.touches.all()) and not bool(p.too_wide.any()) and not bool(p.culling_overflow.any())
+    np.testing.assert_allclose(p.area, GRIPPER.pad_width * GRIPPER.pad_height, rtol=1e-9)
+    np.testing.assert_allclose(p.center_of_pressure, [[-0.025, 0, 0], [0.025, 0, 0]], atol=1e-9)
+    np.testing.assert_allclose(p.mean_normal, [[1, 0, 0], [-1, 0, 0]], atol=1e-9)
+    np.testing.assert_allclose(p.weights, 1 / GRIPPER.num_samples, rtol=1e-9)
+    np.testing.assert_allclose(p.travel, 0.0425 - 0.025, atol=1e-12)
+    np.testing.assert_allclose(p.weights.sum(-1), 1.0)
+    np.testing.assert_allclose(p.normal_wrench()[:, 3:], 0.0, atol=1e-12)  # uniform: no torque about the CoP
+
+
+def test_sphere_patch_is_the_reach_spherical_cap():
+    """A pad pressing δ into a sphere of radius R contacts a cap of area 2πRδ, centred on the pole."""
+    fine = ParallelJawGripper(grid=(22, 36))
+    mesh = trimesh.creation.icosphere(subdivisions=5, radius=0.03)
+    geometry = bake_mesh(mesh, fine, calibration_placements=32)
+    p = patches_of(geometry, x_grasp(), fine)
+    radius, depth = 0.03, fine.contact_depth
+    np.testing.assert_allclose(p.area, 2 * np.pi * radius * depth, rtol=0.05)
+    # Weights ∝ δ − s with the sagitta s uniform on [0, δ] over the pad: the CoP sits δ/3 below the pole.
+    np.testing.assert_allclose(p.center_of_pressure[:, 0], [-(radius - depth / 3), radius - depth / 3], atol=2e-5)
+    np.testing.assert_allclose(np.abs(p.center_of_pressure[:, 1:]), 0, atol=2e-4)
+    np.testing.assert_allclose(p.mean_normal, [[1, 0, 0], [-1, 0, 0]], atol=1e-3)
+    # Pressure grows linearly with pad deformation: the pole sample carries the most.
+    assert float(p.deformation.max()) == pytest.approx(depth, rel=0.05)
+
+
+def test_thin_cup_wall_meets_the_outer_wall_not_the_inner():
+    mesh, geometry = baked("cup")
+    p = patches_of(geometry, x_grasp(center=(0.0, 0.0, 0.0)))
+    r_outer = np.linalg.norm(np.asarray(p.center_of_pressure)[:, :2], axis=1)
+    hits, _, _ = mesh.ray.intersects_location([[-0.1, 0, 0]], [[1.0, 0, 0]], multiple_hits=False)
+    assert bool(p.touches.all()) and not bool(p.too_wide.any())
+    np.testing.assert_allclose(r_outer, abs(hits[0, 0]), atol=1e-3)
+
+
+def test_miss_gives_flags_and_finite_numbers():
+    _, geometry = baked("cup")
+    p = patches_of(geometry, x_grasp(center=(0.0, 0.3, 0.0)))
+    assert not bool(p.touches.any())
+    for leaf in jax.tree.leaves(p):
+        assert np.all(np.isfinite(np.asarray(leaf, dtype=float)))
+    np.testing.assert_allclose(p.weights, 0.0)
+    np.testing.assert_allclose(p.mean_normal, p.closing_direction)
+
+
+def test_object_wider_than_opening_is_flagged():
+    _, geometry = baked("box")
+    p = patches_of(geometry, x_grasp(width=0.04))  # the box is 0.05 wide along x
+    assert bool(p.too_wide.all())
+
+
+def test_swapping_the_jaws_changes_nothing():
+    _, geometry = baked("cup")
+    g = Grasp.from_axis(jnp.asarray([0.002, -0.001, 0.01]), jnp.asarray([1.0, 0.3, 0.1]), 0.4, 0.085)
+    flipped = Grasp(g.T_object_gripper @ jaxlie.SE3.from_rotation(jaxlie.SO3.from_z_radians(jnp.pi)), g.width)
+    a, b = patches_of(geometry, g), patches_of(geometry, flipped)
+    np.testing.assert_allclose(a.area, b.area[::-1], rtol=1e-6)
+    np.testing.assert_allclose(a.center_of_pressure, b.center_of_pressure[::-1], atol=1e-7)
+    np.testing.assert_allclose(a.mean_normal, b.mean_normal[::-1], atol=1e-6)
+
+
+def test_moving_object_and_grasp_together_changes_nothing():
+    mesh, geometry = baked("cup")
+    T = jaxlie.SE3.from_rotation_and_translation(jaxlie.SO3.from_rpy_radians(0.3, -0.2, 1.1),
+                                                 jnp.asarray([0.1, -0.05, 0.2]))
+    moved = mesh.copy()
+    moved.apply_transform(np.asarray(T.as_matrix()))
+    moved_geometry = bake_mesh(moved, GRIPPER)
+    g = Grasp.from_axis(jnp.asarray([0.0, 0.001, -0.02]), jnp.asarray([0.2, 1.0, 0.0]), 0.7, 0.08)
+    a = patches_of(geometry, g)
+    b = patches_of(moved_geometry, Grasp(T @ g.T_object_gripper, g.width))
+    np.testing.assert_allclose(a.area, b.area, rtol=1e-6)
+    np.testing.assert_allclose(T.apply(a.center_of_pressure), b.center_of_pressure, atol=1e-7)
+    np.testing.assert_allclose(T.rotation().apply(a.mean_normal), b.mean_normal, atol=1e-6)
+
+
+def _pose_features(geometry, grasp, tangent):
+    """Centre of pressure, normal wrench and fitted A of both jaws, as a function of a pose tangent."""
+    p = grasp_patches(geometry, GRIPPER, grasp.perturbed(tangent))
+    twists = sample_screw_twists(64, dtype=tangent.dtype)
+    surfaces = jax.vmap(lambda patch: patch_limit_surface(patch, twists, 0.5))(p)
+    return p.center_of_pressure, p.normal_wrench(), surfaces.A_scaled
+
+
+@pytest.mark.parametrize("which", [0, 1, 2])
+def test_check_grads_wrt_grasp_pose(which):
+    _, geometry = baked("cup")
+    grasp = Grasp.from_axis(jnp.asarray([0.0, 0.0, 0.005]), jnp.asarray([1.0, 0.2, 0.0]), 0.3, 0.085)
+    f = jax.jit(lambda t: _pose_features(geometry, grasp, t)[which])
+    check_grads(f, (jnp.zeros(6),), order=1, modes=("fwd", "rev"), eps=1e-7, atol=1e-4, rtol=1e-4)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_ten_thousand_random_poses_give_no_nan(dtype):
+    """Misses, grazing contacts, too-narrow openings: values and gradients stay finite."""
+    _, geometry = baked("cup")
+    geometry = geometry.astype(dtype)
+    rng = np.random.default_rng(0)
+    n = int(os.environ.get("JAXWORK_NAN_POSES", 10_000))
+    centers = jnp.asarray(rng.uniform(-0.07, 0.07, size=(n, 3)), dtype)
+    rotations = jax.vmap(jaxlie.SO3.exp)(jnp.asarray(rng.normal(size=(n, 3)) * 2, dtype))
+    widths = jnp.asarray(rng.uniform(0.0, 0.085, size=n), dtype)
+    twists = sample_screw_twists(32, dtype=dtype)
+
+    def scalar(tangent, center, rotation, width):
+        g = Grasp(jaxlie.SE3.from_rotation_and_translation(rotation, center), width).perturbed(tangent)
+        p = grasp_patches(geometry, GRIPPER, g)
+        s = jax.vmap(lambda patch: patch_limit_surface(patch, twists, 0.5))(p)
+        return (jnp.sum(p.center_of_pressure) + jnp.sum(p.normal_wrench()) + jnp.sum(s.A_scaled) * 1e-3
+                + jnp.sum(p.area))
+
+    value_and_grad = jax.value_and_grad(scalar)
+    step = jax.jit(lambda xs: jax.lax.map(lambda x: value_and_grad(jnp.zeros(6, dtype), *x), xs,
+                                          batch_size=500))
+    values, grads = step((centers, rotations, widths))
+    assert values.dtype == dtype
+    assert np.all(np.isfinite(values)) and np.all(np.isfinite(grads))
