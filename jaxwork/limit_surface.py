@@ -35,7 +35,8 @@ class LimitSurface:
         length_scale: ``L`` (m), ``(*,)``.
         center: pressure centre the torques refer to, ``(*, 3)``.
         residual: RMS of ``fᵀ A f − 1`` over the samples, ``(*,)``.
-        psd_shift: diagonal shift added to keep ``A`` positive definite (0 when the fit was PD), ``(*,)``.
+        psd_shift: largest raise of an eigenvalue of the fit to keep ``A`` positive definite (0 when the
+            least-squares fit already was), ``(*,)``.
         num_null: number of directions the samples did not span, ``(*,)``.
         valid: the patch had contact, ``(*,)``.
     """
@@ -72,42 +73,47 @@ def fit_limit_surface(wrenches_scaled: jax.Array, length_scale: jax.Array, cente
                       valid: jax.Array, ridge: float = 1e-9) -> LimitSurface:
     """Fit ``A`` to scaled friction wrenches ``(T, 6)`` of one patch (unit normal force).
 
-    Least squares ``min Σ_t (f_tᵀ A f_t − 1)²`` over symmetric ``A`` with a tiny ridge (relative ``ridge``),
-    solved in the principal basis of the samples so that unspanned directions can be pinned. The basis and
-    the null-direction choice are held constant under differentiation (eigenvector gradients are singular
-    for the repeated eigenvalues of symmetric patches). If the fit is not positive definite a diagonal shift
-    makes it so (`LimitSurface.psd_shift`, also not differentiated).
+    Least squares ``min Σ_t (f_tᵀ A f_t − 1)²`` over symmetric ``A``, solved in the whitened principal
+    basis of the samples (so the normal equations are well conditioned however flat the patch) with a tiny
+    relative ``ridge``. Directions whose extent is below `NULL_SEMI_AXIS` of the largest are pinned to that
+    semi-axis. Negative or tiny eigenvalues of the fit are raised to a floor (`LimitSurface.psd_shift` says
+    by how much). The basis, the whitening, the pinned set and the eigenvalue floor are held constant under
+    differentiation: the fit itself does not depend on the basis, and eigenvector gradients are singular
+    for the repeated eigenvalues of symmetric patches.
     """
     dtype = wrenches_scaled.dtype
     w = jnp.where(valid, wrenches_scaled, 0.0)
     second_moment = w.T @ w / w.shape[0]
     evals, basis = jnp.linalg.eigh(jax.lax.stop_gradient(second_moment))
-    top = jnp.maximum(evals[-1], jnp.finfo(dtype).tiny)
-    top = jnp.where(valid, top, 1.0)
-    null = evals <= 100 * eps(dtype) * top  # (6,) directions the samples do not span
-    g = w @ basis  # wrenches in the principal basis
+    top = jnp.where(evals[-1] > 1e3 * jnp.finfo(dtype).tiny, evals[-1], 1.0)  # 1 for an all-zero patch
+    nu = NULL_SEMI_AXIS[jnp.dtype(dtype).name]
+    null = evals <= nu**2 * top  # (6,) directions the samples (nearly) do not span
+    whiten = jnp.where(null, 0.0, jax.lax.rsqrt(jnp.where(null, 1.0, evals)))
+    g = (w @ basis) * whiten  # whitened principal coordinates; null ones are zero
     X = _quadratic_features(g)
     gram = X.T @ X
     data_scale = jnp.maximum(jnp.trace(gram) / 21, jnp.finfo(dtype).tiny)
     pinned = null[_ROWS] | null[_COLS]  # (21,)
-    # Prior for pinned entries: diagonal 1/(ν² top), off-diagonal 0; weights dominate the (empty) data there.
-    nu = NULL_SEMI_AXIS[jnp.dtype(dtype).name]
-    prior = jnp.where((_ROWS == _COLS) & pinned, 1.0 / (nu**2 * top), 0.0).astype(dtype)
+    # Pinned: diagonal semi-axis ν·sqrt(6·top) (points on an ellipsoid in R⁶ have second moment a²/6),
+    # off-diagonal 0. Their feature columns are zero, so the prior alone sets them.
+    prior = jnp.where((_ROWS == _COLS) & pinned, 1.0 / (6 * nu**2 * top), 0.0).astype(dtype)
     lam = jnp.where(pinned, data_scale, ridge * data_scale).astype(dtype)
     theta = jnp.linalg.solve(gram + jnp.diag(lam), X.T @ jnp.ones(w.shape[0], dtype) + lam * prior)
-    A_basis = jnp.zeros((6, 6), dtype).at[_ROWS, _COLS].set(theta)
-    A_basis = A_basis + A_basis.T - jnp.diag(jnp.diag(A_basis))
-    A = basis @ A_basis @ basis.T
+    A_white = jnp.zeros((6, 6), dtype).at[_ROWS, _COLS].set(theta)
+    A_white = A_white + A_white.T - jnp.diag(jnp.diag(A_white))
+    unwhiten = jnp.where(null, 1.0, whiten)  # pinned entries are already in principal coordinates
+    A = basis @ (unwhiten[:, None] * A_white * unwhiten[None, :]) @ basis.T
     A = 0.5 * (A + A.T)
-    # Keep A positive definite: floor its smallest eigenvalue at a small fraction of the largest.
-    a_evals = jnp.linalg.eigvalsh(jax.lax.stop_gradient(A))
+    # Keep A positive definite: raise eigenvalues below a floor (a non-ellipsoidal sample set can give an
+    # indefinite least-squares fit).
+    a_evals, a_vecs = jnp.linalg.eigh(jax.lax.stop_gradient(A))
     floor = 10 * eps(dtype) * jnp.maximum(a_evals[-1], 1.0)
-    shift = jnp.maximum(floor - a_evals[0], 0.0)
-    A = A + shift * jnp.eye(6, dtype=dtype)
+    raise_by = jnp.maximum(floor - a_evals, 0.0)
+    A = A + jax.lax.stop_gradient((a_vecs * raise_by) @ a_vecs.T)
     quad = jnp.einsum("ti,ij,tj->t", w, A, w)
     spanned = jnp.sum(w**2, axis=-1) > 0
     residual = jnp.sqrt(safe_div(jnp.sum(jnp.where(spanned, (quad - 1) ** 2, 0.0)), jnp.sum(spanned).astype(dtype)))
-    return LimitSurface(A, length_scale, center, residual, shift, jnp.sum(null), jnp.asarray(valid))
+    return LimitSurface(A, length_scale, center, residual, jnp.max(raise_by), jnp.sum(null), jnp.asarray(valid))
 
 
 @lru_cache(maxsize=16)

@@ -28,7 +28,6 @@ GRAZING_COS = 0.05
 MIN_PATCH_LENGTH = 1e-4
 """m; floor of the characteristic patch length ``L``."""
 
-NULL_SEMI_AXIS = 1e-3
 """Semi-axis of the limit-surface directions the wrench samples do not span, relative to the largest."""
 
 _MIN_TANGENTIAL = 1e-12  # a sample whose tangential velocity is below this gets no friction
@@ -210,21 +209,21 @@ def reference_friction_wrenches(points, normals, weights, directions, offsets, p
     return out, length
 
 
-def reference_limit_surface(wrenches_scaled: np.ndarray, return_shift: bool = False):
-    """Least-squares ellipsoid ``A_scaled (6, 6)`` with ``fᵀ A f ≈ 1`` on the wrench rows ``(T, 6)``.
+def reference_limit_surface(wrenches_scaled: np.ndarray, return_shift: bool = False, null_semi_axis=1e-3):
+    """Least-squares ellipsoid ``A_scaled (6, 6)`` with ``fᵀ A f ≈ 1`` on the wrench rows ``(T, 6)`` (float64).
 
-    In the eigenbasis of ``M = WᵀW / T``, directions with eigenvalue ``≤ 100 eps · max`` are null; the
-    spanned block is fitted by `numpy.linalg.lstsq` over its symmetric entries; null diagonal entries are
-    ``1 / (NULL_SEMI_AXIS² · max)``, null off-diagonals 0. If the result is not positive definite, a
-    diagonal shift lifts its smallest eigenvalue to ``1e3 eps · max(largest, 1)``. Without data
-    (all-zero wrenches) ``max`` is taken as 1. With ``return_shift`` returns ``(A, shift)``.
+    In the eigenbasis of ``M = WᵀW / T``, directions with eigenvalue ``≤ ν² · max`` are null (``ν`` =
+    ``null_semi_axis``); the spanned block is fitted by `numpy.linalg.lstsq` over its symmetric entries;
+    null diagonal entries are ``1 / (6 ν² · max)``, null off-diagonals 0. Eigenvalues of the result below
+    ``10 eps · max(largest, 1)`` are raised to it. Without data (all-zero wrenches) ``max`` is taken as 1.
+    With ``return_shift`` returns ``(A, largest raise)``.
     """
     W = np.asarray(wrenches_scaled, dtype=np.float64)
     eps = np.finfo(np.float64).eps
     evals, basis = np.linalg.eigh(W.T @ W / len(W))
     top = evals[-1] if evals[-1] > 0 else 1.0
-    spanned = evals > 100 * eps * top
-    A_basis = np.diag(np.where(spanned, 0.0, 1.0 / (NULL_SEMI_AXIS**2 * top)))
+    spanned = evals > null_semi_axis**2 * top
+    A_basis = np.diag(np.where(spanned, 0.0, 1.0 / (6 * null_semi_axis**2 * top)))
     idx = np.flatnonzero(spanned)
     if len(idx):
         g = (W @ basis)[:, idx]
@@ -237,11 +236,11 @@ def reference_limit_surface(wrenches_scaled: np.ndarray, return_shift: bool = Fa
         A_basis[np.ix_(idx, idx)] = block
     A = basis @ A_basis @ basis.T
     A = 0.5 * (A + A.T)
-    a_evals = np.linalg.eigvalsh(A)
-    floor = 1e3 * eps * max(a_evals[-1], 1.0)
-    shift = max(floor - a_evals[0], 0.0)
-    A = A + shift * np.eye(6)
-    return (A, shift) if return_shift else A
+    a_evals, a_vecs = np.linalg.eigh(A)
+    floor = 10 * eps * max(a_evals[-1], 1.0)
+    raise_by = np.maximum(floor - a_evals, 0.0)
+    A = A + (a_vecs * raise_by) @ a_vecs.T
+    return (A, float(raise_by.max())) if return_shift else A
 
 
 def reference_fit_residual(A: np.ndarray, wrenches: np.ndarray) -> float:
