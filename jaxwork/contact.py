@@ -462,7 +462,7 @@ class _PadTriangles(NamedTuple):
         cross = jnp.stack([self.e1_b * self.e2_h - self.e1_h * self.e2_b,
                            self.e1_h * self.e2_a - self.e1_a * self.e2_h,
                            self.e1_a * self.e2_b - self.e1_b * self.e2_a], axis=-1)
-        return safe_normalize(cross)[0]
+        return safe_normalize(cross, min_norm=1e6 * jnp.finfo(cross.dtype).tiny)[0]  # |e1 × e2| ~ 1e-6 m²
 
     def take(self, index: jax.Array) -> _PadTriangles:
         return _PadTriangles(*(row[index] for row in self))

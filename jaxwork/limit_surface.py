@@ -158,3 +158,12 @@ def patch_limit_surface(patch, twists, friction: float | jax.Array = 0.5) -> Lim
 
     wrenches = friction_wrenches(patch, twists, friction)
     return fit_limit_surface(wrenches, patch_length(patch), patch.center_of_pressure, patch.touches)
+
+
+def grasp_limit_surfaces(geometry, gripper, grasp, twists, friction: float | jax.Array = 0.5):
+    """Both jaws' REACH patches and fitted limit surfaces for one grasp: ``(ContactPatch, LimitSurface)``,
+    each with a leading jaw axis of 2. ``vmap`` over grasps."""
+    from .contact import grasp_patches
+
+    patches = grasp_patches(geometry, gripper, grasp)
+    return patches, jax.vmap(lambda p: patch_limit_surface(p, twists, friction))(patches)

@@ -15,7 +15,6 @@ Their stiffness locations mimic the paper's measurements: vertical lines of poin
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 import os
 import warnings

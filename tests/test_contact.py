@@ -20,7 +20,7 @@ from jaxwork.limit_surface import patch_limit_surface
 GRIPPER = ParallelJawGripper()
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def baked(name):
     meshes = {
         "box": lambda: trimesh.creation.box(extents=(0.05, 0.06, 0.08)),
@@ -159,3 +159,24 @@ def test_ten_thousand_random_poses_give_no_nan(dtype):
     values, grads = step((centers, rotations, widths))
     assert values.dtype == dtype
     assert np.all(np.isfinite(values)) and np.all(np.isfinite(grads))
+
+
+def test_float32_patches_match_float64():
+    from jaxwork.sampling import sample_antipodal_grasps
+
+    mesh, geometry = baked("cup")
+    poses, widths, _ = sample_antipodal_grasps(mesh, 100, GRIPPER, seed=3)
+    out = {}
+    for dtype in (jnp.float32, jnp.float64):
+        grasps = Grasp(jaxlie.SE3.from_matrix(jnp.asarray(poses, dtype)), jnp.asarray(widths, dtype))
+        out[dtype] = jax.jit(jax.vmap(lambda g, d=dtype: grasp_patches(geometry.astype(d), GRIPPER, g)))(grasps)
+    a32, a64 = (np.asarray(out[d].area, np.float64) for d in (jnp.float32, jnp.float64))
+    touch = np.asarray(out[jnp.float64].touches)
+    assert np.array_equal(np.asarray(out[jnp.float32].touches), touch)
+    assert np.percentile(np.abs(a32 - a64)[touch] / a64[touch], 95) < 1e-3
+    cop = np.linalg.norm(np.asarray(out[jnp.float32].center_of_pressure, np.float64)
+                         - np.asarray(out[jnp.float64].center_of_pressure), axis=-1)[touch]
+    assert np.percentile(cop, 95) < 1e-5  # 10 µm
+    cos = np.sum(np.asarray(out[jnp.float32].mean_normal, np.float64) * np.asarray(out[jnp.float64].mean_normal),
+                 axis=-1)[touch]
+    assert np.percentile(np.degrees(np.arccos(np.clip(cos, -1, 1))), 95) < 0.1

@@ -1,0 +1,51 @@
+"""Shared benchmark plumbing: timing with compile apart, medians, environment record, JSON output."""
+
+from __future__ import annotations
+
+import json
+import platform
+import statistics
+import time
+
+import jax
+import numpy as np
+
+
+def environment() -> dict:
+    import jaxlib
+    import scipy
+    import trimesh
+
+    return {
+        "device": str(jax.devices()[0].device_kind),
+        "platform": jax.default_backend(),
+        "num_devices": jax.device_count(),
+        "cpu": platform.processor() or platform.machine(),
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "jaxlib": jaxlib.__version__,
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "trimesh": trimesh.__version__,
+    }
+
+
+def time_compiled(fn, *args, repeats: int = 3) -> tuple[float, float, object]:
+    """(compile + first run seconds, median run seconds over ``repeats``, last output)."""
+    start = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    compile_s = time.perf_counter() - start
+    runs = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        out = jax.block_until_ready(fn(*args))
+        runs.append(time.perf_counter() - start)
+    return compile_s, statistics.median(runs), out
+
+
+def emit(result: dict, as_json: bool) -> None:
+    """Print a human summary, then (with ``--json``) the whole result as one JSON object, last line."""
+    for record in result["records"]:
+        print("  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in record.items()))
+    if as_json:
+        print(json.dumps(result, default=float))

@@ -1,0 +1,116 @@
+"""Contact patches + friction wrenches + ellipsoid fits for both jaws: JAX (batched) against reference.py.
+
+    python benchmarks/contact.py [--json] [--sizes 1000 10000] [--reference-grasps 200]
+
+For each object (built-in cup, the paper's plastic_cup) and batch size, antipodal grasps are sampled and
+perturbed into the batch; the JAX chain runs on all of them (compile time apart, median of repeats) in
+float32 and float64, and `reference.reference_grasp` (Embree ray casts, numpy friction and least squares)
+runs one grasp at a time on the first ``--reference-grasps`` of the same grasps, in the same process.
+Agreement is measured on those grasps. The last line with --json is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import jaxlie
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import emit, environment, time_compiled  # noqa: E402
+
+from jaxwork import objects  # noqa: E402
+from jaxwork.friction import sample_screw_twists  # noqa: E402
+from jaxwork.gripper import Grasp, ParallelJawGripper  # noqa: E402
+from jaxwork.limit_surface import grasp_limit_surfaces  # noqa: E402
+from jaxwork.reference import reference_grasp  # noqa: E402
+from jaxwork.sampling import perturbed_poses, sample_antipodal_grasps  # noqa: E402
+
+FRICTION = 0.5
+NUM_TWISTS = 128
+CHUNK = 1000  # grasps per vmapped chunk: bounds memory at 10,000 grasps
+
+
+def jax_chain(geometry, gripper, twists):
+    def one(grasp):
+        patches, surfaces = grasp_limit_surfaces(geometry, gripper, grasp, twists, FRICTION)
+        return patches, surfaces
+
+    return jax.jit(lambda grasps: jax.lax.map(one, grasps, batch_size=CHUNK))
+
+
+def agreement(patches, refs) -> dict:
+    area_err, cop_err, normal_err, touch = [], [], [], []
+    for i, ref in enumerate(refs):
+        for jaw in (0, 1):
+            r = ref.patches[jaw]
+            touches = bool(patches.touches[i, jaw])
+            touch.append(touches == bool(r.touches))
+            if not (touches and r.touches):
+                continue
+            area_err.append(abs(float(patches.area[i, jaw]) - r.area) / r.area)
+            cop_err.append(1e3 * np.linalg.norm(np.asarray(patches.center_of_pressure[i, jaw]) - r.center_of_pressure))
+            cos = np.clip(np.dot(np.asarray(patches.mean_normal[i, jaw]), r.mean_normal), -1, 1)
+            normal_err.append(np.degrees(np.arccos(cos)))
+    p95 = lambda x: float(np.percentile(x, 95)) if x else float("nan")  # noqa: E731
+    return {"area_rel_err_p95": p95(area_err), "cop_err_mm_p95": p95(cop_err),
+            "normal_err_deg_p95": p95(normal_err), "touch_agreement": float(np.mean(touch))}
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000])
+    parser.add_argument("--reference-grasps", type=int, default=200)
+    parser.add_argument("--objects", nargs="+", default=["cup", "plastic_cup"])
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)  # float64 available; each run casts to its own dtype
+
+    gripper = ParallelJawGripper()
+    twists_np = sample_screw_twists(NUM_TWISTS, dtype=jnp.float64)
+    records = []
+    for name in args.objects:
+        obj = objects.cup() if name == "cup" else objects.paper_object(name)
+        start = time.perf_counter()
+        geometry64 = obj.geometry_for(gripper)
+        bake_s = time.perf_counter() - start
+        nominal, widths, _ = sample_antipodal_grasps(obj.mesh, 100, gripper, friction=FRICTION, seed=1)
+        for size in args.sizes:
+            per = -(-size // len(nominal))
+            poses, batch_widths = perturbed_poses(nominal, per, seed=2, widths=widths)
+            poses, batch_widths = poses[:size], batch_widths[:size]
+            n_ref = min(args.reference_grasps, size)
+            start = time.perf_counter()
+            refs = [reference_grasp(obj.mesh, gripper, poses[i], float(batch_widths[i]), twists_np, FRICTION)
+                    for i in range(n_ref)]
+            ref_s = time.perf_counter() - start
+            for dtype in (jnp.float32, jnp.float64):
+                grasps = Grasp(jaxlie.SE3.from_matrix(jnp.asarray(poses, dtype)), jnp.asarray(batch_widths, dtype))
+                fn = jax_chain(geometry64.astype(dtype), gripper, sample_screw_twists(NUM_TWISTS, dtype=dtype))
+                compile_s, run_s, (patches, surfaces) = time_compiled(fn, grasps, repeats=args.repeats)
+                sub = jax.tree.map(lambda x, n=n_ref: np.asarray(x[:n]), patches)
+                record = {
+                    "object": name, "task": "patches+friction+fit", "batch_size": size,
+                    "dtype": jnp.dtype(dtype).name, "model": f"reach P={gripper.num_samples} T={NUM_TWISTS}",
+                    "jax_grasps_per_s": size / run_s, "reference_grasps_per_s": n_ref / ref_s,
+                    "speedup": (size / run_s) / (n_ref / ref_s), "compile_s": compile_s, "run_s": run_s,
+                    **agreement(sub, refs),
+                    "reference_grasps": n_ref, "culling_overflow_rate": float(np.mean(patches.culling_overflow)),
+                    "fit_residual_median": float(np.median(surfaces.residual[patches.touches])),
+                    "bake_s": bake_s, "triangles": geometry64.num_triangles,
+                    "device": environment()["device"],
+                }
+                records.append(record)
+    result = {"benchmark": "contact", "environment": environment(), "records": records}
+    emit(result, args.json)
+    return result
+
+
+if __name__ == "__main__":
+    main()
