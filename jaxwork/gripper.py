@@ -138,7 +138,9 @@ class Grasp:
 
         ``T_object_gripper ← T_object_gripper · exp(tangent)``; the width is kept.
         """
-        return Grasp(self.T_object_gripper @ jaxlie.SE3.exp(tangent), self.width)
+        # jaxlie promotes float32 to float64 when x64 is enabled: keep the grasp's dtype.
+        moved = self.T_object_gripper @ jaxlie.SE3.exp(tangent)
+        return Grasp(jaxlie.SE3(moved.wxyz_xyz.astype(self.width.dtype)), self.width)
 
 
 def sample_perturbations(key, num, translation_std=0.002, rotation_std=0.05, dtype=jnp.float32) -> jax.Array:

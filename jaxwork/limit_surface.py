@@ -97,6 +97,8 @@ def fit_limit_surface(wrenches_scaled: jax.Array, length_scale: jax.Array, cente
     # Pinned: diagonal semi-axis ν·sqrt(6·top) (points on an ellipsoid in R⁶ have second moment a²/6),
     # off-diagonal 0. Their feature columns are zero, so the prior alone sets them.
     prior = jnp.where((_ROWS == _COLS) & pinned, 1.0 / (6 * nu**2 * top), 0.0).astype(dtype)
+    # The ridge keeps rank-deficient features (a two-sample patch) solvable; never below the dtype's eps.
+    ridge = max(ridge, 100 * eps(dtype))
     lam = jnp.where(pinned, data_scale, ridge * data_scale).astype(dtype)
     theta = jnp.linalg.solve(gram + jnp.diag(lam), X.T @ jnp.ones(w.shape[0], dtype) + lam * prior)
     A_white = jnp.zeros((6, 6), dtype).at[_ROWS, _COLS].set(theta)
