@@ -41,7 +41,17 @@ def jax_chain(geometry, gripper, twists):
         patches, surfaces = grasp_limit_surfaces(geometry, gripper, grasp, twists, FRICTION)
         return patches, surfaces
 
-    return jax.jit(lambda grasps: jax.lax.map(one, grasps, batch_size=CHUNK))
+    batched = jax.jit(jax.vmap(one))
+
+    def run(grasps):  # a host loop over chunks bounds memory (one compiled chunk shape)
+        n = grasps.width.shape[0]
+        outs = []
+        for start in range(0, n, CHUNK):
+            part = jax.tree.map(lambda x, s=start: x[s:s + CHUNK], grasps)
+            outs.append(batched(part))
+        return jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
+
+    return run
 
 
 def agreement(patches, refs) -> dict:

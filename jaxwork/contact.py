@@ -34,6 +34,7 @@ from ._numerics import big, safe_div, safe_normalize
 from .gripper import JAW_SIDES, Grasp, ParallelJawGripper
 
 _GRAZING_COS = 0.05  # cap on the surface-area stretch 1/|cos θ| of a grazing pad cell
+INSIDE_REACH = 0.01  # m looked behind each pad: flags objects up to 2 cm wider than the opening at the pads
 
 
 @partial(jax.tree_util.register_dataclass,
@@ -119,9 +120,10 @@ def _prism_entry(centers, radii, half_w, half_h, travel_max, far):
     """Entry depth of bounding spheres into a pad's swept prism, ``far`` where they miss it.
 
     ``centers`` are in the pad frame: (across the width, across the height, along the closing direction).
+    The prism reaches `INSIDE_REACH` behind the pad too, so that a pad starting inside the object is seen.
     """
     overlaps = ((jnp.abs(centers[..., 0]) <= half_w + radii) & (jnp.abs(centers[..., 1]) <= half_h + radii)
-                & (centers[..., 2] + radii >= 0) & (centers[..., 2] - radii <= travel_max) & (radii >= 0))
+                & (centers[..., 2] + radii >= -INSIDE_REACH) & (centers[..., 2] - radii <= travel_max) & (radii >= 0))
     return jnp.where(overlaps, centers[..., 2] - radii, far)
 
 
@@ -167,7 +169,7 @@ def _calibrate_budgets(mesh, cluster_spheres, group_spheres, group_size, gripper
         def meets(spheres, origin=origin, rows=rows):
             local = (spheres[0] - origin) @ rows.T
             r = spheres[1]
-            return (np.all(np.abs(local[:, :2]) <= half + r[:, None], axis=1) & (local[:, 2] + r >= 0)
+            return (np.all(np.abs(local[:, :2]) <= half + r[:, None], axis=1) & (local[:, 2] + r >= -INSIDE_REACH)
                     & (local[:, 2] - r <= travel) & (r >= 0)), local[:, 2] - r
 
         group_meets, group_entry = meets(group_spheres)
@@ -251,7 +253,8 @@ class ContactPatch:
         closing_direction: the jaw's closing direction, ``(*, 3)``.
         travel: pad travel from the open position to first touch (m), ``(*,)``.
         touches: the jaw touches the object within its travel, ``(*,)``.
-        too_wide: some pad sample starts inside the object: it is wider than the opening there, ``(*,)``.
+        too_wide: some pad sample starts inside the object (seen up to `INSIDE_REACH` behind the pad): it is
+            wider than the opening there, ``(*,)``.
         culling_overflow: the contact window may reach triangles that were not gathered, ``(*,)``.
     """
 
@@ -372,8 +375,10 @@ def contact_patch(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Gr
     ok = (usable[:, None] & (cell_a >= 0) & (cell_a < n_y) & (cell_b >= 0) & (cell_b < n_z)
           & (q_a <= tri.max_a()[:, None]) & (q_b <= tri.max_b()[:, None]))
     lam1, lam2, h = _PadTriangles(*(row[:, None] for row in tri)).barycentric_depth(q_a, q_b)
-    hit = ok & (lam1 >= 0) & (lam2 >= 0) & (lam1 + lam2 <= 1) & (h >= 0) & (h <= travel_max)
-    sample = jnp.where(hit, cell_a.astype(jnp.int32) * n_z + cell_b.astype(jnp.int32), num_samples).reshape(-1)
+    inside_triangle = ok & (lam1 >= 0) & (lam2 >= 0) & (lam1 + lam2 <= 1)
+    cell = cell_a.astype(jnp.int32) * n_z + cell_b.astype(jnp.int32)
+    sample = jnp.where(inside_triangle & (h >= 0) & (h <= travel_max), cell, num_samples).reshape(-1)
+    behind = jnp.where(inside_triangle & (h < 0) & (h >= -INSIDE_REACH), cell, num_samples).reshape(-1)
 
     num_tri = facing.shape[0]
     index_bits = max(1, int(np.ceil(np.log2(num_tri + 1))))
@@ -383,13 +388,19 @@ def contact_patch(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Gr
     facing_pair = facing.repeat(n_c * n_c)
     first_front = jnp.full(num_samples + 1, none, keys.dtype).at[sample].min(jnp.where(facing_pair < 0, keys, none))
     first_any = jnp.full(num_samples + 1, none, keys.dtype).at[sample].min(keys)
-    first_front, first_any = first_front[:-1], first_any[:-1]
+    behind_keys = _sortable_keys(jax.lax.stop_gradient(jnp.maximum(-h, 0.0)).reshape(-1), triangle, index_bits)
+    last_behind = jnp.full(num_samples + 1, none, keys.dtype).at[behind].min(behind_keys)
+    first_front, first_any, last_behind = first_front[:-1], first_any[:-1], last_behind[:-1]
     index_mask = (1 << index_bits) - 1
     has_front = first_front != none
     has_any = first_any != none
     winner = jnp.where(has_front, first_front & index_mask, 0).astype(jnp.int32)
     any_winner = jnp.where(has_any, first_any & index_mask, 0).astype(jnp.int32)
-    inside = has_any & (first_any < first_front) & (facing[any_winner] >= 0)  # first hit is a back face
+    behind_winner = jnp.where(last_behind != none, last_behind & index_mask, 0).astype(jnp.int32)
+    # A sample starts inside the object if the first surface ahead is a back face, or the nearest one behind
+    # is a front face (closed surfaces alternate).
+    inside = ((has_any & (first_any < first_front) & (facing[any_winner] >= 0))
+              | ((last_behind != none) & (facing[behind_winner] < 0)))
 
     # 4. Exact, differentiable depth of each sample's first front-facing hit.
     samples = jnp.asarray(gripper.pad_samples, dtype)

@@ -22,6 +22,7 @@ import trimesh
 
 from .gripper import JAW_SIDES, ParallelJawGripper
 
+INSIDE_REACH = 0.01  # m, as in contact.py: how far behind each pad a surface is looked for
 GRAZING_COS = 0.05
 """Cap on the surface-area stretch ``1/|cos θ|`` of a pad cell meeting the surface at a grazing angle."""
 
@@ -98,8 +99,8 @@ def reference_patch(mesh: trimesh.Trimesh, gripper: ParallelJawGripper, T_object
 
     Sample ``j`` at pad position ``(y_j, z_j)`` casts a ray from ``o_j = centre + side·(width/2)·x + y_j·y +
     z_j·z`` along the closing direction ``d = −side·x`` (``side = JAW_SIDES[jaw]``); hits at distances
-    ``0 ≤ t ≤ width/2`` count. A ray whose first hit is a back face (normal · d ≥ 0) starts inside the
-    object (``t_j = 0``); otherwise ``t_j`` is its first hit. The inward normal is minus the normal of the
+    ``0 ≤ t ≤ width/2`` count. A ray whose first hit is a back face (normal · d ≥ 0), or whose nearest hit
+    behind it within ``INSIDE_REACH`` is a front face, starts inside the object (``t_j = 0``); otherwise ``t_j`` is its first hit. The inward normal is minus the normal of the
     first front-facing hit (``d`` if none). With ``t_first`` the least ``t_j`` of samples that hit, samples
     with ``t_j ≤ t_first + δ_max`` are in contact with deformation ``t_first + δ_max − t_j``.
     """
@@ -133,6 +134,13 @@ def reference_patch(mesh: trimesh.Trimesh, gripper: ParallelJawGripper, T_object
     t, tri, front = np.append(t, np.inf), np.append(tri, 0), np.append(front, True)  # sentinel "no hit"
     has_front = first_front >= 0
     inside = (first_any >= 0) & ~front[first_any]  # the first hit is a back face
+    # ... or, looking back up to INSIDE_REACH, the nearest surface behind the pad faces it from behind.
+    back_loc, back_ray, back_tri = mesh.ray.intersects_location(origins, -directions, multiple_hits=True)
+    back_t = np.einsum("ij,j->i", back_loc - origins[back_ray], -d)
+    for r in range(num):
+        hits = np.flatnonzero((back_ray == r) & (back_t > 0) & (back_t <= INSIDE_REACH))
+        if len(hits) and mesh.face_normals[back_tri[hits[np.argmin(back_t[hits])]]] @ d < 0:
+            inside[r] = True
     has_hit = inside | has_front
     t_j = np.where(inside, 0.0, t[first_front])
     n_in = np.where(has_front[:, None], -mesh.face_normals[tri[first_front]], d)

@@ -153,12 +153,13 @@ def test_ten_thousand_random_poses_give_no_nan(dtype):
         return (jnp.sum(p.center_of_pressure) + jnp.sum(p.normal_wrench()) + jnp.sum(s.A_scaled) * 1e-3
                 + jnp.sum(p.area))
 
-    value_and_grad = jax.value_and_grad(scalar)
-    step = jax.jit(lambda xs: jax.lax.map(lambda x: value_and_grad(jnp.zeros(6, dtype), *x), xs,
-                                          batch_size=500))
-    values, grads = step((centers, rotations, widths))
-    assert values.dtype == dtype
-    assert np.all(np.isfinite(values)) and np.all(np.isfinite(grads))
+    step = jax.jit(jax.vmap(jax.value_and_grad(scalar), in_axes=(None, 0, 0, 0)))
+    chunk = 1000  # bounds memory; a host loop over chunks (not lax.map) keeps XLA's CPU runtime simple
+    for start in range(0, n, chunk):
+        part = jax.tree.map(lambda x, s=start: x[s:s + chunk], (centers, rotations, widths))
+        values, grads = step(jnp.zeros(6, dtype), *part)
+        assert values.dtype == dtype and grads.dtype == dtype
+        assert bool(jnp.all(jnp.isfinite(values))) and bool(jnp.all(jnp.isfinite(grads)))
 
 
 def test_float32_patches_match_float64():
