@@ -13,7 +13,7 @@ from .limit_surface import (
     linearize,
     patch_limit_surface,
 )
-from .objects import ObjectModel, box, bottle, cup, load_object, paper_object
+from .objects import ObjectModel, bottle, box, cup, load_object, paper_object
 from .sampling import perturbed_poses, sample_antipodal_grasps
 from .stiffness import StiffnessMap, stiffness_from_measurement
 
