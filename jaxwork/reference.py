@@ -101,7 +101,8 @@ def reference_patch(mesh: trimesh.Trimesh, gripper: ParallelJawGripper, T_object
     z_j·z`` along the closing direction ``d = −side·x`` (``side = JAW_SIDES[jaw]``); hits at distances
     ``0 ≤ t ≤ width/2`` count. A ray whose first hit is a back face (normal · d ≥ 0), or whose nearest hit
     behind it within ``INSIDE_REACH`` is a front face, starts inside the object (``t_j = 0``); otherwise
-    ``t_j`` is its first hit. The inward normal is minus the normal of the first front-facing hit (``d`` if none). With ``t_first`` the least ``t_j`` of samples that hit, samples
+    ``t_j`` is its first hit. The inward normal is minus the normal of the first front-facing hit (``d``
+    if none). With ``t_first`` the least ``t_j`` of samples that hit, samples
     with ``t_j ≤ t_first + δ_max`` are in contact with deformation ``t_first + δ_max − t_j``.
     """
     T = np.asarray(T_object_gripper, dtype=np.float64)
