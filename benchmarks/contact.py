@@ -37,11 +37,7 @@ CHUNK = 1000  # grasps per vmapped chunk: bounds memory at 10,000 grasps
 
 
 def jax_chain(geometry, gripper, twists):
-    def one(grasp):
-        patches, surfaces = grasp_limit_surfaces(geometry, gripper, grasp, twists, FRICTION)
-        return patches, surfaces
-
-    batched = jax.jit(jax.vmap(one))
+    batched = jax.jit(jax.vmap(lambda g: grasp_limit_surfaces(geometry, gripper, g, twists, FRICTION)))
 
     def run(grasps):  # a host loop over chunks bounds memory (one compiled chunk shape)
         n = grasps.width.shape[0]

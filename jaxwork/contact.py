@@ -40,7 +40,7 @@ INSIDE_REACH = 0.01  # m looked behind each pad: flags objects up to 2 cm wider 
 @partial(jax.tree_util.register_dataclass,
          data_fields=("triangles", "valid", "cluster_centers", "cluster_radii", "group_centers",
                       "group_radii"),
-         meta_fields=("max_groups", "max_clusters", "max_edge", "candidates"))
+         meta_fields=("max_groups", "max_clusters", "candidates"))
 @dataclasses.dataclass(frozen=True)
 class MeshGeometry:
     """A triangle mesh baked for batched pad ray casts: ``N_g`` groups of ``G`` clusters of ``C`` triangles.
@@ -55,8 +55,7 @@ class MeshGeometry:
         group_centers, group_radii: bounding spheres of groups, ``(N_g, 3)`` and ``(N_g,)``.
         max_groups: groups gathered per pad, ``K_g`` (static).
         max_clusters: clusters gathered per pad, ``K`` (static).
-        max_edge: longest triangle edge after subdivision (m, static).
-        candidates: pad samples per axis a triangle can hold, ``n`` (static): ``max_edge < n · spacing``.
+        candidates: pad samples per axis a triangle can hold, ``n`` (static): edges are below ``n · spacing``.
     """
 
     triangles: jax.Array
@@ -67,7 +66,6 @@ class MeshGeometry:
     group_radii: jax.Array
     max_groups: int
     max_clusters: int
-    max_edge: float
     candidates: int = 1
 
     @property
@@ -220,7 +218,6 @@ def bake_mesh(mesh: trimesh.Trimesh, gripper: ParallelJawGripper | None = None, 
         max_groups = max_groups or int(np.ceil(1.25 * need_groups))
         max_clusters = max_clusters or int(np.ceil(1.25 * need_clusters))
     max_groups = int(min(max_groups, num_groups))
-    edges = np.linalg.norm(triangles - np.roll(triangles, 1, axis=1), axis=-1)
     rows = np.concatenate([tri[:, :, 0], tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0]], axis=-1)
     return MeshGeometry(
         triangles=jnp.asarray(rows.transpose(0, 2, 1)),
@@ -231,7 +228,6 @@ def bake_mesh(mesh: trimesh.Trimesh, gripper: ParallelJawGripper | None = None, 
         group_radii=jnp.asarray(group_spheres[1]),
         max_groups=max_groups,
         max_clusters=int(min(max_clusters, max_groups * group_size)),
-        max_edge=float(edges.max()),
         candidates=candidates,
     )
 
