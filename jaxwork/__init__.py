@@ -1,6 +1,6 @@
 """jaxwork: minimal-work grasp quality for deformable hollow objects (Xu et al., ICRA 2020), in JAX."""
 
-from . import contact, friction, gripper, limit_surface, objects, reference, sampling, stiffness
+from . import contact, friction, gripper, limit_surface, objects, reference, sampling, solver, stiffness
 from .contact import ContactPatch, MeshGeometry, bake_mesh, contact_patch, grasp_patches
 from .errors import JaxworkError
 from .friction import ScrewTwists, friction_wrenches, patch_length, sample_screw_twists
@@ -14,16 +14,18 @@ from .limit_surface import (
     patch_limit_surface,
 )
 from .objects import ObjectModel, bottle, box, cup, load_object, paper_object
-from .sampling import perturbed_poses, sample_antipodal_grasps
+from .sampling import perturbed_poses, sample_antipodal_grasps, sample_grasp_problems
+from .solver import GraspProblem, SolverOptions, SolverResult, grasp_problem, solve_min_force
 from .stiffness import StiffnessMap, stiffness_from_measurement
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "ContactPatch", "Grasp", "JaxworkError", "LimitSurface", "MeshGeometry", "ObjectModel", "ParallelJawGripper",
-    "ScrewTwists", "StiffnessMap", "bake_mesh", "bottle", "box", "contact", "contact_patch", "cup",
-    "ellipsoid_directions", "fit_limit_surface", "friction", "friction_wrenches", "grasp_limit_surfaces",
-    "grasp_patches", "gripper", "limit_surface", "linearize", "load_object", "objects", "paper_object",
-    "patch_length", "patch_limit_surface", "perturbed_poses", "reference", "sample_antipodal_grasps",
-    "sample_perturbations", "sample_screw_twists", "sampling", "stiffness", "stiffness_from_measurement",
+    "ContactPatch", "Grasp", "GraspProblem", "JaxworkError", "LimitSurface", "MeshGeometry", "ObjectModel",
+    "ParallelJawGripper", "ScrewTwists", "SolverOptions", "SolverResult", "StiffnessMap", "bake_mesh", "bottle",
+    "box", "contact", "contact_patch", "cup", "ellipsoid_directions", "fit_limit_surface", "friction",
+    "friction_wrenches", "grasp_limit_surfaces", "grasp_patches", "grasp_problem", "gripper", "limit_surface",
+    "linearize", "load_object", "objects", "paper_object", "patch_length", "patch_limit_surface",
+    "perturbed_poses", "reference", "sample_antipodal_grasps", "sample_grasp_problems", "sample_perturbations",
+    "sample_screw_twists", "sampling", "solve_min_force", "solver", "stiffness", "stiffness_from_measurement",
 ]

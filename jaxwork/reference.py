@@ -9,6 +9,8 @@ parameters (`gripper.ParallelJawGripper`, its `pad_samples`, `JAW_SIDES`) and th
 - `reference_limit_surface`: least-squares ellipsoid ``fᵀ A f = 1`` with `numpy.linalg.lstsq`.
 - `reference_grasp`: both jaws of one grasp, end to end; also the per-grasp host baseline for benchmarks
   (vectorised numpy where natural, nothing cached across grasps).
+- `reference_min_force_lp`: the paper's linearised minimal-force LP of one problem, by scipy HiGHS.
+- `reference_disk_limit_surface`: the analytic limit surface of a uniformly pressed flat disk.
 
 Everything is host side and float64.
 """
@@ -19,6 +21,7 @@ import dataclasses
 
 import numpy as np
 import trimesh
+from scipy.optimize import linprog
 
 from .gripper import JAW_SIDES, ParallelJawGripper
 
@@ -309,3 +312,106 @@ def reference_grasp(mesh: trimesh.Trimesh, gripper: ParallelJawGripper, T_object
         residuals.append(reference_fit_residual(A, w))
     return ReferenceGrasp(tuple(patches), np.stack(wrenches), np.array(lengths), np.stack(fits),
                           np.array(residuals))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Minimal force (DESIGN §6), the paper's linearised LP, by scipy HiGHS
+
+
+@dataclasses.dataclass(frozen=True)
+class ReferenceMinForce:
+    """HiGHS solution of one linearised minimal-force problem.
+
+    Attributes:
+        total_force: ``Σ F_i`` (N); ``inf`` when the LP is infeasible (or HiGHS fails).
+        forces: normal forces ``F_i`` ``(N,)`` (N), 0 for invalid contacts and when infeasible.
+        friction_wrenches: SI friction wrenches ``(N, 6)`` (force, torque about ``c_i``), 0 likewise.
+        feasible: HiGHS found an optimum (status 0).
+        status: `scipy.optimize.linprog` status (0 optimal, 2 infeasible, ...).
+        message: its message.
+    """
+
+    total_force: float
+    forces: np.ndarray
+    friction_wrenches: np.ndarray
+    feasible: bool
+    status: int
+    message: str
+
+
+def _skew3(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def reference_min_force_lp(problem, directions) -> ReferenceMinForce:
+    """The paper's linearised minimal-force LP of one `solver.GraspProblem`, by `scipy.optimize.linprog`
+    (HiGHS), written out plainly.
+
+    Per valid contact ``i`` the variables are the scaled friction wrench ``f_i (6,)`` (free) and the normal
+    force ``0 ≤ F_i ≤ F_max``. With ``A_i = R Rᵀ`` (numpy Cholesky), points ``p_m = R⁻ᵀ u_m`` and normals
+    ``n_m = R u_m`` for the unit ``directions (M, 6)``, friction obeys ``n_m · f_i − F_i (n_m · p_m) ≤ 0``.
+    Equilibrium: ``Σ_i G_i (S_i f_i + F_i ŵ⊥_i) + t = 0``, ``S_i = diag(1, 1, 1, L_i, L_i, L_i)``,
+    ``G_i = [[I, 0], [skew(c_i − com), I]]``. Minimises ``Σ F_i``. Invalid contacts are left out.
+    """
+    A_all = np.asarray(problem.A_scaled, np.float64)
+    lengths = np.asarray(problem.length_scale, np.float64)
+    centers = np.asarray(problem.centers, np.float64)
+    normal_wrenches = np.asarray(problem.normal_wrenches, np.float64)
+    valid = np.asarray(problem.valid, bool)
+    com = np.asarray(problem.center_of_mass, np.float64)
+    t = np.asarray(problem.disturbance, np.float64)
+    max_force = float(np.asarray(problem.max_force, np.float64))
+    U = np.asarray(directions, np.float64)
+    n, m = len(A_all), len(U)
+    contacts = np.flatnonzero(valid)
+    forces, friction = np.zeros(n), np.zeros((n, 6))
+    if len(contacts) == 0:  # nothing to solve: held only if there is nothing to hold
+        held = not np.any(t)
+        return ReferenceMinForce(0.0 if held else np.inf, forces, friction, held, 0 if held else 2,
+                                 "no valid contacts")
+
+    k = len(contacts)
+    num_vars = 7 * k  # per contact: f_i (6), then F_i
+    c = np.zeros(num_vars)
+    A_ub = np.zeros((m * k, num_vars))
+    A_eq = np.zeros((6, num_vars))
+    bounds = []
+    for j, i in enumerate(contacts):
+        R = np.linalg.cholesky(A_all[i])  # lower, A = R Rᵀ
+        points = np.linalg.solve(R.T, U.T).T  # p_m = R⁻ᵀ u_m
+        normals = U @ R.T  # n_m = R u_m
+        rows = slice(m * j, m * (j + 1))
+        A_ub[rows, 7 * j:7 * j + 6] = normals
+        A_ub[rows, 7 * j + 6] = -np.sum(normals * points, axis=1)
+        S = np.diag([1.0, 1.0, 1.0, lengths[i], lengths[i], lengths[i]])
+        G = np.eye(6)
+        G[3:, :3] = _skew3(centers[i] - com)
+        A_eq[:, 7 * j:7 * j + 6] = G @ S
+        A_eq[:, 7 * j + 6] = G @ normal_wrenches[i]
+        c[7 * j + 6] = 1.0
+        bounds += [(None, None)] * 6 + [(0.0, max_force)]
+
+    res = linprog(c, A_ub=A_ub, b_ub=np.zeros(m * k), A_eq=A_eq, b_eq=-t, bounds=bounds, method="highs",
+                  options={"primal_feasibility_tolerance": 1e-9, "dual_feasibility_tolerance": 1e-9})
+    if res.status != 0:
+        return ReferenceMinForce(np.inf, forces, friction, False, int(res.status), str(res.message))
+    x = res.x.reshape(k, 7)
+    forces[contacts] = x[:, 6]
+    friction[contacts] = x[:, :6] * np.concatenate([np.ones((k, 3)), np.repeat(lengths[contacts, None], 3, 1)], 1)
+    return ReferenceMinForce(float(forces.sum()), forces, friction, True, 0, str(res.message))
+
+
+def reference_disk_limit_surface(friction: float, radius: float) -> tuple[np.ndarray, float]:
+    """Analytic limit surface of a flat disk of ``radius`` (m) under uniform pressure, normal ``+z``.
+
+    DESIGN §Testing: such a disk carries at most ``μN`` of force and ``(2/3)μNR`` of torsion. In scaled
+    coordinates ``(force, torque / L)`` with ``L = R / √2`` (`friction.patch_length` of a uniform disk),
+    ``A_scaled`` is diagonal: ``1/μ²`` for the tangential forces, ``1 / ((2/3) μ R / L)²`` for torsion about
+    ``z``, and ``10⁶`` times the largest of those for what friction cannot produce (normal force, tipping
+    torques). Returns ``(A_scaled (6, 6), L)``.
+    """
+    length = radius / np.sqrt(2.0)
+    tangential = 1.0 / friction**2
+    torsion = 1.0 / ((2.0 / 3.0) * friction * radius / length) ** 2
+    stiff = 1e6 * max(tangential, torsion)
+    return np.diag([tangential, tangential, stiff, stiff, stiff, torsion]), float(length)

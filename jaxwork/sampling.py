@@ -3,18 +3,26 @@
 Poses follow `gripper.Grasp.from_axis` exactly (checked by the tests): ``x`` the unit closing axis from
 contact 1 to contact 2 (jaw 0 closes onto contact 1), ``z`` the approach direction turned by the approach
 angle about ``x`` from the reference "down" (object ``−z``, or ``−y`` when the axis is within ~26° of
-vertical), ``y = z × x``. Everything here is float64 numpy, whatever JAX's precision setting.
+vertical), ``y = z × x``. Everything here is float64 numpy, whatever JAX's precision setting, except
+`sample_grasp_problems`, which runs the JAX contact chain on the sampled poses.
 """
 
 from __future__ import annotations
 
 import warnings
 
+import jax
+import jax.numpy as jnp
+import jaxlie
 import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from .gripper import ParallelJawGripper
+from .errors import JaxworkError
+from .friction import sample_screw_twists
+from .gripper import Grasp, ParallelJawGripper
+from .limit_surface import grasp_limit_surfaces
+from .solver import GraspProblem, grasp_problem
 
 _INSET = 1e-5  # m; the exit ray starts this far inside the first contact
 _OUTSIDE_TOLERANCE = 5e-4  # m; a contact counts as the first surface from outside within this distance
@@ -195,3 +203,54 @@ def perturbed_poses(poses: np.ndarray, num: int, translation_std: float = 0.002,
     if widths.shape != (len(poses),):
         raise ValueError(f"widths must be ({len(poses)},), got {widths.shape}.")
     return out, np.repeat(widths, num)
+
+
+def sample_grasp_problems(obj, num_grasps: int, perturbations: int = 4, gravity_directions=((0.0, 0.0, -1.0),),
+                          gripper: ParallelJawGripper | None = None, friction: float = 0.5, num_twists: int = 128,
+                          seed: int = 0, dtype=jnp.float64, chunk: int = 1000) -> GraspProblem:
+    """Minimal-force problems of perturbed antipodal grasps on ``obj`` (an `objects.ObjectModel`).
+
+    `sample_antipodal_grasps` draws up to ``num_grasps`` grasps (``seed``); each gets ``perturbations``
+    pose perturbations (`perturbed_poses`, seed ``seed + 1``); the JAX chain (`limit_surface.
+    grasp_limit_surfaces` with ``num_twists`` screw twists) gives both jaws' patches and limit surfaces, in
+    host-loop chunks of ``chunk`` poses (the last one padded, so one compiled shape); each pose then gets one
+    problem per gravity direction, with disturbance ``(m · 9.81 · ĝ, 0, 0, 0)`` (gravity acts at the centre
+    of mass, so no torque about it) and ``F_max = gripper.max_force``.
+
+    Returns a `solver.GraspProblem` with leading axis ``n · perturbations · G`` (``G`` gravity directions),
+    row ``(i · perturbations + k) · G + j`` for grasp ``i``, perturbation ``k``, direction ``j``; ``n ≤
+    num_grasps`` is the number of grasps the sampler found (it warns when short). The default float64
+    needs ``jax_enable_x64``.
+    """
+    if num_grasps < 1:
+        raise JaxworkError(f"num_grasps must be at least 1, got {num_grasps}.")
+    gravity = np.asarray(gravity_directions, dtype=np.float64).reshape(-1, 3)
+    norms = np.linalg.norm(gravity, axis=1)
+    if len(gravity) == 0 or np.any(norms == 0):
+        raise JaxworkError(f"Gravity directions must be nonzero 3-vectors, got {gravity_directions!r}.")
+    gripper = gripper or ParallelJawGripper()
+
+    nominal, widths, _ = sample_antipodal_grasps(obj.mesh, num_grasps, gripper, friction, seed)
+    poses, widths = perturbed_poses(nominal, perturbations, seed=seed + 1, widths=widths)
+    grasps = Grasp(jaxlie.SE3.from_matrix(jnp.asarray(poses, dtype)), jnp.asarray(widths, dtype))
+    geometry = obj.geometry_for(gripper).astype(dtype)
+    twists = sample_screw_twists(num_twists, dtype=dtype)
+    # Geometry and twists are arguments, not closed over, so they are not baked into the program as constants.
+    chain = jax.jit(jax.vmap(lambda geo, tw, g: grasp_limit_surfaces(geo, gripper, g, tw, friction),
+                             in_axes=(None, None, 0)))
+    n = len(poses)
+    outs = []
+    for start in range(0, n, chunk):
+        part = jax.tree.map(lambda x, s=start: x[s:s + chunk], grasps)
+        short = chunk - part.width.shape[0]
+        if short:  # repeat the last pose to the chunk size; the padding is sliced off below
+            part = jax.tree.map(lambda x, k=short: jnp.concatenate([x, jnp.repeat(x[-1:], k, axis=0)]), part)
+        outs.append(jax.tree.map(lambda x, k=chunk - short: x[:k], chain(geometry, twists, part)))
+    patches, surfaces = jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
+
+    weights = obj.mass * 9.81 * gravity / norms[:, None]  # (G, 3)
+    disturbances = jnp.asarray(np.concatenate([weights, np.zeros_like(weights)], axis=1), dtype)  # (G, 6)
+    com = jnp.asarray(obj.center_of_mass, dtype)
+    per_pose = jax.vmap(lambda p, s: jax.vmap(lambda t: grasp_problem(p, s, com, t, gripper.max_force))(disturbances))
+    problems = jax.jit(per_pose)(patches, surfaces)  # leaves (n, G, ...)
+    return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), problems)
