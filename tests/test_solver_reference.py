@@ -1,0 +1,182 @@
+"""The JAX minimal-force solver (``"linearized"`` model) against scipy HiGHS (`reference.reference_min_force_lp`)
+on real grasp problems, and the HiGHS reference itself against the analytic two-disk lift (DESIGN §Testing).
+
+Problems come from `sampling.sample_grasp_problems` on the built-in cup and the paper's plastic cup, shampoo
+bottle and box (../shared/data; without it the cup alone, with more grasps). Run with ``pytest -s`` to see the
+measured agreement.
+"""
+
+import os
+from pathlib import Path
+from types import SimpleNamespace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+from jaxwork.errors import JaxworkError
+from jaxwork.limit_surface import ellipsoid_directions
+from jaxwork.objects import cup, paper_object
+from jaxwork.reference import reference_disk_limit_surface, reference_min_force_lp
+from jaxwork.sampling import sample_grasp_problems
+from jaxwork.solver import CONVERGED, GraspProblem, SolverOptions, solve_min_force
+
+PAPER_DATA = Path(os.environ.get("JAXWORK_DATA")
+                  or Path(__file__).resolve().parents[2] / "shared" / "data" / "paper-objects")
+NUM_DIRECTIONS = 64  # hyperplanes per contact: few, so that ~1,000 HiGHS solves stay fast (the default is 256)
+GRASPS, PERTURBATIONS = 40, 4  # 1,280 problems, ~1,100 of them well posed
+MAX_CONDITION = 1e8  # of a valid contact's A_scaled: well-fitted ones stay below 1e7, see `_well_posed`
+GRAVITY = ((0.0, 0.0, -1.0), (0.0, -0.7071, -0.7071))  # a lift, and gravity with the object tilted 45°
+OPTIONS = SolverOptions(model="linearized", num_directions=NUM_DIRECTIONS)
+
+
+def _solve(problems):
+    return jax.tree.map(np.asarray, jax.jit(jax.vmap(lambda p: solve_min_force(p, OPTIONS)))(problems))
+
+
+def _well_posed(problems) -> np.ndarray:
+    """Problems whose valid contacts' limit surfaces are all well conditioned ``(B,)``. About 15 % of fits come
+    out indefinite and are raised to an eigenvalue near ``10 eps`` of the largest: friction almost unbounded
+    in one direction, an LP whose answer hangs on rounding (numpy's Cholesky even fails on some)."""
+    evals = np.linalg.eigvalsh(np.asarray(problems.A_scaled))  # (B, N, 6)
+    ok = evals[..., 0] * MAX_CONDITION >= evals[..., -1]
+    return np.all(ok | ~np.asarray(problems.valid), axis=-1)
+
+
+@pytest.fixture(scope="module")
+def instances():
+    """≥ 1,000 well-posed float64 problems (four objects × 40 grasps × 4 perturbations × 2 gravity directions),
+    their HiGHS solutions and the JAX float64 solutions; the JAX solutions of the ill-posed rest too."""
+    if PAPER_DATA.is_dir():
+        objs = [cup()] + [paper_object(name, data_dir=PAPER_DATA) for name in ("plastic_cup", "shampoo", "box")]
+        grasps = GRASPS
+    else:  # a fresh clone: the built-in cup alone, with as many instances
+        objs, grasps = [cup()], 4 * GRASPS
+    batches, names = [], []
+    for obj in objs:
+        batch = sample_grasp_problems(obj, grasps, PERTURBATIONS, GRAVITY, seed=3, chunk=grasps * PERTURBATIONS)
+        batches.append(batch)
+        names += [obj.name] * batch.disturbance.shape[0]
+    problems = jax.tree.map(lambda *xs: jnp.concatenate(xs), *batches)
+    posed = _well_posed(problems)
+    ill_posed = _solve(jax.tree.map(lambda x: x[~posed], problems))
+    problems = jax.tree.map(lambda x: x[posed], problems)
+    count = problems.disturbance.shape[0]
+    print(f"\n{len(posed)} problems, {count} well posed")
+    assert count >= 1000
+
+    directions = np.asarray(ellipsoid_directions(NUM_DIRECTIONS, dtype=jnp.float64))
+    host = jax.tree.map(np.asarray, problems)
+    refs = [reference_min_force_lp(jax.tree.map(lambda x, i=i: x[i], host), directions) for i in range(count)]
+    return SimpleNamespace(problems=problems, names=np.array(names)[posed], refs=refs, jax=_solve(problems),
+                           ill_posed=ill_posed,
+                           feasible=np.array([r.feasible for r in refs]),
+                           total=np.array([r.total_force for r in refs]))
+
+
+def _describe(inst, res, rows) -> str:
+    return "\n".join(
+        f"  #{i} {inst.names[i]}: HiGHS status {inst.refs[i].status} total {inst.total[i]:.6g} forces "
+        f"{np.round(inst.refs[i].forces, 4)}; JAX resisted {bool(res.resisted[i])} total {res.total_force[i]:.6g} "
+        f"slack {res.slack_fraction[i]:.2e} result {int(res.result[i])} iterations {int(res.iterations[i])}"
+        for i in rows[:20])
+
+
+def test_feasibility_verdicts_agree(instances):
+    res = instances.jax
+    agree = res.resisted == instances.feasible
+    print(f"\n{len(agree)} problems, HiGHS feasible fraction {instances.feasible.mean():.3f}, verdict agreement "
+          f"{agree.mean():.5f}, JAX converged {np.mean(res.result == CONVERGED):.4f}")
+    assert np.all(np.isfinite(res.total_force)) and np.all(np.isfinite(res.forces))
+    assert 0.05 < instances.feasible.mean() < 0.995  # both verdicts occur: the comparison is not vacuous
+    assert agree.mean() >= 0.999, "verdicts differ:\n" + _describe(instances, res, np.flatnonzero(~agree))
+
+
+def test_degenerate_fits_give_finite_numbers(instances):
+    """DESIGN: no NaN anywhere, also for the nearly singular limit surfaces `_well_posed` leaves out."""
+    res = instances.ill_posed
+    bad = ~(np.isfinite(res.total_force) & np.all(np.isfinite(res.forces), axis=-1))
+    assert not bad.any(), f"{bad.sum()} of {len(bad)} ill-posed problems give non-finite forces"
+
+
+def test_total_force_matches_highs_float64(instances):
+    res = instances.jax
+    both = np.flatnonzero(instances.feasible & res.resisted)
+    highs = instances.total[both]
+    rel = np.abs(res.total_force[both] - highs) / highs
+    allowed = 1e-4 + res.bias_bound[both] / highs
+    print(f"\nfloat64, {len(both)} feasible: relative error of Σ F max {rel.max():.2e}, median {np.median(rel):.2e}"
+          f"; bias bound / Σ F max {np.max(res.bias_bound[both] / highs):.2e}")
+    bad = both[rel > allowed]
+    assert len(bad) == 0, f"{len(bad)} totals off:\n" + _describe(instances, res, bad)
+
+
+def test_float32_matches_highs(instances):
+    problems32 = jax.tree.map(lambda x: x.astype(jnp.float32) if jnp.issubdtype(x.dtype, jnp.floating) else x,
+                              instances.problems)
+    res = _solve(problems32)
+    assert res.total_force.dtype == np.float32
+    assert np.all(np.isfinite(res.total_force))
+    agree = res.resisted == instances.feasible
+    both = np.flatnonzero(instances.feasible & res.resisted)
+    rel = np.abs(res.total_force[both] - instances.total[both]) / instances.total[both]
+    print(f"\nfloat32: verdict agreement {agree.mean():.5f}; {len(both)} feasible: relative error of Σ F max "
+          f"{rel.max():.2e}, median {np.median(rel):.2e}")
+    assert agree.mean() >= 0.995, "verdicts differ:\n" + _describe(instances, res, np.flatnonzero(~agree))
+    bad = both[rel > 1e-3]
+    assert len(bad) == 0, f"{len(bad)} totals off:\n" + _describe(instances, res, bad)
+
+
+def _two_disk_lift(num_directions, mass=0.3, mu=0.5, radius=0.01):
+    """Two flat disks at ``±0.03 y`` squeezing a box (centre of mass at the origin) against gravity ``−z``."""
+    A, length = reference_disk_limit_surface(mu, radius)
+    Q = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # disk frame → object: normal z → y
+    rotate = np.kron(np.eye(2), Q)  # forces and scaled torques turn alike
+    A = rotate @ A @ rotate.T
+    problem = SimpleNamespace(
+        A_scaled=np.stack([A, A]), length_scale=np.array([length, length]),
+        centers=np.array([[0.0, 0.03, 0.0], [0.0, -0.03, 0.0]]),
+        normal_wrenches=np.array([[0.0, -1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0, 0.0, 0.0]]),  # inward
+        valid=np.array([True, True]), center_of_mass=np.zeros(3),
+        disturbance=np.array([0.0, 0.0, -mass * 9.81, 0.0, 0.0, 0.0]), max_force=235.0)
+    directions = np.asarray(ellipsoid_directions(num_directions, dtype=jnp.float64))
+    return problem, directions, mass * 9.81 / mu
+
+
+def test_highs_reference_on_two_disk_lift():
+    """The exact ellipsoid needs ``mg/μ``. The hyperplanes lie outside it, so HiGHS needs no more; each disk
+    lifts ``f_z = μ g_z ≤ μ h F`` with ``h`` the polytope's extent along ``g_z`` (``g = Rᵀ f``), so it needs at
+    least ``mg/(μ h)``; and more directions close the gap."""
+    totals = []
+    for num in (64, 256, 1024):
+        problem, directions, exact = _two_disk_lift(num)
+        ref = reference_min_force_lp(problem, directions)
+        assert ref.feasible and ref.status == 0
+        extent = -linprog(-np.eye(6)[2], A_ub=directions, b_ub=np.ones(num), bounds=[(None, None)] * 6,
+                          method="highs").fun
+        assert exact / extent * (1 - 1e-9) <= ref.total_force <= exact * (1 + 1e-9)
+        np.testing.assert_allclose(ref.forces[0], ref.forces[1], rtol=1e-3)  # symmetric squeeze
+        np.testing.assert_allclose(ref.friction_wrenches[:, 2].sum(), -problem.disturbance[2], rtol=1e-7)  # lifts mg
+        totals.append(ref.total_force)
+    print(f"\ntwo-disk lift, HiGHS Σ F / (mg/μ) for M = 64, 256, 1024: {np.round(np.array(totals) / exact, 4)}")
+    assert totals[0] < totals[1] < totals[2]
+    # 1,024 directions in R⁶ still leave the polytope ~7 % wide along g_z: 5.4 % less force than mg/μ.
+    assert totals[2] >= 0.94 * exact
+
+
+def test_jax_linearized_matches_highs_on_two_disk_lift():
+    problem, directions, _ = _two_disk_lift(256)
+    ref = reference_min_force_lp(problem, directions)
+    res = solve_min_force(GraspProblem(**{k: jnp.asarray(v) for k, v in vars(problem).items()}),
+                          SolverOptions(model="linearized", num_directions=256))
+    assert bool(res.resisted)
+    assert abs(float(res.total_force) - ref.total_force) <= 1e-4 * ref.total_force + float(res.bias_bound)
+
+
+def test_sample_grasp_problems_rejects_bad_input():
+    with pytest.raises(JaxworkError):
+        sample_grasp_problems(cup(), 0)
+    with pytest.raises(JaxworkError):
+        sample_grasp_problems(cup(), 4, gravity_directions=((0.0, 0.0, 0.0),))
