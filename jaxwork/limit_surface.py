@@ -76,10 +76,11 @@ def fit_limit_surface(wrenches_scaled: jax.Array, length_scale: jax.Array, cente
     Least squares ``min Σ_t (f_tᵀ A f_t − 1)²`` over symmetric ``A``, solved in the whitened principal
     basis of the samples (so the normal equations are well conditioned however flat the patch) with a tiny
     relative ``ridge``. Directions whose extent is below `NULL_SEMI_AXIS` of the largest are pinned to that
-    semi-axis. Negative or tiny eigenvalues of the fit are raised to a floor (`LimitSurface.psd_shift` says
-    by how much). The basis, the whitening, the pinned set and the eigenvalue floor are held constant under
-    differentiation: the fit itself does not depend on the basis, and eigenvector gradients are singular
-    for the repeated eigenvalues of symmetric patches.
+    semi-axis. Eigenvalues of the fit below a floor (semi-axes beyond twice the longest sampled wrench, or
+    negative ones) are raised to it (`LimitSurface.psd_shift` says by how much). The basis, the whitening,
+    the pinned set and the eigenvalue floor are held constant under differentiation: the fit itself does not
+    depend on the basis, and eigenvector gradients are singular for the repeated eigenvalues of symmetric
+    patches.
     """
     dtype = wrenches_scaled.dtype
     w = jnp.where(valid, wrenches_scaled, 0.0)
@@ -109,7 +110,12 @@ def fit_limit_surface(wrenches_scaled: jax.Array, length_scale: jax.Array, cente
     # Keep A positive definite: raise eigenvalues below a floor (a non-ellipsoidal sample set can give an
     # indefinite least-squares fit).
     a_evals, a_vecs = jnp.linalg.eigh(jax.lax.stop_gradient(A))
-    floor = 10 * eps(dtype) * jnp.maximum(a_evals[-1], 1.0)
+    # The floor: no semi-axis longer than twice the largest sampled wrench (every friction wrench of the patch
+    # is at most that long), and 10 eps of the largest eigenvalue. Without the first an indefinite fit leaves
+    # friction all but unbounded in one direction (condition numbers of 1e15 seen on real patches).
+    reach = jax.lax.stop_gradient(jnp.max(jnp.sum(w**2, axis=-1)))
+    reach_floor = jnp.where(reach > jnp.finfo(dtype).tiny * 1e4, 0.25 / jnp.where(reach > 0, reach, 1.0), 0.0)
+    floor = jnp.maximum(10 * eps(dtype) * jnp.maximum(a_evals[-1], 1.0), reach_floor)
     raise_by = jnp.maximum(floor - a_evals, 0.0)
     A = A + jax.lax.stop_gradient((a_vecs * raise_by) @ a_vecs.T)
     quad = jnp.einsum("ti,ij,tj->t", w, A, w)

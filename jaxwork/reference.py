@@ -227,7 +227,8 @@ def reference_limit_surface(wrenches_scaled: np.ndarray, return_shift: bool = Fa
     In the eigenbasis of ``M = WᵀW / T``, directions with eigenvalue ``≤ ν² · max`` are null (``ν`` =
     ``null_semi_axis``); the spanned block is fitted by `numpy.linalg.lstsq` over its symmetric entries;
     null diagonal entries are ``1 / (6 ν² · max)``, null off-diagonals 0. Eigenvalues of the result below
-    ``10 eps · max(largest, 1)`` are raised to it. Without data (all-zero wrenches) ``max`` is taken as 1.
+    ``max(10 eps · max(largest, 1), 1 / (4 r²))`` are raised to it, ``r`` the longest wrench row. Without
+    data (all-zero wrenches) ``max`` is taken as 1.
     With ``return_shift`` returns ``(A, largest raise)``.
     """
     W = np.asarray(wrenches_scaled, dtype=np.float64)
@@ -249,7 +250,8 @@ def reference_limit_surface(wrenches_scaled: np.ndarray, return_shift: bool = Fa
     A = basis @ A_basis @ basis.T
     A = 0.5 * (A + A.T)
     a_evals, a_vecs = np.linalg.eigh(A)
-    floor = 10 * eps * max(a_evals[-1], 1.0)
+    reach = float(np.max(np.sum(W**2, axis=1)))
+    floor = max(10 * eps * max(a_evals[-1], 1.0), 0.25 / reach if reach > 0 else 0.0)
     raise_by = np.maximum(floor - a_evals, 0.0)
     A = A + (a_vecs * raise_by) @ a_vecs.T
     return (A, float(raise_by.max())) if return_shift else A

@@ -8,19 +8,22 @@ centres ``c_i``, and a disturbance ``t`` about the centre of mass::
 with ``K_i`` the exact ellipsoid ``fᵀ A_i f ≤ 1`` (``"ellipsoid"``, a second-order cone) or the paper's
 polytope of ``M`` tangent hyperplanes around it (``"linearized"``). With the Cholesky factor ``A = R Rᵀ`` and
 ``g = Rᵀ f`` both become unit sets in ``g``: ``|g| ≤ F`` and ``u_m · g ≤ F`` for the fixed directions ``u_m``
-of `limit_surface.linearize` (``n_m · p_m = 1`` there). Every contact is then a block ``x_i = (g_i, F_i)``
+of `limit_surface.linearize` (``n_m · p_m = 1`` there). Every contact is then a block ``x_i = (F_i, g_i)``
 with a ``6 × 7`` wrench map ``B_i``.
 
 **Elastic slack.** The equilibrium gets a free slack ``s`` with the exact penalty ``ρ |s|`` (a second-order
 cone ``|s| ≤ σ``): every problem is strictly feasible, so a whole batch solves, and a wrench the grasp cannot
 hold shows as ``|s| > 0`` (`SolverResult.resisted` false) with finite numbers. ``ρ`` exceeds the largest
-force the gripper can apply, so a holdable wrench is held rather than paid for as slack.
+total force the gripper can apply, so a holdable wrench is held rather than paid for as slack.
 
-**Smoothing.** The answer is the point of the central path at one fixed barrier weight ``τ``, reached by
-path following with damped Newton steps (self-concordance keeps every step inside; Boyd & Vandenberghe
-§9.6, §11.3). Its objective exceeds the exact optimum by at most ``ϑ/τ`` (``ϑ`` the barrier parameter:
-3 per ellipsoid contact, ``M + 1`` per linearised one, 2 for the slack), in units of the disturbance
-scale; `SolverOptions.smoothing` sets that bound and `SolverResult.bias_bound` reports it in newtons.
+**Smoothing.** The answer is the point of the central path ``s ∘ z = μ e`` at one fixed ``μ = 1/τ``: the
+minimiser of ``cᵀx + μ φ(x)`` with the log barrier ``φ`` (``−log`` of each linear slack, ``−½ log(F² − |g|²)``
+of each cone). It is reached by a primal–dual interior point method (Mehrotra predictor–corrector,
+Nesterov–Todd scaling; Vandenberghe 2010) whose centring target never drops below ``μ``, in a
+``while_loop`` that freezes converged lanes under ``vmap``. Its objective exceeds the exact optimum by at
+most the duality gap ``ϑ μ`` (``ϑ``: 2 per ellipsoid contact, ``M + 1`` per linearised one, 1 for the
+slack), in units of the disturbance scale; `SolverOptions.smoothing` sets that bound and
+`SolverResult.bias_bound` reports it in newtons.
 
 **Conditioning.** Forces are divided by the disturbance scale ``d = |(force, torque / L)|`` and torques by
 a grasp length ``L``, so the numbers are O(1) in float32 too.
@@ -34,21 +37,23 @@ from __future__ import annotations
 
 import dataclasses
 from functools import partial
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from ._numerics import eps, safe_norm
+from ._numerics import eps, safe_norm, safe_normalize
 from .errors import JaxworkError
 from .limit_surface import ellipsoid_directions
 
 FRICTION_MODELS = ("ellipsoid", "linearized")
 
 # Result codes (`SolverResult.result`).
-CONVERGED = 0
-MAX_ITERATIONS = 1
+CONVERGED = 0  # residuals at tolerance and at the central point of the fixed barrier weight
+MAX_ITERATIONS = 1  # stopped by `SolverOptions.max_iterations`
+STALLED = 2  # steps down to rounding before the tolerances were met (the gap still bounds the bias)
+RUNNING = -1  # internal
 
-_F = 6  # index of the normal force within a block x = (g, F)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -108,36 +113,38 @@ class SolverOptions:
     Attributes:
         model: ``"ellipsoid"`` (exact cone, default) or ``"linearized"`` (the paper's hyperplanes).
         num_directions: ``M`` hyperplanes per contact for ``"linearized"`` (default 256).
-        barrier_weight: the fixed barrier weight ``τ`` of the smoothed solution (non-dimensional); the
-            smoothing raises ``Σ F`` by at most ``ϑ d / τ``. Default ``1e7`` in float64, ``1e5`` in float32:
-            near those values the Newton systems reach the limits of the dtype.
+        smoothing: bound on how much the smoothing raises ``Σ F``, as a fraction of the disturbance scale
+            ``d``; the barrier weight is ``τ = ϑ / smoothing`` (``μ = 1/τ``). Default ``1e-6`` in float64 and
+            ``5e-4`` in float32 (near there the float32 Newton systems reach the limits of the dtype).
         penalty: slack price ``ρ`` in units of the largest total force ``N F_max / d`` (default 10).
         resisted_tolerance: the wrench counts as resisted when the slack is at most this fraction of ``d``
             (default ``1e-5`` in float64, ``1e-3`` in float32).
         max_iterations: Newton steps before giving up (`MAX_ITERATIONS`); default 200.
-        growth: factor by which the barrier weight grows after each centring (default 20).
     """
 
     model: str = "ellipsoid"
     num_directions: int = 256
-    barrier_weight: float | None = None
+    smoothing: float | None = None
     penalty: float = 10.0
     resisted_tolerance: float | None = None
     max_iterations: int = 200
-    growth: float = 20.0
 
     def __post_init__(self):
         if self.model not in FRICTION_MODELS:
             raise JaxworkError(f"Unknown friction model {self.model!r}; use one of {FRICTION_MODELS}.")
         if self.num_directions < 12:
             raise JaxworkError(f"The linearised model needs at least 12 directions, got {self.num_directions}.")
-        if self.barrier_weight is not None and not self.barrier_weight > 0:
-            raise JaxworkError(f"barrier_weight must be positive, got {self.barrier_weight}.")
+        if self.smoothing is not None and not 0 < self.smoothing < 1:
+            raise JaxworkError(f"smoothing must lie in (0, 1), got {self.smoothing}.")
 
-    def barrier_weight_for(self, dtype) -> float:
-        if self.barrier_weight is not None:
-            return self.barrier_weight
-        return 1e7 if jnp.dtype(dtype) == jnp.float64 else 1e5
+    def smoothing_for(self, dtype) -> float:
+        if self.smoothing is not None:
+            return self.smoothing
+        return 1e-6 if jnp.dtype(dtype) == jnp.float64 else 5e-4
+
+    def barrier_weight_for(self, dtype, num_contacts: int = 2) -> float:
+        """``τ = ϑ / smoothing``."""
+        return self.barrier_parameter(num_contacts) / self.smoothing_for(dtype)
 
     def resisted_tolerance_for(self, dtype) -> float:
         if self.resisted_tolerance is not None:
@@ -146,8 +153,8 @@ class SolverOptions:
 
     def barrier_parameter(self, num_contacts: int) -> int:
         """``ϑ``: the sum of the barrier parameters of all constraints."""
-        per_contact = 3 if self.model == "ellipsoid" else self.num_directions + 1
-        return num_contacts * per_contact + 2
+        per_contact = 2 if self.model == "ellipsoid" else self.num_directions + 1
+        return num_contacts * per_contact + 1
 
 
 @jax.tree_util.register_dataclass
@@ -164,11 +171,11 @@ class SolverResult:
         slack_fraction: ``|slack|`` in units of the disturbance scale (torque over ``L``), ``(*,)``.
         resisted: the slack is within `SolverOptions.resisted_tolerance`, ``(*,)``.
         sensitivity: ``∂ Σ F / ∂ t`` (dual of the equilibrium; N per N and N per N·m), ``(*, 6)``.
-        bias_bound: bound on how much smoothing and unfinished centring raise ``Σ F`` (N), ``(*,)``.
+        bias_bound: the duality gap ``sᵀz`` in newtons, a bound on how much the smoothing raises ``Σ F`` above
+            the exact optimum (``≈ smoothing · d`` at the central point), ``(*,)``.
         disturbance_scale: ``d`` (N), ``(*,)``.
-        newton_decrement: at the returned point, ``(*,)``.
         iterations: Newton steps taken, ``(*,)``.
-        result: `CONVERGED` or `MAX_ITERATIONS`, ``(*,)``.
+        result: `CONVERGED`, `MAX_ITERATIONS` or `STALLED`, ``(*,)``.
     """
 
     forces: jax.Array
@@ -181,7 +188,6 @@ class SolverResult:
     sensitivity: jax.Array
     bias_bound: jax.Array
     disturbance_scale: jax.Array
-    newton_decrement: jax.Array
     iterations: jax.Array
     result: jax.Array
 
@@ -209,6 +215,18 @@ def _skew(v: jax.Array) -> jax.Array:
     return jnp.array([[zero, -v[2], v[1]], [v[2], zero, -v[0]], [-v[1], v[0], zero]])
 
 
+def _cholesky(A: jax.Array) -> jax.Array:
+    """Cholesky factors of limit surfaces ``(N, 6, 6)``. A fitted surface is positive definite; a matrix that
+    is not (user input, an absent contact) gets the factor of ``A + 10⁻³ tr(A) I`` instead of NaN. (A
+    jitter on every matrix would shrink float32 friction sets by ~0.5 %: the trace is dominated by the stiff
+    directions friction cannot reach.)"""
+    chol = jnp.linalg.cholesky(A)
+    shift = 1e-3 * jnp.trace(A, axis1=-2, axis2=-1)[..., None, None] + jnp.finfo(A.dtype).tiny ** 0.5
+    fallback = jnp.linalg.cholesky(A + shift * jnp.eye(6, dtype=A.dtype))
+    ok = jnp.all(jnp.isfinite(chol), axis=(-2, -1), keepdims=True)
+    return jnp.where(ok, chol, fallback)
+
+
 def _scales(problem: GraspProblem) -> tuple[jax.Array, jax.Array]:
     """Grasp length ``L`` (m) and disturbance scale ``d`` (N), both smooth and positive."""
     valid = problem.valid.astype(problem.centers.dtype)
@@ -225,14 +243,14 @@ def _conic_form(problem: GraspProblem, options: SolverOptions) -> tuple[_Conic, 
     """Non-dimensional blocks: ``B_i = D G_i [S_i R_i⁻ᵀ, ŵ⊥_i]`` with ``D = diag(1, 1, 1, 1/L, 1/L, 1/L)``,
     ``S_i = diag(1, 1, 1, L_i, L_i, L_i)`` and forces in units of ``d``."""
     length, scale = _scales(problem)
-    chol = jnp.linalg.cholesky(problem.A_scaled)  # (N, 6, 6), A = R Rᵀ
+    chol = _cholesky(problem.A_scaled)  # (N, 6, 6), A = R Rᵀ
     eye = jnp.eye(6, dtype=chol.dtype)
     R_inv_T = jax.vmap(lambda r: jax.scipy.linalg.solve_triangular(r.T, eye, lower=False))(chol)
     ones = jnp.ones_like(problem.length_scale)[:, None]
     to_si = jnp.concatenate([ones, ones, ones, jnp.broadcast_to(problem.length_scale[:, None], (ones.shape[0], 3))],
                             axis=1)  # (N, 6)
     friction_map = to_si[:, :, None] * R_inv_T  # (N, 6, 6): g ↦ SI friction wrench about c_i
-    local = jnp.concatenate([friction_map, problem.normal_wrenches[:, :, None]], axis=2)  # (N, 6, 7)
+    local = jnp.concatenate([problem.normal_wrenches[:, :, None], friction_map], axis=2)  # (N, 6, 7), x = (F, g)
     # G_i: force unchanged, torque about the centre of mass gains (c_i − com) × force.
     arm = jax.vmap(_skew)(problem.centers - problem.center_of_mass)  # (N, 3, 3)
     about_com = jnp.concatenate([local[:, :3], local[:, 3:] + arm @ local[:, :3]], axis=1)
@@ -246,236 +264,423 @@ def _conic_form(problem: GraspProblem, options: SolverOptions) -> tuple[_Conic, 
 
 
 # ---------------------------------------------------------------------------------------------------------
-# Barriers: value, gradient and Hessian per block
+# Cones. Every block x_k = (F, g) ∈ R⁷ (contacts, then the slack (σ, s)); its cone variables are
+#   ellipsoid:  a Lorentz cone (F, g) per contact and for the slack, and F_max − F ≥ 0 per contact;
+#   linearized: F − u_m · g ≥ 0 (M per contact) and F_max − F ≥ 0, and the slack's Lorentz cone.
+# Cone variables are s = L x + h; the dual variables z live in the same (self-dual) cones.
 
 
-def _lorentz(x: jax.Array):
-    """``−log(x_F² − |x_g|²)`` for a block ``(7,)``: value, gradient, Hessian and its inverse.
-
-    With ``J = diag(−I, 1)`` and ``q = xᵀJx``: ``∇²φ = −2J/q + 4 Jx xᵀJ / q²`` and ``(∇²φ)⁻¹ = x xᵀ − (q/2) J``
-    (check by multiplying out). The closed-form inverse stays accurate near the boundary, where ``∇²φ`` has
-    condition number ``~(x_F² / q)²`` and a Cholesky factorisation would break down.
-    """
-    g, top = x[:_F], x[_F]
-    norm_g = safe_norm(g)
-    q = (top - norm_g) * (top + norm_g)  # factored: accurate when |g| ≈ F
-    signs = jnp.concatenate([-jnp.ones(6, x.dtype), jnp.ones(1, x.dtype)])  # diag(J)
-    Jx = signs * x
-    grad = -2 * Jx / q
-    hess = jnp.diag(-2 * signs / q) + 4 * jnp.outer(Jx, Jx) / q**2
-    hess_inv = jnp.outer(x, x) - 0.5 * q * jnp.diag(signs)
-    return -jnp.log(q), grad, hess, hess_inv
+class _Cones(NamedTuple):
+    soc: jax.Array  # (S, 7) Lorentz cone entries, first coordinate the "top"
+    lin: jax.Array  # (N, Q) nonnegative entries: the M planes (linearized only), then F_max − F
 
 
-def _with_upper_bound(value, grad, hess, hess_inv, x, f_max):
-    """Add ``−log(f_max − x_F)`` to a block; the inverse by Sherman–Morrison (a rank-one term on ``F``)."""
-    room = f_max - x[_F]
-    beta = 1.0 / room**2
-    column = hess_inv[:, _F]
-    hess_inv = hess_inv - beta * jnp.outer(column, column) / (1.0 + beta * column[_F])
-    return (value - jnp.log(room), grad.at[_F].add(1.0 / room), hess.at[_F, _F].add(beta), hess_inv)
-
-
-def _polytope(x: jax.Array, directions: jax.Array, f_max: jax.Array):
-    """``−Σ_m log(x_F − u_m · x_g) − log(f_max − x_F)`` for a block ``(7,)``: value, gradient, Hessian and
-    its inverse (Cholesky with a relative ``eps`` shift: near the boundary the Hessian is a sum of a few huge
-    and many small outer products)."""
-    r = x[_F] - directions @ x[:_F]  # (M,)
-    a = jnp.concatenate([-directions, jnp.ones((directions.shape[0], 1), x.dtype)], axis=1)  # ∂r/∂x, (M, 7)
-    inv = 1.0 / r
-    room = f_max - x[_F]
-    grad = (-a.T @ inv).at[_F].add(1.0 / room)
-    hess = ((a * (inv**2)[:, None]).T @ a).at[_F, _F].add(1.0 / room**2)
-    shift = eps(x.dtype) * jnp.trace(hess)
-    chol = jnp.linalg.cholesky(hess + shift * jnp.eye(7, dtype=x.dtype))
-    hess_inv = jax.scipy.linalg.cho_solve((chol, True), jnp.eye(7, dtype=x.dtype))
-    return -jnp.sum(jnp.log(r)) - jnp.log(room), grad, hess, hess_inv
-
-
-def _barrier(x: jax.Array, f_max: jax.Array, directions: jax.Array | None):
-    """Barrier over blocks ``(N + 1, 7)`` (contacts, then slack): value, and per block gradient ``(K, 7)``,
-    Hessian and inverse Hessian ``(K, 7, 7)``."""
-    contacts, slack = x[:-1], x[-1]
+def _cone_map(x: jax.Array, directions: jax.Array | None) -> _Cones:
+    """The linear part ``L x`` of the cone variables ``s = L x + h``."""
+    contacts = x[:-1]
+    upper = -contacts[:, :1]
     if directions is None:
-        parts = jax.vmap(lambda b: _with_upper_bound(*_lorentz(b), b, f_max))(contacts)
-    else:
-        parts = jax.vmap(lambda b: _polytope(b, directions, f_max))(contacts)
-    slack_parts = _lorentz(slack)
-    value = jnp.sum(parts[0]) + slack_parts[0]
-    grad, hess, hess_inv = (jnp.concatenate([p, s[None]]) for p, s in zip(parts[1:], slack_parts[1:]))
-    return value, grad, hess, hess_inv
+        return _Cones(x, upper)
+    planes = contacts[:, :1] - contacts[:, 1:] @ directions.T
+    return _Cones(x[-1:], jnp.concatenate([planes, upper], axis=1))
 
 
-def _log_barrier_terms(x: jax.Array, f_max: jax.Array, directions: jax.Array | None):
-    """The positive arguments of every log term, per block: ``(K, M + 2)`` (Lorentz blocks use 2 columns:
-    ``F − |g|`` and ``F + |g|``; the slack block pads with ones)."""
-    contacts, slack = x[:-1], x[-1]
+def _cone_map_T(cones: _Cones, directions: jax.Array | None) -> jax.Array:
+    """``Lᵀ z`` as blocks ``(N + 1, 7)``."""
     if directions is None:
-        norm = safe_norm(contacts[:, :_F])
-        cone = jnp.stack([contacts[:, _F] - norm, contacts[:, _F] + norm], axis=1)
-    else:
-        cone = contacts[:, _F][:, None] - contacts[:, :_F] @ directions.T
-    terms = jnp.concatenate([cone, (f_max - contacts[:, _F])[:, None]], axis=1)
-    norm_s = safe_norm(slack[:_F])
-    slack_terms = jnp.ones(terms.shape[1], x.dtype).at[0].set(slack[_F] - norm_s).at[1].set(slack[_F] + norm_s)
-    return jnp.concatenate([terms, slack_terms[None]])
+        return cones.soc.at[:-1, 0].add(-cones.lin[:, 0])
+    planes, upper = cones.lin[:, :-1], cones.lin[:, -1]
+    contacts = jnp.concatenate([(jnp.sum(planes, axis=1) - upper)[:, None], -planes @ directions], axis=1)
+    return jnp.concatenate([contacts, cones.soc])
 
 
-def _barrier_change(x: jax.Array, step: jax.Array, f_max, directions) -> tuple[jax.Array, jax.Array]:
-    """``φ(x + step) − φ(x)`` as ``−Σ log(new / old)`` term by term (the totals are ``~τ`` and would lose
-    every digit of the change in float32), and whether ``x + step`` is strictly inside."""
-    old = _log_barrier_terms(x, f_max, directions)
-    new = _log_barrier_terms(x + step, f_max, directions)
-    inside = jnp.all(new > 0)
-    ratio = jnp.where(inside, new / old, 1.0)
-    return -jnp.sum(jnp.log(ratio)), inside
+def _cone_offset(conic: _Conic, directions: jax.Array | None) -> _Cones:
+    n = conic.B.shape[0]
+    dtype = conic.B.dtype
+    q = 1 if directions is None else directions.shape[0] + 1
+    soc = jnp.zeros((n + 1 if directions is None else 1, 7), dtype)
+    return _Cones(soc, jnp.zeros((n, q), dtype).at[:, -1].set(conic.f_max))
+
+
+def _identity(like: _Cones) -> _Cones:
+    return _Cones(jnp.zeros_like(like.soc).at[:, 0].set(1.0), jnp.ones_like(like.lin))
+
+
+def _jordan(u: _Cones, v: _Cones) -> _Cones:
+    """Jordan product: Lorentz ``(uᵀv, u₀ v₁ + v₀ u₁)``, elementwise on the nonnegative part."""
+    top = jnp.sum(u.soc * v.soc, axis=1, keepdims=True)
+    rest = u.soc[:, :1] * v.soc[:, 1:] + v.soc[:, :1] * u.soc[:, 1:]
+    return _Cones(jnp.concatenate([top, rest], axis=1), u.lin * v.lin)
+
+
+def _jordan_solve(lam: _Cones, v: _Cones) -> _Cones:
+    """``u`` with ``lam ∘ u = v`` (``lam`` inside the cone)."""
+    l0, l1 = lam.soc[:, :1], lam.soc[:, 1:]
+    det = (l0 - safe_norm(l1, keepdims=True)) * (l0 + safe_norm(l1, keepdims=True))
+    u0 = (l0 * v.soc[:, :1] - jnp.sum(l1 * v.soc[:, 1:], axis=1, keepdims=True)) / det
+    u1 = (v.soc[:, 1:] - u0 * l1) / l0
+    return _Cones(jnp.concatenate([u0, u1], axis=1), v.lin / lam.lin)
+
+
+def _inner(u: _Cones, v: _Cones) -> jax.Array:
+    return jnp.sum(u.soc * v.soc) + jnp.sum(u.lin * v.lin)
+
+
+def _lorentz_norm(v: jax.Array) -> jax.Array:
+    """``sqrt(v₀² − |v₁|²)`` per row, factored for accuracy near the boundary."""
+    n1 = safe_norm(v[:, 1:])
+    return jnp.sqrt(jnp.maximum((v[:, 0] - n1) * (v[:, 0] + n1), 0.0))
+
+
+class _Scaling(NamedTuple):
+    """Nesterov–Todd scaling ``W`` with ``W z = W⁻¹ s = λ`` (Vandenberghe, "The CVXOPT linear and quadratic
+    cone program solvers", 2010, §4), Lorentz blocks kept in spectral form: ``W = η Q_v`` has eigenvalues
+    ``η ℓ`` on ``p₊ = (1, û)/√2``, ``η / ℓ`` on ``p₋ = (1, −û)/√2`` and ``η`` on the rest. Near the solution
+    ``ℓ²`` approaches ``1/μ``; a dense ``W²`` would lose its small eigenvalues to rounding (fatal in float32),
+    the spectral form keeps every one to relative ``eps·ℓ²``."""
+
+    eta: jax.Array  # (S,)
+    ell: jax.Array  # (S,) ≥ 1
+    axis: jax.Array  # (S, 6) û
+    w: jax.Array  # (N, Q) nonnegative part, sqrt(s / z)
+    lam: _Cones
+
+
+def _nt_scaling(s: _Cones, z: _Cones) -> _Scaling:
+    s_n, z_n = _lorentz_norm(s.soc), _lorentz_norm(z.soc)
+    s_bar, z_bar = s.soc / s_n[:, None], z.soc / z_n[:, None]
+    gamma = jnp.sqrt(0.5 * (1.0 + jnp.sum(s_bar * z_bar, axis=1)))
+    # w̄ = (s̄ + J z̄) / 2γ has w̄ᵀJw̄ = 1 and Q_w̄ z̄ = s̄, so W² = η² Q_w̄, whose eigenvalues are
+    # (w̄₀ ± |w̄₁|)² = ℓ^{±2}.
+    w0 = (s_bar[:, 0] + z_bar[:, 0]) / (2 * gamma)
+    w1 = (s_bar[:, 1:] - z_bar[:, 1:]) / (2 * gamma[:, None])
+    axis, w1_norm = safe_normalize(w1)
+    ell = w0 + w1_norm
+    eta = jnp.sqrt(s_n / z_n)
+    w = jnp.sqrt(s.lin / z.lin)
+    partial = _Scaling(eta, ell, axis, w, None)
+    return partial._replace(lam=_Cones(_lorentz_apply(partial, z.soc, 1), jnp.sqrt(s.lin * z.lin)))
+
+
+def _lorentz_apply(sc: _Scaling, v: jax.Array, power: int) -> jax.Array:
+    """``W^power v`` on Lorentz blocks; ``v`` is ``(S, 7)`` or ``(S, 7, m)``."""
+    def expand(a):
+        return a.reshape(a.shape + (1,) * (v.ndim - 2))
+
+    ones = jnp.ones_like(sc.ell)[:, None]
+    p_plus = jnp.concatenate([ones, sc.axis], axis=1) / jnp.sqrt(2.0)
+    p_minus = jnp.concatenate([ones, -sc.axis], axis=1) / jnp.sqrt(2.0)
+    c0 = sc.eta**power
+    c_plus, c_minus = c0 * sc.ell**power, c0 * sc.ell ** (-power)
+    proj_plus = jnp.sum(expand(p_plus) * v, axis=1, keepdims=True)
+    proj_minus = jnp.sum(expand(p_minus) * v, axis=1, keepdims=True)
+    c0, c_plus, c_minus = (expand(c[:, None]) for c in (c0, c_plus, c_minus))
+    return c0 * v + (c_plus - c0) * expand(p_plus) * proj_plus + (c_minus - c0) * expand(p_minus) * proj_minus
+
+
+def _scale(sc: _Scaling, v: _Cones, inverse: bool = False) -> _Cones:
+    """``W v`` (or ``W⁻¹ v``)."""
+    power = -1 if inverse else 1
+    return _Cones(_lorentz_apply(sc, v.soc, power), v.lin / sc.w if inverse else v.lin * sc.w)
+
+
+def _max_step(lam: _Cones, d: _Cones) -> jax.Array:
+    """Largest ``α ≥ 0`` (capped at a big number) with ``lam + α d`` in the cone, ``lam`` strictly inside."""
+    big = jnp.asarray(1e30, lam.soc.dtype)
+    # Lorentz: the smallest positive root of (l₀ + αd₀)² − |l₁ + αd₁|² = a α² + 2 b α + c, c > 0.
+    l, v = lam.soc, d.soc
+    a = v[:, 0] ** 2 - jnp.sum(v[:, 1:] ** 2, axis=1)
+    b = l[:, 0] * v[:, 0] - jnp.sum(l[:, 1:] * v[:, 1:], axis=1)
+    c = _lorentz_norm(l) ** 2
+    disc = b**2 - a * c
+    root = jnp.sqrt(jnp.maximum(disc, 0.0))
+    q = -(b + jnp.where(b >= 0, root, -root))  # stable roots q / a and c / q
+    r1 = jnp.where(a != 0, q / jnp.where(a != 0, a, 1.0), big)
+    r2 = jnp.where(q != 0, c / jnp.where(q != 0, q, 1.0), big)
+    roots = jnp.stack([r1, r2])
+    positive = (roots > 0) & (disc >= 0)
+    soc_step = jnp.min(jnp.where(positive, roots, big), axis=0)
+    lin_step = jnp.where(d.lin < 0, -lam.lin / jnp.where(d.lin < 0, d.lin, -1.0), big)
+    return jnp.minimum(jnp.min(soc_step), jnp.min(lin_step))
+
+
+class _Hessian(NamedTuple):
+    """``H = Lᵀ W⁻² L`` per block ``(N + 1)``, as operators: Lorentz blocks through the scaling, plus
+    ``β e₀e₀ᵀ`` for each contact's upper bound; linearised contacts as dense matrices and inverses."""
+
+    sc: _Scaling
+    upper: jax.Array  # (N,) β = z_up / s_up
+    dense: jax.Array | None  # (N, 7, 7) linearised contacts
+    dense_inv: jax.Array | None
+
+
+def _hessian(sc: _Scaling, directions: jax.Array | None) -> _Hessian:
+    upper = 1.0 / sc.w[:, -1] ** 2
+    if directions is None:
+        return _Hessian(sc, upper, None, None)
+    dtype = sc.w.dtype
+    a = jnp.concatenate([jnp.ones((directions.shape[0], 1), dtype), -directions], axis=1)  # (M, 7)
+    contact = jnp.einsum("mi,km,mj->kij", a, 1.0 / sc.w[:, :-1] ** 2, a).at[:, 0, 0].add(upper)
+    shift = eps(dtype) * jnp.trace(contact, axis1=1, axis2=2)[:, None, None] * jnp.eye(7, dtype=dtype)
+    chol = jnp.linalg.cholesky(contact + shift)
+    inverse = jax.vmap(lambda c: jax.scipy.linalg.cho_solve((c, True), jnp.eye(7, dtype=dtype)))(chol)
+    return _Hessian(sc, upper, contact, inverse)
+
+
+def _hessian_apply(h: _Hessian, v: jax.Array, inverse: bool = False) -> jax.Array:
+    """``H v`` or ``H⁻¹ v`` for blocks ``v`` ``(N + 1, 7)`` or ``(N + 1, 7, m)``."""
+    n = h.upper.shape[0]
+
+    def expand(a):
+        return a.reshape(a.shape + (1,) * (v.ndim - 2))
+
+    if h.dense is not None:
+        contacts = jnp.einsum("kij,kj...->ki...", h.dense_inv if inverse else h.dense, v[:n])
+        slack = _lorentz_apply(h.sc, v[n:], 2 if inverse else -2)
+        return jnp.concatenate([contacts, slack])
+    if not inverse:
+        return _lorentz_apply(h.sc, v, -2).at[:n, 0].add(expand(h.upper) * v[:n, 0])
+    # (W⁻² + β e₀e₀ᵀ)⁻¹ = W (I + β u uᵀ)⁻¹ W with u = W e₀, applied as W (q⊥ + û (û·q) / (1 + β|u|²)) for
+    # q = W v: no cancellation when the upper bound binds (β|u|² ≫ 1), unlike Sherman–Morrison on W².
+    q = _lorentz_apply(h.sc, v, 1)
+    contacts = h.sc._replace(eta=h.sc.eta[:n], ell=h.sc.ell[:n], axis=h.sc.axis[:n])
+    u = _lorentz_apply(contacts, jnp.zeros((n, 7), v.dtype).at[:, 0].set(1.0), 1)  # (N, 7)
+    u_hat, u_norm = safe_normalize(u)
+    along = jnp.sum(expand(u_hat) * q[:n], axis=1, keepdims=True)
+    shrink = expand((1.0 / (1.0 + h.upper * u_norm**2))[:, None])
+    q = q.at[:n].set(q[:n] - expand(u_hat) * along + expand(u_hat) * along * shrink)
+    return _lorentz_apply(h.sc, q, 1)
 
 
 def _block_maps(conic: _Conic) -> jax.Array:
-    """All blocks' maps into the equilibrium, ``(N + 1, 6, 7)``: contacts ``B_i``, slack ``[−I, 0]``."""
+    """All blocks' maps into the equilibrium, ``(N + 1, 6, 7)``: contacts ``B_i``, slack ``[0, −I/ρ]``.
+
+    The slack block holds ``ρ (σ, s)``: with unit cost like the contacts, its primal and dual variables have
+    the same magnitudes as theirs instead of ``1/ρ`` and ``ρ``, which would cost ~ρ² in conditioning.
+    """
     dtype = conic.B.dtype
-    slack_map = jnp.concatenate([-jnp.eye(6, dtype=dtype), jnp.zeros((6, 1), dtype)], axis=1)
+    slack_map = jnp.concatenate([jnp.zeros((6, 1), dtype), -jnp.eye(6, dtype=dtype) / conic.rho], axis=1)
     return jnp.concatenate([conic.B, slack_map[None]])
 
 
 def _costs(conic: _Conic) -> jax.Array:
     n = conic.B.shape[0]
-    c = jnp.zeros((n + 1, 7), conic.B.dtype)
-    return c.at[:-1, _F].set(1.0).at[-1, _F].set(conic.rho)
+    return jnp.zeros((n + 1, 7), conic.B.dtype).at[:, 0].set(1.0)
 
 
-def _kkt_solve(hess_inv: jax.Array, maps: jax.Array, top: jax.Array, bottom: jax.Array):
-    """Solve ``[H Eᵀ; E 0] [u; w] = [top; bottom]`` for block-diagonal ``H`` (given as its inverse blocks
-    ``(K, 7, 7)``) and ``E`` the row of block maps ``(K, 6, 7)``, by the Schur complement
-    ``S = Σ_k E_k H_k⁻¹ E_kᵀ`` (Cholesky, with a relative ``eps`` shift against the ill-conditioning that
-    every interior point method meets near the solution)."""
-    h_inv_top = jnp.einsum("kij,kj->ki", hess_inv, top)  # (K, 7)
-    h_inv_mapsT = jnp.einsum("kij,klj->kil", hess_inv, maps)  # (K, 7, 6)
+class _Factor(NamedTuple):
+    hessian: _Hessian
+    h_inv_mapsT: jax.Array  # (K, 7, 6)
+    schur_chol: jax.Array  # (6, 6)
+
+
+def _kkt_factor(hessian: _Hessian, maps: jax.Array) -> _Factor:
+    """Factor ``[H Eᵀ; E 0]`` for block-diagonal ``H`` through the Schur complement ``S = Σ_k E_k H_k⁻¹ E_kᵀ``
+    (Cholesky, with a relative ``eps`` shift: S grows ill-conditioned near the solution, as in every interior
+    point method)."""
+    h_inv_mapsT = _hessian_apply(hessian, jnp.swapaxes(maps, 1, 2), inverse=True)
     schur = jnp.einsum("kij,kjl->il", maps, h_inv_mapsT)
-    schur = 0.5 * (schur + schur.T) + 10 * eps(schur.dtype) * jnp.max(jnp.diag(schur)) * jnp.eye(6, dtype=schur.dtype)
-    factor = (jnp.linalg.cholesky(schur), True)
-    rhs = jnp.einsum("kij,kj->i", maps, h_inv_top) - bottom
-    w = jax.scipy.linalg.cho_solve(factor, rhs)
-    u = h_inv_top - jnp.einsum("kij,j->ki", h_inv_mapsT, w)
-    # S has condition number ~τ near the solution, so E u misses `bottom` by ~eps·τ; two rounds of refinement
-    # on the equilibrium rows (δw = S⁻¹ e, δu = −H⁻¹Eᵀ δw keeps the first rows) stop the iterates drifting off
-    # equilibrium, which the line search could otherwise mistake for progress.
+    schur = 0.5 * (schur + schur.T)
+    schur = schur + 10 * eps(schur.dtype) * jnp.max(jnp.diag(schur)) * jnp.eye(6, dtype=schur.dtype)
+    return _Factor(hessian, h_inv_mapsT, jnp.linalg.cholesky(schur))
+
+
+def _schur_solve(factor: _Factor, maps: jax.Array, top: jax.Array, bottom: jax.Array):
+    h_inv_top = _hessian_apply(factor.hessian, top, inverse=True)
+    w = jax.scipy.linalg.cho_solve((factor.schur_chol, True), jnp.einsum("kij,kj->i", maps, h_inv_top) - bottom)
+    return h_inv_top - jnp.einsum("kij,j->ki", factor.h_inv_mapsT, w), w
+
+
+def _kkt_solve(factor: _Factor, maps: jax.Array, top: jax.Array, bottom: jax.Array):
+    """Solve ``[H Eᵀ; E 0] [u; w] = [top; bottom]`` with iterative refinement: near the solution ``H`` has
+    condition number ~1/μ², and the shifted Schur solve alone leaves residuals that the outer iteration would
+    read as infeasibility."""
+    u, w = _schur_solve(factor, maps, top, bottom)
     for _ in range(_REFINEMENTS):
-        miss = jnp.einsum("kij,kj->i", maps, u) - bottom
-        dw = jax.scipy.linalg.cho_solve(factor, miss)
-        w = w + dw
-        u = u - jnp.einsum("kij,j->ki", h_inv_mapsT, dw)
+        r_top = top - _hessian_apply(factor.hessian, u) - jnp.einsum("kij,i->kj", maps, w)
+        r_bottom = bottom - jnp.einsum("kij,kj->i", maps, u)
+        du, dw = _schur_solve(factor, maps, r_top, r_bottom)
+        u, w = u + du, w + dw
     return u, w
 
 
-def _newton_step(x, weight, conic: _Conic, directions):
-    """Newton step for ``weight · cᵀx + φ(x)`` on the equilibrium: ``(Δx, ν, λ, value)``, ``ν`` the
-    multiplier, ``λ`` the Newton decrement, ``value`` the barrier objective at ``x``."""
-    maps = _block_maps(conic)
-    value, grad, hess, hess_inv = _barrier(x, conic.f_max, directions)
-    residual = jnp.einsum("kij,kj->i", maps, x) - conic.b
-    step, nu = _kkt_solve(hess_inv, maps, -(weight * _costs(conic) + grad), -residual)
-    decrement = jnp.sqrt(jnp.maximum(jnp.einsum("ki,kij,kj->", step, hess, step), 0.0))
-    return step, nu, decrement, weight * jnp.sum(_costs(conic) * x) + value
+_REFINEMENTS = 2
+_STEP_FRACTION = 0.99  # of the way to the cone boundary
+_BACKTRACKS = 8
 
 
-def _start(conic: _Conic) -> jax.Array:
-    """A strictly interior point with the equilibrium met exactly (the slack takes the rest)."""
+def _resolvably_inside(v: _Cones) -> jax.Array:
+    """Strictly inside, by more than rounding can blur."""
+    margin = 16 * eps(v.soc.dtype)
+    top = v.soc[:, 0]
+    soc_ok = jnp.all((top > 0) & (top - safe_norm(v.soc[:, 1:]) > margin * top))
+    return soc_ok & jnp.all(v.lin > jnp.finfo(v.lin.dtype).tiny)
+
+
+class _State(NamedTuple):
+    x: jax.Array  # (N + 1, 7) blocks (F, g) and the slack (σ, s)
+    y: jax.Array  # (6,) equilibrium multiplier
+    s: _Cones  # cone variables
+    z: _Cones  # their duals
+    iterations: jax.Array  # ()
+    result: jax.Array  # () RUNNING, CONVERGED or STALLED
+
+
+def _start(conic: _Conic, directions) -> _State:
+    """A primal and dual feasible interior start: contacts at ``F = min(1, f_max / 2)``, ``g = 0``, the
+    slack meeting the equilibrium exactly; ``y = 0`` and ``z`` with ``Lᵀz = c``."""
     n = conic.B.shape[0]
     dtype = conic.B.dtype
-    contacts = jnp.zeros((n, 7), dtype).at[:, _F].set(jnp.minimum(1.0, 0.5 * conic.f_max))
-    s = jnp.einsum("kij,kj->i", conic.B, contacts) - conic.b
-    slack = jnp.concatenate([s, (safe_norm(s) + 1.0)[None]])
-    return jnp.concatenate([contacts, slack[None]])
+    contacts = jnp.zeros((n, 7), dtype).at[:, 0].set(jnp.minimum(1.0, 0.5 * conic.f_max))
+    s_eq = jnp.einsum("kij,kj->i", conic.B, contacts) - conic.b
+    slack = conic.rho * jnp.concatenate([(safe_norm(s_eq) + 1.0)[None], s_eq])
+    x = jnp.concatenate([contacts, slack[None]])
+    s = jax.tree.map(jnp.add, _cone_map(x, directions), _cone_offset(conic, directions))
+    upper = jnp.ones((n, 1), dtype)
+    slack_dual = jnp.zeros((1, 7), dtype).at[0, 0].set(1.0)
+    if directions is None:
+        z = _Cones(jnp.concatenate([jnp.zeros((n, 7), dtype).at[:, 0].set(2.0), slack_dual]), upper)
+    else:
+        planes = jnp.full((n, directions.shape[0]), 2.0 / directions.shape[0], dtype)
+        z = _Cones(slack_dual, jnp.concatenate([planes, upper], axis=1))
+    return _State(x, jnp.zeros(6, dtype), s, z, jnp.asarray(0, jnp.int32), jnp.asarray(RUNNING, jnp.int32))
 
 
-_REFINEMENTS = 2
-_STEP_CANDIDATES = 16  # backtracking halvings tried at once (vectorised line search)
-
-
-def _path_step(state, conic: _Conic, options: SolverOptions, directions):
-    """One Newton step of path following; ``state = (x, weight, λ, iterations)``."""
-    x, weight, _, it = state
-    final_weight = options.barrier_weight_for(conic.B.dtype)
-    alphas = 0.5 ** jnp.arange(_STEP_CANDIDATES, dtype=conic.B.dtype)
-    step, _, lam, _ = _newton_step(x, weight, conic, directions)
-    # Line search over all candidate steps at once. Near the centre (λ < 1/4) the full Newton step is
-    # inside and converges quadratically; farther out, Armijo backtracking on the barrier objective,
-    # falling back to the damped step 1/(1 + λ) that self-concordance guarantees (B&V §9.6.4).
-    change, inside = jax.vmap(lambda a: _barrier_change(x, a * step, conic.f_max, directions))(alphas)
-    change = change + weight * alphas * jnp.sum(_costs(conic) * step)
-    armijo = inside & (change <= -0.01 * alphas * lam**2)
-    first_inside = alphas[jnp.argmax(inside)]
-    damped = 1.0 / (1.0 + lam)
-    alpha = jnp.where(lam < 0.25, first_inside, jnp.where(jnp.any(armijo), alphas[jnp.argmax(armijo)], damped))
-    alpha = jnp.where(jnp.any(inside), alpha, 0.0)
-    x = x + alpha * step
-    raise_weight = (lam <= 0.5) & (weight < final_weight)
-    weight = jnp.where(raise_weight, jnp.minimum(weight * options.growth, final_weight), weight)
-    lam = jnp.where(raise_weight, jnp.inf, lam)  # a new weight needs new centring
-    return x, weight, lam, it + 1
-
-
-def _path_start(conic: _Conic, options: SolverOptions):
-    dtype = conic.B.dtype
-    x0 = _start(conic)
-    theta = options.barrier_parameter(conic.B.shape[0])
-    weight0 = jnp.clip(theta / jnp.sum(_costs(conic) * x0), 1e-3, options.barrier_weight_for(dtype))
-    return x0, weight0.astype(dtype), jnp.asarray(jnp.inf, dtype), jnp.asarray(0, jnp.int32)
-
-
-def _solve_conic(conic: _Conic, options: SolverOptions, directions):
-    """Path following to the central point at the final barrier weight. Returns ``(x, ν, stats)``."""
-    dtype = conic.B.dtype
-    final_weight = options.barrier_weight_for(dtype)
-    tol = eps(dtype)  # λ² at which the final centring stops
-
-    def cond(state):
-        _, weight, lam, it = state
-        done = (weight >= final_weight) & (lam**2 <= tol)
-        return (~done) & (it < options.max_iterations)
-
-    state = jax.lax.while_loop(cond, lambda s: _path_step(s, conic, options, directions), _path_start(conic, options))
-    x, _, _, it = state
-    # The multiplier and decrement at the returned point.
-    _, nu, lam, _ = _newton_step(x, final_weight, conic, directions)
-    return x, nu, (lam, it, final_weight)
-
-
-def _optimality(x, nu, conic: _Conic, weight, directions):
-    """Smoothed KKT residual: ``(τ c + ∇φ(x) + Eᵀν, E x − b)``."""
+def _residuals(state: _State, conic: _Conic, directions):
+    """Dual ``c + Eᵀy − Lᵀz`` ``(K, 7)``, primal ``E x − b`` ``(6,)`` and cone ``s − L x − h``."""
     maps = _block_maps(conic)
-    _, grad, _, _ = _barrier(x, conic.f_max, directions)
-    stationarity = weight * _costs(conic) + grad + jnp.einsum("kij,i->kj", maps, nu)
-    feasibility = jnp.einsum("kij,kj->i", maps, x) - conic.b
-    return stationarity, feasibility
+    dual = _costs(conic) + jnp.einsum("kij,i->kj", maps, state.y) - _cone_map_T(state.z, directions)
+    primal = jnp.einsum("kij,kj->i", maps, state.x) - conic.b
+    cone = jax.tree.map(lambda s, l, h: s - l - h, state.s, _cone_map(state.x, directions),
+                        _cone_offset(conic, directions))
+    return dual, primal, cone
+
+
+def _pd_step(state: _State, conic: _Conic, options: SolverOptions, directions) -> _State:
+    """One Mehrotra predictor–corrector step towards the central point ``s ∘ z = μ e``."""
+    maps = _block_maps(conic)
+    mu_final = 1.0 / options.barrier_weight_for(conic.B.dtype, conic.B.shape[0])
+    degree = options.barrier_parameter(conic.B.shape[0])
+    sc = _nt_scaling(state.s, state.z)
+    factor = _kkt_factor(_hessian(sc, directions), maps)
+    dual, primal, cone = _residuals(state, conic, directions)
+    d_x, d_y, d_z = -dual, -primal, jax.tree.map(jnp.negative, cone)
+
+    def direction(t: _Cones):
+        """Newton direction for ``W⁻¹Δs + WΔz = t`` (scaled complementarity) and the linear residuals."""
+        inner = _scale(sc, jax.tree.map(lambda a, b: a - b, _scale(sc, t), d_z), inverse=True)
+        top = d_x + _cone_map_T(_scale(sc, inner, inverse=True), directions)
+        dx, dy = _kkt_solve(factor, maps, top, d_y)
+        ds = jax.tree.map(jnp.add, d_z, _cone_map(dx, directions))
+        ds_scaled = _scale(sc, ds, inverse=True)
+        dz_scaled = jax.tree.map(jnp.subtract, t, ds_scaled)
+        return dx, dy, ds, _scale(sc, dz_scaled, inverse=True), ds_scaled, dz_scaled
+
+    lam = sc.lam
+    mu = _inner(state.s, state.z) / degree
+    # Predictor (affine scaling): t = −λ.
+    _, _, _, _, ds_a, dz_a = direction(jax.tree.map(jnp.negative, lam))
+    alpha_a = jnp.minimum(1.0, jnp.minimum(_max_step(lam, ds_a), _max_step(lam, dz_a)))
+    lam_a_s = jax.tree.map(lambda l, d: l + alpha_a * d, lam, ds_a)
+    lam_a_z = jax.tree.map(lambda l, d: l + alpha_a * d, lam, dz_a)
+    mu_a = _inner(lam_a_s, lam_a_z) / degree
+    sigma = jnp.clip(mu_a / mu, 0.0, 1.0) ** 3
+    target = jnp.maximum(sigma * mu, mu_final)
+    # Corrector: λ ∘ (ΔS + ΔZ) = −λ∘λ − Δs_a∘Δz_a + target·e. Once the target is the final μ, plain Newton
+    # centring: the second-order term of a step towards μ = 0 does not vanish there and would make the final
+    # convergence linear.
+    second_order = jnp.where(sigma * mu > mu_final, 1.0, 0.0)
+    rhs = jax.tree.map(lambda a, b, e: -a - second_order * b + target * e, _jordan(lam, lam), _jordan(ds_a, dz_a),
+                       _identity(lam))
+    dx, dy, ds, dz, ds_scaled, dz_scaled = direction(_jordan_solve(lam, rhs))
+    finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in jax.tree.leaves((dx, dy, ds, dz))]))
+    dx, dy, ds, dz, ds_scaled, dz_scaled = jax.tree.map(  # a broken direction is no step, never NaN
+        lambda a: jnp.where(finite, a, 0.0), (dx, dy, ds, dz, ds_scaled, dz_scaled))
+    alpha = jnp.minimum(1.0, _STEP_FRACTION * jnp.minimum(_max_step(lam, ds_scaled), _max_step(lam, dz_scaled)))
+    # The step length comes from the scaled variables; the unscaled update can still round onto the boundary
+    # when a variable shrinks by orders of magnitude in one step (float32), so back off until it resolves.
+    trials = alpha * 0.5 ** jnp.arange(_BACKTRACKS, dtype=alpha.dtype)
+    inside = jax.vmap(lambda a: _resolvably_inside(jax.tree.map(lambda u, v: u + a * v, state.s, ds))
+                      & _resolvably_inside(jax.tree.map(lambda u, v: u + a * v, state.z, dz)))(trials)
+    alpha = jnp.where(jnp.any(inside), trials[jnp.argmax(inside)], 0.0)
+    new = _State(state.x + alpha * dx, state.y + alpha * dy,
+                 jax.tree.map(lambda a, b: a + alpha * b, state.s, ds),
+                 jax.tree.map(lambda a, b: a + alpha * b, state.z, dz),
+                 state.iterations + 1, state.result)
+    # Stalled: the steps have shrunk to rounding before the tolerances were met (float32 cannot centre the
+    # large slack of a wrench the grasp cannot hold); the point is as good as the dtype gets, and the
+    # reported bias bound (the duality gap) says how good that is.
+    progress = jnp.max(jnp.abs(alpha * dx)) / (1.0 + jnp.max(jnp.abs(state.x)))
+    stalled = (progress <= jnp.sqrt(eps(conic.B.dtype))) & (_inner(new.s, new.z) >= 0.95 * _inner(state.s, state.z))
+    result = jnp.where(_converged(new, conic, options, directions), CONVERGED, jnp.where(stalled, STALLED, RUNNING))
+    return new._replace(result=result.astype(jnp.int32))
+
+
+def _converged(state: _State, conic: _Conic, options: SolverOptions, directions) -> jax.Array:
+    """Primal residuals at ``sqrt(eps)``, the dual residual at ``eps^⅓`` of the dual variables' size, and
+    ``s ∘ z`` within 1 % (float32: 10 %) of ``μ e``, the central point of the fixed barrier weight. The dual test is the
+    loose one because its rounding grows like ``z² eps / μ``: wrenches a grasp cannot hold drive the duals up
+    to the slack price ρ."""
+    dtype = conic.B.dtype
+    tol = jnp.sqrt(eps(dtype))
+    mu_final = 1.0 / options.barrier_weight_for(dtype, conic.B.shape[0])
+    dual, primal, cone = _residuals(state, conic, directions)
+    dual_size = 1.0 + jnp.maximum(jnp.max(jnp.abs(state.z.soc)), jnp.max(jnp.abs(state.z.lin)))
+    dual_size = dual_size + jnp.max(jnp.abs(state.y)) * jnp.max(jnp.abs(conic.B))
+    linear_ok = (jnp.max(jnp.abs(dual)) <= eps(dtype) ** (1 / 3) * dual_size) & (
+        jnp.max(jnp.abs(primal)) <= tol * (1.0 + jnp.max(jnp.abs(conic.b))))
+    sz = _jordan(state.s, state.z)
+    centre = jax.tree.map(lambda a, e: a - mu_final * e, sz, _identity(sz))
+    # sᵀz of a Lorentz block cancels terms of size |s||z|: allow for the rounding (float32 at small μ).
+    rounding = 64 * eps(dtype) * safe_norm(state.s.soc) * safe_norm(state.z.soc)
+    spread = (0.01 if dtype == jnp.float64 else 0.1) * mu_final  # float32 Newton steps stall near 3 %
+    central = jnp.all(jnp.abs(centre.soc) <= spread + rounding[:, None]) & jnp.all(jnp.abs(centre.lin) <= spread)
+    cone_ok = jnp.maximum(jnp.max(jnp.abs(cone.soc)), jnp.max(jnp.abs(cone.lin))) <= tol * (1.0 + conic.f_max)
+    return linear_ok & central & cone_ok
+
+
+def _solve_conic(conic: _Conic, options: SolverOptions, directions) -> _State:
+    def cond(state):
+        return (state.result == RUNNING) & (state.iterations < options.max_iterations)
+
+    return jax.lax.while_loop(cond, lambda st: _pd_step(st, conic, options, directions), _start(conic, directions))
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(1,))
 def _central_point(conic: _Conic, options: SolverOptions):
-    directions = None if options.model == "ellipsoid" else ellipsoid_directions(options.num_directions,
-                                                                                dtype=conic.B.dtype)
-    return _solve_conic(conic, options, directions)
+    """``(x, y, stats)`` at the central point; ``stats = (iterations, result, gap sᵀz)`` carry no gradient."""
+    state = _solve_conic(conic, options, _directions(options, conic.B.dtype))
+    return state.x, state.y, (state.iterations, state.result, _inner(state.s, state.z))
+
+
+def _directions(options: SolverOptions, dtype):
+    return None if options.model == "ellipsoid" else ellipsoid_directions(options.num_directions, dtype=dtype)
 
 
 def _central_point_fwd(conic, options):
-    out = _central_point(conic, options)
-    x, nu, _ = out
-    return out, (conic, x, nu)
+    directions = _directions(options, conic.B.dtype)
+    state = _solve_conic(conic, options, directions)
+    return (state.x, state.y, (state.iterations, state.result, _inner(state.s, state.z))), (conic, state)
 
 
 def _central_point_bwd(options, saved, cotangents):
-    conic, x, nu = saved
-    x_bar, nu_bar, _ = cotangents
-    directions = None if options.model == "ellipsoid" else ellipsoid_directions(options.num_directions,
-                                                                                dtype=conic.B.dtype)
-    weight = options.barrier_weight_for(conic.B.dtype)
-    _, _, _, hess_inv = _barrier(x, conic.f_max, directions)
-    # z* solves r(z, θ) = 0 with ∂r/∂z the symmetric KKT matrix, so θ̄ = −(∂r/∂θ)ᵀ K⁻¹ z̄.
-    u, w = _kkt_solve(hess_inv, _block_maps(conic), x_bar, nu_bar)
-    _, vjp = jax.vjp(lambda c: _optimality(x, nu, c, weight, directions), conic)
-    (conic_bar,) = vjp((-u, -w))
-    return (conic_bar,)
+    """Implicit differentiation of ``r = (c + μ Lᵀ∇φ(Lx + h) + Eᵀy, E x − b) = 0``: with ``K = ∂r/∂(x, y)``
+    (symmetric; its Hessian block ``μ Lᵀ∇²φ L = Lᵀ W⁻² L`` at a central point) ``θ̄ = −(∂r/∂θ)ᵀ K⁻¹ z̄``."""
+    conic, state = saved
+    x_bar, y_bar, _ = cotangents
+    directions = _directions(options, conic.B.dtype)
+    sc = _nt_scaling(state.s, state.z)
+    maps = _block_maps(conic)
+    u, w = _kkt_solve(_kkt_factor(_hessian(sc, directions), maps), maps, x_bar, y_bar)
+    n = conic.B.shape[0]
+    # r₁ holds B_kᵀy (contacts), −y/ρ (slack) and μ / (f_max − F_k) (contacts' F entries, whose
+    # f_max-derivative is −z_up / s_up); r₂ = Σ_k B_k x_k − ρ⁻¹ x_slack − b.
+    B_bar = -(state.y[None, :, None] * u[:n, None, :] + w[None, :, None] * state.x[:n, None, :])
+    b_bar = w
+    rho_bar = -(jnp.dot(u[n, 1:], state.y) + jnp.dot(w, state.x[n, 1:])) / conic.rho**2
+    upper_ratio = state.z.lin[:, -1] / state.s.lin[:, -1]
+    f_max_bar = jnp.sum(u[:n, 0] * upper_ratio)
+    return (_Conic(B_bar, b_bar, f_max_bar, rho_bar),)
 
 
 _central_point.defvjp(_central_point_fwd, _central_point_bwd)
@@ -492,25 +697,21 @@ def solve_min_force(problem: GraspProblem, options: SolverOptions = SolverOption
         raise ValueError(f"solve_min_force takes one problem; got A_scaled {problem.A_scaled.shape} and "
                          f"disturbance {problem.disturbance.shape} (vmap over a batch).")
     conic, length, scale = _conic_form(problem, options)
-    x, nu, (lam, iterations, weight) = _central_point(conic, options)
+    x, y, (iterations, code, gap) = _central_point(conic, options)
     dtype = conic.B.dtype
     valid = problem.valid
-    forces = jnp.where(valid, scale * x[:-1, _F], 0.0)
-    maps = conic.B
-    unscale = jnp.concatenate([jnp.full(3, 1.0, dtype), jnp.full(3, 1.0, dtype) * length]) * scale
-    contact = unscale * jnp.einsum("kij,kj->ki", maps, x[:-1])
-    chol = jnp.linalg.cholesky(problem.A_scaled)
-    g = x[:-1, :_F]
-    f_scaled = jax.vmap(lambda r, v: jax.scipy.linalg.solve_triangular(r.T, v, lower=False))(chol, g)
-    lengths = jnp.broadcast_to(problem.length_scale[:, None], (g.shape[0], 3))
+    forces = jnp.where(valid, scale * x[:-1, 0], 0.0)
+    row_scale = jnp.concatenate([jnp.ones(3, dtype), jnp.full(3, 1.0, dtype) / length])
+    contact = scale * jnp.einsum("kij,kj->ki", conic.B, x[:-1]) / row_scale
+    chol = _cholesky(problem.A_scaled)
+    f_scaled = jax.vmap(lambda r, v: jax.scipy.linalg.solve_triangular(r.T, v, lower=False))(chol, x[:-1, 1:])
+    lengths = jnp.broadcast_to(problem.length_scale[:, None], (problem.num_contacts, 3))
     to_si = jnp.concatenate([jnp.ones_like(lengths), lengths], axis=1)
     friction = jnp.where(valid[:, None], scale * to_si * f_scaled, 0.0)
-    slack = unscale * x[-1, :_F]
-    slack_fraction = safe_norm(x[-1, :_F])
-    theta = options.barrier_parameter(problem.num_contacts)
-    # ∂ΣF̂/∂t̂ = ν/τ (b = −t̂); back to SI through t̂ = D t / d and ΣF = d ΣF̂.
-    row_scale = jnp.concatenate([jnp.full(3, 1.0, dtype), jnp.full(3, 1.0, dtype) / length])
-    sensitivity = row_scale * nu / weight
+    slack = scale * x[-1, 1:] / (conic.rho * row_scale)
+    slack_fraction = safe_norm(x[-1, 1:]) / conic.rho
+    # ∂ΣF̂/∂t̂ = y (b = −t̂); in SI through t̂ = D t / d and ΣF = d ΣF̂.
+    sensitivity = row_scale * y
     return SolverResult(
         forces=forces,
         total_force=jnp.sum(forces),
@@ -520,9 +721,8 @@ def solve_min_force(problem: GraspProblem, options: SolverOptions = SolverOption
         slack_fraction=slack_fraction,
         resisted=slack_fraction <= options.resisted_tolerance_for(dtype),
         sensitivity=sensitivity,
-        bias_bound=scale * (theta + lam**2) / weight,
+        bias_bound=scale * gap,
         disturbance_scale=scale,
-        newton_decrement=lam,
         iterations=iterations,
-        result=jnp.where(iterations >= options.max_iterations, MAX_ITERATIONS, CONVERGED).astype(jnp.int32),
+        result=jnp.where(code == RUNNING, MAX_ITERATIONS, code).astype(jnp.int32),
     )
