@@ -119,7 +119,8 @@ class SolverOptions:
         penalty: slack price ``ρ`` in units of the largest total force ``N F_max / d`` (default 10).
         resisted_tolerance: the wrench counts as resisted when the slack is at most this fraction of ``d``
             (default ``1e-5`` in float64, ``1e-3`` in float32).
-        max_iterations: Newton steps before giving up (`MAX_ITERATIONS`); default 200.
+        max_iterations: Newton steps before giving up (`MAX_ITERATIONS`); default 50 (float64 needs 13–30,
+            float32 up to ~50 where rounding stalls it). Under ``vmap`` the batch runs as long as its slowest lane.
     """
 
     model: str = "ellipsoid"
@@ -127,7 +128,7 @@ class SolverOptions:
     smoothing: float | None = None
     penalty: float = 10.0
     resisted_tolerance: float | None = None
-    max_iterations: int = 200
+    max_iterations: int = 50
 
     def __post_init__(self):
         if self.model not in FRICTION_MODELS:
@@ -468,6 +469,31 @@ def _costs(conic: _Conic) -> jax.Array:
     return jnp.zeros((n + 1, 7), conic.B.dtype).at[:, 0].set(1.0)
 
 
+def _small_cholesky(a: jax.Array) -> jax.Array:
+    """Cholesky factor of a small SPD matrix ``(n, n)``, unrolled: under ``vmap`` XLA's CPU Cholesky of
+    tiny matrices is ~4× slower than this elementwise form."""
+    n = a.shape[-1]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        L[j][j] = jnp.sqrt(a[j, j] - sum(L[j][k] ** 2 for k in range(j)))
+        for i in range(j + 1, n):
+            L[i][j] = (a[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
+    zero = jnp.zeros_like(a[0, 0])
+    return jnp.stack([jnp.stack([L[i][j] if j <= i else zero for j in range(n)]) for i in range(n)])
+
+
+def _small_cho_solve(L: jax.Array, b: jax.Array) -> jax.Array:
+    """``(L Lᵀ)⁻¹ b`` for a small factor ``L`` ``(n, n)`` and ``b`` ``(n,)``, by unrolled substitution."""
+    n = L.shape[-1]
+    y = []
+    for i in range(n):
+        y.append((b[i] - sum(L[i, k] * y[k] for k in range(i))) / L[i, i])
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - sum(L[k, i] * x[k] for k in range(i + 1, n))) / L[i, i]
+    return jnp.stack(x)
+
+
 class _Factor(NamedTuple):
     hessian: _Hessian
     h_inv_mapsT: jax.Array  # (K, 7, 6)
@@ -482,12 +508,12 @@ def _kkt_factor(hessian: _Hessian, maps: jax.Array) -> _Factor:
     schur = jnp.einsum("kij,kjl->il", maps, h_inv_mapsT)
     schur = 0.5 * (schur + schur.T)
     schur = schur + 10 * eps(schur.dtype) * jnp.max(jnp.diag(schur)) * jnp.eye(6, dtype=schur.dtype)
-    return _Factor(hessian, h_inv_mapsT, jnp.linalg.cholesky(schur))
+    return _Factor(hessian, h_inv_mapsT, _small_cholesky(schur))
 
 
 def _schur_solve(factor: _Factor, maps: jax.Array, top: jax.Array, bottom: jax.Array):
     h_inv_top = _hessian_apply(factor.hessian, top, inverse=True)
-    w = jax.scipy.linalg.cho_solve((factor.schur_chol, True), jnp.einsum("kij,kj->i", maps, h_inv_top) - bottom)
+    w = _small_cho_solve(factor.schur_chol, jnp.einsum("kij,kj->i", maps, h_inv_top) - bottom)
     return h_inv_top - jnp.einsum("kij,j->ki", factor.h_inv_mapsT, w), w
 
 
@@ -504,7 +530,7 @@ def _kkt_solve(factor: _Factor, maps: jax.Array, top: jax.Array, bottom: jax.Arr
     return u, w
 
 
-_REFINEMENTS = 2
+_REFINEMENTS = 1
 _STEP_FRACTION = 0.99  # of the way to the cone boundary
 _BACKTRACKS = 8
 
