@@ -441,15 +441,11 @@ def _hessian_apply(h: _Hessian, v: jax.Array, inverse: bool = False) -> jax.Arra
         return jnp.concatenate([contacts, slack])
     if not inverse:
         return _lorentz_apply(h.sc, v, -2).at[:n, 0].add(expand(h.upper) * v[:n, 0])
-    # (W⁻² + β e₀e₀ᵀ)⁻¹ = W (I + β u uᵀ)⁻¹ W with u = W e₀, applied as W (q⊥ + û (û·q) / (1 + β|u|²)) for
-    # q = W v: no cancellation when the upper bound binds (β|u|² ≫ 1), unlike Sherman–Morrison on W².
+    # (W⁻² + β e₀e₀ᵀ)⁻¹ = W V W, see `_upper_bound_shrink`.
     q = _lorentz_apply(h.sc, v, 1)
-    contacts = h.sc._replace(eta=h.sc.eta[:n], ell=h.sc.ell[:n], axis=h.sc.axis[:n])
-    u = _lorentz_apply(contacts, jnp.zeros((n, 7), v.dtype).at[:, 0].set(1.0), 1)  # (N, 7)
-    u_hat, u_norm = safe_normalize(u)
+    u_hat, shrink = _upper_bound_shrink(h)
     along = jnp.sum(expand(u_hat) * q[:n], axis=1, keepdims=True)
-    shrink = expand((1.0 / (1.0 + h.upper * u_norm**2))[:, None])
-    q = q.at[:n].set(q[:n] - expand(u_hat) * along + expand(u_hat) * along * shrink)
+    q = q.at[:n].set(q[:n] - expand(u_hat) * along + expand(u_hat) * along * expand(shrink[:, None]))
     return _lorentz_apply(h.sc, q, 1)
 
 
@@ -496,25 +492,44 @@ def _small_cho_solve(L: jax.Array, b: jax.Array) -> jax.Array:
 
 class _Factor(NamedTuple):
     hessian: _Hessian
-    h_inv_mapsT: jax.Array  # (K, 7, 6)
     schur_chol: jax.Array  # (6, 6)
+
+
+def _upper_bound_shrink(h: _Hessian):
+    """For ellipsoid contacts ``H⁻¹ = W V W`` with ``V = I − (1 − κ) ûûᵀ``, ``û = W e₀ / |W e₀|`` and
+    ``κ = 1 / (1 + β |W e₀|²)``: the upper bound ``β e₀e₀ᵀ`` written without cancellation (Sherman–Morrison
+    on ``W²`` loses it when the bound binds, ``β|W e₀|² ≫ 1``). Returns ``(û (N, 7), κ (N,))``."""
+    n = h.upper.shape[0]
+    contacts = h.sc._replace(eta=h.sc.eta[:n], ell=h.sc.ell[:n], axis=h.sc.axis[:n])
+    u = _lorentz_apply(contacts, jnp.zeros((n, 7), h.upper.dtype).at[:, 0].set(1.0), 1)
+    u_hat, u_norm = safe_normalize(u)
+    return u_hat, 1.0 / (1.0 + h.upper * u_norm**2)
 
 
 def _kkt_factor(hessian: _Hessian, maps: jax.Array) -> _Factor:
     """Factor ``[H Eᵀ; E 0]`` for block-diagonal ``H`` through the Schur complement ``S = Σ_k E_k H_k⁻¹ E_kᵀ``
     (Cholesky, with a relative ``eps`` shift: S grows ill-conditioned near the solution, as in every interior
-    point method)."""
-    h_inv_mapsT = _hessian_apply(hessian, jnp.swapaxes(maps, 1, 2), inverse=True)
-    schur = jnp.einsum("kij,kjl->il", maps, h_inv_mapsT)
+    point method). For Lorentz blocks ``S_k = Qᵀ V Q`` with ``Q = W E_kᵀ``: one scaling per block, no
+    explicit ``H⁻¹``."""
+    mapsT = jnp.swapaxes(maps, 1, 2)  # (K, 7, 6)
+    n = hessian.upper.shape[0]
+    if hessian.dense is None:
+        Q = _lorentz_apply(hessian.sc, mapsT, 1)
+        u_hat, shrink = _upper_bound_shrink(hessian)
+        along = jnp.einsum("ki,kia->ka", u_hat, Q[:n])  # (N, 6)
+        schur = jnp.einsum("kia,kib->ab", Q, Q) - jnp.einsum("k,ka,kb->ab", 1.0 - shrink, along, along)
+    else:
+        h_inv_mapsT = _hessian_apply(hessian, mapsT, inverse=True)
+        schur = jnp.einsum("kij,kjl->il", maps, h_inv_mapsT)
     schur = 0.5 * (schur + schur.T)
     schur = schur + 10 * eps(schur.dtype) * jnp.max(jnp.diag(schur)) * jnp.eye(6, dtype=schur.dtype)
-    return _Factor(hessian, h_inv_mapsT, _small_cholesky(schur))
+    return _Factor(hessian, _small_cholesky(schur))
 
 
 def _schur_solve(factor: _Factor, maps: jax.Array, top: jax.Array, bottom: jax.Array):
     h_inv_top = _hessian_apply(factor.hessian, top, inverse=True)
     w = _small_cho_solve(factor.schur_chol, jnp.einsum("kij,kj->i", maps, h_inv_top) - bottom)
-    return h_inv_top - jnp.einsum("kij,j->ki", factor.h_inv_mapsT, w), w
+    return _hessian_apply(factor.hessian, top - jnp.einsum("kij,i->kj", maps, w), inverse=True), w
 
 
 def _kkt_solve(factor: _Factor, maps: jax.Array, top: jax.Array, bottom: jax.Array):
