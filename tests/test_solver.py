@@ -1,0 +1,603 @@
+"""The minimal-force solver (DESIGN §6) against analytic cases and properties (DESIGN §Testing).
+
+* Two flat disk pads lifting a box: the exact ellipsoid of a uniform disk (force ``μN``, torsion ``(2/3)μNR``)
+  needs ``mg/μ`` with the centre of mass between the pads and ``2 sqrt((mg/2μ)² + (3mgd/4μR)²)`` with it
+  offset by ``d`` along the pads; limit surfaces fitted to sampled disk patches come within 3 %; the
+  hyperplane model needs no more, and more as its hyperplanes multiply.
+* Properties on real cup grasps: homogeneity in the disturbance, monotonicity in friction, invariance under
+  swapping the jaws and under rigid motions.
+* Gradients (`check_grads`, float64) on real instances, finite through the whole chain pose → solver, and
+  finite values and gradients for degenerate problems; dtypes, batching, bad input and result codes.
+
+Everything runs under ``jit``; compiled functions are shared between tests (compiling dominates the run time).
+"""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import jaxlie
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+from scipy.spatial.transform import Rotation
+
+from jaxwork.contact import ContactPatch
+from jaxwork.errors import JaxworkError
+from jaxwork.friction import friction_wrenches, patch_length, sample_screw_twists
+from jaxwork.gripper import Grasp, ParallelJawGripper
+from jaxwork.limit_surface import fit_limit_surface, grasp_limit_surfaces
+from jaxwork.objects import cup
+from jaxwork.reference import reference_disk_limit_surface
+from jaxwork.sampling import perturbed_poses, sample_antipodal_grasps
+from jaxwork.solver import CONVERGED, GraspProblem, SolverOptions, grasp_problem, solve_min_force
+
+F64 = jnp.float64
+ELLIPSOID = SolverOptions()
+LINEARIZED = SolverOptions(model="linearized", num_directions=64)
+
+# Two-disk lift.
+MASS, G, MU, RADIUS, WIDTH, F_MAX = 0.3, 9.81, 0.5, 0.01, 0.06, 235.0
+WEIGHT = MASS * G
+LENGTH = RADIUS / np.sqrt(2.0)
+STIFF = 1e12
+OFFSETS = (0.0, 0.005, 0.01, 0.03)
+
+# Real problems: the built-in cup (as `sample_grasp_problems(cup(), 8, 4, GRAVITY, seed=1)`).
+GRASPS, PERTURBATIONS, SEED = 8, 4, 1
+GRAVITY = ((0.0, 0.0, -1.0), (0.0, -0.7071, -0.7071))
+
+DIFF_FIELDS = ("A_scaled", "normal_wrenches", "centers", "center_of_mass", "disturbance", "max_force")
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Shared compiled functions
+
+
+_solve = jax.jit(solve_min_force, static_argnums=1)  # one problem
+
+
+@functools.cache
+def _batched(options, depth=1):
+    fn = lambda p: solve_min_force(p, options)  # noqa: E731
+    for _ in range(depth):
+        fn = jax.vmap(fn)
+    return jax.jit(fn)
+
+
+def _split(problem: GraspProblem):
+    """``(differentiable fields, the rest)`` of a problem."""
+    return (tuple(getattr(problem, k) for k in DIFF_FIELDS), (problem.length_scale, problem.valid))
+
+
+def _join(args, rest) -> GraspProblem:
+    return GraspProblem(**dict(zip(DIFF_FIELDS, args, strict=True)), length_scale=rest[0], valid=rest[1])
+
+
+def _objective(result, weights):
+    """Total force plus a fixed random weighting of the forces and friction wrenches."""
+    w_forces, w_friction = weights
+    return result.total_force + jnp.sum(w_forces * result.forces) + jnp.sum(w_friction * result.friction_wrenches)
+
+
+def _random_weights(num_contacts, seed):
+    rng = np.random.default_rng(seed)
+    return (jnp.asarray(rng.normal(size=num_contacts)), jnp.asarray(rng.normal(size=(num_contacts, 6))))
+
+
+@functools.cache
+def _batched_value_and_grad(options):
+    """Per problem of a batch: the result and the gradient of `_objective` w.r.t. `DIFF_FIELDS`."""
+    def total(args, rest, weights):
+        def one(a, r, w):
+            result = solve_min_force(_join(a, r), options)
+            return _objective(result, w), result
+
+        values, results = jax.vmap(one)(args, rest, weights)
+        return jnp.sum(values), results
+
+    return jax.jit(jax.value_and_grad(total, has_aux=True))
+
+
+def _take(tree, i):
+    return jax.tree.map(lambda x: x[i], tree)
+
+
+def _stack(trees):
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def _host(tree):
+    return jax.tree.map(np.asarray, tree)
+
+
+def _all_finite(tree) -> bool:
+    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree.leaves(tree)
+               if jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Two-disk lift
+
+
+def disk_A_scaled(mu=MU, radius=RADIUS, length=LENGTH):
+    """Exact ellipsoid of a uniform disk with normal ``y``, scaled coordinates ``(force, torque / L)``."""
+    torsion = 1.0 / ((2.0 / 3.0) * mu * radius / length) ** 2
+    return np.diag([1.0 / mu**2, STIFF, 1.0 / mu**2, STIFF, torsion, STIFF])
+
+
+def disk_problem(offset=0.0, A=None, length_scale=(LENGTH, LENGTH), valid=(True, True), max_force=F_MAX,
+                 disturbance=(0.0, 0.0, -WEIGHT, 0.0, 0.0, 0.0)) -> GraspProblem:
+    """Pads at ``±y`` (centres ``(0, ±w/2, 0)``), the box's centre of mass at ``(offset, 0, 0)``."""
+    A = np.stack([disk_A_scaled()] * 2) if A is None else np.asarray(A)
+    return GraspProblem(
+        A_scaled=jnp.asarray(A, F64), length_scale=jnp.asarray(length_scale, F64),
+        centers=jnp.asarray([[0.0, WIDTH / 2, 0.0], [0.0, -WIDTH / 2, 0.0]], F64),
+        normal_wrenches=jnp.asarray([[0.0, -1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0, 0.0, 0.0]], F64),
+        valid=jnp.asarray(valid), center_of_mass=jnp.asarray([offset, 0.0, 0.0], F64),
+        disturbance=jnp.asarray(disturbance, F64), max_force=jnp.asarray(max_force, F64))
+
+
+def lift_total(offset):
+    """Analytic minimal total force: each pad lifts ``mg/2`` and twists ``mgd/2`` about its normal."""
+    return 2 * np.hypot(WEIGHT / (2 * MU), 3 * WEIGHT * offset / (4 * MU * RADIUS))
+
+
+def disk_patch(side, n=48):
+    """Uniform pressure on the pad disk at ``side · w/2`` along ``y``, an ``n × n`` grid masked to the disk;
+    inward normal ``−side · y``."""
+    g = (np.arange(n) + 0.5) / n * 2 * RADIUS - RADIUS
+    x, z = (a.ravel() for a in np.meshgrid(g, g))
+    inside = x**2 + z**2 <= RADIUS**2
+    points = np.stack([x, np.full_like(x, side * WIDTH / 2), z], axis=1)
+    normal = np.array([0.0, -side, 0.0])
+    p = len(x)
+    return ContactPatch(
+        points=jnp.asarray(points, F64), normals=jnp.asarray(np.tile(normal, (p, 1)), F64),
+        areas=jnp.asarray(np.where(inside, (2 * RADIUS / n) ** 2, 0.0), F64),
+        weights=jnp.asarray(inside / inside.sum(), F64), deformation=jnp.asarray(np.where(inside, 1e-3, 0.0), F64),
+        mask=jnp.asarray(inside), closing_direction=jnp.asarray(normal, F64), travel=jnp.zeros((), F64),
+        touches=jnp.array(True), too_wide=jnp.array(False), culling_overflow=jnp.array(False))
+
+
+@jax.jit
+def _fit_pads(patches):
+    twists = sample_screw_twists(128, dtype=F64)
+
+    def fit(patch):
+        wrenches = friction_wrenches(patch, twists, MU)
+        return fit_limit_surface(wrenches, patch_length(patch), patch.center_of_pressure, True)
+
+    return jax.vmap(fit)(patches)
+
+
+@pytest.fixture(scope="module")
+def fitted_pads():
+    patches = _stack([disk_patch(+1), disk_patch(-1)])
+    return patches, _fit_pads(patches)
+
+
+DEGENERATE = {
+    # A missing second pad: the first alone can only push along its normal (ΣF = 2), not lift.
+    "missing_push": dict(valid=(True, False), disturbance=(0.0, 2.0, 0.0, 0.0, 0.0, 0.0)),
+    "missing_lift": dict(valid=(True, False)),
+    "missing_zero_A_push": dict(valid=(True, False), A=np.stack([disk_A_scaled(), np.zeros((6, 6))]),
+                                length_scale=(LENGTH, 0.0), disturbance=(0.0, 2.0, 0.0, 0.0, 0.0, 0.0)),
+    "missing_zero_A_lift": dict(valid=(True, False), A=np.stack([disk_A_scaled(), np.zeros((6, 6))]),
+                                length_scale=(LENGTH, 0.0)),
+    # Each pad needs mg/2μ; F_max just above and below that.
+    "fmax_above": dict(max_force=1.02 * WEIGHT / (2 * MU)),
+    "fmax_below": dict(max_force=0.95 * WEIGHT / (2 * MU)),
+    "zero_disturbance": dict(disturbance=(0.0,) * 6),
+}
+
+
+@pytest.fixture(scope="module")
+def disk_batch(fitted_pads):
+    """All two-pad disk problems in one batch (one compiled value-and-gradient): exact and fitted surfaces
+    at every offset, and the degenerate cases. Returns ``{name: (problem, result, gradients)}``."""
+    patches, surfaces = fitted_pads
+    problems = {f"exact_{d}": disk_problem(d) for d in OFFSETS}
+    for d in OFFSETS:
+        problems[f"fitted_{d}"] = grasp_problem(patches, surfaces, jnp.asarray([d, 0.0, 0.0], F64),
+                                                jnp.asarray([0.0, 0.0, -WEIGHT, 0.0, 0.0, 0.0], F64), F_MAX)
+    problems.update({name: disk_problem(**kw) for name, kw in DEGENERATE.items()})
+    names = list(problems)
+    batch = _stack([problems[k] for k in names])
+    args, rest = _split(batch)
+    weights = _stack([_random_weights(2, seed=i) for i in range(len(names))])
+    (_, results), grads = _batched_value_and_grad(ELLIPSOID)(args, rest, weights)
+    results, grads = _host(results), _host(grads)
+    return {k: (problems[k], _take(results, i), _take(grads, i)) for i, k in enumerate(names)}
+
+
+def test_disk_surface_matches_reference():
+    """The hand-built ellipsoid is `reference_disk_limit_surface` turned from normal ``z`` to normal ``y``
+    (except for the stiffness given to what friction cannot produce)."""
+    A, length = reference_disk_limit_surface(MU, RADIUS)
+    assert length == pytest.approx(LENGTH)
+    mine = np.diag(disk_A_scaled())
+    np.testing.assert_allclose(mine[[0, 2, 4]], np.diag(A)[[0, 1, 5]], rtol=1e-12)
+
+
+@pytest.mark.parametrize("offset", OFFSETS)
+def test_exact_disk_ellipsoid_lift(disk_batch, offset):
+    _, res, _ = disk_batch[f"exact_{offset}"]
+    expected = lift_total(offset)
+    assert bool(res.resisted)
+    assert res.total_force == pytest.approx(expected, rel=5e-3)
+    np.testing.assert_allclose(res.forces[0], res.forces[1], rtol=1e-5)  # equal share
+    if offset == 0.0:
+        assert expected == pytest.approx(WEIGHT / MU)
+
+
+@pytest.mark.parametrize("offset", OFFSETS)
+def test_fitted_disk_surface_lift(disk_batch, offset):
+    problem, res, _ = disk_batch[f"fitted_{offset}"]
+    assert bool(problem.valid.all())
+    np.testing.assert_allclose(problem.length_scale, LENGTH, rtol=2e-2)
+    assert bool(res.resisted)
+    assert res.total_force == pytest.approx(lift_total(offset), rel=3e-2)
+    np.testing.assert_allclose(res.forces[0], res.forces[1], rtol=1e-3)
+
+
+def test_linearized_disk_below_ellipsoid_and_increasing(disk_batch):
+    """The M-hyperplane polytope contains the ellipsoid: it needs no more force, and more as M grows."""
+    exact = disk_batch["exact_0.0"][1]
+    problem = disk_problem(0.0)
+    totals = []
+    for m in (64, 256, 1024):
+        res = _solve(problem, SolverOptions(model="linearized", num_directions=m))
+        assert bool(res.resisted)
+        assert float(res.total_force) <= WEIGHT / MU + float(res.bias_bound)
+        assert float(res.total_force) <= float(exact.total_force) + float(res.bias_bound)
+        totals.append(float(res.total_force))
+    ratios = np.round(np.array(totals) * MU / WEIGHT, 4)
+    print(f"\nlinearised two-disk lift, Σ F / (mg/μ) for M = 64, 256, 1024: {ratios}")
+    assert totals[0] < totals[1] < totals[2]
+    assert totals[2] >= 0.9 * WEIGHT / MU
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Degenerate problems: finite values and gradients
+
+
+def _check_finite(entry):
+    _, res, grads = entry
+    assert _all_finite(res), res
+    assert _all_finite(grads), grads
+
+
+@pytest.mark.parametrize("kind", ["missing_push", "missing_zero_A_push"])
+def test_missing_patch_holdable(disk_batch, kind):
+    _, res, _ = disk_batch[kind]
+    assert _all_finite(res), res
+    assert bool(res.resisted)
+    assert res.forces[1] == 0.0 and np.all(res.friction_wrenches[1] == 0.0)
+    assert res.total_force == pytest.approx(2.0, rel=1e-5, abs=res.bias_bound)
+
+
+@pytest.mark.parametrize("kind", ["missing_lift", "missing_zero_A_lift"])
+def test_missing_patch_cannot_lift(disk_batch, kind):
+    _, res, _ = disk_batch[kind]
+    assert _all_finite(res), res
+    assert not bool(res.resisted)
+    assert res.slack_fraction > 1e-3
+    assert res.forces[1] == 0.0 and np.all(res.friction_wrenches[1] == 0.0)
+
+
+@pytest.mark.parametrize("kind", ["missing_push", "missing_lift"])
+def test_missing_patch_gradients_finite(disk_batch, kind):
+    _check_finite(disk_batch[kind])
+
+
+ZERO_A_NAN = ("solver bug: `_cholesky` picks the fallback factor with jnp.where after a Cholesky of the raw A, so "
+              "where A is not positive definite (all-zero A of a missing contact, or any indefinite A) the NaN "
+              "branch's VJP makes the A_scaled gradient NaN")
+
+
+@pytest.mark.xfail(strict=True, reason=ZERO_A_NAN)
+@pytest.mark.parametrize("kind", ["missing_zero_A_push", "missing_zero_A_lift"])
+def test_missing_patch_zero_A_gradients_finite(disk_batch, kind):
+    _check_finite(disk_batch[kind])
+
+
+def test_max_force_just_enough(disk_batch):
+    entry = disk_batch["fmax_above"]
+    _check_finite(entry)
+    problem, res, _ = entry
+    assert bool(res.resisted)
+    assert np.all(res.forces <= float(problem.max_force))
+    assert res.total_force == pytest.approx(WEIGHT / MU, rel=5e-3)
+
+
+def test_max_force_too_small(disk_batch):
+    """With both pads at ``F_max`` friction lifts ``2 μ F_max < mg``: the rest is slack."""
+    entry = disk_batch["fmax_below"]
+    _check_finite(entry)
+    problem, res, _ = entry
+    f_max = float(problem.max_force)
+    assert not bool(res.resisted)
+    assert res.slack_fraction > 0
+    assert np.all(res.forces <= f_max)
+    np.testing.assert_allclose(res.forces, f_max, rtol=1e-3)
+    shortfall = WEIGHT - 2 * MU * f_max
+    assert res.slack_fraction * res.disturbance_scale == pytest.approx(shortfall, rel=1e-2)
+
+
+def test_zero_disturbance(disk_batch):
+    entry = disk_batch["zero_disturbance"]
+    _check_finite(entry)
+    _, res, _ = entry
+    assert bool(res.resisted)
+    assert 0.0 <= res.total_force <= res.bias_bound
+    assert res.bias_bound < 1e-3
+
+
+@jax.jit
+def _single_contact_value_and_grad(args, rest, weights):
+    def total(a):
+        def one(a1, r1, w1):
+            result = solve_min_force(_join(a1, r1), ELLIPSOID)
+            return _objective(result, w1), result
+
+        values, results = jax.vmap(one)(a, rest, weights)
+        return jnp.sum(values), results
+
+    return jax.value_and_grad(total, has_aux=True)(args)
+
+
+def test_single_contact_infeasible():
+    """One pad, at the centre of mass, against a push ``P`` along its normal and ``T`` along its tangent:
+    held for ``T ≤ μP`` (with ``F = P``); beyond, the slack is ``min_F |(T − μF, P − F)| = (T − μP) / sqrt(1 +
+    μ²)`` at ``F = (μT + P) / (1 + μ²)``, all finite."""
+    push = 2.0
+
+    def problem(tangential):
+        return GraspProblem(
+            A_scaled=jnp.asarray(disk_A_scaled()[None], F64), length_scale=jnp.asarray([LENGTH], F64),
+            centers=jnp.zeros((1, 3), F64), normal_wrenches=jnp.asarray([[0.0, -1.0, 0.0, 0.0, 0.0, 0.0]], F64),
+            valid=jnp.asarray([True]), center_of_mass=jnp.zeros(3, F64),
+            disturbance=jnp.asarray([tangential, push, 0.0, 0.0, 0.0, 0.0], F64), max_force=jnp.asarray(F_MAX, F64))
+
+    tangentials = (0.5 * MU * push, 2.0 * MU * push)
+    args, rest = _split(_stack([problem(t) for t in tangentials]))
+    weights = _stack([_random_weights(1, seed=i) for i in range(2)])
+    (_, results), grads = _single_contact_value_and_grad(args, rest, weights)
+    results, grads = _host(results), _host(grads)
+    assert _all_finite(results) and _all_finite(grads)
+    held, beyond = _take(results, 0), _take(results, 1)
+    assert bool(held.resisted)
+    assert held.total_force == pytest.approx(push, rel=1e-5)
+    assert not bool(beyond.resisted)
+    t = tangentials[1]
+    expected_slack = (t - MU * push) / np.sqrt(1 + MU**2)
+    assert beyond.slack_fraction * beyond.disturbance_scale == pytest.approx(expected_slack, rel=1e-3)
+    assert np.linalg.norm(beyond.slack) == pytest.approx(expected_slack, rel=1e-3)
+    assert beyond.total_force == pytest.approx((MU * t + push) / (1 + MU**2), rel=1e-2)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Real problems
+
+
+@pytest.fixture(scope="module")
+def cup_data():
+    """The cup's grasps as `sample_grasp_problems(cup(), 8, 4, GRAVITY, seed=1)` builds them, with limit
+    surfaces for friction 0.5 (the base problems), 0.3 and 0.6, all at the same poses (`sample_grasp_problems`'
+    own friction argument also narrows the antipodal sampling cone, so it would change the grasps)."""
+    obj = cup()
+    gripper = ParallelJawGripper()
+    nominal, widths, _ = sample_antipodal_grasps(obj.mesh, GRASPS, gripper, 0.5, SEED)
+    poses, widths = perturbed_poses(nominal, PERTURBATIONS, seed=SEED + 1, widths=widths)
+    grasps = Grasp(jaxlie.SE3.from_matrix(jnp.asarray(poses, F64)), jnp.asarray(widths, F64))
+    geometry = obj.geometry_for(gripper).astype(F64)
+    twists = sample_screw_twists(128, dtype=F64)
+    chain = jax.jit(jax.vmap(lambda geo, tw, g, mu: grasp_limit_surfaces(geo, gripper, g, tw, mu),
+                             in_axes=(None, None, 0, None)))
+    gravity = np.asarray(GRAVITY)
+    gravity = gravity / np.linalg.norm(gravity, axis=1, keepdims=True)
+    disturbances = jnp.asarray(np.concatenate([obj.mass * 9.81 * gravity, np.zeros_like(gravity)], axis=1), F64)
+    com = jnp.asarray(obj.center_of_mass, F64)
+    per_pose = jax.jit(jax.vmap(lambda p, s: jax.vmap(
+        lambda t: grasp_problem(p, s, com, t, gripper.max_force))(disturbances)))
+    problems = {}
+    for mu in (0.5, 0.3, 0.6):
+        patches, surfaces = chain(geometry, twists, grasps, jnp.asarray(mu, F64))
+        problems[mu] = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), per_pose(patches, surfaces))
+    return dict(obj=obj, gripper=gripper, poses=poses, widths=widths, geometry=geometry, twists=twists,
+                com=com, disturbances=disturbances, problems=problems)
+
+
+def _doubled(p: GraspProblem) -> GraspProblem:
+    return GraspProblem(**{**vars(p), "disturbance": 2 * p.disturbance})
+
+
+def _swapped(p: GraspProblem) -> GraspProblem:
+    per_contact = ("A_scaled", "length_scale", "centers", "normal_wrenches", "valid")
+    return GraspProblem(**{**vars(p), **{k: jnp.flip(getattr(p, k), axis=1) for k in per_contact}})
+
+
+def _moved(p: GraspProblem, rotation: np.ndarray, translation: np.ndarray) -> GraspProblem:
+    """The whole problem rigidly moved: points ``x ↦ R x + p``; wrenches (and scaled wrenches) ``w ↦ T w`` with
+    ``T = blockdiag(R, R)``, so ``A ↦ T A Tᵀ``."""
+    R = jnp.asarray(rotation, F64)
+    T = jnp.asarray(np.kron(np.eye(2), rotation), F64)
+    return GraspProblem(
+        A_scaled=T @ p.A_scaled @ T.T, length_scale=p.length_scale,
+        centers=p.centers @ R.T + translation, normal_wrenches=p.normal_wrenches @ T.T, valid=p.valid,
+        center_of_mass=p.center_of_mass @ R.T + translation, disturbance=p.disturbance @ T.T,
+        max_force=p.max_force)
+
+
+VARIANTS = ("base", "doubled", "swapped", "moved", "friction_0.3", "friction_0.6")
+
+
+@pytest.fixture(scope="module")
+def cup_results(cup_data):
+    """Every variant of the cup problems in one batch (one compiled solve)."""
+    base = cup_data["problems"][0.5]
+    rotation = Rotation.from_rotvec([0.7, -1.9, 0.4]).as_matrix()
+    translation = jnp.asarray([0.31, -0.12, 0.47], F64)
+    variants = dict(base=base, doubled=_doubled(base), swapped=_swapped(base),
+                    moved=_moved(base, rotation, translation),
+                    **{"friction_0.3": cup_data["problems"][0.3], "friction_0.6": cup_data["problems"][0.6]})
+    count = base.disturbance.shape[0]
+    batch = jax.tree.map(lambda *xs: jnp.concatenate(xs), *(variants[k] for k in VARIANTS))
+    results = _host(_batched(ELLIPSOID)(batch))
+    out = {k: _take(results, slice(i * count, (i + 1) * count)) for i, k in enumerate(VARIANTS)}
+    resisted = out["base"].resisted
+    print(f"\n{count} cup problems, {resisted.sum()} resisted; friction 0.3: {out['friction_0.3'].resisted.sum()}, "
+          f"0.6: {out['friction_0.6'].resisted.sum()}")
+    assert count >= 50
+    assert 5 <= resisted.sum() < count  # both verdicts occur
+    return out
+
+
+def test_results_finite(cup_results):
+    for name in VARIANTS:
+        assert _all_finite(cup_results[name]), name
+
+
+def test_doubling_disturbance_doubles_force(cup_results):
+    base, doubled = cup_results["base"], cup_results["doubled"]
+    f_max = ParallelJawGripper().max_force
+    roomy = doubled.forces.max(axis=1) < 0.5 * f_max
+    both = base.resisted & doubled.resisted & roomy
+    assert both.sum() >= 5
+    assert np.all(doubled.resisted[base.resisted & roomy])  # what is held is held twice as hard
+    rel = np.abs(doubled.total_force - 2 * base.total_force) / doubled.total_force
+    allowed = 1e-4 + 2 * doubled.bias_bound / doubled.total_force
+    bad = np.flatnonzero(both & (rel > allowed))
+    assert len(bad) == 0, f"rel {rel[bad]}, allowed {allowed[bad]}"
+
+
+def test_more_friction_never_needs_more_force(cup_results):
+    low, high = cup_results["friction_0.3"], cup_results["friction_0.6"]
+    assert np.all(high.resisted[low.resisted]), np.flatnonzero(low.resisted & ~high.resisted)
+    both = low.resisted & high.resisted
+    assert both.sum() >= 3
+    bad = np.flatnonzero(both & (high.total_force > low.total_force * (1 + 1e-5)))
+    assert len(bad) == 0, f"Σ F(0.6) {high.total_force[bad]} > Σ F(0.3) {low.total_force[bad]}"
+
+
+def test_swapping_contacts_changes_nothing(cup_results):
+    base, swapped = cup_results["base"], cup_results["swapped"]
+    np.testing.assert_array_equal(swapped.resisted, base.resisted)
+    np.testing.assert_allclose(swapped.total_force, base.total_force, rtol=1e-6)
+    scale = base.total_force[:, None]
+    np.testing.assert_array_less(np.abs(np.sort(swapped.forces, axis=1) - np.sort(base.forces, axis=1)),
+                                 1e-6 * scale + 1e-300)
+
+
+def test_rigid_motion_changes_nothing(cup_results):
+    base, moved = cup_results["base"], cup_results["moved"]
+    np.testing.assert_array_equal(moved.resisted, base.resisted)
+    np.testing.assert_allclose(moved.total_force, base.total_force, rtol=1e-6)
+
+
+def test_feasible_instances_converge(cup_results, disk_batch):
+    for name in VARIANTS:
+        res = cup_results[name]
+        codes = res.result[res.resisted]
+        assert np.all(codes == CONVERGED), f"{name}: codes {codes}"
+    for name, (_, res, _) in disk_batch.items():
+        if bool(res.resisted):
+            assert int(res.result) == CONVERGED, name
+
+
+def _feasible_instances(cup_data, cup_results, count=3):
+    base = cup_results["base"]
+    ok = base.resisted & (base.result == CONVERGED) & (base.forces.max(axis=1) < 0.5 * F_MAX)
+    rows = np.flatnonzero(ok)[:count]
+    assert len(rows) == count
+    return rows
+
+
+@pytest.mark.parametrize("options", [ELLIPSOID, LINEARIZED], ids=["ellipsoid", "linearized"])
+def test_gradients_match_finite_differences(cup_data, cup_results, options):
+    problems = cup_data["problems"][0.5]
+    for row in _feasible_instances(cup_data, cup_results):
+        args, rest = _split(_take(problems, row))
+        weights = _random_weights(2, seed=int(row))
+
+        def f(*a, rest=rest, weights=weights):
+            return _objective(_solve(_join(a, rest), options), weights)
+
+        assert bool(_solve(_join(args, rest), options).resisted)
+        check_grads(f, args, order=1, modes=["rev"], eps=1e-5, atol=1e-4, rtol=1e-4)
+
+
+def test_gradient_through_whole_chain(cup_data, cup_results):
+    """pose → patches → limit surfaces → problem → solver: the gradient w.r.t. the grasp's SE(3) tangent."""
+    row = _feasible_instances(cup_data, cup_results, count=1)[0]
+    pose_index, gravity_index = divmod(int(row), len(GRAVITY))
+    grasp = Grasp(jaxlie.SE3.from_matrix(jnp.asarray(cup_data["poses"][pose_index], F64)),
+                  jnp.asarray(cup_data["widths"][pose_index], F64))
+    gripper = cup_data["gripper"]
+    disturbance = cup_data["disturbances"][gravity_index]
+
+    @jax.jit
+    def total(tangent, geometry, twists):
+        patches, surfaces = grasp_limit_surfaces(geometry, gripper, grasp.perturbed(tangent), twists, 0.5)
+        problem = grasp_problem(patches, surfaces, cup_data["com"], disturbance, gripper.max_force)
+        result = solve_min_force(problem, ELLIPSOID)
+        return result.total_force, result
+
+    (value, result), grad = jax.value_and_grad(total, has_aux=True)(jnp.zeros(6, F64), cup_data["geometry"],
+                                                                     cup_data["twists"])
+    assert bool(result.resisted)
+    assert float(value) == pytest.approx(cup_results["base"].total_force[row], rel=1e-6)
+    grad = np.asarray(grad)
+    assert np.all(np.isfinite(grad)), grad
+    assert np.linalg.norm(grad) > 0
+
+
+# ---------------------------------------------------------------------------------------------------------
+# dtypes, batching, bad input
+
+
+def test_float32_in_float32_out(cup_data, cup_results):
+    row = _feasible_instances(cup_data, cup_results, count=1)[0]
+    problem = _take(cup_data["problems"][0.5], row)
+    problem32 = jax.tree.map(lambda x: x.astype(jnp.float32) if jnp.issubdtype(x.dtype, jnp.floating) else x, problem)
+    res = _solve(problem32, ELLIPSOID)
+    for name, value in vars(res).items():
+        if name == "resisted":
+            assert value.dtype == jnp.bool_
+        elif name in ("iterations", "result"):
+            assert jnp.issubdtype(value.dtype, jnp.integer), name
+        else:
+            assert value.dtype == jnp.float32, name
+    assert _all_finite(res)
+    assert bool(res.resisted)
+    assert float(res.total_force) == pytest.approx(cup_results["base"].total_force[row], rel=1e-3)
+
+
+def test_vmap_matches_single_calls(cup_data):
+    problems = _take(cup_data["problems"][0.5], slice(10, 16))  # resisted and not
+    singles = _stack([_solve(_take(problems, i), ELLIPSOID) for i in range(6)])
+    flat = _batched(ELLIPSOID)(_take(problems, slice(0, 5)))
+    nested = _batched(ELLIPSOID, depth=2)(jax.tree.map(lambda x: x.reshape((2, 3) + x.shape[1:]), problems))
+    assert flat.total_force.shape == (5,) and flat.forces.shape == (5, 2)
+    assert nested.total_force.shape == (2, 3) and nested.friction_wrenches.shape == (2, 3, 2, 6)
+    for got, want in ((flat, _take(singles, slice(0, 5))),
+                      (jax.tree.map(lambda x: x.reshape((6,) + x.shape[2:]), nested), singles)):
+        for name in ("total_force", "forces", "friction_wrenches", "slack", "sensitivity", "bias_bound"):
+            np.testing.assert_allclose(getattr(got, name), getattr(want, name), rtol=1e-9, atol=1e-12,
+                                       err_msg=name)
+        np.testing.assert_array_equal(got.resisted, want.resisted)
+        np.testing.assert_array_equal(got.result, want.result)
+
+
+def test_stray_batch_dimension_raises(cup_data):
+    problems = _take(cup_data["problems"][0.5], slice(0, 3))
+    with pytest.raises(ValueError):
+        _solve(problems, ELLIPSOID)
+
+
+@pytest.mark.parametrize("kwargs", [dict(model="foo"), dict(model="linearized", num_directions=4),
+                                    dict(smoothing=2.0)])
+def test_bad_options_raise(kwargs):
+    with pytest.raises(JaxworkError):
+        SolverOptions(**kwargs)
