@@ -492,6 +492,7 @@ def _small_cho_solve(L: jax.Array, b: jax.Array) -> jax.Array:
 
 class _Factor(NamedTuple):
     hessian: _Hessian
+    h_inv_mapsT: jax.Array  # (K, 7, 6)
     schur_chol: jax.Array  # (6, 6)
 
 
@@ -509,35 +510,29 @@ def _upper_bound_shrink(h: _Hessian):
 def _kkt_factor(hessian: _Hessian, maps: jax.Array) -> _Factor:
     """Factor ``[H Eᵀ; E 0]`` for block-diagonal ``H`` through the Schur complement ``S = Σ_k E_k H_k⁻¹ E_kᵀ``
     (Cholesky, with a relative ``eps`` shift: S grows ill-conditioned near the solution, as in every interior
-    point method). For Lorentz blocks ``S_k = Qᵀ V Q`` with ``Q = W E_kᵀ``: one scaling per block, no
-    explicit ``H⁻¹``."""
-    mapsT = jnp.swapaxes(maps, 1, 2)  # (K, 7, 6)
-    n = hessian.upper.shape[0]
-    if hessian.dense is None:
-        Q = _lorentz_apply(hessian.sc, mapsT, 1)
-        u_hat, shrink = _upper_bound_shrink(hessian)
-        along = jnp.einsum("ki,kia->ka", u_hat, Q[:n])  # (N, 6)
-        schur = jnp.einsum("kia,kib->ab", Q, Q) - jnp.einsum("k,ka,kb->ab", 1.0 - shrink, along, along)
-    else:
-        h_inv_mapsT = _hessian_apply(hessian, mapsT, inverse=True)
-        schur = jnp.einsum("kij,kjl->il", maps, h_inv_mapsT)
+    point method). ``S`` is formed from the very ``H⁻¹Eᵀ`` the solves use: a mathematically equal but
+    differently rounded ``S`` (e.g. ``(WEᵀ)ᵀ(WEᵀ)``) breaks equilibrium by ``eps·κ`` every step, which float32
+    cannot afford."""
+    h_inv_mapsT = _hessian_apply(hessian, jnp.swapaxes(maps, 1, 2), inverse=True)
+    schur = jnp.einsum("kij,kjl->il", maps, h_inv_mapsT)
     schur = 0.5 * (schur + schur.T)
     schur = schur + 10 * eps(schur.dtype) * jnp.max(jnp.diag(schur)) * jnp.eye(6, dtype=schur.dtype)
-    return _Factor(hessian, _small_cholesky(schur))
+    return _Factor(hessian, h_inv_mapsT, _small_cholesky(schur))
 
 
 def _schur_solve(factor: _Factor, maps: jax.Array, top: jax.Array, bottom: jax.Array):
     h_inv_top = _hessian_apply(factor.hessian, top, inverse=True)
     w = _small_cho_solve(factor.schur_chol, jnp.einsum("kij,kj->i", maps, h_inv_top) - bottom)
-    return _hessian_apply(factor.hessian, top - jnp.einsum("kij,i->kj", maps, w), inverse=True), w
+    return h_inv_top - jnp.einsum("kij,j->ki", factor.h_inv_mapsT, w), w
 
 
-def _kkt_solve(factor: _Factor, maps: jax.Array, top: jax.Array, bottom: jax.Array):
+def _kkt_solve(factor: _Factor, maps: jax.Array, top: jax.Array, bottom: jax.Array,
+               refinements: int | None = None):
     """Solve ``[H Eᵀ; E 0] [u; w] = [top; bottom]`` with iterative refinement: near the solution ``H`` has
     condition number ~1/μ², and the shifted Schur solve alone leaves residuals that the outer iteration would
     read as infeasibility."""
     u, w = _schur_solve(factor, maps, top, bottom)
-    for _ in range(_REFINEMENTS):
+    for _ in range(_REFINEMENTS if refinements is None else refinements):
         r_top = top - _hessian_apply(factor.hessian, u) - jnp.einsum("kij,i->kj", maps, w)
         r_bottom = bottom - jnp.einsum("kij,kj->i", maps, u)
         du, dw = _schur_solve(factor, maps, r_top, r_bottom)
@@ -545,7 +540,7 @@ def _kkt_solve(factor: _Factor, maps: jax.Array, top: jax.Array, bottom: jax.Arr
     return u, w
 
 
-_REFINEMENTS = 1
+_REFINEMENTS = 2
 _STEP_FRACTION = 0.99  # of the way to the cone boundary
 _BACKTRACKS = 8
 
@@ -607,11 +602,11 @@ def _pd_step(state: _State, conic: _Conic, options: SolverOptions, directions) -
     dual, primal, cone = _residuals(state, conic, directions)
     d_x, d_y, d_z = -dual, -primal, jax.tree.map(jnp.negative, cone)
 
-    def direction(t: _Cones):
+    def direction(t: _Cones, refinements: int):
         """Newton direction for ``W⁻¹Δs + WΔz = t`` (scaled complementarity) and the linear residuals."""
         inner = _scale(sc, jax.tree.map(lambda a, b: a - b, _scale(sc, t), d_z), inverse=True)
         top = d_x + _cone_map_T(_scale(sc, inner, inverse=True), directions)
-        dx, dy = _kkt_solve(factor, maps, top, d_y)
+        dx, dy = _kkt_solve(factor, maps, top, d_y, refinements)
         ds = jax.tree.map(jnp.add, d_z, _cone_map(dx, directions))
         ds_scaled = _scale(sc, ds, inverse=True)
         dz_scaled = jax.tree.map(jnp.subtract, t, ds_scaled)
@@ -620,7 +615,7 @@ def _pd_step(state: _State, conic: _Conic, options: SolverOptions, directions) -
     lam = sc.lam
     mu = _inner(state.s, state.z) / degree
     # Predictor (affine scaling): t = −λ.
-    _, _, _, _, ds_a, dz_a = direction(jax.tree.map(jnp.negative, lam))
+    _, _, _, _, ds_a, dz_a = direction(jax.tree.map(jnp.negative, lam), _REFINEMENTS)
     alpha_a = jnp.minimum(1.0, jnp.minimum(_max_step(lam, ds_a), _max_step(lam, dz_a)))
     lam_a_s = jax.tree.map(lambda l, d: l + alpha_a * d, lam, ds_a)
     lam_a_z = jax.tree.map(lambda l, d: l + alpha_a * d, lam, dz_a)
@@ -633,7 +628,7 @@ def _pd_step(state: _State, conic: _Conic, options: SolverOptions, directions) -
     second_order = jnp.where(sigma * mu > mu_final, 1.0, 0.0)
     rhs = jax.tree.map(lambda a, b, e: -a - second_order * b + target * e, _jordan(lam, lam), _jordan(ds_a, dz_a),
                        _identity(lam))
-    dx, dy, ds, dz, ds_scaled, dz_scaled = direction(_jordan_solve(lam, rhs))
+    dx, dy, ds, dz, ds_scaled, dz_scaled = direction(_jordan_solve(lam, rhs), _REFINEMENTS)
     finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in jax.tree.leaves((dx, dy, ds, dz))]))
     dx, dy, ds, dz, ds_scaled, dz_scaled = jax.tree.map(  # a broken direction is no step, never NaN
         lambda a: jnp.where(finite, a, 0.0), (dx, dy, ds, dz, ds_scaled, dz_scaled))
@@ -651,14 +646,15 @@ def _pd_step(state: _State, conic: _Conic, options: SolverOptions, directions) -
     # Stalled: the steps have shrunk to rounding before the tolerances were met (float32 cannot centre the
     # large slack of a wrench the grasp cannot hold); the point is as good as the dtype gets, and the
     # reported bias bound (the duality gap) says how good that is.
-    progress = jnp.max(jnp.abs(alpha * dx)) / (1.0 + jnp.max(jnp.abs(state.x)))
+    progress = jnp.max(jnp.abs(alpha * dx) / (1.0 + jnp.max(jnp.abs(state.x), axis=1, keepdims=True)))  # per block
     stalled = (progress <= jnp.sqrt(eps(conic.B.dtype))) & (_inner(new.s, new.z) >= 0.95 * _inner(state.s, state.z))
     result = jnp.where(_converged(new, conic, options, directions), CONVERGED, jnp.where(stalled, STALLED, RUNNING))
     return new._replace(result=result.astype(jnp.int32))
 
 
 def _converged(state: _State, conic: _Conic, options: SolverOptions, directions) -> jax.Array:
-    """Primal residuals at ``sqrt(eps)``, the dual residual at ``eps^⅓`` of the dual variables' size, and
+    """The equilibrium residual at ``eps^⅔``, the cone residual at ``sqrt(eps)``, the dual residual at ``eps^⅓``
+    of the dual variables' size, and
     ``s ∘ z`` within 1 % (float32: 10 %) of ``μ e``, the central point of the fixed barrier weight. The dual test is the
     loose one because its rounding grows like ``z² eps / μ``: wrenches a grasp cannot hold drive the duals up
     to the slack price ρ."""
@@ -669,11 +665,13 @@ def _converged(state: _State, conic: _Conic, options: SolverOptions, directions)
     dual_size = 1.0 + jnp.maximum(jnp.max(jnp.abs(state.z.soc)), jnp.max(jnp.abs(state.z.lin)))
     dual_size = dual_size + jnp.max(jnp.abs(state.y)) * jnp.max(jnp.abs(conic.B))
     linear_ok = (jnp.max(jnp.abs(dual)) <= eps(dtype) ** (1 / 3) * dual_size) & (
-        jnp.max(jnp.abs(primal)) <= tol * (1.0 + jnp.max(jnp.abs(conic.b))))
-    sz = _jordan(state.s, state.z)
+        jnp.max(jnp.abs(primal)) <= eps(dtype) ** (2 / 3) * (1.0 + jnp.max(jnp.abs(conic.b))))
+    # Centrality in the scaled variables, λ∘λ = μe (equivalent to s∘z = μe for the NT scaling): unscaled
+    # s∘z cancels terms of size |s||z| ≫ μ near the boundary and cannot be evaluated to 1 % of μ.
+    lam = _nt_scaling(state.s, state.z).lam
+    sz = _jordan(lam, lam)
     centre = jax.tree.map(lambda a, e: a - mu_final * e, sz, _identity(sz))
-    # sᵀz of a Lorentz block cancels terms of size |s||z|: allow for the rounding (float32 at small μ).
-    rounding = 64 * eps(dtype) * safe_norm(state.s.soc) * safe_norm(state.z.soc)
+    rounding = 64 * eps(dtype) * safe_norm(lam.soc) ** 2
     spread = (0.01 if dtype == jnp.float64 else 0.1) * mu_final  # float32 Newton steps stall near 3 %
     central = jnp.all(jnp.abs(centre.soc) <= spread + rounding[:, None]) & jnp.all(jnp.abs(centre.lin) <= spread)
     cone_ok = jnp.maximum(jnp.max(jnp.abs(cone.soc)), jnp.max(jnp.abs(cone.lin))) <= tol * (1.0 + conic.f_max)
