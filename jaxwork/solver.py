@@ -26,7 +26,13 @@ slack), in units of the disturbance scale; `SolverOptions.smoothing` sets that b
 `SolverResult.bias_bound` reports it in newtons.
 
 **Conditioning.** Forces are divided by the disturbance scale ``d = |(force, torque / L)|`` and torques by
-a grasp length ``L``, so the numbers are O(1) in float32 too.
+a grasp length ``L``, so the numbers are O(1) in float32 too. Near the solution every interior point method
+meets condition numbers ~1/μ²; the Lorentz scalings are kept in spectral form and the KKT solves refined,
+which is what makes float32 usable. Measured on 1,280 real problems (four objects, lift and tilted gravity,
+``tests/test_solver_reference.py``): float64 matches HiGHS on the linearised LP to 7e-8 relative, same
+verdict on all; float32 (pipeline and solver) median 1e-5, 99th percentile 1e-4, worst ~1e-2 on grasps that
+need ~50× the disturbance in grip. The float32 exact-ellipsoid model is noisier (median ~3e-4 against
+float64: the Lorentz cones' centring is at the limit of the dtype).
 
 **Gradients** come from implicit differentiation of the smoothed optimality conditions (`jax.custom_vjp`):
 the backward pass solves one KKT system at the solution, never unrolls Newton. Forward-mode (``jvp``) is not
