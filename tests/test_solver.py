@@ -232,6 +232,8 @@ def test_disk_surface_matches_reference():
 def test_exact_disk_ellipsoid_lift(disk_batch, offset):
     _, res, _ = disk_batch[f"exact_{offset}"]
     expected = lift_total(offset)
+    print(f"\nexact disk, d = {offset}: Σ F {res.total_force:.6f}, analytic {expected:.6f}, "
+          f"rel {res.total_force / expected - 1:.1e}")
     assert bool(res.resisted)
     assert res.total_force == pytest.approx(expected, rel=5e-3)
     np.testing.assert_allclose(res.forces[0], res.forces[1], rtol=1e-5)  # equal share
@@ -242,6 +244,8 @@ def test_exact_disk_ellipsoid_lift(disk_batch, offset):
 @pytest.mark.parametrize("offset", OFFSETS)
 def test_fitted_disk_surface_lift(disk_batch, offset):
     problem, res, _ = disk_batch[f"fitted_{offset}"]
+    print(f"\nfitted disk, d = {offset}: Σ F {res.total_force:.6f}, analytic {lift_total(offset):.6f}, "
+          f"rel {res.total_force / lift_total(offset) - 1:.1e}")
     assert bool(problem.valid.all())
     np.testing.assert_allclose(problem.length_scale, LENGTH, rtol=2e-2)
     assert bool(res.resisted)
@@ -270,10 +274,15 @@ def test_linearized_disk_below_ellipsoid_and_increasing(disk_batch):
 # Degenerate problems: finite values and gradients
 
 
+def _nonfinite(tree):
+    return [k for k, v in vars(tree).items() if not _all_finite(v)] if hasattr(tree, "__dict__") else \
+        [i for i, v in enumerate(tree) if not _all_finite(v)]
+
+
 def _check_finite(entry):
     _, res, grads = entry
-    assert _all_finite(res), res
-    assert _all_finite(grads), grads
+    assert _all_finite(res), f"non-finite results: {_nonfinite(res)}"
+    assert _all_finite(grads), f"non-finite gradients w.r.t. {[DIFF_FIELDS[i] for i in _nonfinite(grads)]}"
 
 
 @pytest.mark.parametrize("kind", ["missing_push", "missing_zero_A_push"])
