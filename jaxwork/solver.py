@@ -224,14 +224,14 @@ def _skew(v: jax.Array) -> jax.Array:
 
 def _cholesky(A: jax.Array) -> jax.Array:
     """Cholesky factors of limit surfaces ``(N, 6, 6)``. A fitted surface is positive definite; a matrix that
-    is not (user input, an absent contact) gets the factor of ``A + 10⁻³ tr(A) I`` instead of NaN. (A
+    is not (user input, an absent contact) is factored as ``A + 10⁻³ tr(A) I`` instead of yielding NaN. The
+    test runs on the values only, so the factor that is differentiated is always of a definite matrix. (A
     jitter on every matrix would shrink float32 friction sets by ~0.5 %: the trace is dominated by the stiff
     directions friction cannot reach.)"""
-    chol = jnp.linalg.cholesky(A)
-    shift = 1e-3 * jnp.trace(A, axis1=-2, axis2=-1)[..., None, None] + jnp.finfo(A.dtype).tiny ** 0.5
-    fallback = jnp.linalg.cholesky(A + shift * jnp.eye(6, dtype=A.dtype))
-    ok = jnp.all(jnp.isfinite(chol), axis=(-2, -1), keepdims=True)
-    return jnp.where(ok, chol, fallback)
+    definite = jnp.all(jnp.isfinite(jnp.linalg.cholesky(jax.lax.stop_gradient(A))), axis=(-2, -1))
+    shift = 1e-3 * jnp.trace(A, axis1=-2, axis2=-1) + jnp.finfo(A.dtype).tiny ** 0.5
+    shift = jnp.where(definite, 0.0, shift)[..., None, None]
+    return jnp.linalg.cholesky(A + shift * jnp.eye(6, dtype=A.dtype))
 
 
 def _scales(problem: GraspProblem) -> tuple[jax.Array, jax.Array]:
@@ -549,6 +549,7 @@ def _kkt_solve(factor: _Factor, maps: jax.Array, top: jax.Array, bottom: jax.Arr
 _REFINEMENTS = 2
 _STEP_FRACTION = 0.99  # of the way to the cone boundary
 _BACKTRACKS = 8
+_QUIET_STEPS = 3  # consecutive steps without progress that count as stalled
 
 
 def _resolvably_inside(v: _Cones) -> jax.Array:
@@ -566,6 +567,7 @@ class _State(NamedTuple):
     z: _Cones  # their duals
     iterations: jax.Array  # ()
     result: jax.Array  # () RUNNING, CONVERGED or STALLED
+    quiet: jax.Array  # () consecutive steps without progress
 
 
 def _start(conic: _Conic, directions) -> _State:
@@ -585,7 +587,8 @@ def _start(conic: _Conic, directions) -> _State:
     else:
         planes = jnp.full((n, directions.shape[0]), 2.0 / directions.shape[0], dtype)
         z = _Cones(slack_dual, jnp.concatenate([planes, upper], axis=1))
-    return _State(x, jnp.zeros(6, dtype), s, z, jnp.asarray(0, jnp.int32), jnp.asarray(RUNNING, jnp.int32))
+    return _State(x, jnp.zeros(6, dtype), s, z, jnp.asarray(0, jnp.int32), jnp.asarray(RUNNING, jnp.int32),
+                  jnp.asarray(0, jnp.int32))
 
 
 def _residuals(state: _State, conic: _Conic, directions):
@@ -648,14 +651,16 @@ def _pd_step(state: _State, conic: _Conic, options: SolverOptions, directions) -
     new = _State(state.x + alpha * dx, state.y + alpha * dy,
                  jax.tree.map(lambda a, b: a + alpha * b, state.s, ds),
                  jax.tree.map(lambda a, b: a + alpha * b, state.z, dz),
-                 state.iterations + 1, state.result)
+                 state.iterations + 1, state.result, state.quiet)
     # Stalled: the steps have shrunk to rounding before the tolerances were met (float32 cannot centre the
     # large slack of a wrench the grasp cannot hold); the point is as good as the dtype gets, and the
     # reported bias bound (the duality gap) says how good that is.
     progress = jnp.max(jnp.abs(alpha * dx) / (1.0 + jnp.max(jnp.abs(state.x), axis=1, keepdims=True)))  # per block
-    stalled = (progress <= jnp.sqrt(eps(conic.B.dtype))) & (_inner(new.s, new.z) >= 0.95 * _inner(state.s, state.z))
+    quiet = (progress <= jnp.sqrt(eps(conic.B.dtype))) & (_inner(new.s, new.z) >= 0.95 * _inner(state.s, state.z))
+    quiet = jnp.where(quiet, state.quiet + 1, 0)
+    stalled = quiet >= _QUIET_STEPS  # the last centring steps are small too; quadratic convergence ends them
     result = jnp.where(_converged(new, conic, options, directions), CONVERGED, jnp.where(stalled, STALLED, RUNNING))
-    return new._replace(result=result.astype(jnp.int32))
+    return new._replace(result=result.astype(jnp.int32), quiet=quiet.astype(jnp.int32))
 
 
 def _converged(state: _State, conic: _Conic, options: SolverOptions, directions) -> jax.Array:

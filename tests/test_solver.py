@@ -308,12 +308,6 @@ def test_missing_patch_gradients_finite(disk_batch, kind):
     _check_finite(disk_batch[kind])
 
 
-ZERO_A_NAN = ("solver bug: `_cholesky` picks the fallback factor with jnp.where after a Cholesky of the raw A, so "
-              "where A is not positive definite (all-zero A of a missing contact, or any indefinite A) the NaN "
-              "branch's VJP makes the A_scaled gradient NaN")
-
-
-@pytest.mark.xfail(strict=True, reason=ZERO_A_NAN)
 @pytest.mark.parametrize("kind", ["missing_zero_A_push", "missing_zero_A_lift"])
 def test_missing_patch_zero_A_gradients_finite(disk_batch, kind):
     _check_finite(disk_batch[kind])
@@ -429,13 +423,6 @@ def _moved(p: GraspProblem, rotation: np.ndarray, translation: np.ndarray) -> Gr
 
 VARIANTS = ("base", "doubled", "swapped", "moved", "friction_0.3", "friction_0.6")
 
-STALLED_FEASIBLE = (
-    "solver bug: feasible float64 problems are reported STALLED (result 2) although their answers are right "
-    "(two-disk lift with the centre of mass 3 cm off: Σ F within 2e-8 of the analytic value). Once the gap reaches "
-    "its target ϑμ it can no longer fall by 5 %, so the final centring steps, small in x but still centring, "
-    "trip the stall test")
-
-
 @pytest.fixture(scope="module")
 def cup_results(cup_data):
     """Every variant of the cup problems in one flat batch (one compiled solve)."""
@@ -498,7 +485,6 @@ def test_rigid_motion_changes_nothing(cup_results):
     np.testing.assert_allclose(moved.total_force, base.total_force, rtol=1e-6)
 
 
-@pytest.mark.xfail(strict=True, reason=STALLED_FEASIBLE)
 def test_feasible_instances_converge(cup_results, disk_batch):
     """Every resisted float64 instance, cup variants and disk problems, reports CONVERGED."""
     bad = {}
