@@ -457,6 +457,7 @@ def test_doubling_disturbance_doubles_force(cup_results):
     assert np.all(doubled.resisted[base.resisted & roomy])  # what is held is held twice as hard
     rel = np.abs(doubled.total_force - 2 * base.total_force) / doubled.total_force
     allowed = 1e-4 + 2 * doubled.bias_bound / doubled.total_force
+    print(f"\ndoubling, {both.sum()} rows: max relative deviation from 2 Σ F {rel[both].max():.1e}")
     bad = np.flatnonzero(both & (rel > allowed))
     assert len(bad) == 0, f"rows {bad}: rel {rel[bad]}, allowed {allowed[bad]}"
 
@@ -467,11 +468,15 @@ def test_more_friction_never_needs_more_force(cup_results):
     both = low.resisted & high.resisted
     assert both.sum() >= 3
     bad = np.flatnonzero(both & (high.total_force > low.total_force * (1 + 1e-5)))
+    print(f"\nfriction, {both.sum()} rows held at 0.3 and 0.6: Σ F(0.6) / Σ F(0.3) in "
+          f"[{np.min(high.total_force[both] / low.total_force[both]):.3f}, "
+          f"{np.max(high.total_force[both] / low.total_force[both]):.3f}]")
     assert len(bad) == 0, f"rows {bad}: Σ F(0.6) {high.total_force[bad]} > Σ F(0.3) {low.total_force[bad]}"
 
 
 def test_swapping_contacts_changes_nothing(cup_results):
     base, swapped = cup_results["base"], cup_results["swapped"]
+    print(f"\nswap: max relative change of Σ F {np.max(np.abs(swapped.total_force / base.total_force - 1)):.1e}")
     np.testing.assert_array_equal(swapped.resisted, base.resisted)
     np.testing.assert_allclose(swapped.total_force, base.total_force, rtol=1e-6)
     diff = np.abs(np.sort(swapped.forces, axis=1) - np.sort(base.forces, axis=1))
@@ -481,6 +486,7 @@ def test_swapping_contacts_changes_nothing(cup_results):
 
 def test_rigid_motion_changes_nothing(cup_results):
     base, moved = cup_results["base"], cup_results["moved"]
+    print(f"\nrigid motion: max relative change of Σ F {np.max(np.abs(moved.total_force / base.total_force - 1)):.1e}")
     np.testing.assert_array_equal(moved.resisted, base.resisted)
     np.testing.assert_allclose(moved.total_force, base.total_force, rtol=1e-6)
 
