@@ -1,0 +1,417 @@
+"""Minimal-force solver: JAX (batched, both friction models, float32 and float64) against HiGHS one grasp at a time.
+
+    python benchmarks/solver.py [--json] [--quick] [--instances 10000] [--highs-instances 1000] [--objects plastic_cup]
+
+Instances: for each object (default the paper's plastic_cup; ``cup`` is the built-in `objects.cup`),
+`sampling.sample_grasp_problems` draws antipodal grasps, ``--perturbations`` pose perturbations each, and two
+tasks per pose: a lift (gravity ``-z``) and gravity rotated 45° (``(0, -0.7071, -0.7071)``); a few more are
+generated than needed and the first ``--instances`` are kept. They are built once in float64 by the float64
+pipeline; the float32 runs solve problems built by the float32 pipeline (``dtype=float32``, same seed, so the
+same grasps), so float32 is float32 end to end. Every configuration solves the same instances.
+
+JAX: for each model (``ellipsoid``; ``linearized`` with ``--directions`` hyperplanes) and dtype,
+``jit(vmap(solve_min_force))`` over the batch in host-loop chunks of ``--chunk`` (one compiled shape; the last
+chunk padded), compile time apart, median of ``--repeats`` -> ``jax_per_s``.
+
+HiGHS: `reference.reference_min_force_lp` (the paper's linearised LP, scipy ``linprog``) in a plain Python
+loop, one problem at a time, on the first ``--highs-instances`` of the same float64 instances (a loop over all
+10,000 takes minutes; its per-second rate is what matters) -> ``highs_per_s``; ``speedup = jax_per_s /
+highs_per_s``. The ellipsoid model has no HiGHS counterpart; its records are timed against the same loop, the
+per-grasp solver a user would otherwise write (``reference_model``).
+
+Agreement (``compared_with`` names the reference of each record):
+  - linearized: against HiGHS on the HiGHS subset. ``max_rel_err``, ``p99_rel_err``, ``median_rel_err`` of
+    the total force over the instances both call feasible; ``feasibility_agreement``: the fraction where
+    `SolverResult.resisted` equals HiGHS's feasible. The float32 records solve float32-built problems, so their
+    errors include the float32 contact pipeline; ``cast_*`` fields give the same measures for the float64
+    problems cast to float32 (the solver's part alone). ``*_well_posed`` fields restrict to the problems whose
+    valid limit surfaces have condition number at most 1e8 (as tests/test_solver_reference.py does).
+  - ellipsoid float64: against the JAX linearized float64 result on all instances: a model gap, not an error
+    (the polytope of M planes contains the ellipsoid, so the ellipsoid needs at least as much force).
+  - ellipsoid float32: against the JAX ellipsoid float64 result on all instances.
+  - qpax (optional, ``pip install qpax``): the same linearised LP in SI units through ``qpax.solve_qp``, batched
+    like the JAX solver, against HiGHS.
+
+Iterations: median, p99 and max over the batch, the fractions CONVERGED / STALLED / MAX_ITERATIONS (also
+split by verdict), and ``lane_utilisation``: iterations taken over iterations run, since under ``vmap`` each
+chunk runs as long as its slowest lane. ``instances`` (top level) records both builds, the fraction of
+well-posed problems, and how far the float32 pipeline's friction sets (``A_scaled⁻¹``) lie from float64's.
+
+The last line with --json is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import emit, environment, time_compiled  # noqa: E402
+
+from jaxwork import objects  # noqa: E402
+from jaxwork.limit_surface import ellipsoid_directions  # noqa: E402
+from jaxwork.reference import reference_min_force_lp  # noqa: E402
+from jaxwork.sampling import sample_grasp_problems  # noqa: E402
+from jaxwork.solver import CONVERGED, MAX_ITERATIONS, STALLED, SolverOptions, solve_min_force  # noqa: E402
+
+GRAVITY = ((0.0, 0.0, -1.0), (0.0, -0.7071, -0.7071))  # lift, and gravity with the object tilted 45°
+SEED = 0
+MAX_CONDITION = 1e8  # a valid contact's A_scaled above this is ill posed (tests/test_solver_reference.py)
+TARGETS = {"ellipsoid_float64_speedup": 100, "ellipsoid_float32_per_s": 20000}
+QPAX_MAX_ITER = 50  # as SolverOptions.max_iterations
+QPAX_CHUNK = 1000  # qpax builds a (p, p) diagonal per problem (p = N (M + 2) rows): 2 MB each at M = 256
+QPAX_TOL = {"float64": 1e-5, "float32": 1e-3}  # qpax's absolute KKT tolerance (its default is 1e-5)
+
+
+_START = time.perf_counter()
+
+
+def log(message: str) -> None:
+    """Progress on stderr (the JSON line stays last on stdout)."""
+    load = os.getloadavg()[0]
+    print(f"[{time.perf_counter() - _START:7.1f} s, load {load:.1f}] {message}", file=sys.stderr, flush=True)
+
+
+def timed(fn, *args, repeats: int):
+    """`time_compiled`, plus this process's CPU seconds and the 1-minute load average around it (the timings
+    are wall clock: other work on the machine slows them down)."""
+    cpu, load = time.process_time(), os.getloadavg()[0]
+    compile_s, run_s, out = time_compiled(fn, *args, repeats=repeats)
+    return compile_s, run_s, out, {"cpu_s": time.process_time() - cpu, "load_average": [load, os.getloadavg()[0]]}
+
+
+def code_version() -> dict:
+    """The commit the library was run at, and whether jaxwork/ had uncommitted changes."""
+    root = Path(__file__).resolve().parents[1]
+    def git(*args):
+        return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, check=True).stdout.strip()
+
+    try:
+        return {"commit": git("rev-parse", "HEAD"), "jaxwork_dirty": bool(git("status", "--porcelain", "jaxwork"))}
+    except (OSError, subprocess.CalledProcessError) as exc:
+        return {"commit": f"unknown: {exc}"}
+
+
+def build_instances(obj, count: int, perturbations: int, dtype) -> tuple[object, float]:
+    """The first ``count`` problems of ``obj`` (grasp-major rows), and the seconds it took."""
+    per_grasp = perturbations * len(GRAVITY)
+    grasps = math.ceil(1.1 * count / per_grasp) + 1
+    start = time.perf_counter()
+    for _ in range(3):  # the sampler may find fewer grasps than asked for
+        problems = sample_grasp_problems(obj, grasps, perturbations, GRAVITY, seed=SEED, dtype=dtype,
+                                         chunk=min(1000, grasps * perturbations))
+        if problems.disturbance.shape[0] >= count:
+            return jax.tree.map(lambda x: x[:count], problems), time.perf_counter() - start
+        grasps *= 2
+    raise RuntimeError(f"{obj.name}: only {problems.disturbance.shape[0]} of {count} problems could be sampled")
+
+
+def cast(problems, dtype):
+    return jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, problems)
+
+
+def chunked(solve_one, chunk: int):
+    """``problems -> results`` by ``jit(vmap(solve_one))`` over host-loop chunks, the last one padded."""
+    batched = jax.jit(jax.vmap(solve_one))
+
+    def run(problems):
+        n = problems.disturbance.shape[0]
+        outs = []
+        for start in range(0, n, chunk):
+            part = jax.tree.map(lambda x, s=start: x[s:s + chunk], problems)
+            short = chunk - part.disturbance.shape[0]
+            if short:
+                part = jax.tree.map(lambda x, k=short: jnp.concatenate([x, jnp.repeat(x[-1:], k, axis=0)]), part)
+            outs.append(jax.tree.map(lambda x, k=chunk - short: x[:k], batched(part)))
+        return jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
+
+    return run
+
+
+def well_posed(problems) -> np.ndarray:
+    evals = np.linalg.eigvalsh(np.asarray(problems.A_scaled, np.float64))  # (B, N, 6)
+    ok = evals[..., 0] * MAX_CONDITION >= evals[..., -1]
+    return np.all(ok | ~np.asarray(problems.valid), axis=-1)
+
+
+def compare(total, verdict, ref_total, ref_verdict, prefix: str = "") -> dict:
+    """Relative error of the total over the instances both call feasible, and verdict agreement."""
+    total, ref_total = np.asarray(total, np.float64), np.asarray(ref_total, np.float64)
+    verdict, ref_verdict = np.asarray(verdict, bool), np.asarray(ref_verdict, bool)
+    both = verdict & ref_verdict
+    rel = np.abs(total[both] - ref_total[both]) / np.abs(ref_total[both])
+    stat = (lambda f: float(f(rel)) if rel.size else float("nan"))  # noqa: E731
+    return {f"{prefix}max_rel_err": stat(np.max), f"{prefix}p99_rel_err": stat(lambda r: np.percentile(r, 99)),
+            f"{prefix}median_rel_err": stat(np.median),
+            f"{prefix}feasibility_agreement": float(np.mean(verdict == ref_verdict)) if verdict.size else float("nan"),
+            f"{prefix}both_feasible": int(both.sum())}
+
+
+def iteration_stats(iterations, codes, chunk: int, resisted=None) -> dict:
+    iterations = np.asarray(iterations)
+    # Under vmap a chunk runs as long as its slowest lane: the work done is chunk × its max iterations.
+    done = sum(len(part) * part.max() for part in np.array_split(iterations, range(chunk, len(iterations), chunk)))
+    stats = {"median_iterations": float(np.median(iterations)), "mean_iterations": float(np.mean(iterations)),
+             "p99_iterations": float(np.percentile(iterations, 99)), "max_iterations": int(iterations.max()),
+             "lane_utilisation": float(iterations.sum() / done)}
+    if codes is not None:
+        codes = np.asarray(codes)
+        stats.update(fraction_converged=float(np.mean(codes == CONVERGED)),
+                     fraction_stalled=float(np.mean(codes == STALLED)),
+                     fraction_max_iterations=float(np.mean(codes == MAX_ITERATIONS)))
+    if codes is not None and resisted is not None:
+        resisted = np.asarray(resisted, bool)
+        stats.update(fraction_stalled_resisted=float(np.mean(codes[resisted] == STALLED)),
+                     fraction_stalled_not_resisted=float(np.mean(codes[~resisted] == STALLED)),
+                     median_iterations_resisted=float(np.median(iterations[resisted])),
+                     median_iterations_not_resisted=float(np.median(iterations[~resisted])))
+    return stats
+
+
+def highs_loop(problems64, count: int, directions) -> dict:
+    host = jax.tree.map(np.asarray, problems64)
+    items = [jax.tree.map(lambda x, i=i: x[i], host) for i in range(count)]
+    total, feasible, error = np.full(count, np.inf), np.zeros(count, bool), np.zeros(count, bool)
+    load, cpu, start = os.getloadavg()[0], time.process_time(), time.perf_counter()
+    for i, problem in enumerate(items):
+        try:
+            ref = reference_min_force_lp(problem, directions)
+            total[i], feasible[i] = ref.total_force, ref.feasible
+        except np.linalg.LinAlgError:  # numpy's Cholesky fails on some nearly singular fits
+            error[i] = True
+    seconds = time.perf_counter() - start
+    return {"total": total, "feasible": feasible, "error": error, "seconds": seconds, "per_s": count / seconds,
+            "cpu_s": time.process_time() - cpu, "load_average": [load, os.getloadavg()[0]]}
+
+
+def vs_highs(highs: dict, total, verdict, prefix: str = "") -> dict:
+    """`compare` against the HiGHS loop over its instances (those where HiGHS ran), and over the well-posed ones."""
+    n = len(highs["total"])
+    total, verdict = np.asarray(total)[:n], np.asarray(verdict)[:n]
+    out = {}
+    for mask, suffix in ((~highs["error"], ""), (~highs["error"] & highs["well_posed"], "_well_posed")):
+        stats = compare(total[mask], verdict[mask], highs["total"][mask], highs["feasible"][mask], prefix)
+        if suffix:
+            stats = {k: v for k, v in stats.items() if k in (f"{prefix}max_rel_err", f"{prefix}feasibility_agreement")}
+        out.update({k + suffix: v for k, v in stats.items()})
+    return out
+
+
+# -----------------------------------------------------------------------------------------------------------
+# qpax: the same linearised LP in SI units (variables per contact: scaled friction wrench f (6), normal force F)
+
+
+def _skew(v):
+    zero = jnp.zeros_like(v[0])
+    return jnp.array([[zero, -v[2], v[1]], [v[2], zero, -v[0]], [-v[1], v[0], zero]])
+
+
+def _lp_matrices(problem, directions):
+    """``min cᵀx  s.t.  A x = b, G x ≤ h`` as `reference.reference_min_force_lp` writes it; an invalid contact
+    keeps its rows with ``F ≤ 0`` (so ``F = f = 0``) and no equilibrium columns, so every system stays regular."""
+    n, m = problem.A_scaled.shape[0], directions.shape[0]
+    dtype = problem.A_scaled.dtype
+    A_ls = problem.A_scaled
+    chol = jnp.linalg.cholesky(A_ls)
+    shift = 1e-3 * jnp.trace(A_ls, axis1=1, axis2=2)[:, None, None] * jnp.eye(6, dtype=dtype)
+    fallback = jnp.linalg.cholesky(A_ls + shift)
+    chol = jnp.where(jnp.all(jnp.isfinite(chol), axis=(1, 2), keepdims=True), chol, fallback)
+    G = jnp.zeros((n * (m + 2), 7 * n), dtype)
+    h = jnp.zeros(n * (m + 2), dtype)
+    A = jnp.zeros((6, 7 * n), dtype)
+    for j in range(n):
+        r0, c0 = j * (m + 2), 7 * j
+        G = G.at[r0:r0 + m, c0:c0 + 6].set(directions @ chol[j].T).at[r0:r0 + m, c0 + 6].set(-1.0)  # nₘ·pₘ = 1
+        G = G.at[r0 + m, c0 + 6].set(-1.0).at[r0 + m + 1, c0 + 6].set(1.0)
+        h = h.at[r0 + m + 1].set(jnp.where(problem.valid[j], problem.max_force, 0.0))
+        to_si = jnp.concatenate([jnp.ones(3, dtype), jnp.full(3, 1.0, dtype) * problem.length_scale[j]])
+        about_com = jnp.eye(6, dtype=dtype).at[3:, :3].set(_skew(problem.centers[j] - problem.center_of_mass))
+        cols = jnp.concatenate([about_com * to_si[None, :], (about_com @ problem.normal_wrenches[j])[:, None]], 1)
+        A = A.at[:, c0:c0 + 7].set(jnp.where(problem.valid[j], cols, 0.0))
+    c = jnp.zeros(7 * n, dtype).at[6::7].set(1.0)
+    return c, A, -problem.disturbance, G, h
+
+
+def qpax_solver(qpax, directions, dtype):
+    tol = QPAX_TOL[jnp.dtype(dtype).name]
+
+    def solve(problem):
+        c, A, b, G, h = _lp_matrices(problem, directions)
+        x, _, _, _, converged, iterations = qpax.solve_qp(jnp.zeros((c.shape[0],) * 2, dtype), c, A, b, G, h,
+                                                          solver_tol=tol, max_iter=QPAX_MAX_ITER)
+        # qpax's flag alone also marks some infeasible LPs (NaN iterates): require a finite, feasible point.
+        check = 10 * tol
+        feasible = (jnp.all(jnp.isfinite(x)) & (jnp.max(jnp.abs(A @ x - b)) <= check * (1 + jnp.max(jnp.abs(b))))
+                    & (jnp.max(G @ x - h) <= check))
+        return {"total_force": jnp.sum(x[6::7]), "resisted": (converged == 1) & feasible,
+                "converged": converged == 1, "iterations": iterations}
+
+    return solve
+
+
+# -----------------------------------------------------------------------------------------------------------
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    parser.add_argument("--quick", action="store_true", help="smoke run: 1,000 instances, 200 HiGHS solves")
+    parser.add_argument("--instances", type=int, default=None, help="problems per object (default 10000)")
+    parser.add_argument("--highs-instances", type=int, default=None, help="HiGHS loop length (default 1000)")
+    parser.add_argument("--objects", nargs="+", default=["plastic_cup"], help="paper object names, or cup")
+    parser.add_argument("--directions", type=int, default=256, help="hyperplanes M of the linearized model")
+    parser.add_argument("--perturbations", type=int, default=10, help="pose perturbations per grasp")
+    parser.add_argument("--chunk", type=int, default=10000, help="problems per vmapped call")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--no-qpax", action="store_true", help="skip qpax even if installed")
+    args = parser.parse_args(argv)
+    jax.config.update("jax_enable_x64", True)
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
+    count = args.instances or (1000 if args.quick else 10000)
+    n_highs = min(args.highs_instances or (200 if args.quick else 1000), count)
+    chunk = min(args.chunk, count)
+
+    qpax, qpax_status = None, "skipped (--no-qpax)"
+    if not args.no_qpax:
+        try:
+            import qpax
+
+            qpax_status = f"installed {getattr(qpax, '__version__', '')}".strip()
+        except Exception as exc:  # noqa: BLE001 (any import failure means: skip)
+            qpax_status = f"not installed: {type(exc).__name__}: {exc}"
+
+    env = {**environment(), **code_version()}
+    directions64 = np.asarray(ellipsoid_directions(args.directions, dtype=jnp.float64))
+    records, instance_info = [], {}
+    for name in args.objects:
+        obj = objects.cup() if name == "cup" else objects.paper_object(name)
+        problems64, build64_s = build_instances(obj, count, args.perturbations, jnp.float64)
+        log(f"{name}: {count} float64 problems in {build64_s:.1f} s")
+        problems32, build32_s = build_instances(obj, count, args.perturbations, jnp.float32)
+        log(f"{name}: {count} float32 problems in {build32_s:.1f} s")
+        posed = well_posed(problems64)
+        valid64, valid32 = np.asarray(problems64.valid), np.asarray(problems32.valid)
+        # The friction sets' shape: A⁻¹ (A's stiff eigenvalues, which friction cannot reach, differ most).
+        both_valid = valid64 & valid32
+        inv64 = np.linalg.inv(np.asarray(problems64.A_scaled)[both_valid])
+        inv32 = np.linalg.inv(np.asarray(problems32.A_scaled, np.float64)[both_valid])
+        inv_rel = np.linalg.norm(inv32 - inv64, axis=(-2, -1)) / np.linalg.norm(inv64, axis=(-2, -1))
+        instance_info[name] = {
+            "instances": count, "perturbations": args.perturbations, "gravity_directions": GRAVITY, "seed": SEED,
+            "build_s_float64": build64_s, "build_s_float32": build32_s,
+            "well_posed_fraction": float(posed.mean()), "valid_contacts_mean": float(valid64.sum(-1).mean()),
+            "float32_valid_mismatch_fraction": float(np.mean(valid64 != valid32)),
+            "float32_inv_A_scaled_rel_diff_median": float(np.median(inv_rel)),
+            "float32_inv_A_scaled_rel_diff_p99": float(np.percentile(inv_rel, 99)),
+        }
+
+        highs = highs_loop(problems64, n_highs, directions64)
+        highs["well_posed"] = posed[:n_highs]
+        log(f"{name}: HiGHS {n_highs} problems in {highs['seconds']:.1f} s")
+        instance_info[name].update(highs_errors=int(highs["error"].sum()), highs_s=highs["seconds"],
+                                   highs_cpu_s=highs["cpu_s"], highs_load_average=highs["load_average"],
+                                   highs_feasible_fraction=float(highs["feasible"][~highs["error"]].mean()))
+
+        base = {"object": name, "task": "lift+rotated", "batch_size": chunk, "instances": count}
+        results, fns = {}, {}
+        for model in ("ellipsoid", "linearized"):
+            options = SolverOptions(model=model, num_directions=args.directions)
+            for dtype in (jnp.float64, jnp.float32):
+                dname = jnp.dtype(dtype).name
+                fn = fns[model, dname] = chunked(lambda p, o=options: solve_min_force(p, o), chunk)
+                compile_s, run_s, res, usage = timed(fn, problems64 if dtype == jnp.float64 else problems32,
+                                                     repeats=args.repeats)
+                res = jax.tree.map(np.asarray, res)
+                results[model, dname] = res
+                log(f"{name}: jaxwork {model} {dname}: compile {compile_s:.1f} s, run {run_s:.2f} s")
+                jax_per_s = count / run_s
+                record = {**base, "solver": "jaxwork", "model": model,
+                          "num_directions": args.directions if model == "linearized" else None, "dtype": dname,
+                          "jax_per_s": jax_per_s, "highs_per_s": highs["per_s"],
+                          "speedup": jax_per_s / highs["per_s"], "compile_s": compile_s, "run_s": run_s,
+                          "highs_instances": n_highs, "highs_s": highs["seconds"], **usage,
+                          "reference_model": "linearized LP (HiGHS)",
+                          "resisted_fraction": float(res.resisted.mean()),
+                          **iteration_stats(res.iterations, res.result, chunk, res.resisted), "device": env["device"]}
+                if model == "linearized":
+                    record["compared_with"] = f"HiGHS linearized LP, float64 problems, first {n_highs}"
+                    record.update(vs_highs(highs, res.total_force, res.resisted))
+                    if dtype == jnp.float32:  # the solver's share of the error: float64 problems cast to float32
+                        cast_res = jax.tree.map(np.asarray, fn(cast(problems64, jnp.float32)))
+                        record.update(vs_highs(highs, cast_res.total_force, cast_res.resisted, "cast_"))
+                records.append(record)
+
+        # Ellipsoid agreement, once every JAX result is in.
+        for record in records:
+            if record["object"] != name or record["model"] != "ellipsoid":
+                continue
+            res = results["ellipsoid", record["dtype"]]
+            if record["dtype"] == "float64":
+                ref = results["linearized", "float64"]
+                record["compared_with"] = ("jaxwork linearized float64, all instances (model gap, not an error: "
+                                           "the polytope contains the ellipsoid)")
+                both = res.resisted & ref.resisted
+                record["ellipsoid_ge_linearized_fraction"] = float(
+                    np.mean(res.total_force[both] >= ref.total_force[both] * (1 - 1e-6)))
+            else:
+                ref = results["ellipsoid", "float64"]
+                record["compared_with"] = "jaxwork ellipsoid float64, all instances"
+            record.update(compare(res.total_force, res.resisted, ref.total_force, ref.resisted))
+            record["agreement_instances"] = count
+            if record["dtype"] == "float32":  # the solver's share: float64 problems cast to float32
+                cast_res = jax.tree.map(np.asarray, fns["ellipsoid", "float32"](cast(problems64, jnp.float32)))
+                record.update(compare(cast_res.total_force, cast_res.resisted, ref.total_force, ref.resisted,
+                                      prefix="cast_"))
+
+        if qpax is not None:
+            for dtype, problems in ((jnp.float64, problems64), (jnp.float32, problems32)):
+                dname = jnp.dtype(dtype).name
+                qchunk = min(QPAX_CHUNK, chunk)
+                fn = chunked(qpax_solver(qpax, jnp.asarray(directions64, dtype), dtype), qchunk)
+                compile_s, run_s, res, usage = timed(fn, problems, repeats=1)
+                res = jax.tree.map(np.asarray, res)
+                log(f"{name}: qpax {dname}: compile {compile_s:.1f} s, run {run_s:.2f} s")
+                per_s = count / run_s
+                records.append({
+                    **base, "batch_size": qchunk, "solver": "qpax", "model": "linearized",
+                    "num_directions": args.directions, "dtype": dname, "jax_per_s": per_s,
+                    "highs_per_s": highs["per_s"], "speedup": per_s / highs["per_s"], "compile_s": compile_s,
+                    "run_s": run_s, "repeats": 1, **usage,
+                    "highs_instances": n_highs, "highs_s": highs["seconds"],
+                    "reference_model": "linearized LP (HiGHS)",
+                    "qpax_settings": f"solve_qp, SI units, solver_tol {QPAX_TOL[dname]}, max_iter {QPAX_MAX_ITER}",
+                    "resisted_fraction": float(res["resisted"].mean()),
+                    "nan_fraction": float(np.mean(~np.isfinite(res["total_force"]))),
+                    "compared_with": f"HiGHS linearized LP, float64 problems, first {n_highs}",
+                    **vs_highs(highs, res["total_force"], res["resisted"]),
+                    **iteration_stats(res["iterations"], None, qchunk),
+                    "fraction_converged": float(res["converged"].mean()),
+                    "fraction_max_iterations": float(np.mean(res["iterations"] >= QPAX_MAX_ITER)),
+                    "device": env["device"],
+                })
+
+    def ellipsoid(key, dname):
+        values = [r[key] for r in records if r["solver"] == "jaxwork" and r["model"] == "ellipsoid"
+                  and r["dtype"] == dname]
+        return min(values)
+
+    values = {"ellipsoid_float64_speedup": ellipsoid("speedup", "float64"),
+              "ellipsoid_float32_per_s": ellipsoid("jax_per_s", "float32")}
+    result = {"benchmark": "solver", "environment": env, "instances": instance_info, "qpax": qpax_status,
+              "records": records, "targets": TARGETS, "target_values": values,
+              "targets_met": {k: bool(values[k] >= TARGETS[k]) for k in TARGETS}}
+    emit(result, args.json)
+    return result
+
+
+if __name__ == "__main__":
+    main()
