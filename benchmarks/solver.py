@@ -149,10 +149,10 @@ def compare(total, verdict, ref_total, ref_verdict, prefix: str = "") -> dict:
     verdict, ref_verdict = np.asarray(verdict, bool), np.asarray(ref_verdict, bool)
     both = verdict & ref_verdict
     rel = np.abs(total[both] - ref_total[both]) / np.abs(ref_total[both])
-    stat = (lambda f: float(f(rel)) if rel.size else float("nan"))  # noqa: E731
+    stat = (lambda f: float(f(rel)) if rel.size else None)  # noqa: E731  (None, not NaN: strict JSON)
     return {f"{prefix}max_rel_err": stat(np.max), f"{prefix}p99_rel_err": stat(lambda r: np.percentile(r, 99)),
             f"{prefix}median_rel_err": stat(np.median),
-            f"{prefix}feasibility_agreement": float(np.mean(verdict == ref_verdict)) if verdict.size else float("nan"),
+            f"{prefix}feasibility_agreement": float(np.mean(verdict == ref_verdict)) if verdict.size else None,
             f"{prefix}both_feasible": int(both.sum())}
 
 
@@ -170,10 +170,11 @@ def iteration_stats(iterations, codes, chunk: int, resisted=None) -> dict:
                      fraction_max_iterations=float(np.mean(codes == MAX_ITERATIONS)))
     if codes is not None and resisted is not None:
         resisted = np.asarray(resisted, bool)
-        stats.update(fraction_stalled_resisted=float(np.mean(codes[resisted] == STALLED)),
-                     fraction_stalled_not_resisted=float(np.mean(codes[~resisted] == STALLED)),
-                     median_iterations_resisted=float(np.median(iterations[resisted])),
-                     median_iterations_not_resisted=float(np.median(iterations[~resisted])))
+        of = lambda f, a: float(f(a)) if a.size else None  # noqa: E731
+        stats.update(fraction_stalled_resisted=of(np.mean, codes[resisted] == STALLED),
+                     fraction_stalled_not_resisted=of(np.mean, codes[~resisted] == STALLED),
+                     median_iterations_resisted=of(np.median, iterations[resisted]),
+                     median_iterations_not_resisted=of(np.median, iterations[~resisted]))
     return stats
 
 
