@@ -246,9 +246,10 @@ def _scales(problem: GraspProblem) -> tuple[jax.Array, jax.Array]:
     return length, scale
 
 
-def _conic_form(problem: GraspProblem, options: SolverOptions) -> tuple[_Conic, jax.Array, jax.Array]:
+def _conic_form(problem: GraspProblem, options: SolverOptions):
     """Non-dimensional blocks: ``B_i = D G_i [S_i R_i⁻ᵀ, ŵ⊥_i]`` with ``D = diag(1, 1, 1, 1/L, 1/L, 1/L)``,
-    ``S_i = diag(1, 1, 1, L_i, L_i, L_i)`` and forces in units of ``d``."""
+    ``S_i = diag(1, 1, 1, L_i, L_i, L_i)`` and forces in units of ``d``. Returns ``(conic, L, d, S R⁻ᵀ)``,
+    the last ``(N, 6, 6)`` mapping ``g`` to the SI friction wrench about ``c_i``."""
     length, scale = _scales(problem)
     chol = _cholesky(problem.A_scaled)  # (N, 6, 6), A = R Rᵀ
     eye = jnp.eye(6, dtype=chol.dtype)
@@ -267,7 +268,7 @@ def _conic_form(problem: GraspProblem, options: SolverOptions) -> tuple[_Conic, 
     b = -row_scale * problem.disturbance / scale
     f_max = problem.max_force / scale
     rho = options.penalty * (1.0 + problem.num_contacts * f_max)
-    return _Conic(B, b, f_max, rho), length, scale
+    return _Conic(B, b, f_max, rho), length, scale, friction_map
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -419,19 +420,21 @@ class _Hessian(NamedTuple):
     upper: jax.Array  # (N,) β = z_up / s_up
     dense: jax.Array | None  # (N, 7, 7) linearised contacts
     dense_inv: jax.Array | None
+    bound_axis: jax.Array | None  # (N, 7) û of `_upper_bound_shrink` (ellipsoid contacts)
+    bound_shrink: jax.Array | None  # (N,) κ
 
 
 def _hessian(sc: _Scaling, directions: jax.Array | None) -> _Hessian:
     upper = 1.0 / sc.w[:, -1] ** 2
     if directions is None:
-        return _Hessian(sc, upper, None, None)
+        return _Hessian(sc, upper, None, None, *_upper_bound_shrink(sc, upper))
     dtype = sc.w.dtype
     a = jnp.concatenate([jnp.ones((directions.shape[0], 1), dtype), -directions], axis=1)  # (M, 7)
     contact = jnp.einsum("mi,km,mj->kij", a, 1.0 / sc.w[:, :-1] ** 2, a).at[:, 0, 0].add(upper)
     shift = eps(dtype) * jnp.trace(contact, axis1=1, axis2=2)[:, None, None] * jnp.eye(7, dtype=dtype)
     chol = jnp.linalg.cholesky(contact + shift)
     inverse = jax.vmap(lambda c: jax.scipy.linalg.cho_solve((c, True), jnp.eye(7, dtype=dtype)))(chol)
-    return _Hessian(sc, upper, contact, inverse)
+    return _Hessian(sc, upper, contact, inverse, None, None)
 
 
 def _hessian_apply(h: _Hessian, v: jax.Array, inverse: bool = False) -> jax.Array:
@@ -449,7 +452,7 @@ def _hessian_apply(h: _Hessian, v: jax.Array, inverse: bool = False) -> jax.Arra
         return _lorentz_apply(h.sc, v, -2).at[:n, 0].add(expand(h.upper) * v[:n, 0])
     # (W⁻² + β e₀e₀ᵀ)⁻¹ = W V W, see `_upper_bound_shrink`.
     q = _lorentz_apply(h.sc, v, 1)
-    u_hat, shrink = _upper_bound_shrink(h)
+    u_hat, shrink = h.bound_axis, h.bound_shrink
     along = jnp.sum(expand(u_hat) * q[:n], axis=1, keepdims=True)
     q = q.at[:n].set(q[:n] - expand(u_hat) * along + expand(u_hat) * along * expand(shrink[:, None]))
     return _lorentz_apply(h.sc, q, 1)
@@ -502,15 +505,15 @@ class _Factor(NamedTuple):
     schur_chol: jax.Array  # (6, 6)
 
 
-def _upper_bound_shrink(h: _Hessian):
+def _upper_bound_shrink(sc: _Scaling, upper: jax.Array):
     """For ellipsoid contacts ``H⁻¹ = W V W`` with ``V = I − (1 − κ) ûûᵀ``, ``û = W e₀ / |W e₀|`` and
     ``κ = 1 / (1 + β |W e₀|²)``: the upper bound ``β e₀e₀ᵀ`` written without cancellation (Sherman–Morrison
     on ``W²`` loses it when the bound binds, ``β|W e₀|² ≫ 1``). Returns ``(û (N, 7), κ (N,))``."""
-    n = h.upper.shape[0]
-    contacts = h.sc._replace(eta=h.sc.eta[:n], ell=h.sc.ell[:n], axis=h.sc.axis[:n])
-    u = _lorentz_apply(contacts, jnp.zeros((n, 7), h.upper.dtype).at[:, 0].set(1.0), 1)
+    n = upper.shape[0]
+    contacts = sc._replace(eta=sc.eta[:n], ell=sc.ell[:n], axis=sc.axis[:n])
+    u = _lorentz_apply(contacts, jnp.zeros((n, 7), upper.dtype).at[:, 0].set(1.0), 1)
     u_hat, u_norm = safe_normalize(u)
-    return u_hat, 1.0 / (1.0 + h.upper * u_norm**2)
+    return u_hat, 1.0 / (1.0 + upper * u_norm**2)
 
 
 def _kkt_factor(hessian: _Hessian, maps: jax.Array) -> _Factor:
@@ -532,13 +535,12 @@ def _schur_solve(factor: _Factor, maps: jax.Array, top: jax.Array, bottom: jax.A
     return h_inv_top - jnp.einsum("kij,j->ki", factor.h_inv_mapsT, w), w
 
 
-def _kkt_solve(factor: _Factor, maps: jax.Array, top: jax.Array, bottom: jax.Array,
-               refinements: int | None = None):
+def _kkt_solve(factor: _Factor, maps: jax.Array, top: jax.Array, bottom: jax.Array):
     """Solve ``[H Eᵀ; E 0] [u; w] = [top; bottom]`` with iterative refinement: near the solution ``H`` has
     condition number ~1/μ², and the shifted Schur solve alone leaves residuals that the outer iteration would
     read as infeasibility."""
     u, w = _schur_solve(factor, maps, top, bottom)
-    for _ in range(_REFINEMENTS if refinements is None else refinements):
+    for _ in range(_REFINEMENTS):
         r_top = top - _hessian_apply(factor.hessian, u) - jnp.einsum("kij,i->kj", maps, w)
         r_bottom = bottom - jnp.einsum("kij,kj->i", maps, u)
         du, dw = _schur_solve(factor, maps, r_top, r_bottom)
@@ -611,11 +613,11 @@ def _pd_step(state: _State, conic: _Conic, options: SolverOptions, directions) -
     dual, primal, cone = _residuals(state, conic, directions)
     d_x, d_y, d_z = -dual, -primal, jax.tree.map(jnp.negative, cone)
 
-    def direction(t: _Cones, refinements: int):
+    def direction(t: _Cones):
         """Newton direction for ``W⁻¹Δs + WΔz = t`` (scaled complementarity) and the linear residuals."""
         inner = _scale(sc, jax.tree.map(lambda a, b: a - b, _scale(sc, t), d_z), inverse=True)
         top = d_x + _cone_map_T(_scale(sc, inner, inverse=True), directions)
-        dx, dy = _kkt_solve(factor, maps, top, d_y, refinements)
+        dx, dy = _kkt_solve(factor, maps, top, d_y)
         ds = jax.tree.map(jnp.add, d_z, _cone_map(dx, directions))
         ds_scaled = _scale(sc, ds, inverse=True)
         dz_scaled = jax.tree.map(jnp.subtract, t, ds_scaled)
@@ -624,7 +626,7 @@ def _pd_step(state: _State, conic: _Conic, options: SolverOptions, directions) -
     lam = sc.lam
     mu = _inner(state.s, state.z) / degree
     # Predictor (affine scaling): t = −λ.
-    _, _, _, _, ds_a, dz_a = direction(jax.tree.map(jnp.negative, lam), _REFINEMENTS)
+    _, _, _, _, ds_a, dz_a = direction(jax.tree.map(jnp.negative, lam))
     alpha_a = jnp.minimum(1.0, jnp.minimum(_max_step(lam, ds_a), _max_step(lam, dz_a)))
     lam_a_s = jax.tree.map(lambda l, d: l + alpha_a * d, lam, ds_a)
     lam_a_z = jax.tree.map(lambda l, d: l + alpha_a * d, lam, dz_a)
@@ -637,7 +639,7 @@ def _pd_step(state: _State, conic: _Conic, options: SolverOptions, directions) -
     second_order = jnp.where(sigma * mu > mu_final, 1.0, 0.0)
     rhs = jax.tree.map(lambda a, b, e: -a - second_order * b + target * e, _jordan(lam, lam), _jordan(ds_a, dz_a),
                        _identity(lam))
-    dx, dy, ds, dz, ds_scaled, dz_scaled = direction(_jordan_solve(lam, rhs), _REFINEMENTS)
+    dx, dy, ds, dz, ds_scaled, dz_scaled = direction(_jordan_solve(lam, rhs))
     finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in jax.tree.leaves((dx, dy, ds, dz))]))
     dx, dy, ds, dz, ds_scaled, dz_scaled = jax.tree.map(  # a broken direction is no step, never NaN
         lambda a: jnp.where(finite, a, 0.0), (dx, dy, ds, dz, ds_scaled, dz_scaled))
@@ -746,18 +748,14 @@ def solve_min_force(problem: GraspProblem, options: SolverOptions = SolverOption
     if problem.A_scaled.ndim != 3 or problem.disturbance.shape != (6,):
         raise ValueError(f"solve_min_force takes one problem; got A_scaled {problem.A_scaled.shape} and "
                          f"disturbance {problem.disturbance.shape} (vmap over a batch).")
-    conic, length, scale = _conic_form(problem, options)
+    conic, length, scale, friction_map = _conic_form(problem, options)
     x, y, (iterations, code, gap) = _central_point(conic, options)
     dtype = conic.B.dtype
     valid = problem.valid
     forces = jnp.where(valid, scale * x[:-1, 0], 0.0)
     row_scale = jnp.concatenate([jnp.ones(3, dtype), jnp.full(3, 1.0, dtype) / length])
     contact = scale * jnp.einsum("kij,kj->ki", conic.B, x[:-1]) / row_scale
-    chol = _cholesky(problem.A_scaled)
-    f_scaled = jax.vmap(lambda r, v: jax.scipy.linalg.solve_triangular(r.T, v, lower=False))(chol, x[:-1, 1:])
-    lengths = jnp.broadcast_to(problem.length_scale[:, None], (problem.num_contacts, 3))
-    to_si = jnp.concatenate([jnp.ones_like(lengths), lengths], axis=1)
-    friction = jnp.where(valid[:, None], scale * to_si * f_scaled, 0.0)
+    friction = jnp.where(valid[:, None], scale * jnp.einsum("kij,kj->ki", friction_map, x[:-1, 1:]), 0.0)
     slack = scale * x[-1, 1:] / (conic.rho * row_scale)
     slack_fraction = safe_norm(x[-1, 1:]) / conic.rho
     # ∂ΣF̂/∂t̂ = y (b = −t̂); in SI through t̂ = D t / d and ΣF = d ΣF̂.

@@ -474,21 +474,18 @@ def test_more_friction_never_needs_more_force(cup_results):
     assert len(bad) == 0, f"rows {bad}: Σ F(0.6) {high.total_force[bad]} > Σ F(0.3) {low.total_force[bad]}"
 
 
-def test_swapping_contacts_changes_nothing(cup_results):
-    base, swapped = cup_results["base"], cup_results["swapped"]
-    print(f"\nswap: max relative change of Σ F {np.max(np.abs(swapped.total_force / base.total_force - 1)):.1e}")
-    np.testing.assert_array_equal(swapped.resisted, base.resisted)
-    np.testing.assert_allclose(swapped.total_force, base.total_force, rtol=1e-6)
-    diff = np.abs(np.sort(swapped.forces, axis=1) - np.sort(base.forces, axis=1))
-    bad = np.flatnonzero(np.any(diff > 1e-6 * base.total_force[:, None], axis=1))
-    assert len(bad) == 0, f"rows {bad}: sorted forces differ by {diff[bad]}"
-
-
-def test_rigid_motion_changes_nothing(cup_results):
-    base, moved = cup_results["base"], cup_results["moved"]
-    print(f"\nrigid motion: max relative change of Σ F {np.max(np.abs(moved.total_force / base.total_force - 1)):.1e}")
-    np.testing.assert_array_equal(moved.resisted, base.resisted)
-    np.testing.assert_allclose(moved.total_force, base.total_force, rtol=1e-6)
+@pytest.mark.parametrize("variant", ["swapped", "moved"])
+def test_swapping_contacts_or_rigid_motion_changes_nothing(cup_results, variant):
+    """Swapping the two contacts, or moving the whole problem rigidly, leaves the verdict and Σ F unchanged
+    (and, for the swap, the forces up to order)."""
+    base, other = cup_results["base"], cup_results[variant]
+    print(f"\n{variant}: max relative change of Σ F {np.max(np.abs(other.total_force / base.total_force - 1)):.1e}")
+    np.testing.assert_array_equal(other.resisted, base.resisted)
+    np.testing.assert_allclose(other.total_force, base.total_force, rtol=1e-6)
+    if variant == "swapped":
+        diff = np.abs(np.sort(other.forces, axis=1) - np.sort(base.forces, axis=1))
+        bad = np.flatnonzero(np.any(diff > 1e-6 * base.total_force[:, None], axis=1))
+        assert len(bad) == 0, f"rows {bad}: sorted forces differ by {diff[bad]}"
 
 
 def test_feasible_instances_converge(cup_results, disk_batch):
