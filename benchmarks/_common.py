@@ -5,7 +5,9 @@ from __future__ import annotations
 import json
 import platform
 import statistics
+import subprocess
 import time
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -49,3 +51,15 @@ def emit(result: dict, as_json: bool) -> None:
         print("  ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in record.items()))
     if as_json:
         print(json.dumps(result, default=float))
+
+
+def code_version() -> dict:
+    """The commit the library was run at, and whether jaxwork/ had uncommitted changes."""
+    root = Path(__file__).resolve().parents[1]
+    def git(*args):
+        return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, check=True).stdout.strip()
+
+    try:
+        return {"commit": git("rev-parse", "HEAD"), "jaxwork_dirty": bool(git("status", "--porcelain", "jaxwork"))}
+    except (OSError, subprocess.CalledProcessError) as exc:
+        return {"commit": f"unknown: {exc}"}

@@ -45,7 +45,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -55,7 +54,7 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import emit, environment, time_compiled  # noqa: E402
+from _common import code_version, emit, environment, time_compiled  # noqa: E402
 
 from jaxwork import objects  # noqa: E402
 from jaxwork.limit_surface import ellipsoid_directions  # noqa: E402
@@ -87,18 +86,6 @@ def timed(fn, *args, repeats: int):
     cpu, load = time.process_time(), os.getloadavg()[0]
     compile_s, run_s, out = time_compiled(fn, *args, repeats=repeats)
     return compile_s, run_s, out, {"cpu_s": time.process_time() - cpu, "load_average": [load, os.getloadavg()[0]]}
-
-
-def code_version() -> dict:
-    """The commit the library was run at, and whether jaxwork/ had uncommitted changes."""
-    root = Path(__file__).resolve().parents[1]
-    def git(*args):
-        return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, check=True).stdout.strip()
-
-    try:
-        return {"commit": git("rev-parse", "HEAD"), "jaxwork_dirty": bool(git("status", "--porcelain", "jaxwork"))}
-    except (OSError, subprocess.CalledProcessError) as exc:
-        return {"commit": f"unknown: {exc}"}
 
 
 def build_instances(obj, count: int, perturbations: int, dtype) -> tuple[object, float]:

@@ -1,28 +1,46 @@
 """jaxwork: minimal-work grasp quality for deformable hollow objects (Xu et al., ICRA 2020), in JAX."""
 
-from . import contact, friction, gripper, limit_surface, objects, reference, sampling, solver, stiffness
+from . import (
+               contact,
+               friction,
+               gripper,
+               limit_surface,
+               metrics,
+               objects,
+               reference,
+               sampling,
+               scoring,
+               solver,
+               stiffness,
+               tasks,
+)
 from .contact import ContactPatch, MeshGeometry, bake_mesh, contact_patch, grasp_patches
 from .errors import JaxworkError
 from .friction import ScrewTwists, friction_wrenches, patch_length, sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper, sample_perturbations
 from .limit_surface import (
-    LimitSurface,
-    ellipsoid_directions,
-    fit_limit_surface,
-    grasp_limit_surfaces,
-    linearize,
-    patch_limit_surface,
+               LimitSurface,
+               ellipsoid_directions,
+               fit_limit_surface,
+               grasp_limit_surfaces,
+               linearize,
+               patch_limit_surface,
 )
+from .metrics import Normalization, Qualities, grasp_qualities, work
 from .objects import ObjectModel, bottle, box, cup, load_object, paper_object
 from .sampling import perturbed_poses, sample_antipodal_grasps, sample_grasp_problems
+from .scoring import Scores, score, score_tasks
 from .solver import GraspProblem, SolverOptions, SolverResult, grasp_problem, solve_min_force
 from .stiffness import StiffnessMap, stiffness_from_measurement
+from .tasks import Task
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "ContactPatch", "Grasp", "GraspProblem", "JaxworkError", "LimitSurface", "MeshGeometry", "ObjectModel",
-    "ParallelJawGripper", "ScrewTwists", "SolverOptions", "SolverResult", "StiffnessMap", "bake_mesh", "bottle",
+    "ContactPatch", "Grasp", "GraspProblem", "JaxworkError", "LimitSurface", "MeshGeometry", "Normalization",
+    "ObjectModel", "ParallelJawGripper", "Qualities", "Scores", "ScrewTwists", "SolverOptions", "SolverResult",
+    "StiffnessMap", "Task", "bake_mesh", "bottle", "grasp_qualities", "metrics", "score", "score_tasks", "scoring",
+    "tasks", "work",
     "box", "contact", "contact_patch", "cup", "ellipsoid_directions", "fit_limit_surface", "friction",
     "friction_wrenches", "grasp_limit_surfaces", "grasp_patches", "grasp_problem", "gripper", "limit_surface",
     "linearize", "load_object", "objects", "paper_object", "patch_length", "patch_limit_surface",

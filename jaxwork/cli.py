@@ -1,10 +1,15 @@
 """The ``jaxwork`` command.
 
+    jaxwork demo [--grasps N] [--figure FILE.png] [--seed S]
+    jaxwork score MESH [--stiffness FILE] [--mass KG] [--task lift|lift-rotate] [--grasps N | --grasps-file FILE]
+                  [--friction MU] [--perturbations K] [--seed S] [--out FILE.json|.csv|.npz] [--figure FILE.png]
     jaxwork patches [MESH] [--stiffness FILE] [--mass KG] [--grasps N] [--friction MU] [--seed S] [--out FILE]
 
-``patches`` samples antipodal grasps on an object (the built-in cup by default), computes both jaws' REACH
-contact patches and fitted 6D limit surfaces in JAX, and prints them as a table. Bad input ends in one
-sentence on stderr and exit status 2; an output file is written whole or not at all.
+``demo`` is the main job: it samples antipodal grasps on the built-in cup, scores them for lifting and for
+lifting with a 90° rotation under 20 pose perturbations, prints the ten best grasps under each metric and
+writes the paper's Fig. 3 for them. ``score`` does the same for any mesh and writes a table. ``patches``
+prints both jaws' REACH contact patches and fitted limit surfaces. Bad input ends in one sentence on stderr
+and exit status 2; an output file is written whole or not at all.
 """
 
 from __future__ import annotations
@@ -45,7 +50,39 @@ def _parser() -> argparse.ArgumentParser:
     patches.add_argument("--friction", type=_positive(float), default=0.5, help="friction coefficient (0.5)")
     patches.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
     patches.add_argument("--out", help="also write the results as JSON to this file")
+
+    demo = commands.add_parser("demo", help="score grasps on the built-in cup for both tasks (the main job)")
+    demo.add_argument("--grasps", type=_positive(int), default=200, help="antipodal grasps to sample (200)")
+    demo.add_argument("--perturbations", type=_non_negative_int, default=20, help="pose perturbations K (20)")
+    demo.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    demo.add_argument("--figure", default="jaxwork-demo.png", help="figure file (default jaxwork-demo.png)")
+
+    score = commands.add_parser("score", help="score grasps on a mesh for a task")
+    score.add_argument("mesh", help="mesh file (OBJ, STL, PLY, GLB)")
+    score.add_argument("--stiffness", help="stiffness map (.json as in the paper's data, or measurement .csv); "
+                                           "default: uniform 2000 N/m")
+    score.add_argument("--mass", type=_positive(float), default=0.2, help="object mass in kg (default 0.2)")
+    score.add_argument("--task", choices=("lift", "lift-rotate"), default="lift", help="task (default lift)")
+    which = score.add_mutually_exclusive_group()
+    which.add_argument("--grasps", type=_positive(int), default=100, help="antipodal grasps to sample (100)")
+    which.add_argument("--grasps-file", help="grasps to score: a table written by --out (.json or .csv), or "
+                                             ".npz with poses (n, 4, 4) and widths (n,)")
+    score.add_argument("--friction", type=_positive(float), default=0.5, help="friction coefficient (0.5)")
+    score.add_argument("--perturbations", type=_non_negative_int, default=20, help="pose perturbations K (20)")
+    score.add_argument("--seed", type=int, default=0, help="sampling and perturbation seed (default 0)")
+    score.add_argument("--out", help="write the per-grasp table (.json, .csv or .npz)")
+    score.add_argument("--figure", help="write the figure (.png)")
     return parser
+
+
+def _non_negative_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must not be negative, got {text}")
+    return value
 
 
 def _write_atomically(path: str, text: str) -> None:
@@ -124,10 +161,160 @@ def patches_command(args) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------------------------------------
+# demo and score
+
+
+def _check_output(path, suffixes) -> None:
+    if path is None:
+        return
+    if os.path.splitext(path)[1].lower() not in suffixes:
+        raise JaxworkError(f"Output file {path} must end in {' or '.join(suffixes)}.")
+    directory = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(directory):
+        raise JaxworkError(f"Cannot write {path}: the folder {directory} does not exist.")
+
+
+def _sampled(obj, num, friction, seed):
+    from .sampling import sample_grasps
+
+    grasps = sample_grasps(obj, num, seed=seed, friction=friction)
+    if grasps.width.shape[0] == 0:
+        raise JaxworkError(f"No antipodal grasp fits the gripper on {obj.name}.")
+    return grasps
+
+
+def read_grasps(path):
+    """Grasps from a file: the table `Scores.save` writes (.json or .csv: columns ``pose_qw … pose_z`` and
+    ``width``), or .npz with ``poses (n, 4, 4)`` and ``widths (n,)``. Returns a float32 `Grasp` ``(n,)``."""
+    import csv
+
+    import jax.numpy as jnp
+    import jaxlie
+
+    from .gripper import Grasp
+
+    columns = ("pose_qw", "pose_qx", "pose_qy", "pose_qz", "pose_x", "pose_y", "pose_z", "width")
+    suffix = os.path.splitext(path)[1].lower()
+    if not os.path.isfile(path):
+        raise JaxworkError(f"Grasp file {path} does not exist.")
+    try:
+        if suffix == ".npz":
+            with np.load(path) as data:
+                if "poses" not in data or "widths" not in data:
+                    raise JaxworkError(f"Grasp file {path} must hold the arrays poses (n, 4, 4) and widths (n,).")
+                poses, widths = np.asarray(data["poses"], np.float64), np.asarray(data["widths"], np.float64)
+            if poses.ndim != 3 or poses.shape[1:] != (4, 4) or widths.shape != (len(poses),):
+                raise JaxworkError(f"Grasp file {path} must hold poses (n, 4, 4) and widths (n,), got "
+                                   f"{poses.shape} and {widths.shape}.")
+            params = None
+        elif suffix in (".json", ".csv"):
+            with open(path, newline="") as f:
+                if suffix == ".json":
+                    data = json.load(f)
+                    rows = data.get("grasps", []) if isinstance(data, dict) else data
+                else:
+                    rows = list(csv.DictReader(f))
+            if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
+                raise JaxworkError(f"Grasp file {path} must list one record per grasp.")
+            missing = [c for c in columns if rows and c not in rows[0]]
+            if missing:
+                raise JaxworkError(f"Grasp file {path} lacks the column(s) {', '.join(missing)}.")
+            table = np.array([[float(r[c]) for c in columns] for r in rows], np.float64).reshape(-1, 8)
+            params, widths = table[:, :7], table[:, 7]
+        else:
+            raise JaxworkError(f"Grasp file {path} must end in .json, .csv or .npz.")
+    except (OSError, ValueError, KeyError, json.JSONDecodeError) as e:
+        raise JaxworkError(f"Grasp file {path} could not be read ({type(e).__name__}).") from None
+    if len(widths) == 0:
+        raise JaxworkError(f"Grasp file {path} holds no grasps.")
+    if not (np.all(np.isfinite(widths)) and (params is None or np.all(np.isfinite(params)))
+            and (params is not None or np.all(np.isfinite(poses)))):
+        raise JaxworkError(f"Grasp file {path} holds NaN or inf.")
+    if np.any(widths <= 0):
+        raise JaxworkError(f"Grasp file {path} holds a non-positive width.")
+    if params is None:
+        pose = jaxlie.SE3.from_matrix(jnp.asarray(poses, jnp.float32))
+    else:
+        params[:, :4] /= np.linalg.norm(params[:, :4], axis=1, keepdims=True).clip(1e-12)
+        pose = jaxlie.SE3(jnp.asarray(params, jnp.float32))
+    return Grasp(pose, jnp.asarray(widths, jnp.float32))
+
+
+def _print_best(scores, label: str, count: int = 10) -> None:
+    print(f"\n{label}: {len(scores)} grasps, best {count} under each metric "
+          f"(q_r reliability, q_f minimal force, q_w minimal work; stiffness at the two contacts)")
+    q = {m: np.asarray(getattr(scores, m), np.float64) for m in ("q_r", "q_f", "q_w")}
+    stiffness = np.asarray(scores.contact_stiffness, np.float64)
+    force = np.asarray(scores.expected_force, np.float64)
+    for metric in ("q_r", "q_f", "q_w"):
+        best = scores.best(metric, count)
+        print(f"  by {metric}:  {'rank':>4} {'grasp':>5} {'q_r':>6} {'q_f':>7} {'q_w':>8} {'E[F] N':>7} "
+              f"{'stiffness N/m (jaw 0, jaw 1)':>29}")
+        for rank, i in enumerate(best, 1):
+            print(f"          {rank:>4} {i:>5} {q['q_r'][i]:6.3f} {q['q_f'][i]:7.4f} {q['q_w'][i]:8.5f} "
+                  f"{force[i]:7.2f} {stiffness[i, 0]:14.0f} {stiffness[i, 1]:14.0f}")
+    f_best, w_best = scores.best("q_f", count), scores.best("q_w", count)
+    print(f"  mean stiffness at the contacts of the best {count}: minimal force {stiffness[f_best].mean():.0f} N/m,"
+          f" minimal work {stiffness[w_best].mean():.0f} N/m")
+
+
+def _figure(obj, results: dict, path) -> None:
+    from .viz import plot_grasp_qualities
+
+    first = next(iter(results.values()))
+    qualities = {name: {m: np.asarray(getattr(s, m)) for m in ("q_r", "q_f", "q_w")} for name, s in results.items()}
+    plot_grasp_qualities(obj, np.asarray(first.contact_points), qualities, path)
+
+
+def demo_command(args) -> int:
+    from . import objects
+    from .scoring import score_tasks
+    from .tasks import Task
+
+    _check_output(args.figure, (".png",))
+    start = time.perf_counter()
+    cup = objects.cup()
+    grasps = _sampled(cup, args.grasps, 0.5, args.seed)
+    print(f"{cup.name}: {len(cup.mesh.faces)} faces, mass {cup.mass:g} kg; {grasps.width.shape[0]} antipodal grasps "
+          f"x {args.perturbations} perturbations, tasks lift and lift-rotate (3 poses)")
+    results = score_tasks(cup, grasps, [Task.lift(), Task.lift_and_rotate()], num_perturbations=args.perturbations,
+                          seed=args.seed)
+    for name, scores in results.items():
+        _print_best(scores, name)
+    _figure(cup, results, args.figure)
+    print(f"\nwrote {args.figure} ({time.perf_counter() - start:.0f} s in all)")
+    return 0
+
+
+def score_command(args) -> int:
+    from . import objects
+    from .scoring import score
+    from .tasks import Task
+
+    _check_output(args.out, (".json", ".csv", ".npz"))
+    _check_output(args.figure, (".png",))
+    grasps = read_grasps(args.grasps_file) if args.grasps_file else None
+    obj = objects.load_object(args.mesh, mass=args.mass, stiffness=args.stiffness)
+    if grasps is None:
+        grasps = _sampled(obj, args.grasps, args.friction, args.seed)
+    task = Task.named(args.task)
+    scores = score(obj, grasps, task, friction=args.friction, num_perturbations=args.perturbations, seed=args.seed)
+    _print_best(scores, f"{obj.name}, {task.name}")
+    if args.out:
+        scores.save(args.out)
+        print(f"wrote {args.out}")
+    if args.figure:
+        _figure(obj, {task.name: scores}, args.figure)
+        print(f"wrote {args.figure}")
+    return 0
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
-        return {"patches": patches_command}[args.command](args)
+        commands = {"patches": patches_command, "demo": demo_command, "score": score_command}
+        return commands[args.command](args)
     except JaxworkError as error:
         print(f"jaxwork: error: {error}", file=sys.stderr)
         return 2

@@ -1,0 +1,162 @@
+"""End-to-end scoring: `jaxwork.score` (batched JAX) against `reference.reference_score` (one grasp at a time).
+
+    python benchmarks/score.py [--json] [--grasps 1000] [--perturbations 20] [--reference-grasps 20]
+                               [--objects plastic_cup cup] [--models ellipsoid linearized] [--dtype float32]
+                               [--memory-check 100000]
+
+For each object (the paper's ``plastic_cup`` from ../shared/data and the built-in ``cup``), ``--grasps``
+antipodal grasps (`sample_grasps`, seed 0) are scored with ``--perturbations`` pose perturbations for the
+lifting task (one pose) and the lifting-and-rotation task (three poses), per friction model. One evaluation is
+one grasp × one perturbation × one task pose. JAX: a warm-up call on a few grasps compiles the chunk (its
+time is ``compile_s``), then the full call is timed ``--repeats`` times, median -> ``evaluations_per_s``
+(wall clock, everything a user waits for: perturbation, contact, friction, fit, solve, work, reduction and
+the host loop over chunks).
+
+Reference: `reference.reference_score` (Embree patches, numpy friction and fit, HiGHS LP with the paper's
+M = 256 hyperplanes, numpy metrics) on the first ``--reference-grasps`` grasps with the same perturbation
+twists, timed once -> ``reference_evaluations_per_s``; ``speedup`` is the ratio. ``spearman_q_w`` (and
+``_q_f``) rank-correlate JAX and reference qualities on that subset; ``q_r_agreement`` is the fraction of
+subset grasps with equal q_r. ``peak_rss_mb`` is the process's peak resident memory after the record.
+
+``--memory-check N`` also scores N grasp-perturbations (N / K grasps, lift) in a fresh subprocess and records
+its peak RSS. The last line with --json is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.stats import spearmanr
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import code_version, emit, environment  # noqa: E402
+
+import jaxwork as jw  # noqa: E402
+from jaxwork import reference  # noqa: E402
+from jaxwork.gripper import sample_perturbations  # noqa: E402
+from jaxwork.limit_surface import ellipsoid_directions  # noqa: E402
+from jaxwork.scoring import ROTATION_STD, TRANSLATION_STD  # noqa: E402
+
+
+def peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+
+
+def log(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def load(name: str):
+    return jw.cup() if name == "cup" else jw.paper_object(name)
+
+
+def reference_run(obj, grasps, tangents, task, model_directions):
+    poses = np.asarray(grasps.T_object_gripper.as_matrix(), np.float64)
+    widths = np.asarray(grasps.width, np.float64)
+    start = time.perf_counter()
+    ref = reference.reference_score(obj, poses, widths, tangents, task.disturbances(obj.mass), jw.ParallelJawGripper(),
+                                    friction=0.5, directions=model_directions)
+    return ref, time.perf_counter() - start
+
+
+def memory_check(count: int, perturbations: int) -> dict:
+    """Peak RSS of a fresh process that scores ``count`` grasp-perturbations of the built-in cup."""
+    code = f"""
+import resource, time, jax
+jax.config.update("jax_cpu_enable_async_dispatch", False)
+import jaxwork as jw
+cup = jw.cup()
+grasps = jw.sample_grasps(cup, {max(1, count // max(perturbations, 1))}, seed=0)
+start = time.perf_counter()
+s = jw.score(cup, grasps, "lift", num_perturbations={perturbations}, progress=False)
+s.q_w.block_until_ready()
+print(grasps.width.shape[0] * {perturbations}, time.perf_counter() - start,
+      resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    return {"grasp_perturbations": int(out[0]), "seconds": float(out[1]), "peak_rss_mb": float(out[2])}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--grasps", type=int, default=1000)
+    parser.add_argument("--perturbations", type=int, default=20)
+    parser.add_argument("--reference-grasps", type=int, default=20)
+    parser.add_argument("--objects", nargs="+", default=["plastic_cup", "cup"])
+    parser.add_argument("--models", nargs="+", default=["ellipsoid", "linearized"])
+    parser.add_argument("--dtype", default="float32", choices=["float32", "float64"])
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--chunk-size", type=int, default=1024)
+    parser.add_argument("--memory-check", type=int, default=0)
+    args = parser.parse_args()
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
+    if args.dtype == "float64":
+        jax.config.update("jax_enable_x64", True)
+    dtype = jnp.dtype(args.dtype)
+
+    directions = np.asarray(ellipsoid_directions(256, dtype=jnp.float32), np.float64)
+    tangents = sample_perturbations(jax.random.key(0), args.perturbations, TRANSLATION_STD, ROTATION_STD, dtype)
+    tasks = [jw.Task.lift(), jw.Task.lift_and_rotate()]
+    records = []
+    for name in args.objects:
+        obj = load(name)
+        grasps = jw.sample_grasps(obj, args.grasps, seed=0, dtype=dtype)
+        n = grasps.width.shape[0]
+        subset = jax.tree.map(lambda x: x[:args.reference_grasps], grasps)
+        warm = jax.tree.map(lambda x: x[:2], grasps)
+        for task in tasks:
+            log(f"{name} {task.name}: reference on {args.reference_grasps} grasps")
+            ref, ref_s = reference_run(obj, subset, np.asarray(tangents, np.float64), task, directions)
+            ref_evals = subset.width.shape[0] * args.perturbations * task.num_poses
+            for model in args.models:
+                options = jw.SolverOptions(model=model)
+                kwargs = dict(num_perturbations=args.perturbations, solver_options=options, seed=0,
+                              chunk_size=args.chunk_size, progress=False)
+                start = time.perf_counter()
+                jw.score(obj, warm, task, **kwargs).q_w.block_until_ready()
+                compile_s = time.perf_counter() - start
+                runs = []
+                for _ in range(args.repeats):
+                    start = time.perf_counter()
+                    scores = jw.score(obj, grasps, task, **kwargs)
+                    scores.q_w.block_until_ready()
+                    runs.append(time.perf_counter() - start)
+                run_s = statistics.median(runs)
+                evals = n * args.perturbations * task.num_poses
+                k = subset.width.shape[0]
+                q = {m: np.asarray(getattr(scores, m), np.float64)[:k] for m in ("q_r", "q_f", "q_w")}
+                record = {
+                    "object": name, "task": task.name, "batch_size": n, "perturbations": args.perturbations,
+                    "poses": task.num_poses, "dtype": args.dtype, "model": model,
+                    "evaluations_per_s": evals / run_s,
+                    "reference_evaluations_per_s": ref_evals / ref_s,
+                    "speedup": (evals / run_s) / (ref_evals / ref_s),
+                    "spearman_q_w": float(spearmanr(q["q_w"], ref.q_w).statistic),
+                    "spearman_q_f": float(spearmanr(q["q_f"], ref.q_f).statistic),
+                    "q_r_agreement": float(np.mean(np.abs(q["q_r"] - ref.q_r) < 1e-6)),
+                    "reference_grasps": k, "reference_model": "linearized LP M=256 (HiGHS)",
+                    "compile_s": compile_s, "run_s": run_s, "reference_s": ref_s,
+                    "resisted_fraction": float(np.mean(np.asarray(scores.resisted))),
+                    "peak_rss_mb": peak_rss_mb(), "device": jax.devices()[0].platform,
+                }
+                records.append(record)
+                log("  " + "  ".join(f"{a}={b:.4g}" if isinstance(b, float) else f"{a}={b}" for a, b in record.items()))
+    result = {"benchmark": "score", "environment": {**environment(), **code_version()}, "records": records}
+    if args.memory_check:
+        log(f"memory check: {args.memory_check} grasp-perturbations in a fresh process")
+        result["memory_check"] = memory_check(args.memory_check, args.perturbations)
+    emit(result, args.json)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,124 @@
+"""Work and grasp quality (DESIGN §7; Xu et al. 2020, §IV "Metrics" and Eq. 2–3).
+
+For one grasp, ``K`` pose perturbations ``k`` and ``T`` task poses ``t``, the minimal-force solver gives the
+jaw forces ``F_{k,t,j}`` and whether the disturbance is resisted, ``r_{k,t}``. With the object stiffness
+``s_j`` at each jaw's centre of pressure:
+
+- work (Eq. 2): ``W = Σ_j F_j (F_j / s_j + ε)``; ``ε`` (m) keeps rigid contacts (``s → ∞``) counting as
+  minimal force, so the metric applies to rigid objects and rigid parts;
+- grasp reliability ``q_r = (1/K) Σ_k r_k``;
+- minimal force ``q_f = (1/K) Σ_k r_k (1 − F_k / F_max)`` with ``F_k = Σ_j F_{k,j}`` and ``F_max = N ·
+  gripper.max_force``, the largest total grip the ``N`` jaws can apply (so ``q_f ∈ [0, 1]``);
+- minimal work (Eq. 3) ``q_w = (1/K) Σ_k r_k max(0, 1 − W_k / W_max)``. The paper's ``W_max`` is "the product
+  of the maximal grasp force and the object's deformation of collected data": here ``W_max = F_max (d_max +
+  ε)`` with ``d_max = F_c / min_j s_j`` the largest deformation in the stiffness data, measured closing the
+  gripper with ``F_c`` (20 N for the published maps). For a rigid object ``d_max ≈ 0`` and ``q_w = q_f``.
+  A grasp that needs more work than ``W_max`` scores 0 for that perturbation (the clip; it never binds in
+  the paper's regime, where ``W ≪ W_max``).
+
+A perturbation that cannot resist the disturbance contributes 0 to all three. A task with several poses takes
+the lowest quality over its poses (the paper, §VI-A). Everything here is per grasp, batched with ``vmap``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .errors import JaxworkError
+
+DEFAULT_EPSILON = 1e-4
+"""``ε`` (m) in ``W = Σ F (F / s + ε)``: 0.1 mm, below the displacement of a soft contact at 1 N (~0.4–2 mm on
+the paper's cup) and far above that of a rigid one (< 1 µm at 1e6 N/m)."""
+
+ACQUISITION_FORCE = 20.0
+"""``F_c`` (N): the closing force of the stiffness measurements (the published maps: a Robotiq 2F-85 at 20 N)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Normalization:
+    """The scales of ``q_f`` and ``q_w`` for one object and gripper (host side, plain floats).
+
+    Attributes:
+        max_total_force: ``F_max = N · gripper.max_force`` (N).
+        max_work: ``W_max = F_max (d_max + ε)`` (J).
+        max_deformation: ``d_max = F_c / min s`` (m), the largest deformation in the stiffness data.
+        epsilon: ``ε`` (m).
+    """
+
+    max_total_force: float
+    max_work: float
+    max_deformation: float
+    epsilon: float
+
+    @staticmethod
+    def for_object(stiffness_values, max_force: float, num_contacts: int = 2, epsilon: float = DEFAULT_EPSILON,
+                   acquisition_force: float = ACQUISITION_FORCE) -> Normalization:
+        """From the measured stiffness values ``(S,)`` (N/m) of a map and the per-jaw ``max_force`` (N)."""
+        values = np.asarray(stiffness_values, dtype=np.float64)
+        if values.size == 0 or not np.all(values > 0):
+            raise JaxworkError("The stiffness map must hold positive values to normalise the work.")
+        if not (np.isfinite(epsilon) and epsilon >= 0):
+            raise JaxworkError(f"epsilon must be a non-negative length (m), got {epsilon}.")
+        if not (np.isfinite(acquisition_force) and acquisition_force > 0):
+            raise JaxworkError(f"The acquisition force must be positive (N), got {acquisition_force}.")
+        total = num_contacts * float(max_force)
+        d_max = acquisition_force / float(values.min())
+        return Normalization(total, total * (d_max + epsilon), d_max, float(epsilon))
+
+
+def work(forces: jax.Array, compliance: jax.Array, epsilon: float | jax.Array = DEFAULT_EPSILON) -> jax.Array:
+    """``W = Σ_j F_j (F_j / s_j + ε)`` (J) over the last axis: ``forces (*, N)`` (N) and the compliance
+    ``1 / s_j`` ``(*, N)`` (m/N; 0 for a rigid contact, so no division by a huge stiffness)."""
+    return jnp.sum(forces * (forces * compliance + epsilon), axis=-1)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Qualities:
+    """Qualities of one grasp (batch axes ``*`` in front when vmapped).
+
+    Attributes:
+        q_r, q_f, q_w: grasp reliability, minimal force, minimal work: the lowest over task poses, ``(*,)``.
+        pose_q_r, pose_q_f, pose_q_w: the same at each task pose, ``(*, T)``.
+        resisted_fraction: fraction of all perturbation–pose pairs resisted, ``(*,)``.
+        expected_force, expected_work: mean total force (N) and work (J) over the resisted pairs;
+            ``F_max`` and ``W_max`` where none is resisted, ``(*,)``.
+    """
+
+    q_r: jax.Array
+    q_f: jax.Array
+    q_w: jax.Array
+    pose_q_r: jax.Array
+    pose_q_f: jax.Array
+    pose_q_w: jax.Array
+    resisted_fraction: jax.Array
+    expected_force: jax.Array
+    expected_work: jax.Array
+
+
+def grasp_qualities(total_force: jax.Array, work_done: jax.Array, resisted: jax.Array,
+                    norm: Normalization) -> Qualities:
+    """Qualities from one grasp's outcomes under ``K`` perturbations at ``T`` poses: ``total_force (K, T)``
+    (N), ``work_done (K, T)`` (J), ``resisted (K, T)`` bool."""
+    if total_force.ndim != 2:
+        raise ValueError(f"grasp_qualities takes one grasp's (K, T) outcomes, got {total_force.shape} (vmap).")
+    r = resisted.astype(total_force.dtype)
+    f_k = r * (1.0 - total_force / norm.max_total_force)
+    w_k = r * jnp.maximum(0.0, 1.0 - work_done / norm.max_work)
+    pose_r, pose_f, pose_w = (jnp.mean(q, axis=0) for q in (r, f_k, w_k))
+    count = jnp.sum(r)
+    any_held = count > 0
+    per_held = 1.0 / jnp.where(any_held, count, 1.0)
+    expected_force = jnp.where(any_held, jnp.sum(r * total_force) * per_held, norm.max_total_force)
+    expected_work = jnp.where(any_held, jnp.sum(r * work_done) * per_held, norm.max_work)
+    return Qualities(
+        q_r=jnp.min(pose_r), q_f=jnp.min(pose_f), q_w=jnp.min(pose_w),
+        pose_q_r=pose_r, pose_q_f=pose_f, pose_q_w=pose_w,
+        resisted_fraction=jnp.mean(r),
+        expected_force=expected_force.astype(total_force.dtype),
+        expected_work=expected_work.astype(total_force.dtype),
+    )

@@ -1,0 +1,331 @@
+"""Batched scoring: N grasps × K pose perturbations × T task poses → q_r, q_f, q_w (DESIGN §7–8).
+
+One compiled step takes a chunk of grasps, perturbs each by the same ``K`` gripper-frame twists (fair
+rankings: every grasp meets the same noise), computes both jaws' contact patches and limit surfaces once per
+perturbed pose, solves the minimal-force problem for every task pose (the poses share that contact work),
+and reduces to per-grasp qualities on the device. The host loops over chunks, so memory stays bounded
+whatever ``N`` is, and shows a progress bar on runs longer than a couple of seconds.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import tempfile
+from collections.abc import Sequence
+from functools import partial
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import jaxlie
+import numpy as np
+from tqdm.auto import tqdm
+
+from .contact import grasp_patches
+from .errors import JaxworkError
+from .friction import sample_screw_twists
+from .gripper import Grasp, ParallelJawGripper, sample_perturbations
+from .limit_surface import grasp_limit_surfaces
+from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, Qualities, grasp_qualities, work
+from .solver import CONVERGED, SolverOptions, grasp_problem, solve_min_force
+from .tasks import Task
+
+DEFAULT_PERTURBATIONS = 20
+"""``K``, as in the paper (§VI-A: "20 perturbations of grasp poses for each object pose of the task")."""
+
+TRANSLATION_STD = 0.002
+"""Perturbation spread (m per gripper axis, Gaussian): 2 mm, about the repeatability of arm and camera."""
+
+ROTATION_STD = 0.05
+"""Perturbation spread (rad per gripper axis, Gaussian): ~3°."""
+
+TRUSTED_BIAS = 0.01
+"""A float32 lane that ends without converging can report "resisted" with a loose duality gap; the verdict is
+trusted only when the bias bound is below this fraction of the force (plus disturbance scale)."""
+
+
+@partial(jax.tree_util.register_dataclass,
+         data_fields=["grasps", "q_r", "q_f", "q_w", "pose_q_r", "pose_q_f", "pose_q_w", "resisted_fraction",
+                      "expected_force", "expected_work", "contact_points", "contact_stiffness", "forces",
+                      "total_force", "work", "resisted", "solver_result"],
+         meta_fields=["task_name", "normalization"])
+@dataclasses.dataclass(frozen=True)
+class Scores:
+    """Scores of ``n`` grasps for one task, ``K`` perturbations, ``T`` task poses (a pytree of arrays).
+
+    Attributes:
+        grasps: the nominal grasps, a batched `Grasp` ``(n,)``.
+        q_r, q_f, q_w: grasp reliability, minimal force, minimal work (`metrics`), ``(n,)``.
+        pose_q_r, pose_q_f, pose_q_w: the same at each task pose, ``(n, T)``.
+        resisted_fraction: fraction of perturbation–pose pairs resisted, ``(n,)``.
+        expected_force, expected_work: mean total force (N) and work (J) over the resisted pairs, ``(n,)``.
+        contact_points: centres of pressure of the nominal grasp's jaws (object frame, m), ``(n, 2, 3)``.
+        contact_stiffness: interpolated stiffness there (N/m), ``(n, 2)``.
+        forces: minimal jaw forces (N), ``(n, K, T, 2)``.
+        total_force: their sum (N), ``(n, K, T)``.
+        work: ``W`` of those forces (J), ``(n, K, T)``.
+        resisted: the disturbance is held within the gripper's force, ``(n, K, T)``.
+        solver_result: `solver` result code per problem, ``(n, K, T)``.
+        task_name: the task's name.
+        normalization: the `metrics.Normalization` (``F_max``, ``W_max``) used.
+    """
+
+    grasps: Grasp
+    q_r: jax.Array
+    q_f: jax.Array
+    q_w: jax.Array
+    pose_q_r: jax.Array
+    pose_q_f: jax.Array
+    pose_q_w: jax.Array
+    resisted_fraction: jax.Array
+    expected_force: jax.Array
+    expected_work: jax.Array
+    contact_points: jax.Array
+    contact_stiffness: jax.Array
+    forces: jax.Array
+    total_force: jax.Array
+    work: jax.Array
+    resisted: jax.Array
+    solver_result: jax.Array
+    task_name: str = ""
+    normalization: Normalization | None = None
+
+    def __len__(self) -> int:
+        return int(self.q_w.shape[0])
+
+    def table(self) -> dict[str, np.ndarray]:
+        """One row per grasp as columns of numpy arrays (``pandas.DataFrame(scores.table())`` makes a frame)."""
+        pose = np.asarray(self.grasps.T_object_gripper.wxyz_xyz)
+        p = np.asarray(self.contact_points)
+        s = np.asarray(self.contact_stiffness)
+        columns = {"grasp": np.arange(len(self))}
+        for name in ("q_r", "q_f", "q_w", "resisted_fraction", "expected_force", "expected_work"):
+            columns[name] = np.asarray(getattr(self, name))
+        columns["stiffness_jaw0"], columns["stiffness_jaw1"] = s[:, 0], s[:, 1]
+        for jaw in (0, 1):
+            for axis, label in enumerate("xyz"):
+                columns[f"contact{jaw}_{label}"] = p[:, jaw, axis]
+        for i, label in enumerate(("qw", "qx", "qy", "qz", "x", "y", "z")):
+            columns[f"pose_{label}"] = pose[:, i]
+        columns["width"] = np.asarray(self.grasps.width)
+        return columns
+
+    def best(self, metric: str = "q_w", count: int = 10) -> np.ndarray:
+        """Indices of the ``count`` best grasps under ``metric`` (``"q_r"``, ``"q_f"``, ``"q_w"``); ties in
+        ``q_r`` are broken by ``q_w``."""
+        if metric not in ("q_r", "q_f", "q_w"):
+            raise JaxworkError(f"Unknown metric {metric!r}; choose q_r, q_f or q_w.")
+        primary = np.asarray(getattr(self, metric), np.float64)
+        return np.lexsort((-np.asarray(self.q_w, np.float64), -primary))[:count]
+
+    def save(self, path) -> None:
+        """Write the table to ``path``: ``.json`` (records plus the task and normalisation), ``.csv`` or
+        ``.npz`` (also the per-perturbation arrays). Written to a temporary file first and moved into place,
+        so a failure never leaves a half-written file."""
+        path = Path(path)
+        suffix = path.suffix.lower()
+        if suffix not in (".json", ".csv", ".npz"):
+            raise JaxworkError(f"Output file {path} must end in .json, .csv or .npz.")
+        if not path.parent.is_dir():
+            raise JaxworkError(f"The folder of output file {path} does not exist.")
+        table = self.table()
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+        try:
+            with os.fdopen(fd, "w" if suffix != ".npz" else "wb", newline="" if suffix == ".csv" else None) as f:
+                if suffix == ".json":
+                    rows = [{k: _plain(v[i]) for k, v in table.items()} for i in range(len(self))]
+                    meta = {"task": self.task_name, **dataclasses.asdict(self.normalization or _no_norm())}
+                    json.dump({"meta": meta, "grasps": rows}, f, indent=1)
+                elif suffix == ".csv":
+                    writer = csv.writer(f)
+                    writer.writerow(table)
+                    writer.writerows(zip(*(v.tolist() for v in table.values()), strict=True))
+                else:
+                    extra = {k: np.asarray(getattr(self, k)) for k in
+                             ("forces", "total_force", "work", "resisted", "pose_q_r", "pose_q_f", "pose_q_w")}
+                    np.savez(f, **table, **extra)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+
+def _plain(x):
+    return x.item() if hasattr(x, "item") else x
+
+
+def _no_norm() -> Normalization:
+    return Normalization(float("nan"), float("nan"), float("nan"), float("nan"))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The compiled step: a chunk of grasps × K perturbations × T poses
+
+
+def _compliance_at(stiffness_map, points: jax.Array) -> jax.Array:
+    return jax.vmap(stiffness_map.compliance_at)(points.reshape(-1, 3)).reshape(points.shape[:-1])
+
+
+# Two compiled stages, so that changing the task (T), the solver options or the object's mass and stiffness
+# recompiles only what depends on them: contacts per perturbed pose, then one solve per pose and task pose.
+
+
+@partial(jax.jit, static_argnames=("gripper",))
+def _contacts(geometry, twists, stiffness_map, grasps: Grasp, tangents, friction, *, gripper: ParallelJawGripper):
+    """Patches and limit surfaces of grasps ``(G,)`` under tangents ``(K, 6)``, flattened to ``(G·K, 2)``, the
+    compliance at their centres of pressure, and the nominal grasps' contacts and stiffness."""
+    G, K = grasps.width.shape[0], tangents.shape[0]
+    perturbed = jax.vmap(lambda g: jax.vmap(g.perturbed)(tangents))(grasps)  # (G, K)
+    flat = jax.tree.map(lambda x: x.reshape((G * K,) + x.shape[2:]), perturbed)
+    patches, surfaces = jax.vmap(lambda g: grasp_limit_surfaces(geometry, gripper, g, twists, friction))(flat)
+    # The nominal pose is not among the perturbations: its patches alone (no friction fit) give the contacts.
+    nominal = jax.vmap(lambda g: grasp_patches(geometry, gripper, g).center_of_pressure)(grasps)  # (G, 2, 3)
+    return dict(patches=patches, surfaces=surfaces, compliance=_compliance_at(stiffness_map, surfaces.center),
+                contact_points=nominal, contact_stiffness=jax.vmap(jax.vmap(stiffness_map.stiffness_at))(nominal))
+
+
+@partial(jax.jit, static_argnames=("options",))
+def _outcomes(patches, surfaces, compliance, disturbances, center_of_mass, max_force, epsilon, *,
+              options: SolverOptions):
+    """Minimal forces, work and verdicts of ``(G·K,)`` contact pairs at disturbances ``(T, 6)``: ``(G·K, T)``."""
+    def solve(patch, surface, t):
+        return solve_min_force(grasp_problem(patch, surface, center_of_mass, t, max_force), options)
+
+    result = jax.vmap(lambda p, s: jax.vmap(lambda t: solve(p, s, t))(disturbances))(patches, surfaces)
+    trusted = (result.result == CONVERGED) | (
+        result.bias_bound <= TRUSTED_BIAS * (result.total_force + result.disturbance_scale))
+    return dict(forces=result.forces, total_force=result.total_force,
+                work=work(result.forces, compliance[:, None, :], epsilon),
+                resisted=result.resisted & trusted, solver_result=result.result)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Host side: validation, chunking, progress
+
+
+def _as_grasps(grasps, dtype) -> Grasp:
+    if not isinstance(grasps, Grasp):
+        raise JaxworkError(f"grasps must be a jaxwork Grasp (batched), got {type(grasps).__name__}.")
+    width = jnp.asarray(grasps.width)
+    params = jnp.asarray(grasps.T_object_gripper.wxyz_xyz)
+    if width.ndim != 1 or params.shape != width.shape + (7,):
+        raise JaxworkError(f"grasps must be a batch (n,) of grasps; got poses {params.shape} and widths {width.shape}.")
+    if width.shape[0] == 0:
+        raise JaxworkError("There are no grasps to score.")
+    if not (bool(jnp.all(jnp.isfinite(params))) and bool(jnp.all(jnp.isfinite(width)))):
+        raise JaxworkError("The grasps hold NaN or inf in their poses or widths.")
+    dtype = dtype or (params.dtype if jnp.issubdtype(params.dtype, jnp.floating) else jnp.float32)
+    return Grasp(jaxlie.SE3(params.astype(dtype)), width.astype(dtype))
+
+
+def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJawGripper | None = None,
+                friction: float = 0.5, num_perturbations: int = DEFAULT_PERTURBATIONS,
+                translation_std: float = TRANSLATION_STD, rotation_std: float = ROTATION_STD, seed: int = 0,
+                num_twists: int = 128, solver_options: SolverOptions | None = None,
+                epsilon: float = DEFAULT_EPSILON, acquisition_force: float = ACQUISITION_FORCE, dtype=None,
+                chunk_size: int = 1024, progress: bool | None = None) -> dict[str, Scores]:
+    """`score` for several tasks at once: the perturbed contacts are computed once and shared by all task
+    poses. Returns ``{task.name: Scores}`` in the order given (names must differ)."""
+    tasks = list(tasks)
+    if not tasks or not all(isinstance(t, Task) for t in tasks):
+        raise JaxworkError("Give at least one jaxwork Task to score.")
+    names = [t.name for t in tasks]
+    if len(set(names)) != len(names):
+        raise JaxworkError(f"Task names must differ, got {names}.")
+    if not (np.isfinite(friction) and friction > 0):
+        raise JaxworkError(f"The friction coefficient must be positive, got {friction}.")
+    if num_perturbations < 0:
+        raise JaxworkError(f"num_perturbations must be non-negative, got {num_perturbations}.")
+    if chunk_size < 1:
+        raise JaxworkError(f"chunk_size must be positive, got {chunk_size}.")
+    gripper = gripper or ParallelJawGripper()
+    options = solver_options or SolverOptions()
+    grasps = _as_grasps(grasps, dtype)
+    dtype = grasps.width.dtype
+    n = grasps.width.shape[0]
+
+    norm = Normalization.for_object(np.asarray(obj.stiffness.stiffness), gripper.max_force, 2, epsilon,
+                                    acquisition_force)
+    if num_perturbations == 0:
+        tangents = jnp.zeros((1, 6), dtype)
+    else:
+        tangents = sample_perturbations(jax.random.key(seed), num_perturbations, translation_std, rotation_std,
+                                        dtype)
+    K = tangents.shape[0]
+    # Tasks often share poses (lifting is the first pose of lifting-and-rotating): solve each wrench once.
+    wanted = np.concatenate([t.disturbances(obj.mass) for t in tasks])
+    unique, pose_index = np.unique(wanted, axis=0, return_inverse=True)
+    disturbances = jnp.asarray(unique, dtype)
+    geometry = obj.geometry_for(gripper).astype(dtype)
+    twists = sample_screw_twists(num_twists, dtype=dtype)
+    stiffness_map = jax.tree.map(lambda x: jnp.asarray(x, dtype), obj.stiffness)
+    com = jnp.asarray(obj.center_of_mass, dtype)
+    mu = jnp.asarray(friction, dtype)
+    max_force, epsilon_ = jnp.asarray(gripper.max_force, dtype), jnp.asarray(epsilon, dtype)
+
+    per_chunk = max(1, chunk_size // K)
+    outs = []
+    starts = range(0, n, per_chunk)
+    bar = tqdm(starts, desc=f"scoring {n} grasps × {K} perturbations", unit="chunk", delay=2.0,
+               disable=(progress is False) or (progress is None and len(starts) == 1 and n * K < 4096),
+               leave=False)
+    for start in bar:
+        part = jax.tree.map(lambda x, s=start: x[s:s + per_chunk], grasps)
+        short = per_chunk - part.width.shape[0]
+        if short:  # pad with copies of the last grasp so every chunk has one compiled shape
+            part = jax.tree.map(lambda x, k=short: jnp.concatenate([x, jnp.repeat(x[-1:], k, axis=0)]), part)
+        contacts = _contacts(geometry, twists, stiffness_map, part, tangents, mu, gripper=gripper)
+        out = _outcomes(contacts["patches"], contacts["surfaces"], contacts["compliance"], disturbances, com,
+                        max_force, epsilon_, options=options)
+        keep = per_chunk - short
+        out = {k: np.asarray(v).reshape((per_chunk, K) + v.shape[1:])[:keep] for k, v in out.items()}
+        out.update({k: np.asarray(contacts[k])[:keep] for k in ("contact_points", "contact_stiffness")})
+        outs.append(out)
+    bar.close()
+    merged = jax.tree.map(lambda *xs: np.concatenate(xs), *outs)
+    pose_index = np.ravel(pose_index)
+
+    results, first = {}, 0
+    for task in tasks:
+        poses = pose_index[first:first + task.num_poses]
+        first += task.num_poses
+
+        def pick(x, poses=poses):
+            return jnp.asarray(x[:, :, poses])
+
+        total, work_done, resisted = (pick(merged[k]) for k in ("total_force", "work", "resisted"))
+        q: Qualities = jax.vmap(lambda f, w, r: grasp_qualities(f, w, r, norm))(total, work_done, resisted)
+        results[task.name] = Scores(
+            grasps=grasps, q_r=q.q_r, q_f=q.q_f, q_w=q.q_w, pose_q_r=q.pose_q_r, pose_q_f=q.pose_q_f,
+            pose_q_w=q.pose_q_w, resisted_fraction=q.resisted_fraction, expected_force=q.expected_force,
+            expected_work=q.expected_work, contact_points=jnp.asarray(merged["contact_points"]),
+            contact_stiffness=jnp.asarray(merged["contact_stiffness"]), forces=pick(merged["forces"]),
+            total_force=total, work=work_done, resisted=resisted, solver_result=pick(merged["solver_result"]),
+            task_name=task.name, normalization=norm)
+    return results
+
+
+def score(obj, grasps: Grasp, task: Task | str = "lift", **kwargs) -> Scores:
+    """Score ``grasps`` (a batched `Grasp`, ``(n,)``) on ``obj`` (an `objects.ObjectModel`) for ``task``.
+
+    Each grasp is perturbed by the same ``num_perturbations`` gripper-frame twists (default 20, as in the
+    paper; Gaussian, `TRANSLATION_STD` m and `ROTATION_STD` rad per axis, drawn from ``seed``);
+    ``num_perturbations=0`` scores the nominal poses alone. Per perturbed pose the REACH patches and limit
+    surfaces of both jaws (``num_twists`` screw twists, Coulomb ``friction``) feed one minimal-force problem
+    per task pose (`solver.solve_min_force` with ``solver_options``, default exact ellipsoid), then the work
+    and the qualities of `metrics` (``epsilon``, ``acquisition_force``).
+
+    Runs in chunks of about ``chunk_size`` grasp-perturbations (memory is bounded by the chunk, not by
+    ``n``), in the grasps' dtype unless ``dtype`` is given (float32 is the fast choice; float64 needs
+    ``jax_enable_x64``), with a progress bar when it takes longer than two seconds (``progress=False``
+    silences it). ``gripper`` defaults to `ParallelJawGripper()`.
+
+    Returns:
+        `Scores`: per grasp ``q_r``, ``q_f``, ``q_w``, the stiffness at the nominal contacts, and per
+        perturbation the forces, work and resisted flags. ``scores.table()`` gives columns for a table.
+    """
+    task = Task.named(task) if isinstance(task, str) else task
+    return score_tasks(obj, grasps, [task], **kwargs)[task.name]

@@ -1,0 +1,98 @@
+"""Tasks (gravity at object poses) and the metrics' formulas, against hand-computed values."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxwork.errors import JaxworkError
+from jaxwork.metrics import Normalization, grasp_qualities, work
+from jaxwork.tasks import GRAVITY, Task
+
+
+def test_lift_is_gravity_down_without_torque():
+    t = Task.lift().disturbances(0.3)
+    np.testing.assert_allclose(t, [[0, 0, -0.3 * GRAVITY, 0, 0, 0]])
+
+
+def test_lift_and_rotate_turns_gravity_into_the_object_frame():
+    task = Task.lift_and_rotate()
+    t = task.disturbances(1.0)
+    assert task.num_poses == 3
+    # Rotating the object by θ about its x axis turns world gravity by −θ in the object frame.
+    for theta, row in zip((0.0, math.pi / 4, math.pi / 2), t, strict=True):
+        np.testing.assert_allclose(row[:3], GRAVITY * np.array([0.0, -math.sin(theta), -math.cos(theta)]),
+                                   atol=1e-12)
+        np.testing.assert_allclose(row[3:], 0.0)
+    np.testing.assert_allclose(np.linalg.norm(t[:, :3], axis=1), GRAVITY)
+
+
+def test_acceleration_adds_inertial_load_and_raw_wrenches_add():
+    task = Task.from_poses(np.eye(3), accelerations=[[0.0, 0.0, 2.0]])
+    np.testing.assert_allclose(task.disturbances(0.5)[0, :3], [0, 0, -0.5 * (GRAVITY + 2.0)])
+    raw = Task.from_wrenches([[1.0, 2, 3, 0.1, 0.2, 0.3]])
+    np.testing.assert_allclose(raw.disturbances(2.0), [[1.0, 2, 3, 0.1, 0.2, 0.3]])
+    both = Task.from_wrenches([0.0, 1.0, 0, 0, 0, 0], gravity=True)
+    np.testing.assert_allclose(both.disturbances(1.0)[0, :3], [0, 1.0, -GRAVITY])
+
+
+@pytest.mark.parametrize("make, needle", [
+    (lambda: Task.from_poses(2 * np.eye(3)), "rotation"),
+    (lambda: Task.from_wrenches(np.zeros((2, 5))), "(T, 6)"),
+    (lambda: Task.lift_and_rotate(num_poses=0), "at least one pose"),
+    (lambda: Task.named("pour"), "Unknown task"),
+    (lambda: Task.lift().disturbances(0.0), "positive"),
+    (lambda: Task.from_wrenches([np.nan] * 6), "finite"),
+])
+def test_bad_tasks_are_one_sentence(make, needle):
+    with pytest.raises(JaxworkError, match=None) as e:
+        make()
+    assert needle in str(e.value)
+
+
+def test_work_formula_and_rigid_contacts():
+    forces = jnp.array([2.0, 3.0])
+    compliance = jnp.array([1 / 500.0, 0.0])  # second contact rigid
+    assert float(work(forces, compliance, 1e-4)) == pytest.approx(2 * (2 / 500 + 1e-4) + 3 * 1e-4)
+
+
+def test_normalization_definition():
+    norm = Normalization.for_object([437.0, 2526.0, 8e10], max_force=235.0, epsilon=1e-4, acquisition_force=20.0)
+    assert norm.max_total_force == 470.0
+    assert norm.max_deformation == pytest.approx(20.0 / 437.0)
+    assert norm.max_work == pytest.approx(470.0 * (20.0 / 437.0 + 1e-4))
+
+
+def test_qualities_by_hand():
+    norm = Normalization(max_total_force=10.0, max_work=2.0, max_deformation=0.1, epsilon=1e-4)
+    # K = 2 perturbations, T = 2 poses; perturbation 1 fails at pose 1.
+    total = jnp.array([[2.0, 4.0], [3.0, 9.0]])
+    w = jnp.array([[0.5, 1.0], [0.2, 3.0]])
+    resisted = jnp.array([[True, True], [True, False]])
+    q = jax.jit(lambda f, w, r: grasp_qualities(f, w, r, norm))(total, w, resisted)
+    pose_f = [np.mean([1 - 2 / 10, 1 - 3 / 10]), np.mean([1 - 4 / 10, 0.0])]
+    pose_w = [np.mean([1 - 0.5 / 2, 1 - 0.2 / 2]), np.mean([1 - 1.0 / 2, 0.0])]
+    np.testing.assert_allclose(q.pose_q_r, [1.0, 0.5])
+    np.testing.assert_allclose(q.pose_q_f, pose_f)
+    np.testing.assert_allclose(q.pose_q_w, pose_w)
+    assert float(q.q_r) == 0.5 and float(q.q_f) == pytest.approx(min(pose_f))
+    assert float(q.q_w) == pytest.approx(min(pose_w))
+    assert float(q.resisted_fraction) == 0.75
+    assert float(q.expected_force) == pytest.approx(3.0) and float(q.expected_work) == pytest.approx(1.7 / 3)
+
+
+def test_nothing_resisted_scores_zero_and_stays_finite():
+    norm = Normalization(10.0, 2.0, 0.1, 1e-4)
+    q = grasp_qualities(jnp.full((3, 1), 20.0, jnp.float32), jnp.full((3, 1), 5.0, jnp.float32),
+                        jnp.zeros((3, 1), bool), norm)
+    assert float(q.q_r) == float(q.q_f) == float(q.q_w) == 0.0
+    assert float(q.expected_force) == 10.0 and float(q.expected_work) == 2.0
+    assert all(leaf.dtype == jnp.float32 for leaf in jax.tree.leaves(q))
+
+
+def test_work_beyond_w_max_clips_to_zero():
+    norm = Normalization(10.0, 2.0, 0.1, 1e-4)
+    q = grasp_qualities(jnp.array([[1.0]]), jnp.array([[3.0]]), jnp.array([[True]]), norm)
+    assert float(q.q_w) == 0.0 and float(q.q_f) == pytest.approx(0.9)
