@@ -16,7 +16,9 @@ Reference: `reference.reference_score` (Embree patches, numpy friction and fit, 
 M = 256 hyperplanes, numpy metrics) on the first ``--reference-grasps`` grasps with the same perturbation
 twists, timed once -> ``reference_evaluations_per_s``; ``speedup`` is the ratio. ``spearman_q_w`` (and
 ``_q_f``) rank-correlate JAX and reference qualities on that subset; ``q_r_agreement`` is the fraction of
-subset grasps with equal q_r. ``peak_rss_mb`` is the process's peak resident memory after the record.
+subset grasps with equal q_r. ``mean_stiffness_best10_*`` is the mean stiffness at the nominal contacts of the
+ten best grasps under each metric (all grasps), ``spearman_q_f_vs_q_w`` how alike the two rankings are.
+``peak_rss_mb`` is the process's peak resident memory after the record.
 
 ``--memory-check N`` also scores N grasp-perturbations (N / K grasps, lift) in a fresh subprocess and records
 its peak RSS. The last line with --json is one JSON object.
@@ -135,6 +137,7 @@ def main() -> None:
                 evals = n * args.perturbations * task.num_poses
                 k = subset.width.shape[0]
                 q = {m: np.asarray(getattr(scores, m), np.float64)[:k] for m in ("q_r", "q_f", "q_w")}
+                stiffness = np.asarray(scores.contact_stiffness, np.float64)
                 record = {
                     "object": name, "task": task.name, "batch_size": n, "perturbations": args.perturbations,
                     "poses": task.num_poses, "dtype": args.dtype, "model": model,
@@ -147,6 +150,11 @@ def main() -> None:
                     "reference_grasps": k, "reference_model": "linearized LP M=256 (HiGHS)",
                     "compile_s": compile_s, "run_s": run_s, "reference_s": ref_s,
                     "resisted_fraction": float(np.mean(np.asarray(scores.resisted))),
+                    # What the metrics prefer (all n grasps): stiffness at the nominal contacts of the ten best.
+                    **{f"mean_stiffness_best10_{m}": float(stiffness[scores.best(m, 10)].mean())
+                       for m in ("q_r", "q_f", "q_w")},
+                    "mean_stiffness_all": float(stiffness.mean()),
+                    "spearman_q_f_vs_q_w": float(spearmanr(np.asarray(scores.q_f), np.asarray(scores.q_w)).statistic),
                     "peak_rss_mb": peak_rss_mb(), "device": jax.devices()[0].platform,
                 }
                 records.append(record)

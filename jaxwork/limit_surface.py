@@ -4,9 +4,10 @@ A patch carrying normal force ``F`` admits friction wrenches ``f`` with ``fᵀ A
 fitted to the sampled wrenches of unit normal force (`friction.friction_wrenches`) by least squares on
 ``fᵀ A f = 1`` over the 21 entries of a symmetric matrix, in scaled coordinates ``(force, torque / L)``
 so that float32 works. Directions the samples do not span (a flat patch has no out-of-plane torque or
-normal friction) get a stiff finite value, semi-axis `NULL_SEMI_AXIS` times the largest (1 % in float32,
-0.1 % in float64, so that A stays well conditioned in its dtype), so almost no friction leaks there and
-nothing is infinite.
+normal friction) get a stiff finite value, semi-axis `NULL_SEMI_AXIS` times the largest (0.1 %), so almost
+no friction leaks there and nothing is infinite. The same 0.1 % in both dtypes: at 1 % in float32 the leaked
+tipping friction moved the float32 friction sets of the paper's shampoo bottle by a median 6 % (p95 80 %)
+from float64's and flipped 4 % of lift verdicts; at 0.1 % they agree to 2e-4 (p95 3e-3), same verdicts.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import numpy as np
 
 from ._numerics import eps, safe_div
 
-NULL_SEMI_AXIS = {"float32": 1e-2, "float64": 1e-3}  # unspanned directions' semi-axis, relative to the largest
+NULL_SEMI_AXIS = {"float32": 1e-3, "float64": 1e-3}  # unspanned directions' semi-axis, relative to the largest
 
 _ROWS, _COLS = np.triu_indices(6)  # the 21 free entries of a symmetric 6×6 matrix
 

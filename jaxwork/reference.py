@@ -1,16 +1,23 @@
 """Slow, simple numpy/scipy/trimesh versions of the JAX pipeline, one grasp at a time, to check it.
 
-This module is independent of `contact`, `friction` and `limit_surface`: it shares only the gripper's
-parameters (`gripper.ParallelJawGripper`, its `pad_samples`, `JAW_SIDES`) and the written conventions.
+This module is independent of `contact`, `friction`, `limit_surface`, `solver` and the stiffness
+interpolation: it shares only the gripper's parameters (`gripper.ParallelJawGripper`, its `pad_samples`,
+`JAW_SIDES`), the stiffness map's constants, `sampling.se3_exp` and the written conventions
+(`reference_score` takes its default twists and linearisation directions, inputs, from `friction` and
+`limit_surface`).
 
 - `reference_patch`: REACH contact patch of one jaw from exact Embree ray casts on the original mesh
   (``mesh.ray.intersects_location`` with every hit along each pad ray).
-- `reference_friction_wrenches`: friction wrenches of a patch for screw twists, by plain loops.
+- `reference_friction_wrenches`: friction wrenches of a patch for screw twists, in numpy over all twists at
+  once (or by plain loops over twists and samples).
 - `reference_limit_surface`: least-squares ellipsoid ``fᵀ A f = 1`` with `numpy.linalg.lstsq`.
 - `reference_grasp`: both jaws of one grasp, end to end; also the per-grasp host baseline for benchmarks
   (vectorised numpy where natural, nothing cached across grasps).
 - `reference_min_force_lp`: the paper's linearised minimal-force LP of one problem, by scipy HiGHS.
 - `reference_disk_limit_surface`: the analytic limit surface of a uniformly pressed flat disk.
+- `reference_stiffness_at`: the stiffness map's inverse-distance interpolation, in numpy.
+- `reference_score`: the whole scoring pipeline (perturbations × task poses → ``q_r, q_f, q_w``), built
+  from the functions above and HiGHS.
 
 Everything is host side and float64.
 """
@@ -18,6 +25,7 @@ Everything is host side and float64.
 from __future__ import annotations
 
 import dataclasses
+from types import SimpleNamespace
 
 import numpy as np
 import trimesh
@@ -189,7 +197,7 @@ def reference_friction_wrenches(points, normals, weights, directions, offsets, p
     Args:
         points, normals: ``(P, 3)``; weights: ``(P,)`` summing to 1 (or all 0).
         directions, offsets: ``(T, 3)``; pitch_angles: ``(T,)``.
-        loop_points: loop over samples too (slower, for the doubtful).
+        loop_points: loop over twists and samples instead (much slower, for the doubtful).
     """
     points, normals = np.asarray(points, np.float64), np.asarray(normals, np.float64)
     weights = np.asarray(weights, np.float64)
@@ -198,26 +206,29 @@ def reference_friction_wrenches(points, normals, weights, directions, offsets, p
     c = weights @ points
     length = reference_patch_length(points, weights)
     arm = (points - c) / length
+    if not len(directions) == len(offsets) == len(pitch_angles):
+        raise ValueError(f"directions, offsets and pitch_angles must have one row per twist, got "
+                         f"{len(directions)}, {len(offsets)} and {len(pitch_angles)}.")
+    if not loop_points:  # all twists at once: (T, P, 3) arrays, the same formula as the loop below
+        phi = pitch_angles[:, None, None]
+        s = directions[:, None, :]
+        u = np.sin(phi) * s + np.cos(phi) * np.cross(s, arm[None] - offsets[:, None, :])
+        u_t = u - np.sum(u * normals[None], axis=2, keepdims=True) * normals[None]
+        norm = np.linalg.norm(u_t, axis=2, keepdims=True)
+        ok = norm >= _MIN_TANGENTIAL
+        f = np.where(ok, -mu * weights[None, :, None] * u_t / np.where(ok, norm, 1.0), 0.0)
+        return np.concatenate([f.sum(axis=1), np.cross(arm[None], f).sum(axis=1)], axis=1), length
     out = np.zeros((len(directions), 6))
     for i, (s, q, phi) in enumerate(zip(directions, offsets, pitch_angles, strict=True)):
-        if loop_points:
-            for j in range(len(points)):
-                u = np.sin(phi) * s + np.cos(phi) * np.cross(s, arm[j] - q)
-                u_t = u - (u @ normals[j]) * normals[j]
-                norm = np.linalg.norm(u_t)
-                if norm < _MIN_TANGENTIAL:
-                    continue
-                f = -mu * weights[j] * u_t / norm
-                out[i, :3] += f
-                out[i, 3:] += np.cross(arm[j], f)
-        else:
-            u = np.sin(phi) * s + np.cos(phi) * np.cross(s, arm - q)
-            u_t = u - np.sum(u * normals, axis=1, keepdims=True) * normals
-            norm = np.linalg.norm(u_t, axis=1, keepdims=True)
-            ok = norm >= _MIN_TANGENTIAL
-            f = np.where(ok, -mu * weights[:, None] * u_t / np.where(ok, norm, 1.0), 0.0)
-            out[i, :3] = f.sum(axis=0)
-            out[i, 3:] = np.cross(arm, f).sum(axis=0)
+        for j in range(len(points)):
+            u = np.sin(phi) * s + np.cos(phi) * np.cross(s, arm[j] - q)
+            u_t = u - (u @ normals[j]) * normals[j]
+            norm = np.linalg.norm(u_t)
+            if norm < _MIN_TANGENTIAL:
+                continue
+            f = -mu * weights[j] * u_t / norm
+            out[i, :3] += f
+            out[i, 3:] += np.cross(arm[j], f)
     return out, length
 
 
@@ -417,3 +428,179 @@ def reference_disk_limit_surface(friction: float, radius: float) -> tuple[np.nda
     torsion = 1.0 / ((2.0 / 3.0) * friction * radius / length) ** 2
     stiff = 1e6 * max(tangential, torsion)
     return np.diag([tangential, tangential, stiff, stiff, stiff, torsion]), float(length)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Stiffness and the whole scoring pipeline (DESIGN §7), one grasp perturbation and one task pose at a time
+
+
+def reference_stiffness_at(stiffness_map, points) -> np.ndarray:
+    """Interpolated stiffness (N/m) of ``stiffness_map`` (a `stiffness.StiffnessMap`) at ``points (Q, 3)``:
+    ``(Q,)``, float64.
+
+    The definition of `stiffness.StiffnessMap.stiffness_at`, written out in numpy: compliance ``c_l = 1/s_l``
+    per location (0 where ``s_l ≥ RIGID_THRESHOLD``), weights ``w_l = 1 / (d_l^p + d0^p)`` with ``d_l`` the
+    distance to location ``l`` and ``d0 = REGULARISING_DISTANCE``, ``c = Σ w_l c_l / Σ w_l``; the stiffness
+    is ``1/c``, or ``RIGID_STIFFNESS_VALUE`` where ``c · RIGID_STIFFNESS_VALUE ≤ 1``.
+    """
+    from .stiffness import REGULARISING_DISTANCE, RIGID_STIFFNESS_VALUE, RIGID_THRESHOLD
+
+    points = np.asarray(points, np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must be (Q, 3), got {points.shape}.")
+    locations = np.asarray(stiffness_map.locations, np.float64)
+    stiffness = np.asarray(stiffness_map.stiffness, np.float64)
+    power = float(stiffness_map.power)
+    soft = stiffness < RIGID_THRESHOLD
+    compliance = np.zeros(len(stiffness))
+    compliance[soft] = 1.0 / stiffness[soft]
+    distance = np.linalg.norm(points[:, None, :] - locations[None, :, :], axis=2)  # (Q, S)
+    weights = 1.0 / (distance**power + REGULARISING_DISTANCE**power)  # at most d0^-p = 1e12 for p = 3
+    c = (weights @ compliance) / weights.sum(axis=1)
+    out = np.full(len(points), RIGID_STIFFNESS_VALUE)
+    finite = c * RIGID_STIFFNESS_VALUE > 1.0
+    out[finite] = 1.0 / c[finite]
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class ReferenceScores:
+    """`reference_score` of ``n`` grasps, ``K`` perturbations each, ``T`` task poses (disturbances).
+
+    Attributes:
+        q_r, q_f, q_w: grasp reliability, minimal-force and minimal-work qualities per grasp ``(n,)``: the
+            mean over perturbations, then the minimum over task poses.
+        total_force: ``F = Σ_j F_j`` (N) ``(n, K, T)``; 0 where not resisted.
+        forces: per-jaw normal forces ``F_j`` (N) ``(n, K, T, 2)``; 0 where not resisted or not in contact.
+        work: ``W = Σ_j F_j (F_j / s_j + ε)`` (J) ``(n, K, T)``; 0 where not resisted.
+        resisted: the LP was feasible (HiGHS optimal) ``(n, K, T)``.
+        contact_stiffness: ``s_j`` (N/m) at each jaw's centre of pressure of the perturbed pose ``(n, K, 2)``
+            (at the patch's reported centre, the mean ray point, for a jaw without touch).
+        W_max: ``F_total_max · (acquisition_force / min(map stiffness) + ε)`` (J).
+        F_total_max: ``2 · gripper.max_force`` (N).
+    """
+
+    q_r: np.ndarray
+    q_f: np.ndarray
+    q_w: np.ndarray
+    total_force: np.ndarray
+    forces: np.ndarray
+    work: np.ndarray
+    resisted: np.ndarray
+    contact_stiffness: np.ndarray
+    W_max: float
+    F_total_max: float
+
+
+def reference_score(obj, poses, widths, tangents, disturbances, gripper: ParallelJawGripper,
+                    friction: float = 0.5, twists=None, directions=None, epsilon: float = 1e-4,
+                    acquisition_force: float = 20.0, progress: bool = False) -> ReferenceScores:
+    """The whole scoring pipeline by the slow exact references, one perturbed grasp and one task pose at a time.
+
+    For grasp ``i`` and perturbation ``k`` the gripper pose is ``poses[i] @ exp(tangents[k])`` (a
+    gripper-frame twist, as `gripper.Grasp.perturbed`), with opening ``widths[i]``. `reference_grasp` gives
+    both jaws' patches and limit surfaces; the minimal-force problem is that of `solver.grasp_problem`
+    (contacts valid where the jaw touches, centres and normal wrenches from the patches' centres of
+    pressure, ``F_max = gripper.max_force``), solved for each disturbance ``t`` by `reference_min_force_lp`
+    (HiGHS, the paper's linearised friction with ``directions``). Then (paper §Metrics, DESIGN §7), with
+    ``s_j`` the map's stiffness at jaw ``j``'s centre of pressure and ``r`` the LP's feasibility:
+    ``W = Σ_j F_j (F_j / s_j + ε)``, ``q_f = r (1 − F / F_total_max)``, ``q_w = r max(0, 1 − W / W_max)``;
+    each quality is averaged over ``k`` and minimised over ``t``.
+
+    Args:
+        obj: a `objects.ObjectModel` (mesh, mass, center_of_mass, stiffness).
+        poses: gripper poses ``(n, 4, 4)`` in the object frame; widths: openings ``(n,)`` (m).
+        tangents: perturbation twists ``(K, 6)`` (translation m, rotation rad); ``zeros((1, 6))`` for none.
+        disturbances: wrenches ``(T, 6)`` (N, N·m about the centre of mass, object frame) to balance.
+        gripper: the gripper; friction: ``μ``.
+        twists: screw twists for the friction wrenches (default `friction.sample_screw_twists(128)`), as
+            `reference_grasp` takes them.
+        directions: unit directions ``(M, 6)`` of the linearisation (default
+            `limit_surface.ellipsoid_directions(256)`).
+        epsilon: ``ε`` (m) of the work; acquisition_force: the force (N) the map was measured with.
+        progress: show a tqdm bar over the ``n · K`` perturbed grasps.
+    """
+    poses = np.asarray(poses, np.float64)
+    widths = np.asarray(widths, np.float64)
+    tangents = np.asarray(tangents, np.float64)
+    disturbances = np.asarray(disturbances, np.float64)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
+        raise ValueError(f"poses must be (n, 4, 4), got {poses.shape}.")
+    if widths.shape != (len(poses),):
+        raise ValueError(f"widths must be ({len(poses)},), got {widths.shape}.")
+    if tangents.ndim != 2 or tangents.shape[1] != 6 or len(tangents) == 0:
+        raise ValueError(f"tangents must be (K, 6) with K ≥ 1, got {tangents.shape}.")
+    if disturbances.ndim != 2 or disturbances.shape[1] != 6 or len(disturbances) == 0:
+        raise ValueError(f"disturbances must be (T, 6) with T ≥ 1, got {disturbances.shape}.")
+    if not (epsilon >= 0 and acquisition_force > 0):
+        raise ValueError(f"epsilon must be ≥ 0 and acquisition_force > 0, got {epsilon} and {acquisition_force}.")
+    if twists is None or directions is None:
+        import jax
+        import jax.numpy as jnp
+
+        dtype = jnp.float64 if jax.config.jax_enable_x64 else jnp.float32
+        if twists is None:
+            from .friction import sample_screw_twists
+
+            twists = sample_screw_twists(128, dtype=dtype)
+        if directions is None:
+            from .limit_surface import ellipsoid_directions
+
+            directions = ellipsoid_directions(256, dtype=dtype)
+    twists = tuple(np.asarray(a, np.float64) for a in _twist_arrays(twists))
+    directions = np.asarray(directions, np.float64)
+    from .sampling import se3_exp
+
+    deltas = se3_exp(tangents)  # (K, 4, 4)
+    com = np.asarray(obj.center_of_mass, np.float64)
+    max_force = float(gripper.max_force)
+    F_total_max = 2 * max_force
+    d_max = acquisition_force / float(np.min(np.asarray(obj.stiffness.stiffness, np.float64)))
+    W_max = F_total_max * (d_max + epsilon)
+
+    n, K, T = len(poses), len(tangents), len(disturbances)
+    forces = np.zeros((n, K, T, 2))
+    resisted = np.zeros((n, K, T), bool)
+    stiffness = np.zeros((n, K, 2))
+    cells = [(i, k) for i in range(n) for k in range(K)]
+    if progress:
+        from tqdm import tqdm
+
+        cells = tqdm(cells, desc="reference_score", unit="pose")
+    for i, k in cells:
+        grasp = reference_grasp(obj.mesh, gripper, poses[i] @ deltas[k], widths[i], twists, friction)
+        centers = np.stack([p.center_of_pressure for p in grasp.patches])  # = the fitted surfaces' centres
+        stiffness[i, k] = reference_stiffness_at(obj.stiffness, centers)
+        problem = SimpleNamespace(
+            A_scaled=grasp.A_scaled,
+            length_scale=grasp.length_scales,
+            centers=centers,
+            normal_wrenches=np.stack([p.normal_wrench() for p in grasp.patches]),
+            valid=np.array([p.touches for p in grasp.patches]),  # surfaces.valid & patches.touches
+            center_of_mass=com,
+            disturbance=None,
+            max_force=max_force,
+        )
+        for t in range(T):
+            problem.disturbance = disturbances[t]
+            result = reference_min_force_lp(problem, directions)
+            resisted[i, k, t] = result.feasible
+            forces[i, k, t] = result.forces if result.feasible else 0.0
+
+    total_force = forces.sum(axis=3)
+    work = np.sum(forces * (forces / stiffness[:, :, None, :] + epsilon), axis=3)
+    r = resisted.astype(np.float64)
+    q_f = r * (1.0 - total_force / F_total_max)
+    q_w = r * np.maximum(0.0, 1.0 - work / W_max)
+    return ReferenceScores(
+        q_r=r.mean(axis=1).min(axis=1),
+        q_f=q_f.mean(axis=1).min(axis=1),
+        q_w=q_w.mean(axis=1).min(axis=1),
+        total_force=total_force,
+        forces=forces,
+        work=work,
+        resisted=resisted,
+        contact_stiffness=stiffness,
+        W_max=float(W_max),
+        F_total_max=float(F_total_max),
+    )

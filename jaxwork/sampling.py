@@ -1,14 +1,16 @@
-"""Host-side grasp candidates: antipodal sampling (Dex-Net style) and pose perturbations (numpy/trimesh).
+"""Host-side grasp candidates: antipodal sampling with Dex-Net-style collision checks of the pads and fingers
+(`CollisionChecks`, `check_grasps`) and pose perturbations (numpy/trimesh).
 
 Poses follow `gripper.Grasp.from_axis` exactly (checked by the tests): ``x`` the unit closing axis from
 contact 1 to contact 2 (jaw 0 closes onto contact 1), ``z`` the approach direction turned by the approach
 angle about ``x`` from the reference "down" (object ``−z``, or ``−y`` when the axis is within ~26° of
 vertical), ``y = z × x``. Everything here is float64 numpy, whatever JAX's precision setting, except
-`sample_grasp_problems`, which runs the JAX contact chain on the sampled poses.
+`sample_grasps` (a JAX `Grasp` batch) and `sample_grasp_problems`, which runs the JAX contact chain.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 
 import jax
@@ -18,9 +20,10 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from .contact import INSIDE_REACH
 from .errors import JaxworkError
 from .friction import sample_screw_twists
-from .gripper import Grasp, ParallelJawGripper
+from .gripper import JAW_SIDES, Grasp, ParallelJawGripper
 from .limit_surface import grasp_limit_surfaces
 from .solver import GraspProblem, grasp_problem
 
@@ -74,34 +77,176 @@ def poses_from_contacts(p1: np.ndarray, p2: np.ndarray, approach_angles: np.ndar
 
 def _first_hits(mesh: trimesh.Trimesh, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
     """Distance along each ray to its first hit ``(N,)``; inf where it misses."""
-    t = np.full(len(origins), np.inf)
+    return _first_hits_facing(mesh, origins, directions)[0]
+
+
+def _first_hits_facing(mesh: trimesh.Trimesh, origins: np.ndarray,
+                       directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance along each unit ray ``(N,)`` to its first hit (inf where it misses), and the hit face's
+    outward normal · direction ``(N,)`` (< 0: a front face, met from outside; 0 where it misses)."""
+    t, facing = np.full(len(origins), np.inf), np.zeros(len(origins))
     if len(origins) == 0:
-        return t
-    locations, ray, _ = mesh.ray.intersects_location(origins, directions, multiple_hits=False)
+        return t, facing
+    tri, ray, locations = mesh.ray.intersects_id(origins, directions, multiple_hits=False, return_locations=True)
     t[ray] = np.einsum("ij,ij->i", locations - origins[ray], directions[ray])
-    return t
+    facing[ray] = np.einsum("ij,ij->i", mesh.face_normals[tri], directions[ray])
+    return t, facing
+
+
+@dataclasses.dataclass(frozen=True)
+class CollisionChecks:
+    """Dex-Net-style checks that a parallel-jaw grasp can be reached and closed, at its open width.
+
+    Dex-Net (Mahler et al., RSS 2017) keeps an antipodal grasp only if the open gripper, moved back along
+    its approach axis, is collision free; here the gripper is its two pads and fingers, tested with Embree
+    ray casts on the mesh (`check_grasps`):
+
+    - *pads outside*: every pad sample of both jaws, at ``±width/2`` along ``x``, starts outside the object
+      exactly as `contact.ContactPatch.too_wide` sees it: its first hit along the closing direction within
+      the travel ``width/2`` is a front face (normal · direction < 0) or nothing, and its nearest hit behind
+      it within `contact.INSIDE_REACH` is not a front face;
+    - *both touch*: each jaw has a pad sample that meets the object within the travel or starts inside it
+      (`ContactPatch.touches`);
+    - *approach free*: the pad and its finger, a box ``pad_width`` wide (along ``y``) and ``finger_thickness``
+      deep (outward from the pad face along the closing axis) that runs from the pad's leading edge
+      ``z = pad_height/2`` back to ``finger_length`` behind its trailing edge, swept back along ``−z`` by
+      ``approach_distance``, meets no surface. Rays along ``−z`` from a grid over the box's cross-section
+      (the pad-sample columns and both pad edges across ``y``, the pad face to ``finger_thickness`` in steps
+      of at most one pad-sample spacing) must not hit the mesh within ``pad_height + finger_length +
+      approach_distance``.
+
+    The palm between the fingers is not modelled.
+
+    Attributes:
+        approach_distance: how far back along ``−z`` the gripper comes from (m). Default 0.1.
+        finger_length: finger behind the pad along ``−z`` (m). Default 0.04.
+        finger_thickness: pad plus finger depth behind the pad face along the closing axis (m); 0 checks
+            the pad-face plane only. Default 0.01.
+    """
+
+    approach_distance: float = 0.1
+    finger_length: float = 0.04
+    finger_thickness: float = 0.01
+
+    def __post_init__(self):
+        for name in ("approach_distance", "finger_length", "finger_thickness"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise JaxworkError(f"Collision check {name} must be a non-negative finite length, got {value}.")
+
+
+DEFAULT_CHECKS = CollisionChecks()
+
+
+@dataclasses.dataclass(frozen=True)
+class GraspCheck:
+    """Outcome of `check_grasps` per grasp, each ``(N,)`` bool (see `CollisionChecks`).
+
+    Attributes:
+        pads_outside: no pad sample of either jaw starts inside the object (neither patch is too wide).
+        both_touch: each jaw's pad meets the object within its travel.
+        approach_free: the pads and fingers sweep in along the approach axis without hitting the mesh.
+    """
+
+    pads_outside: np.ndarray
+    both_touch: np.ndarray
+    approach_free: np.ndarray
+
+    @property
+    def passed(self) -> np.ndarray:
+        """All three checks pass, ``(N,)``."""
+        return self.pads_outside & self.both_touch & self.approach_free
+
+
+def _jaw_frames(poses: np.ndarray, widths: np.ndarray):
+    """Per grasp and jaw: pad centres ``(N, 2, 3)`` at ``±width/2`` along ``x``, outward axes ``side · x``
+    ``(N, 2, 3)`` (closing directions are their negatives), and the gripper ``y``, ``z`` axes ``(N, 3)``."""
+    x, y, z = poses[:, :3, 0], poses[:, :3, 1], poses[:, :3, 2]
+    sides = np.asarray(JAW_SIDES)[None, :, None]
+    outward = sides * x[:, None]
+    centres = poses[:, None, :3, 3] + 0.5 * widths[:, None, None] * outward
+    return centres, outward, y, z
+
+
+def check_grasps(mesh: trimesh.Trimesh, gripper: ParallelJawGripper, poses: np.ndarray, widths: np.ndarray,
+                 checks: CollisionChecks = DEFAULT_CHECKS) -> GraspCheck:
+    """`CollisionChecks` of grasps ``poses: (N, 4, 4)`` (``T_object_gripper``) with openings ``widths: (N,)``
+    on ``mesh``, by batched Embree ray casts (host side, float64)."""
+    poses, widths = np.asarray(poses, np.float64), np.asarray(widths, np.float64)
+    return _check_grasps(mesh, gripper, poses, widths, checks, cascade=False)
+
+
+def _check_grasps(mesh, gripper, poses, widths, checks, cascade):
+    """`check_grasps`; with ``cascade`` each check runs only on grasps that passed the ones before (only
+    ``passed`` is then exact), which saves the sampler ray casts."""
+    n = len(poses)
+    samples = np.asarray(gripper.pad_samples, dtype=np.float64)  # (P, 2): (y, z)
+    num_samples = len(samples)
+    centres, outward, y, z = _jaw_frames(poses, widths)
+
+    # Pad samples, both jaws, cast along the closing directions: (N, 2, P) rays.
+    origins = (centres[:, :, None] + samples[None, None, :, :1] * y[:, None, None]
+               + samples[None, None, :, 1:] * z[:, None, None])
+    closing = np.broadcast_to(-outward[:, :, None], origins.shape)
+    travel = np.broadcast_to(0.5 * widths[:, None, None], origins.shape[:3])
+    t, facing = _first_hits_facing(mesh, origins.reshape(-1, 3), closing.reshape(-1, 3))
+    t, facing = t.reshape(n, 2, num_samples), facing.reshape(n, 2, num_samples)
+    ahead = t <= travel
+    inside = ahead & (facing >= 0)  # a back face first: the sample starts inside the object
+    front = ahead & (facing < 0)
+
+    # Looking back up to INSIDE_REACH, the nearest surface must not be a front face (as contact.py).
+    todo = np.flatnonzero(~inside.any(axis=(1, 2)) & front.any(axis=2).all(axis=1)) if cascade else np.arange(n)
+    t_back, facing_back = _first_hits_facing(mesh, origins[todo].reshape(-1, 3), -closing[todo].reshape(-1, 3))
+    # facing_back is normal · (−closing) > 0 for a face that looks back at the pad from behind it.
+    inside[todo] |= ((t_back <= INSIDE_REACH) & (facing_back > 0)).reshape(len(todo), 2, num_samples)
+    pads_outside = ~inside.any(axis=(1, 2))
+    both_touch = np.all(np.any(front | inside, axis=2), axis=1)  # as ContactPatch.touches
+
+    # Approach sweep: rays along −z from the pad's leading edge, over the pad-and-finger cross-section.
+    approach_free = np.zeros(n, dtype=bool)
+    todo = np.flatnonzero(pads_outside & both_touch) if cascade else np.arange(n)
+    half_w = 0.5 * gripper.pad_width
+    across = np.unique(np.concatenate([[-half_w, half_w], samples[:, 0]]))  # (A,)
+    step = gripper.pad_width / gripper.grid[0]
+    layers = int(np.ceil(checks.finger_thickness / step)) + 1 if checks.finger_thickness > 0 else 1
+    depths = np.linspace(0.0, checks.finger_thickness, layers)  # (D,) behind the pad face
+    sweep = (centres[todo, :, None, None] + depths[None, None, :, None, None] * outward[todo, :, None, None]
+             + across[None, None, None, :, None] * y[todo, None, None, None]
+             + 0.5 * gripper.pad_height * z[todo, None, None, None])  # (n', 2, D, A, 3)
+    back = np.broadcast_to(-z[todo, None, None, None], sweep.shape)
+    length = gripper.pad_height + checks.finger_length + checks.approach_distance
+    t_sweep = _first_hits(mesh, sweep.reshape(-1, 3), back.reshape(-1, 3))
+    approach_free[todo] = ~np.any((t_sweep <= length).reshape(len(todo), 2 * layers * len(across)), axis=1)
+    return GraspCheck(pads_outside=pads_outside, both_touch=both_touch, approach_free=approach_free)
 
 
 def sample_antipodal_grasps(mesh: trimesh.Trimesh, num: int, gripper: ParallelJawGripper | None = None,
                             friction: float = 0.5, seed: int = 0, max_attempts_factor: int = 20,
-                            clearance: float = 0.005) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                            clearance: float = 0.005, checks: CollisionChecks | None = DEFAULT_CHECKS,
+                            approach_tries: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Up to ``num`` antipodal parallel-jaw grasps on ``mesh`` (host side, deterministic in ``seed``).
 
-    Each attempt samples a surface point ``p1`` (area-uniform) with outward normal ``n1``, and a closing axis
-    uniform (in solid angle) in the friction cone about ``−n1`` (half-angle ``atan(friction)``). A ray from
-    just inside ``p1`` along the axis gives the exit points, where it leaves the material (face normal ·
-    axis > 0): for a thin shell the first is the wall's inner side 0.5 mm away, the next the far wall's
-    outer side; for a convex solid the far side. The grasp takes the first exit ``p2`` that
+    Each attempt samples a surface point ``p1`` (area-uniform) with outward normal ``n1``, a closing axis
+    uniform (in solid angle) in the friction cone about ``−n1`` (half-angle ``atan(friction)``) and an
+    approach angle uniform in ``[0, 2π)``. A ray from just inside ``p1`` along the axis gives the exit
+    points, where it leaves the material (face normal · axis > 0): for a thin shell the first is the wall's
+    inner side 0.5 mm away, the next the far wall's outer side; for a convex solid the far side. Candidate
+    ``p2`` are the exits that
 
-    - is antipodal: the axis lies in the friction cone at ``p2`` too (angle to ``n2`` ≤ ``atan(friction)``);
-    - fits: ``|p2 − p1| + 2 · clearance ≤ gripper.max_opening``;
-    - is, like ``p1``, the first surface a pad meets from outside: a ray cast toward the contact from
+    - are antipodal: the axis lies in the friction cone at ``p2`` too (angle to ``n2`` ≤ ``atan(friction)``);
+    - fit: ``|p2 − p1| + 2 · clearance ≤ gripper.max_opening``;
+    - are, like ``p1``, the first surface a pad meets from outside: a ray cast toward the contact from
       ``max_opening`` away along the axis first hits the mesh within 0.5 mm of it (this rejects jaws inside
       a cup, and thin-wall pinches the other jaw cannot reach).
 
-    Attempts whose exits all fail are dropped. The approach angle about the axis is uniform in
-    ``[0, 2π)``; the pose is that of `Grasp.from_contacts(p1, p2, angle, clearance)` (jaw 0 on ``p1``).
-    Stops after ``num · max_attempts_factor`` attempts and warns if fewer than ``num`` were found.
+    The pose of a candidate is that of `Grasp.from_contacts(p1, p2, angle, clearance)` (jaw 0 on ``p1``).
+    With ``checks`` (default `DEFAULT_CHECKS`; None skips them), the whole pads must also start outside the
+    object, both must touch it, and pads and fingers must approach without collision (`CollisionChecks`);
+    as in Dex-Net, a candidate that fails is retried about its axis at ``approach_tries`` approach angles
+    evenly spaced from the drawn one, and the first that passes is kept. Each attempt keeps its nearest
+    passing candidate; attempts with none are dropped. Stops after ``num · max_attempts_factor`` attempts and
+    warns if fewer than ``num`` were found.
 
     Returns:
         poses: ``T_object_gripper`` ``(n, 4, 4)``, ``n ≤ num``.
@@ -110,22 +255,25 @@ def sample_antipodal_grasps(mesh: trimesh.Trimesh, num: int, gripper: ParallelJa
     """
     gripper = gripper or ParallelJawGripper()
     if num < 0:
-        raise ValueError(f"num must be non-negative, got {num}.")
+        raise JaxworkError(f"num must be non-negative, got {num}.")
     if not friction > 0:
-        raise ValueError(f"friction must be positive, got {friction}.")
+        raise JaxworkError(f"friction must be positive, got {friction}.")
+    if approach_tries < 1:
+        raise JaxworkError(f"approach_tries must be at least 1, got {approach_tries}.")
     rng = np.random.default_rng(seed)
     half_angle = float(np.arctan(friction))
     cos_cone = np.cos(half_angle)
     reach = gripper.max_opening
     max_attempts = int(num * max_attempts_factor)
     batch = max(256, 2 * num)
-    found_p1, found_p2 = [], []
+    found_p1, found_p2, found_angles = [], [], []
     attempts = found = 0
     while found < num and attempts < max_attempts:
         m = min(batch, max_attempts - attempts)
         attempts += m
         p1, faces = trimesh.sample.sample_surface(mesh, m, seed=rng)
         axis = _tilt_in_cone(-mesh.face_normals[faces], half_angle, rng)
+        drawn_angles = rng.uniform(0.0, 2 * np.pi, size=m)
 
         # Every exit along each axis, nearest first, that is antipodal and fits the opening.
         start = p1 + _INSET * axis
@@ -142,22 +290,61 @@ def sample_antipodal_grasps(mesh: trimesh.Trimesh, num: int, gripper: ParallelJa
         # First surface from outside, for p1 (per attempt) and each candidate p2.
         p1_clear = np.abs(_first_hits(mesh, p1 - reach * axis, axis) - reach) <= _OUTSIDE_TOLERANCE
         p2_clear = np.abs(_first_hits(mesh, q + reach * axis[r], -axis[r]) - reach) <= _OUTSIDE_TOLERANCE
-        good = np.flatnonzero(p1_clear[r] & p2_clear)
-        rays, first = np.unique(r[good], return_index=True)  # each attempt's first good exit
-        chosen = good[first]
+        good = np.flatnonzero(p1_clear[r] & p2_clear)  # candidates, by attempt, nearest first
+        r, q, angles = r[good], q[good], drawn_angles[r[good]]
+        passed = np.ones(len(r), dtype=bool)
+        if checks is not None:
+            passed[:] = False
+            done = np.zeros(m, dtype=bool)  # attempts that already have a passing candidate
+            for k in range(approach_tries):
+                todo = np.flatnonzero(~passed & ~done[r])
+                if len(todo) == 0:
+                    break
+                tried = (drawn_angles[r[todo]] + 2 * np.pi * k / approach_tries) % (2 * np.pi)
+                poses, widths = poses_from_contacts(p1[r[todo]], q[todo], tried, clearance)
+                ok = _check_grasps(mesh, gripper, poses, widths, checks, cascade=True).passed
+                passed[todo[ok]] = True
+                angles[todo[ok]] = tried[ok]
+                done[r[todo[ok]]] = True
+        keep = np.flatnonzero(passed)
+        rays, first = np.unique(r[keep], return_index=True)  # each attempt's nearest passing candidate
+        chosen = keep[first]
         take = min(len(rays), num - found)
         found_p1.append(p1[rays[:take]])
         found_p2.append(q[chosen[:take]])
+        found_angles.append(angles[chosen[:take]])
         found += take
 
     p1 = np.concatenate(found_p1) if found_p1 else np.zeros((0, 3))
     p2 = np.concatenate(found_p2) if found_p2 else np.zeros((0, 3))
+    angles = np.concatenate(found_angles) if found_angles else np.zeros(0)
     if found < num:
         warnings.warn(f"Found {found} antipodal grasps of the {num} asked for in {attempts} attempts.",
                       stacklevel=2)
-    angles = rng.uniform(0.0, 2 * np.pi, size=len(p1))
     poses, widths = poses_from_contacts(p1, p2, angles, clearance)
     return poses, widths, np.stack([p1, p2], axis=1)
+
+
+def sample_grasps(obj, num: int, seed: int = 0, gripper: ParallelJawGripper | None = None, friction: float = 0.5,
+                  dtype=jnp.float32) -> Grasp:
+    """Up to ``num`` collision-checked antipodal grasps on ``obj`` (an `objects.ObjectModel`), as one batched
+    `gripper.Grasp`: `sample_antipodal_grasps` on ``obj.mesh`` with the default `CollisionChecks`.
+
+    Returns a `Grasp` with leading axis ``n ≤ num`` (it warns when short): ``T_object_gripper`` a
+    ``jaxlie.SE3`` with parameters ``(n, 7)`` and ``width`` ``(n,)``, both in ``dtype`` (float64 needs
+    ``jax_enable_x64``).
+    """
+    if num < 1:
+        raise JaxworkError(f"num must be at least 1, got {num}.")
+    if not friction > 0:
+        raise JaxworkError(f"friction must be positive, got {friction}.")
+    mesh = getattr(obj, "mesh", None)
+    if not isinstance(mesh, trimesh.Trimesh):
+        raise JaxworkError(f"obj must be an objects.ObjectModel with a trimesh mesh, got {type(obj).__name__}.")
+    poses, widths, _ = sample_antipodal_grasps(mesh, num, gripper, friction, seed)
+    # jaxlie may promote float32 to float64 under jax_enable_x64: cast the parameters back.
+    pose = jaxlie.SE3.from_matrix(jnp.asarray(poses, dtype))
+    return Grasp(jaxlie.SE3(pose.wxyz_xyz.astype(dtype)), jnp.asarray(widths, dtype))
 
 
 def se3_exp(tangents: np.ndarray) -> np.ndarray:

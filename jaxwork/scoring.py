@@ -252,8 +252,9 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
     if num_perturbations == 0:
         tangents = jnp.zeros((1, 6), dtype)
     else:
+        # Drawn in float32 whatever the dtype, so float32 and float64 runs meet the same perturbations.
         tangents = sample_perturbations(jax.random.key(seed), num_perturbations, translation_std, rotation_std,
-                                        dtype)
+                                        jnp.float32).astype(dtype)
     K = tangents.shape[0]
     # Tasks often share poses (lifting is the first pose of lifting-and-rotating): solve each wrench once.
     wanted = np.concatenate([t.disturbances(obj.mass) for t in tasks])
