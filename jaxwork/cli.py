@@ -39,9 +39,17 @@ def _positive(kind):
     return parse
 
 
+class _Parser(argparse.ArgumentParser):
+    """Bad arguments end in one line (``jaxwork: error: …``) and exit status 2, without the usage block."""
+
+    def error(self, message):
+        self.exit(2, f"jaxwork: error: {message} (see jaxwork {self.prog.split()[-1]} --help).\n"
+                  if " " in self.prog else f"jaxwork: error: {message} (see jaxwork --help).\n")
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="jaxwork", description="Minimal-work grasp quality in JAX.")
-    commands = parser.add_subparsers(dest="command", required=True)
+    parser = _Parser(prog="jaxwork", description="Minimal-work grasp quality in JAX.")
+    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     patches = commands.add_parser("patches", help="contact patches and limit surfaces for sampled grasps")
     patches.add_argument("mesh", nargs="?", help="mesh file (OBJ, STL, PLY, GLB); default: the built-in cup")
     patches.add_argument("--stiffness", help="stiffness map (.json as in the paper's data, or measurement .csv)")

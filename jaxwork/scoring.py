@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import jaxlie
 import numpy as np
-from tqdm.auto import tqdm
+from tqdm import tqdm
 
 from .contact import grasp_patches
 from .errors import JaxworkError
@@ -267,7 +267,11 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
     mu = jnp.asarray(friction, dtype)
     max_force, epsilon_ = jnp.asarray(gripper.max_force, dtype), jnp.asarray(epsilon, dtype)
 
-    per_chunk = max(1, chunk_size // K)
+    # Equal chunks of at most chunk_size grasp-perturbations, rounded up to a multiple of 16 grasps (so that
+    # nearby batch sizes share a compiled shape) without wasting most of a last, padded chunk.
+    most = max(1, chunk_size // K)
+    per_chunk = -(-n // -(-n // most))
+    per_chunk = min(most, -(-per_chunk // 16) * 16)
     outs = []
     starts = range(0, n, per_chunk)
     bar = tqdm(starts, desc=f"scoring {n} grasps × {K} perturbations", unit="chunk", delay=2.0,

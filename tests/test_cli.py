@@ -1,15 +1,20 @@
 """The `jaxwork` command: its main job runs, and bad input ends in one sentence and exit status 2."""
 
 import json
+import os
 import subprocess
 import sys
+import tempfile
 
 import pytest
 
+CACHE = tempfile.mkdtemp(prefix="jaxwork-test-cache-")  # compiled programs shared by the runs below
+
 
 def run(*args, cwd=None):
+    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": CACHE}
     return subprocess.run([sys.executable, "-m", "jaxwork.cli", *args], capture_output=True, text=True, cwd=cwd,
-                          timeout=600)
+                          timeout=600, env=env)
 
 
 def test_patches_on_the_built_in_cup_writes_json(tmp_path):
@@ -50,3 +55,52 @@ def test_bad_stiffness_file_is_one_sentence(tmp_path):
 def test_non_positive_mass_is_rejected():
     result = run("patches", "--mass", "0")
     assert result.returncode == 2 and "must be positive" in result.stderr
+
+
+def test_demo_prints_the_best_grasps_and_writes_the_figure(tmp_path):
+    figure = tmp_path / "demo.png"
+    result = run("demo", "--grasps", "24", "--perturbations", "2", "--figure", str(figure))
+    assert result.returncode == 0, result.stderr
+    for needle in ("lift:", "lift-rotate:", "by q_r", "by q_f", "by q_w", "mean stiffness"):
+        assert needle in result.stdout
+    assert figure.stat().st_size > 10_000
+
+
+def test_score_writes_a_table_that_reads_back(tmp_path):
+    import trimesh
+
+    mesh = tmp_path / "box.stl"
+    trimesh.creation.box(extents=(0.05, 0.04, 0.08)).export(mesh)
+    out = tmp_path / "scores.csv"
+    result = run("score", str(mesh), "--mass", "0.2", "--grasps", "8", "--perturbations", "2", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert "by q_w" in result.stdout
+    header, *rows = out.read_text().splitlines()
+    assert len(rows) >= 1 and "q_w" in header.split(",")
+    again = run("score", str(mesh), "--mass", "0.2", "--grasps-file", str(out), "--perturbations", "0",
+                "--task", "lift-rotate")
+    assert again.returncode == 0, again.stderr
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["score", "missing.obj"], "does not exist"),
+    (["score", "MESH", "--mass", "-1"], "must be positive"),
+    (["score", "MESH", "--friction", "0"], "must be positive"),
+    (["score", "MESH", "--grasps-file", "EMPTY"], "holds no grasps"),
+    (["score", "MESH", "--out", "scores.txt"], "must end in"),
+    (["score", "MESH", "--stiffness", "BADMAP"], "Stiffness file"),
+])
+def test_score_bad_input_is_one_sentence_and_writes_nothing(tmp_path, args, needle):
+    import trimesh
+
+    trimesh.creation.box(extents=(0.05, 0.04, 0.08)).export(tmp_path / "box.stl")
+    (tmp_path / "empty.csv").write_text("pose_qw,pose_qx,pose_qy,pose_qz,pose_x,pose_y,pose_z,width\n")
+    (tmp_path / "bad.json").write_text("{not json")
+    names = {"MESH": "box.stl", "EMPTY": "empty.csv", "BADMAP": "bad.json"}
+    before = sorted(p.name for p in tmp_path.iterdir())
+    result = run(*[names.get(a, a) for a in args], "--out", "scores.json", cwd=tmp_path) if "--out" not in args \
+        else run(*[names.get(a, a) for a in args], cwd=tmp_path)
+    assert result.returncode == 2, result.stdout
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[-1] and "Traceback" not in result.stderr, result.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
