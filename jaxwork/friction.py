@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._numerics import safe_normalize
+from ._numerics import eps
 from .contact import ContactPatch
 
 MIN_PATCH_LENGTH = 1e-4  # m; keeps the torque scale positive for single-point patches
@@ -43,10 +43,42 @@ class ScrewTwists:
 
     def velocities(self, relative_points: jax.Array) -> jax.Array:
         """Point velocities ``(T, P, 3)`` for points ``(r − c)/L`` given as ``(P, 3)``."""
-        s = self.directions[:, None, :]
-        arm = relative_points[None, :, :] - self.offsets[:, None, :]
-        phi = self.pitch_angles[:, None, None]
-        return jnp.sin(phi) * s + jnp.cos(phi) * jnp.cross(s, arm)
+        return jnp.stack(_velocity_components(self, relative_points), axis=-1)
+
+
+def _velocity_components(twists: ScrewTwists, arm: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``u = v + ω × a`` by component, each ``(T, P)``, for unit-free arms ``a`` ``(P, 3)``.
+
+    The screw folds into a body twist per twist, ``ω = cos φ ŝ`` and ``v = sin φ ŝ − ω × q̃``, so the
+    ``(T, P)`` work is one cross product. Separate x/y/z arrays rather than a ``(…, 3)``-minor layout: XLA
+    then keeps the whole per-sample computation in one fused loop instead of materialising ``(T, P, 3)``.
+    """
+    omega = jnp.cos(twists.pitch_angles)[:, None] * twists.directions
+    v = jnp.sin(twists.pitch_angles)[:, None] * twists.directions - jnp.cross(omega, twists.offsets)
+    (vx, vy, vz), (wx, wy, wz) = (tuple(x[:, k, None] for k in range(3)) for x in (v, omega))
+    ax, ay, az = (arm[None, :, k] for k in range(3))
+    return vx + (wy * az - wz * ay), vy + (wz * ax - wx * az), vz + (wx * ay - wy * ax)
+
+
+@jax.custom_jvp
+def _sums_over_last_axis(terms: tuple[jax.Array, ...]) -> tuple[jax.Array, ...]:
+    """``tuple(jnp.sum(t, -1) for t in terms)`` as one variadic reduction: one pass over the fused producers.
+
+    Six separate sums make XLA CPU recompute (or materialise) the shared per-sample work once per sum.
+    """
+    def add(a, b):
+        return tuple(x + y for x, y in zip(a, b, strict=True))
+
+    zero = jnp.zeros((), terms[0].dtype)
+    return tuple(jax.lax.reduce(terms, (zero,) * len(terms), add, (terms[0].ndim - 1,)))
+
+
+@_sums_over_last_axis.defjvp
+def _sums_over_last_axis_jvp(primals, tangents):
+    # Plain sums for the tangents: transposable, and far cheaper in reverse mode than JAX's generic rule for
+    # a variadic reduce (a log-depth tree).
+    (terms,), (dterms,) = primals, tangents
+    return _sums_over_last_axis(terms), tuple(jnp.sum(t, axis=-1) for t in dterms)
 
 
 def _fibonacci_sphere(n: int) -> np.ndarray:
@@ -99,11 +131,18 @@ def friction_wrenches(patch: ContactPatch, twists: ScrewTwists, friction: float 
     c = patch.center_of_pressure
     length = patch_length(patch)
     arm = (patch.points - c) / length  # (P, 3), unit-free
-    u = twists.velocities(arm)  # (T, P, 3)
-    n = patch.normals
-    u_t = u - jnp.sum(u * n, axis=-1, keepdims=True) * n
-    direction, _ = safe_normalize(u_t)  # zero at the instantaneous centre: friction is set-valued there
-    f = -friction * patch.weights[None, :, None] * direction
-    force = jnp.sum(f, axis=1)
-    torque = jnp.sum(jnp.cross(arm[None], f), axis=1)
-    return jnp.concatenate([force, torque], axis=-1)
+    ux, uy, uz = _velocity_components(twists, arm)  # (T, P) each
+    nx, ny, nz = (patch.normals[None, :, k] for k in range(3))
+    un = ux * nx + uy * ny + uz * nz
+    tx, ty, tz = ux - un * nx, uy - un * ny, uz - un * nz  # tangential velocity
+    # f = −μ w û_t, with safe_normalize's semantics written out per component: û_t = 0 (and its gradient 0)
+    # where |u_t| is below 10 eps, at the instantaneous centre, where friction is set-valued.
+    sq = tx * tx + ty * ty + tz * tz
+    positive = sq > jnp.finfo(sq.dtype).tiny
+    speed = jnp.sqrt(jnp.where(positive, sq, 1.0))
+    moving = positive & (speed > 10.0 * eps(sq.dtype))
+    scale = jnp.where(moving, -friction * patch.weights[None, :] / jnp.where(moving, speed, 1.0), 0.0)
+    fx, fy, fz = scale * tx, scale * ty, scale * tz
+    ax, ay, az = (arm[None, :, k] for k in range(3))
+    wrench = _sums_over_last_axis((fx, fy, fz, ay * fz - az * fy, az * fx - ax * fz, ax * fy - ay * fx))
+    return jnp.stack(wrench, axis=-1)

@@ -30,7 +30,7 @@ from .friction import sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper, sample_perturbations
 from .limit_surface import grasp_limit_surfaces
 from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, Qualities, grasp_qualities, work
-from .solver import CONVERGED, SolverOptions, grasp_problem, solve_min_force
+from .solver import CONVERGED, MAX_ITERATIONS, SolverOptions, grasp_problem, solve_min_force
 from .tasks import Task
 
 DEFAULT_PERTURBATIONS = 20
@@ -41,6 +41,10 @@ TRANSLATION_STD = 0.002
 
 ROTATION_STD = 0.05
 """Perturbation spread (rad per gripper axis, Gaussian): ~3°."""
+
+FIRST_PASS_ITERATIONS = 20
+"""Newton steps every problem of a chunk gets before the unconverged few are solved again with the full
+`SolverOptions.max_iterations` (median 14, 90th percentile 19 on the paper's cup in float32)."""
 
 TRUSTED_BIAS = 0.01
 """A float32 lane that ends without converging can report "resisted" with a loose duality gap; the verdict is
@@ -187,14 +191,47 @@ def _contacts(geometry, twists, stiffness_map, grasps: Grasp, tangents, friction
                 contact_points=nominal, contact_stiffness=jax.vmap(jax.vmap(stiffness_map.stiffness_at))(nominal))
 
 
-@partial(jax.jit, static_argnames=("options",))
-def _outcomes(patches, surfaces, compliance, disturbances, center_of_mass, max_force, epsilon, *,
-              options: SolverOptions):
-    """Minimal forces, work and verdicts of ``(G·K,)`` contact pairs at disturbances ``(T, 6)``: ``(G·K, T)``."""
-    def solve(patch, surface, t):
-        return solve_min_force(grasp_problem(patch, surface, center_of_mass, t, max_force), options)
+@jax.jit
+def _problems(patches, surfaces, disturbances, center_of_mass, max_force):
+    """One minimal-force problem per contact pair ``(G·K,)`` and disturbance ``(T, 6)``, flat: ``(G·K·T,)``."""
+    def one(patch, surface, t):
+        return grasp_problem(patch, surface, center_of_mass, t, max_force)
 
-    result = jax.vmap(lambda p, s: jax.vmap(lambda t: solve(p, s, t))(disturbances))(patches, surfaces)
+    problems = jax.vmap(lambda p, s: jax.vmap(lambda t: one(p, s, t))(disturbances))(patches, surfaces)
+    return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), problems)
+
+
+@partial(jax.jit, static_argnames=("options",))
+def _solve(problems, options: SolverOptions):
+    return jax.vmap(lambda p: solve_min_force(p, options))(problems)
+
+
+def _solve_in_two_passes(problems, options: SolverOptions):
+    """`solve_min_force` over a flat batch, as one call with ``options`` would give it, but faster.
+
+    Under ``vmap`` a batch iterates as long as its slowest lane; most lanes converge in 10–20 Newton steps and a
+    few take 50. So all lanes run to `FIRST_PASS_ITERATIONS`, and only those that stopped there unconverged are
+    solved again from the start with the full budget, gathered into a smaller batch (a power of two, so that
+    few shapes compile). Every lane follows the same steps as in a single call.
+    """
+    first = dataclasses.replace(options, max_iterations=min(FIRST_PASS_ITERATIONS, options.max_iterations))
+    result = _solve(problems, first)
+    if first.max_iterations == options.max_iterations:
+        return result
+    redo = np.flatnonzero(np.asarray(result.result) == MAX_ITERATIONS)
+    if redo.size == 0:
+        return result
+    total = result.result.shape[0]
+    size = min(total, max(64, 1 << int(redo.size - 1).bit_length()))
+    index = np.concatenate([redo, np.full(size - redo.size, redo[-1])])
+    again = _solve(jax.tree.map(lambda x: x[index], problems), options)
+    return jax.tree.map(lambda a, b: a.at[redo].set(b[:redo.size]), result, again)
+
+
+@jax.jit
+def _outcomes(result, compliance, epsilon):
+    """Forces, work and verdicts ``(G·K, T, …)`` from the flat results and the compliance ``(G·K, 2)``."""
+    result = jax.tree.map(lambda x: x.reshape((compliance.shape[0], -1) + x.shape[1:]), result)
     trusted = (result.result == CONVERGED) | (
         result.bias_bound <= TRUSTED_BIAS * (result.total_force + result.disturbance_scale))
     return dict(forces=result.forces, total_force=result.total_force,
@@ -283,8 +320,8 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
         if short:  # pad with copies of the last grasp so every chunk has one compiled shape
             part = jax.tree.map(lambda x, k=short: jnp.concatenate([x, jnp.repeat(x[-1:], k, axis=0)]), part)
         contacts = _contacts(geometry, twists, stiffness_map, part, tangents, mu, gripper=gripper)
-        out = _outcomes(contacts["patches"], contacts["surfaces"], contacts["compliance"], disturbances, com,
-                        max_force, epsilon_, options=options)
+        problems = _problems(contacts["patches"], contacts["surfaces"], disturbances, com, max_force)
+        out = _outcomes(_solve_in_two_passes(problems, options), contacts["compliance"], epsilon_)
         keep = per_chunk - short
         out = {k: np.asarray(v).reshape((per_chunk, K) + v.shape[1:])[:keep] for k, v in out.items()}
         out.update({k: np.asarray(contacts[k])[:keep] for k in ("contact_points", "contact_stiffness")})

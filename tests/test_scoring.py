@@ -144,3 +144,16 @@ def test_saved_tables_read_back_as_grasps(cup_grasps, tmp_path, suffix):
     with pytest.raises(JaxworkError, match="must end in"):
         s.save(tmp_path / "scores.txt")
     assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]  # nothing half-written left behind
+
+
+def test_two_pass_solve_equals_one_pass(cup_grasps, monkeypatch):
+    """The first pass stops every lane at FIRST_PASS_ITERATIONS; the unconverged are solved again in full."""
+    from jaxwork import scoring
+
+    cup, grasps = cup_grasps
+    one = jw.score(cup, grasps, "lift-rotate", **SMALL)
+    monkeypatch.setattr(scoring, "FIRST_PASS_ITERATIONS", 6)  # forces a second pass on most lanes
+    two = jw.score(cup, grasps, "lift-rotate", **SMALL)
+    for name in ("forces", "total_force", "work", "resisted", "solver_result", "q_w"):
+        np.testing.assert_allclose(np.asarray(getattr(two, name), np.float64),
+                                   np.asarray(getattr(one, name), np.float64), rtol=1e-9, atol=1e-12, err_msg=name)
