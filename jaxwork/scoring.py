@@ -30,7 +30,7 @@ from .friction import sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper, sample_perturbations
 from .limit_surface import grasp_limit_surfaces
 from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, Qualities, grasp_qualities, work
-from .solver import CONVERGED, MAX_ITERATIONS, SolverOptions, grasp_problem, solve_min_force
+from .solver import CONVERGED, MAX_ITERATIONS, SolverOptions, grasp_problem, solve_min_force, solve_min_work
 from .tasks import Task
 
 DEFAULT_PERTURBATIONS = 20
@@ -202,11 +202,14 @@ def _problems(patches, surfaces, disturbances, center_of_mass, max_force):
 
 
 @partial(jax.jit, static_argnames=("options",))
-def _solve(problems, options: SolverOptions):
-    return jax.vmap(lambda p: solve_min_force(p, options))(problems)
+def _solve(problems, compliance, epsilon, options: SolverOptions):
+    """`solve_min_force` per problem, or `solve_min_work` where a compliance ``(B, N)`` is given."""
+    if compliance is None:
+        return jax.vmap(lambda p: solve_min_force(p, options))(problems)
+    return jax.vmap(lambda p, c: solve_min_work(p, c, epsilon, options))(problems, compliance)
 
 
-def _solve_in_two_passes(problems, options: SolverOptions):
+def _solve_in_two_passes(problems, options: SolverOptions, compliance=None, epsilon=None):
     """`solve_min_force` over a flat batch, as one call with ``options`` would give it, but faster.
 
     Under ``vmap`` a batch iterates as long as its slowest lane; most lanes converge in 10–20 Newton steps and a
@@ -215,7 +218,7 @@ def _solve_in_two_passes(problems, options: SolverOptions):
     few shapes compile). Every lane follows the same steps as in a single call.
     """
     first = dataclasses.replace(options, max_iterations=min(FIRST_PASS_ITERATIONS, options.max_iterations))
-    result = _solve(problems, first)
+    result = _solve(problems, compliance, epsilon, first)
     if first.max_iterations == options.max_iterations:
         return result
     redo = np.flatnonzero(np.asarray(result.result) == MAX_ITERATIONS)
@@ -224,19 +227,29 @@ def _solve_in_two_passes(problems, options: SolverOptions):
     total = result.result.shape[0]
     size = min(total, max(64, 1 << int(redo.size - 1).bit_length()))
     index = np.concatenate([redo, np.full(size - redo.size, redo[-1])])
-    again = _solve(jax.tree.map(lambda x: x[index], problems), options)
+    again = _solve(jax.tree.map(lambda x: x[index], problems), None if compliance is None else compliance[index],
+                   epsilon, options)
     return jax.tree.map(lambda a, b: a.at[redo].set(b[:redo.size]), result, again)
 
 
-@jax.jit
-def _outcomes(result, compliance, epsilon):
-    """Forces, work and verdicts ``(G·K, T, …)`` from the flat results and the compliance ``(G·K, 2)``."""
-    result = jax.tree.map(lambda x: x.reshape((compliance.shape[0], -1) + x.shape[1:]), result)
+def _verdict(result):
     trusted = (result.result == CONVERGED) | (
         result.bias_bound <= TRUSTED_BIAS * (result.total_force + result.disturbance_scale))
+    return result.resisted & trusted
+
+
+@jax.jit
+def _outcomes(result, compliance, epsilon, work_result=None):
+    """Forces, work and verdicts ``(G·K, T, …)`` from the flat results and the compliance ``(G·K, 2)``; the
+    work is that of the minimal forces (the paper), or of ``work_result`` (`solve_min_work`) when given."""
+    def per_pair(tree):
+        return jax.tree.map(lambda x: x.reshape((compliance.shape[0], -1) + x.shape[1:]), tree)
+
+    result = per_pair(result)
+    work_forces = result.forces if work_result is None else per_pair(work_result).forces
     return dict(forces=result.forces, total_force=result.total_force,
-                work=work(result.forces, compliance[:, None, :], epsilon),
-                resisted=result.resisted & trusted, solver_result=result.result)
+                work=work(work_forces, compliance[:, None, :], epsilon),
+                resisted=_verdict(result), solver_result=result.result)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -263,9 +276,10 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
                 translation_std: float = TRANSLATION_STD, rotation_std: float = ROTATION_STD, seed: int = 0,
                 num_twists: int = 128, solver_options: SolverOptions | None = None,
                 epsilon: float = DEFAULT_EPSILON, acquisition_force: float = ACQUISITION_FORCE, dtype=None,
-                chunk_size: int = 1024, progress: bool | None = None) -> dict[str, Scores]:
+                chunk_size: int = 1024, progress: bool | None = None, exact_work: bool = False) -> dict[str, Scores]:
     """`score` for several tasks at once: the perturbed contacts are computed once and shared by all task
-    poses. Returns ``{task.name: Scores}`` in the order given (names must differ)."""
+    poses (identical poses are solved once). Returns ``{task.name: Scores}`` in the order given (names must
+    differ)."""
     tasks = list(tasks)
     if not tasks or not all(isinstance(t, Task) for t in tasks):
         raise JaxworkError("Give at least one jaxwork Task to score.")
@@ -321,7 +335,11 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
             part = jax.tree.map(lambda x, k=short: jnp.concatenate([x, jnp.repeat(x[-1:], k, axis=0)]), part)
         contacts = _contacts(geometry, twists, stiffness_map, part, tangents, mu, gripper=gripper)
         problems = _problems(contacts["patches"], contacts["surfaces"], disturbances, com, max_force)
-        out = _outcomes(_solve_in_two_passes(problems, options), contacts["compliance"], epsilon_)
+        work_result = None
+        if exact_work:  # the convex minimal-work problem itself, per contact pair and task pose
+            flat_compliance = jnp.repeat(contacts["compliance"], disturbances.shape[0], axis=0)
+            work_result = _solve_in_two_passes(problems, options, flat_compliance, epsilon_)
+        out = _outcomes(_solve_in_two_passes(problems, options), contacts["compliance"], epsilon_, work_result)
         keep = per_chunk - short
         out = {k: np.asarray(v).reshape((per_chunk, K) + v.shape[1:])[:keep] for k, v in out.items()}
         out.update({k: np.asarray(contacts[k])[:keep] for k in ("contact_points", "contact_stiffness")})
@@ -358,7 +376,9 @@ def score(obj, grasps: Grasp, task: Task | str = "lift", **kwargs) -> Scores:
     ``num_perturbations=0`` scores the nominal poses alone. Per perturbed pose the REACH patches and limit
     surfaces of both jaws (``num_twists`` screw twists, Coulomb ``friction``) feed one minimal-force problem
     per task pose (`solver.solve_min_force` with ``solver_options``, default exact ellipsoid), then the work
-    and the qualities of `metrics` (``epsilon``, ``acquisition_force``).
+    and the qualities of `metrics` (``epsilon``, ``acquisition_force``). The work is that of the minimal-force
+    solution, as in the paper; ``exact_work=True`` instead minimises the work itself (`solver.solve_min_work`,
+    a second convex solve per problem, never more work), while ``q_f`` stays that of the minimal force.
 
     Runs in chunks of about ``chunk_size`` grasp-perturbations (memory is bounded by the chunk, not by
     ``n``), in the grasps' dtype unless ``dtype`` is given (float32 is the fast choice; float64 needs

@@ -1,4 +1,4 @@
-"""Minimal grasp force (DESIGN §6): a smoothed cone program solved by a batched barrier method.
+"""Minimal grasp force and work (DESIGN §6–7): smoothed cone programs solved by a batched barrier method.
 
 For contacts ``i`` with fitted limit surfaces ``A_i``, unit-pressure wrenches ``ŵ⊥_i`` about their pressure
 centres ``c_i``, and a disturbance ``t`` about the centre of mass::
@@ -34,6 +34,21 @@ verdict on all; float32 (pipeline and solver) median 1e-5, 99th percentile 1e-4,
 need ~50× the disturbance in grip. The float32 exact-ellipsoid model is noisier (median ~3e-4 against
 float64: the Lorentz cones' centring is at the limit of the dtype).
 
+**Minimal work** (`solve_min_work`): the same constraints and slack with the objective ``W = Σ_i F_i (c_i F_i
++ ε)`` (J; Xu et al. 2020, Eq. 2, ``c_i`` the compliance ``1/s_i``) minimised directly, where the paper takes
+the work of the min-force solution. It is a convex diagonal quadratic in the ``F_i``, so the same method
+solves it as a cone QP (``cᵀx + ½ xᵀQx``, Vandenberghe 2010, ``coneqp``): the dual residual gains ``Qx`` and
+each contact's Hessian block gains ``q_i e₀e₀ᵀ``, the shape its upper bound already has, so the Schur
+complement and every solve are unchanged. Non-dimensional as ``W = W₀ Σ (a F̂_i + ½ q_i F̂_i²)`` with ``W₀ =
+d (ε + c̄ d)`` (``c̄``: root mean square compliance), so that ``a ≤ 1`` and ``q_i ≤ 2√N`` whichever part
+dominates; with ``c = 0`` it is the min-force program (``a = 1``, ``q = 0``). Its slack price is the largest
+``Σ_i m_i F_i`` at ``F_max`` with the marginal costs ``m_i = a + q_i F̂_i``, ~``F_max / d`` times that of min
+force for soft contacts; for wrenches the grasp cannot hold the duals reach that price, and float64 then
+stops some solves as `STALLED` (a valid gap, the same verdict; gradients there to ~1e-3). A QP's solution is
+set by the dual residual through ``q`` as well (an LP's only by its active constraints), so it takes one
+more Newton step once the tests pass. Against scipy SLSQP on real cup grasps (``tests/test_solver_work.py``)
+``W`` agrees to 1e-7 relative in float64 for both friction models; float32 to ~3e-5 (median) of float64.
+
 **Gradients** come from implicit differentiation of the smoothed optimality conditions (`jax.custom_vjp`):
 the backward pass solves one KKT system at the solution, never unrolls Newton. Forward-mode (``jvp``) is not
 defined for the core solve.
@@ -47,8 +62,9 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from ._numerics import eps, safe_norm, safe_normalize
+from ._numerics import eps, safe_div, safe_norm, safe_normalize
 from .errors import JaxworkError
 from .limit_surface import ellipsoid_directions
 
@@ -122,7 +138,9 @@ class SolverOptions:
         smoothing: bound on how much the smoothing raises ``Σ F``, as a fraction of the disturbance scale
             ``d``; the barrier weight is ``τ = ϑ / smoothing`` (``μ = 1/τ``). Default ``1e-6`` in float64 and
             ``5e-4`` in float32 (near there the float32 Newton systems reach the limits of the dtype).
-        penalty: slack price ``ρ`` in units of the largest total force ``N F_max / d`` (default 10).
+        penalty: slack price ``ρ`` in units of the largest total force ``N F_max / d`` (default 10); for
+            `solve_min_work` in units of the largest ``Σ_i m_i F_i``, every contact at ``F_max`` with its marginal
+            cost ``m_i = ∂W/∂F_i`` (in the units of `solve_min_work`'s objective).
         resisted_tolerance: the wrench counts as resisted when the slack is at most this fraction of ``d``
             (default ``1e-5`` in float64, ``1e-3`` in float32).
         max_iterations: Newton steps before giving up (`MAX_ITERATIONS`); default 50 (float64 needs 13–30,
@@ -177,9 +195,11 @@ class SolverResult:
         slack: the part of the disturbance left unbalanced, ``Σ_i contact_wrenches + t`` (SI), ``(*, 6)``.
         slack_fraction: ``|slack|`` in units of the disturbance scale (torque over ``L``), ``(*,)``.
         resisted: the slack is within `SolverOptions.resisted_tolerance`, ``(*,)``.
-        sensitivity: ``∂ Σ F / ∂ t`` (dual of the equilibrium; N per N and N per N·m), ``(*, 6)``.
+        sensitivity: ``∂ Σ F / ∂ t`` (dual of the equilibrium; N per N and N per N·m), ``(*, 6)``; from
+            `solve_min_work` ``∂W/∂t`` (J per N and J per N·m).
         bias_bound: the duality gap ``sᵀz`` in newtons, a bound on how much the smoothing raises ``Σ F`` above
-            the exact optimum (``≈ smoothing · d`` at the central point), ``(*,)``.
+            the exact optimum (``≈ smoothing · d`` at the central point), ``(*,)``; from `solve_min_work` in
+            joules, the bound on how much it raises ``W`` (``≈ smoothing · d (ε + c̄ d)``).
         disturbance_scale: ``d`` (N), ``(*,)``.
         iterations: Newton steps taken, ``(*,)``.
         result: `CONVERGED`, `MAX_ITERATIONS` or `STALLED`, ``(*,)``.
@@ -205,16 +225,31 @@ class SolverResult:
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
+class _Objective:
+    """A separable convex cost ``Σ_i a_i F_i + ½ q_i F_i²`` of the contacts' ``F`` entries (non-dimensional).
+
+    ``linear`` ``a``, ``quadratic`` ``q ≥ 0``: ``(N,)`` each.
+    """
+
+    linear: jax.Array
+    quadratic: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
 class _Conic:
     """``min Σ F_i + ρ σ`` s.t. ``Σ_i B_i x_i − s = b``, ``x_i ∈ cone``, ``F_i ≤ f_max``, ``|s| ≤ σ``.
 
-    ``B``: ``(N, 6, 7)``; ``b``: ``(6,)``; ``f_max``, ``rho``: ``()``.
+    ``B``: ``(N, 6, 7)``; ``b``: ``(6,)``; ``f_max``, ``rho``: ``()``. With an ``objective`` the contacts'
+    cost ``Σ F_i`` becomes ``Σ a_i F_i + ½ q_i F_i²`` (a QP in the sense of CVXOPT's ``coneqp``); ``None``
+    keeps the linear program of `solve_min_force` on exactly its original code path.
     """
 
     B: jax.Array
     b: jax.Array
     f_max: jax.Array
     rho: jax.Array
+    objective: _Objective | None = None
 
 
 def _skew(v: jax.Array) -> jax.Array:
@@ -413,19 +448,24 @@ def _max_step(lam: _Cones, d: _Cones) -> jax.Array:
 
 
 class _Hessian(NamedTuple):
-    """``H = Lᵀ W⁻² L`` per block ``(N + 1)``, as operators: Lorentz blocks through the scaling, plus
-    ``β e₀e₀ᵀ`` for each contact's upper bound; linearised contacts as dense matrices and inverses."""
+    """``H = Lᵀ W⁻² L (+ Q)`` per block ``(N + 1)``, as operators: Lorentz blocks through the scaling, plus
+    ``β e₀e₀ᵀ`` for each contact's upper bound (and ``q e₀e₀ᵀ``, the objective's curvature, which has the
+    same shape: the quadratic objective costs no new structure); linearised contacts as dense matrices and
+    inverses."""
 
     sc: _Scaling
-    upper: jax.Array  # (N,) β = z_up / s_up
+    upper: jax.Array  # (N,) β = z_up / s_up, plus q with a quadratic objective
     dense: jax.Array | None  # (N, 7, 7) linearised contacts
     dense_inv: jax.Array | None
     bound_axis: jax.Array | None  # (N, 7) û of `_upper_bound_shrink` (ellipsoid contacts)
     bound_shrink: jax.Array | None  # (N,) κ
 
 
-def _hessian(sc: _Scaling, directions: jax.Array | None) -> _Hessian:
+def _hessian(sc: _Scaling, directions: jax.Array | None, curvature: jax.Array | None = None) -> _Hessian:
+    """``curvature``: the objective's ``q`` ``(N,)`` on the ``F`` entries (``None``: a linear objective)."""
     upper = 1.0 / sc.w[:, -1] ** 2
+    if curvature is not None:
+        upper = upper + curvature
     if directions is None:
         return _Hessian(sc, upper, None, None, *_upper_bound_shrink(sc, upper))
     dtype = sc.w.dtype
@@ -472,6 +512,19 @@ def _block_maps(conic: _Conic) -> jax.Array:
 def _costs(conic: _Conic) -> jax.Array:
     n = conic.B.shape[0]
     return jnp.zeros((n + 1, 7), conic.B.dtype).at[:, 0].set(1.0)
+
+
+def _objective_gradient(conic: _Conic, x: jax.Array) -> jax.Array:
+    """``c + Q x`` as blocks ``(N + 1, 7)`` (the slack keeps its unit price)."""
+    if conic.objective is None:
+        return _costs(conic)
+    n = conic.B.shape[0]
+    marginal = conic.objective.linear + conic.objective.quadratic * x[:n, 0]
+    return _costs(conic).at[:n, 0].set(marginal)
+
+
+def _curvature(conic: _Conic) -> jax.Array | None:
+    return None if conic.objective is None else conic.objective.quadratic
 
 
 def _small_cholesky(a: jax.Array) -> jax.Array:
@@ -570,11 +623,12 @@ class _State(NamedTuple):
     iterations: jax.Array  # ()
     result: jax.Array  # () RUNNING, CONVERGED or STALLED
     quiet: jax.Array  # () consecutive steps without progress
+    passed: jax.Array | None = None  # () the tests passed at the last step (quadratic objectives only)
 
 
 def _start(conic: _Conic, directions) -> _State:
     """A primal and dual feasible interior start: contacts at ``F = min(1, f_max / 2)``, ``g = 0``, the
-    slack meeting the equilibrium exactly; ``y = 0`` and ``z`` with ``Lᵀz = c``."""
+    slack meeting the equilibrium exactly; ``y = 0`` and ``z`` with ``Lᵀz = c + Qx``."""
     n = conic.B.shape[0]
     dtype = conic.B.dtype
     contacts = jnp.zeros((n, 7), dtype).at[:, 0].set(jnp.minimum(1.0, 0.5 * conic.f_max))
@@ -584,19 +638,25 @@ def _start(conic: _Conic, directions) -> _State:
     s = jax.tree.map(jnp.add, _cone_map(x, directions), _cone_offset(conic, directions))
     upper = jnp.ones((n, 1), dtype)
     slack_dual = jnp.zeros((1, 7), dtype).at[0, 0].set(1.0)
+    # The friction cones' duals carry 1 + the marginal cost (2 for Σ F), the upper bounds' 1: Lᵀz = c + Qx.
+    top = 2.0 if conic.objective is None else 1.0 + _objective_gradient(conic, x)[:n, 0]
     if directions is None:
-        z = _Cones(jnp.concatenate([jnp.zeros((n, 7), dtype).at[:, 0].set(2.0), slack_dual]), upper)
-    else:
+        z = _Cones(jnp.concatenate([jnp.zeros((n, 7), dtype).at[:, 0].set(top), slack_dual]), upper)
+    elif conic.objective is None:
         planes = jnp.full((n, directions.shape[0]), 2.0 / directions.shape[0], dtype)
         z = _Cones(slack_dual, jnp.concatenate([planes, upper], axis=1))
+    else:
+        planes = jnp.broadcast_to((top / directions.shape[0])[:, None], (n, directions.shape[0]))
+        z = _Cones(slack_dual, jnp.concatenate([planes, upper], axis=1))
     return _State(x, jnp.zeros(6, dtype), s, z, jnp.asarray(0, jnp.int32), jnp.asarray(RUNNING, jnp.int32),
-                  jnp.asarray(0, jnp.int32))
+                  jnp.asarray(0, jnp.int32), None if conic.objective is None else jnp.asarray(False))
 
 
 def _residuals(state: _State, conic: _Conic, directions):
-    """Dual ``c + Eᵀy − Lᵀz`` ``(K, 7)``, primal ``E x − b`` ``(6,)`` and cone ``s − L x − h``."""
+    """Dual ``c + Q x + Eᵀy − Lᵀz`` ``(K, 7)``, primal ``E x − b`` ``(6,)`` and cone ``s − L x − h``."""
     maps = _block_maps(conic)
-    dual = _costs(conic) + jnp.einsum("kij,i->kj", maps, state.y) - _cone_map_T(state.z, directions)
+    dual = (_objective_gradient(conic, state.x) + jnp.einsum("kij,i->kj", maps, state.y)
+            - _cone_map_T(state.z, directions))
     primal = jnp.einsum("kij,kj->i", maps, state.x) - conic.b
     cone = jax.tree.map(lambda s, l, h: s - l - h, state.s, _cone_map(state.x, directions),
                         _cone_offset(conic, directions))
@@ -609,7 +669,7 @@ def _pd_step(state: _State, conic: _Conic, options: SolverOptions, directions) -
     mu_final = 1.0 / options.barrier_weight_for(conic.B.dtype, conic.B.shape[0])
     degree = options.barrier_parameter(conic.B.shape[0])
     sc = _nt_scaling(state.s, state.z)
-    factor = _kkt_factor(_hessian(sc, directions), maps)
+    factor = _kkt_factor(_hessian(sc, directions, _curvature(conic)), maps)  # H + Q: coneqp's KKT system
     dual, primal, cone = _residuals(state, conic, directions)
     d_x, d_y, d_z = -dual, -primal, jax.tree.map(jnp.negative, cone)
 
@@ -653,7 +713,7 @@ def _pd_step(state: _State, conic: _Conic, options: SolverOptions, directions) -
     new = _State(state.x + alpha * dx, state.y + alpha * dy,
                  jax.tree.map(lambda a, b: a + alpha * b, state.s, ds),
                  jax.tree.map(lambda a, b: a + alpha * b, state.z, dz),
-                 state.iterations + 1, state.result, state.quiet)
+                 state.iterations + 1, state.result, state.quiet, state.passed)
     # Stalled: the steps have shrunk to rounding before the tolerances were met (float32 cannot centre the
     # large slack of a wrench the grasp cannot hold); the point is as good as the dtype gets, and the
     # reported bias bound (the duality gap) says how good that is.
@@ -661,8 +721,15 @@ def _pd_step(state: _State, conic: _Conic, options: SolverOptions, directions) -
     quiet = (progress <= jnp.sqrt(eps(conic.B.dtype))) & (_inner(new.s, new.z) >= 0.95 * _inner(state.s, state.z))
     quiet = jnp.where(quiet, state.quiet + 1, 0)
     stalled = quiet >= _QUIET_STEPS  # the last centring steps are small too; quadratic convergence ends them
-    result = jnp.where(_converged(new, conic, options, directions), CONVERGED, jnp.where(stalled, STALLED, RUNNING))
-    return new._replace(result=result.astype(jnp.int32), quiet=quiet.astype(jnp.int32))
+    passed = _converged(new, conic, options, directions)
+    if conic.objective is None:
+        result = jnp.where(passed, CONVERGED, jnp.where(stalled, STALLED, RUNNING))
+        return new._replace(result=result.astype(jnp.int32), quiet=quiet.astype(jnp.int32))
+    # A quadratic objective takes one more Newton step once the tests pass: an LP's solution is pinned by its
+    # active constraints, a QP's also by the curvature q, so the (loose) dual tolerance would move it by
+    # ~tolerance / q; the extra step squares the residuals.
+    result = jnp.where(passed & state.passed, CONVERGED, jnp.where(stalled, STALLED, RUNNING))
+    return new._replace(result=result.astype(jnp.int32), quiet=quiet.astype(jnp.int32), passed=passed)
 
 
 def _converged(state: _State, conic: _Conic, options: SolverOptions, directions) -> jax.Array:
@@ -716,14 +783,15 @@ def _central_point_fwd(conic, options):
 
 
 def _central_point_bwd(options, saved, cotangents):
-    """Implicit differentiation of ``r = (c + μ Lᵀ∇φ(Lx + h) + Eᵀy, E x − b) = 0``: with ``K = ∂r/∂(x, y)``
-    (symmetric; its Hessian block ``μ Lᵀ∇²φ L = Lᵀ W⁻² L`` at a central point) ``θ̄ = −(∂r/∂θ)ᵀ K⁻¹ z̄``."""
+    """Implicit differentiation of ``r = (c + Q x + μ Lᵀ∇φ(Lx + h) + Eᵀy, E x − b) = 0``: with ``K =
+    ∂r/∂(x, y)`` (symmetric; its Hessian block ``Q + μ Lᵀ∇²φ L = Q + Lᵀ W⁻² L`` at a central point)
+    ``θ̄ = −(∂r/∂θ)ᵀ K⁻¹ z̄``."""
     conic, state = saved
     x_bar, y_bar, _ = cotangents
     directions = _directions(options, conic.B.dtype)
     sc = _nt_scaling(state.s, state.z)
     maps = _block_maps(conic)
-    u, w = _kkt_solve(_kkt_factor(_hessian(sc, directions), maps), maps, x_bar, y_bar)
+    u, w = _kkt_solve(_kkt_factor(_hessian(sc, directions, _curvature(conic)), maps), maps, x_bar, y_bar)
     n = conic.B.shape[0]
     # r₁ holds B_kᵀy (contacts), −y/ρ (slack) and μ / (f_max − F_k) (contacts' F entries, whose
     # f_max-derivative is −z_up / s_up); r₂ = Σ_k B_k x_k − ρ⁻¹ x_slack − b.
@@ -732,7 +800,10 @@ def _central_point_bwd(options, saved, cotangents):
     rho_bar = -(jnp.dot(u[n, 1:], state.y) + jnp.dot(w, state.x[n, 1:])) / conic.rho**2
     upper_ratio = state.z.lin[:, -1] / state.s.lin[:, -1]
     f_max_bar = jnp.sum(u[:n, 0] * upper_ratio)
-    return (_Conic(B_bar, b_bar, f_max_bar, rho_bar),)
+    objective_bar = None
+    if conic.objective is not None:  # r₁'s F entries hold a_k + q_k F_k
+        objective_bar = _Objective(linear=-u[:n, 0], quadratic=-u[:n, 0] * state.x[:n, 0])
+    return (_Conic(B_bar, b_bar, f_max_bar, rho_bar, objective_bar),)
 
 
 _central_point.defvjp(_central_point_fwd, _central_point_bwd)
@@ -742,13 +813,16 @@ _central_point.defvjp(_central_point_fwd, _central_point_bwd)
 # Public entry point
 
 
-def solve_min_force(problem: GraspProblem, options: SolverOptions = SolverOptions()) -> SolverResult:
-    """Minimal total grasp force of one `GraspProblem` (``vmap`` over problems; ``jit`` with ``options``
-    static). Differentiable in every field of ``problem`` by implicit differentiation."""
+def _check_single(problem: GraspProblem, name: str) -> None:
     if problem.A_scaled.ndim != 3 or problem.disturbance.shape != (6,):
-        raise ValueError(f"solve_min_force takes one problem; got A_scaled {problem.A_scaled.shape} and "
+        raise ValueError(f"{name} takes one problem; got A_scaled {problem.A_scaled.shape} and "
                          f"disturbance {problem.disturbance.shape} (vmap over a batch).")
-    conic, length, scale, friction_map = _conic_form(problem, options)
+
+
+def _solve(problem: GraspProblem, options: SolverOptions, conic: _Conic, length: jax.Array, scale: jax.Array,
+           friction_map: jax.Array, objective_scale: jax.Array | None = None) -> SolverResult:
+    """Solve ``conic`` (from `_conic_form`) and report it in SI units. ``objective_scale``: the objective's
+    unit (J for the work); ``None`` for Σ F, whose unit is the disturbance scale ``d``."""
     x, y, (iterations, code, gap) = _central_point(conic, options)
     dtype = conic.B.dtype
     valid = problem.valid
@@ -760,6 +834,10 @@ def solve_min_force(problem: GraspProblem, options: SolverOptions = SolverOption
     slack_fraction = safe_norm(x[-1, 1:]) / conic.rho
     # ∂ΣF̂/∂t̂ = y (b = −t̂); in SI through t̂ = D t / d and ΣF = d ΣF̂.
     sensitivity = row_scale * y
+    bias_bound = scale * gap
+    if objective_scale is not None:  # the objective Ŵ = W / objective_scale, same t̂
+        sensitivity = sensitivity * (objective_scale / scale)
+        bias_bound = objective_scale * gap
     return SolverResult(
         forces=forces,
         total_force=jnp.sum(forces),
@@ -769,8 +847,107 @@ def solve_min_force(problem: GraspProblem, options: SolverOptions = SolverOption
         slack_fraction=slack_fraction,
         resisted=slack_fraction <= options.resisted_tolerance_for(dtype),
         sensitivity=sensitivity,
-        bias_bound=scale * gap,
+        bias_bound=bias_bound,
         disturbance_scale=scale,
         iterations=iterations,
         result=jnp.where(code == RUNNING, MAX_ITERATIONS, code).astype(jnp.int32),
     )
+
+
+def solve_min_force(problem: GraspProblem, options: SolverOptions = SolverOptions()) -> SolverResult:
+    """Minimal total grasp force of one `GraspProblem` (``vmap`` over problems; ``jit`` with ``options``
+    static). Differentiable in every field of ``problem`` by implicit differentiation."""
+    _check_single(problem, "solve_min_force")
+    conic, length, scale, friction_map = _conic_form(problem, options)
+    return _solve(problem, options, conic, length, scale, friction_map)
+
+
+def _concrete(value):
+    """``value`` as a numpy array, or ``None`` under a transformation (no value to check)."""
+    try:
+        return np.asarray(value)
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        return None
+
+
+def _work_form(problem: GraspProblem, compliance: jax.Array, epsilon: jax.Array, conic: _Conic,
+               scale: jax.Array, options: SolverOptions) -> tuple[_Conic, jax.Array]:
+    """The min-work objective on ``conic``: returns ``(conic with objective and slack price, W unit (J))``.
+
+    With ``F = d F̂`` the work is ``Σ c_i d² F̂_i² + ε d F̂_i = W₀ Σ (a_i F̂_i + ½ q_i F̂_i²)`` in units of
+    ``W₀ = d (ε + c̄ d)``, the work of pressing with the disturbance scale on a contact of the grasp's
+    (root mean square) compliance ``c̄``: ``a = ε / (ε + c̄ d) ≤ 1``, ``q_i = 2 c_i d / (ε + c̄ d) ≤ 2 √N``, so
+    both parts stay O(1) whichever dominates (the paper's cups: ``c d ≈ 10 ε``), and a rigid grasp (``c = 0``)
+    is exactly the min-force program (``a = 1``, ``q = 0``).
+    """
+    dtype = conic.B.dtype
+    valid = problem.valid
+    c = jnp.where(valid, jnp.maximum(compliance, 0.0), 0.0)
+    n_valid = jnp.maximum(jnp.sum(valid.astype(dtype)), 1.0)
+    c_ref = safe_norm(c) / jnp.sqrt(n_valid)
+    unit = epsilon + c_ref * scale  # m
+    # ε = 0 on a rigid grasp leaves no work to minimise: fall back to Σ F (the limit ε → 0).
+    linear = jnp.where(valid, safe_div(epsilon * jnp.ones_like(c), unit, 1.0), 1.0)
+    quadratic = jnp.where(valid, safe_div(2.0 * c * scale, unit, 0.0), 0.0)
+    # The exact penalty must exceed the equilibrium's multiplier ∂Ŵ/∂t̂, whose component along t̂ is Σ m_i F̂_i
+    # with the marginal costs m_i = a + q_i F̂_i (Euler: Ŵ is a sum of parts of degree 1 and 2 in t̂). As
+    # `solve_min_force` prices the slack at its largest total force Σ_i 1 · f_max, price it at the largest
+    # Σ m_i F̂_i ≤ N f_max + f_max² Σ q_i, every contact at F_max (the min-force price for q = 0).
+    largest = problem.num_contacts * conic.f_max + conic.f_max**2 * jnp.sum(quadratic)
+    rho = options.penalty * (1.0 + largest)
+    conic = dataclasses.replace(conic, rho=rho, objective=_Objective(linear, quadratic))
+    return conic, scale * unit
+
+
+def solve_min_work(problem: GraspProblem, compliance: jax.Array, epsilon=1e-4,
+                   options: SolverOptions = SolverOptions()) -> SolverResult:
+    """Minimal grasp work of one `GraspProblem` (``vmap`` over problems; ``jit`` with ``options`` static).
+
+    Minimises the work ``W = Σ_i F_i (c_i F_i + ε)`` (J; Xu et al. 2020, Eq. 2, with ``c_i = 1/s_i``) itself,
+    under exactly the constraints, elastic slack and friction model of `solve_min_force`. (The paper instead
+    takes the work of the min-force solution, which is never less: see `metrics.work`.) The objective is a
+    convex diagonal quadratic in the ``F_i``; the interior point method of `solve_min_force` solves it as a
+    cone QP, whose Hessian ``q e₀e₀ᵀ`` per contact joins the upper bound's ``β e₀e₀ᵀ``, same structure, same
+    Schur complement. Differentiable in every field of ``problem``, in ``compliance`` and ``epsilon``
+    (implicit gradients).
+
+    Args:
+        problem: one problem (``N`` contacts).
+        compliance: ``c_i = 1 / s_i`` (m/N) at each contact, ``(N,)``, ``≥ 0`` (0: rigid; negative entries
+            count as 0). With every ``c_i = 0`` the answer is `solve_min_force`'s and ``W = ε Σ F``.
+        epsilon: ``ε`` (m), ``≥ 0``, ``()``.
+        options: as for `solve_min_force`; ``smoothing`` and ``penalty`` are relative to the work's scale,
+            see below.
+
+    Returns:
+        A `SolverResult` with the same meaning of every field except two, which refer to the work:
+        ``sensitivity`` is ``∂W/∂t`` (J per N and J per N·m), and ``bias_bound`` is the duality gap in J, a
+        bound on how much the smoothing raises ``W`` above the exact minimal work (``≈ smoothing · W₀``
+        with ``W₀ = d (ε + c̄ d)``, ``c̄`` the root mean square compliance of the valid contacts). It does
+        not bound the change of ``Σ F``. ``W`` itself is ``metrics.work(result.forces, compliance,
+        epsilon)``.
+
+    The slack price is ``ρ = penalty · (1 + max Σ_i m_i F̂_i)``, the largest total of force times marginal
+    cost ``m_i = a + q_i F̂_i`` (every contact at ``F_max``), so that a holdable wrench is held;
+    `solve_min_force`'s is the same with ``m = 1``. On soft contacts it is ``1 + (F_max / d) Σ q / N`` times
+    larger (~400 on the cup), and for a wrench the grasp cannot hold the duals reach it: float64 then ends
+    many of those solves as `STALLED` or `MAX_ITERATIONS` (a valid gap, the same verdict; 3.5–6 % of 1,000
+    cup problems, all among the 6–10 % that the grasps cannot hold), and their gradients hold to ~1e-3.
+    (``penalty=0.1`` still held every holdable wrench of those 1,000 problems, which needed at most 1/500 of
+    the default price, and converged on all; min force needed up to 1/20 of its own.)
+    """
+    _check_single(problem, "solve_min_work")
+    n = problem.num_contacts
+    dtype = problem.A_scaled.dtype
+    compliance = jnp.asarray(compliance, dtype)
+    if compliance.shape != (n,):
+        raise ValueError(f"compliance must have shape ({n},), one value per contact; got {compliance.shape}.")
+    eps_value = _concrete(epsilon)
+    if eps_value is not None and not (eps_value.shape == () and np.isfinite(eps_value) and eps_value >= 0):
+        raise JaxworkError(f"epsilon must be a non-negative finite length (m), got {epsilon!r}.")
+    c_value = _concrete(compliance)
+    if c_value is not None and not np.all(np.isfinite(c_value)):
+        raise JaxworkError("compliance must be finite (0 for a rigid contact).")
+    conic, length, scale, friction_map = _conic_form(problem, options)
+    conic, work_scale = _work_form(problem, compliance, jnp.asarray(epsilon, dtype), conic, scale, options)
+    return _solve(problem, options, conic, length, scale, friction_map, objective_scale=work_scale)

@@ -568,18 +568,23 @@ def test_gradient_through_whole_chain(cup_data, cup_results):
 # dtypes, batching, bad input
 
 
+def assert_result_dtypes(res, dtype):
+    """Every float field of a `SolverResult` has ``dtype``; the verdict is bool, the counts integers."""
+    for name, value in vars(res).items():
+        if name == "resisted":
+            assert value.dtype == np.bool_, name
+        elif name in ("iterations", "result"):
+            assert np.issubdtype(value.dtype, np.integer), name
+        else:
+            assert value.dtype == dtype, name
+
+
 def test_float32_in_float32_out(cup_data, cup_results):
     row = _instances(cup_results, 1)[0]
     problem = _take(cup_data["problems"][0.5], row)
     problem32 = jax.tree.map(lambda x: x.astype(jnp.float32) if jnp.issubdtype(x.dtype, jnp.floating) else x, problem)
     res = _solve(problem32, ELLIPSOID)
-    for name, value in vars(res).items():
-        if name == "resisted":
-            assert value.dtype == jnp.bool_
-        elif name in ("iterations", "result"):
-            assert jnp.issubdtype(value.dtype, jnp.integer), name
-        else:
-            assert value.dtype == jnp.float32, name
+    assert_result_dtypes(res, jnp.float32)
     assert _all_finite(res)
     assert bool(res.resisted)
     # float32 may leave slack up to its resisted tolerance (1e-3 d), worth up to |∂ΣF/∂t| |slack| of force.
