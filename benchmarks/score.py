@@ -7,8 +7,9 @@
 For each object (the paper's ``plastic_cup`` from ../shared/data and the built-in ``cup``), ``--grasps``
 antipodal grasps (`sample_grasps`, seed 0) are scored with ``--perturbations`` pose perturbations for the
 lifting task (one pose) and the lifting-and-rotation task (three poses), per friction model. One evaluation is
-one grasp × one perturbation × one task pose. JAX: a warm-up call on a few grasps compiles the chunk (its
-time is ``compile_s``), then the full call is timed ``--repeats`` times, median -> ``evaluations_per_s``
+one grasp × one perturbation × one task pose. JAX: a warm-up call on the first 200 grasps compiles the chunk
+shapes (``compile_s`` is its time, compilation and a fifth of the work), then the full call is timed
+``--repeats`` times, median -> ``evaluations_per_s``
 (wall clock, everything a user waits for: perturbation, contact, friction, fit, solve, work, reduction and
 the host loop over chunks).
 
@@ -50,6 +51,7 @@ from jaxwork.scoring import ROTATION_STD, TRANSLATION_STD  # noqa: E402
 
 
 def peak_rss_mb() -> float:
+    """This process's peak resident memory so far (all configurations before it included)."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
 
 
@@ -73,7 +75,7 @@ def reference_run(obj, grasps, tangents, task, model_directions):
 def memory_check(count: int, perturbations: int) -> dict:
     """Peak RSS of a fresh process that scores ``count`` grasp-perturbations of the built-in cup."""
     code = f"""
-import resource, time, jax
+import time, jax
 jax.config.update("jax_cpu_enable_async_dispatch", False)
 import jaxwork as jw
 cup = jw.cup()
@@ -81,8 +83,9 @@ grasps = jw.sample_grasps(cup, {max(1, count // max(perturbations, 1))}, seed=0)
 start = time.perf_counter()
 s = jw.score(cup, grasps, "lift", num_perturbations={perturbations}, progress=False)
 s.q_w.block_until_ready()
-print(grasps.width.shape[0] * {perturbations}, time.perf_counter() - start,
-      resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+# VmHWM, not ru_maxrss: Linux carries ru_maxrss over from the parent across fork and exec.
+hwm = [line for line in open("/proc/self/status") if line.startswith("VmHWM")][0].split()[1]
+print(grasps.width.shape[0] * {perturbations}, time.perf_counter() - start, int(hwm) / 1024.0)
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     return {"grasp_perturbations": int(out[0]), "seconds": float(out[1]), "peak_rss_mb": float(out[2])}
@@ -115,7 +118,9 @@ def main() -> None:
         grasps = jw.sample_grasps(obj, args.grasps, seed=0, dtype=dtype)
         n = grasps.width.shape[0]
         subset = jax.tree.map(lambda x: x[:args.reference_grasps], grasps)
-        warm = jax.tree.map(lambda x: x[:2], grasps)
+        # The warm-up compiles what the timed runs use: 200 grasps make chunks of the same shape as 1,000, and
+        # most of the second-pass batch sizes (powers of two) of the solver.
+        warm = jax.tree.map(lambda x: x[:200], grasps)
         for task in tasks:
             log(f"{name} {task.name}: reference on {args.reference_grasps} grasps")
             ref, ref_s = reference_run(obj, subset, np.asarray(tangents, np.float64), task, directions)
