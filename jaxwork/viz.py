@@ -7,7 +7,7 @@ quality. `plot_stiffness_map` draws panel (b) alone.
 
 Host side only (numpy, matplotlib). Figures are built with matplotlib's object-oriented API on an Agg
 canvas and never touch `pyplot`'s global state, so they are safe in scripts, notebooks and the CLI.
-matplotlib is imported on first use: it is an optional dependency of jaxwork.
+matplotlib is imported on first use, so that `import jaxwork` stays light.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import numpy as np
 from .errors import JaxworkError
 from .stiffness import RIGID_THRESHOLD
 
-if TYPE_CHECKING:  # matplotlib is optional: imported lazily at run time
+if TYPE_CHECKING:  # matplotlib is imported lazily at run time
     import matplotlib.axes
     import matplotlib.figure
 
