@@ -18,11 +18,11 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 import time
 
 import numpy as np
 
+from ._io import atomic_open
 from .errors import JaxworkError
 
 
@@ -97,14 +97,8 @@ def _write_atomically(path: str, text: str) -> None:
     directory = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(directory):
         raise JaxworkError(f"Cannot write {path}: the folder {directory} does not exist.")
-    fd, tmp = tempfile.mkstemp(dir=directory, prefix=".jaxwork-", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    with atomic_open(path, what="output file") as f:
+        f.write(text)
 
 
 def patches_command(args) -> int:

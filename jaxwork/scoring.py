@@ -12,8 +12,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
-import os
-import tempfile
 from collections.abc import Sequence
 from functools import partial
 from pathlib import Path
@@ -24,6 +22,7 @@ import jaxlie
 import numpy as np
 from tqdm import tqdm
 
+from ._io import atomic_open
 from .contact import grasp_patches
 from .errors import JaxworkError
 from .friction import sample_screw_twists
@@ -136,25 +135,19 @@ class Scores:
         if not path.parent.is_dir():
             raise JaxworkError(f"The folder of output file {path} does not exist.")
         table = self.table()
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
-        try:
-            with os.fdopen(fd, "w" if suffix != ".npz" else "wb", newline="" if suffix == ".csv" else None) as f:
-                if suffix == ".json":
-                    rows = [{k: _plain(v[i]) for k, v in table.items()} for i in range(len(self))]
-                    meta = {"task": self.task_name, **dataclasses.asdict(self.normalization or _no_norm())}
-                    json.dump({"meta": meta, "grasps": rows}, f, indent=1)
-                elif suffix == ".csv":
-                    writer = csv.writer(f)
-                    writer.writerow(table)
-                    writer.writerows(zip(*(v.tolist() for v in table.values()), strict=True))
-                else:
-                    extra = {k: np.asarray(getattr(self, k)) for k in
-                             ("forces", "total_force", "work", "resisted", "pose_q_r", "pose_q_f", "pose_q_w")}
-                    np.savez(f, **table, **extra)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_open(path, binary=suffix == ".npz", what="output file") as f:
+            if suffix == ".json":
+                rows = [{k: _plain(v[i]) for k, v in table.items()} for i in range(len(self))]
+                meta = {"task": self.task_name, **dataclasses.asdict(self.normalization or _no_norm())}
+                json.dump({"meta": meta, "grasps": rows}, f, indent=1)
+            elif suffix == ".csv":
+                writer = csv.writer(f)
+                writer.writerow(table)
+                writer.writerows(zip(*(v.tolist() for v in table.values()), strict=True))
+            else:
+                extra = {k: np.asarray(getattr(self, k)) for k in
+                         ("forces", "total_force", "work", "resisted", "pose_q_r", "pose_q_f", "pose_q_w")}
+                np.savez(f, **table, **extra)
 
 
 def _plain(x):

@@ -23,14 +23,13 @@ import csv
 import dataclasses
 import json
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._io import atomic_open
 from ._numerics import safe_div, safe_norm
 from .errors import JaxworkError
 
@@ -175,19 +174,8 @@ class StiffnessMap:
             "stiffness_locations": np.asarray(self.locations, dtype=np.float64).tolist(),
             "stiffness_map": np.asarray(self.stiffness, dtype=np.float64).reshape(-1, 1).tolist(),
         }
-        try:
-            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-        except OSError as e:
-            raise JaxworkError(f"Cannot write stiffness file {path} ({type(e).__name__}).") from None
-        try:
-            with os.fdopen(fd, "w") as f:
-                json.dump(data, f)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_open(path, what="stiffness file") as f:
+            json.dump(data, f)
 
     def validate_on_mesh(self, mesh, tolerance: float = 0.003) -> None:
         """Raise `JaxworkError` unless every location lies within `tolerance` (m) of `mesh`'s surface."""

@@ -13,15 +13,14 @@ matplotlib is imported on first use, so that `import jaxwork` stays light.
 from __future__ import annotations
 
 import math
-import os
 import string
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ._io import atomic_open
 from .errors import JaxworkError
 from .stiffness import RIGID_THRESHOLD
 
@@ -254,19 +253,8 @@ def _attach_agg_canvas(fig) -> None:
 
 
 def _save_atomically(fig, path: Path, dpi: int) -> None:
-    try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    except OSError as e:
-        raise JaxworkError(f"Cannot write figure {path} ({type(e).__name__}).") from None
-    try:
-        with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, format="png", dpi=dpi)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path, binary=True, what="figure") as f:
+        fig.savefig(f, format="png", dpi=dpi)
 
 
 def _display_mesh(mesh, max_faces: int) -> tuple[np.ndarray, np.ndarray]:
