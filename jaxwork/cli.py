@@ -3,11 +3,16 @@
     jaxwork demo [--grasps N] [--figure FILE.png] [--seed S]
     jaxwork score MESH [--stiffness FILE] [--mass KG] [--task lift|lift-rotate] [--grasps N | --grasps-file FILE]
                   [--friction MU] [--perturbations K] [--seed S] [--out FILE.json|.csv|.npz] [--figure FILE.png]
+    jaxwork refine MESH [--stiffness FILE] [--mass KG] [--task lift|lift-rotate] [--grasps N | --grasps-file FILE]
+                   [--steps S] [--learning-rate LR] [--objective work|force|exact_work] [--friction MU]
+                   [--perturbations K] [--seed S] [--out FILE.json|.csv|.npz] [--figure FILE.png]
     jaxwork patches [MESH] [--stiffness FILE] [--mass KG] [--grasps N] [--friction MU] [--seed S] [--out FILE]
 
 ``demo`` is the main job: it samples antipodal grasps on the built-in cup, scores them for lifting and for
 lifting with a 90° rotation under 20 pose perturbations, prints the ten best grasps under each metric and
-writes the paper's Fig. 3 for them. ``score`` does the same for any mesh and writes a table. ``patches``
+writes the paper's Fig. 3 for them. ``score`` does the same for any mesh and writes a table. ``refine``
+climbs the smoothed robust quality from sampled (or given) grasps by gradient steps and re-scores the result
+on fresh perturbations. ``patches``
 prints both jaws' REACH contact patches and fitted limit surfaces. Bad input ends in one sentence on stderr
 and exit status 2; an output file is written whole or not at all.
 """
@@ -66,21 +71,40 @@ def _parser() -> argparse.ArgumentParser:
     demo.add_argument("--figure", default="jaxwork-demo.png", help="figure file (default jaxwork-demo.png)")
 
     score = commands.add_parser("score", help="score grasps on a mesh for a task")
-    score.add_argument("mesh", help="mesh file (OBJ, STL, PLY, GLB)")
-    score.add_argument("--stiffness", help="stiffness map (.json as in the paper's data, or measurement .csv); "
-                                           "default: uniform 2000 N/m")
-    score.add_argument("--mass", type=_positive(float), default=0.2, help="object mass in kg (default 0.2)")
-    score.add_argument("--task", choices=("lift", "lift-rotate"), default="lift", help="task (default lift)")
-    which = score.add_mutually_exclusive_group()
-    which.add_argument("--grasps", type=_positive(int), default=100, help="antipodal grasps to sample (100)")
-    which.add_argument("--grasps-file", help="grasps to score: a table written by --out (.json or .csv), or "
-                                             ".npz with poses (n, 4, 4) and widths (n,)")
+    _add_object_and_grasps(score, default_grasps=100)
     score.add_argument("--friction", type=_positive(float), default=0.5, help="friction coefficient (0.5)")
     score.add_argument("--perturbations", type=_non_negative_int, default=20, help="pose perturbations K (20)")
     score.add_argument("--seed", type=int, default=0, help="sampling and perturbation seed (default 0)")
     score.add_argument("--out", help="write the per-grasp table (.json, .csv or .npz)")
     score.add_argument("--figure", help="write the figure (.png)")
+
+    refine = commands.add_parser("refine", help="refine grasps on a mesh by gradient steps on the robust quality")
+    _add_object_and_grasps(refine, default_grasps=64)
+    refine.add_argument("--steps", type=_non_negative_int, default=50, help="optimiser steps (default 50)")
+    refine.add_argument("--learning-rate", type=_positive(float), default=1.0,
+                        help="Adam's learning rate in units of 1 mm and 0.02 rad (default 1)")
+    refine.add_argument("--objective", choices=("work", "force", "exact_work"), default="work",
+                        help="what to minimise under the slack penalty (default work)")
+    refine.add_argument("--friction", type=_positive(float), default=0.5, help="friction coefficient (0.5)")
+    refine.add_argument("--perturbations", type=_positive(int), default=20, help="pose perturbations K (20)")
+    refine.add_argument("--seed", type=int, default=0, help="sampling and perturbation seed (default 0)")
+    refine.add_argument("--out", help="write the refined grasps' re-scored table (.json, .csv or .npz); it "
+                                      "reads back with --grasps-file")
+    refine.add_argument("--figure", help="write before/after figure with the trajectories (.png)")
     return parser
+
+
+def _add_object_and_grasps(parser, default_grasps: int) -> None:
+    parser.add_argument("mesh", help="mesh file (OBJ, STL, PLY, GLB)")
+    parser.add_argument("--stiffness", help="stiffness map (.json as in the paper's data, or measurement .csv); "
+                                            "default: uniform 2000 N/m")
+    parser.add_argument("--mass", type=_positive(float), default=0.2, help="object mass in kg (default 0.2)")
+    parser.add_argument("--task", choices=("lift", "lift-rotate"), default="lift", help="task (default lift)")
+    which = parser.add_mutually_exclusive_group()
+    which.add_argument("--grasps", type=_positive(int), default=default_grasps,
+                       help=f"antipodal grasps to sample ({default_grasps})")
+    which.add_argument("--grasps-file", help="grasps instead of sampling: a table written by --out (.json, .csv), "
+                                             "or .npz with poses (n, 4, 4) and widths (n,)")
 
 
 def _non_negative_int(text):
@@ -312,10 +336,46 @@ def score_command(args) -> int:
     return 0
 
 
+def refine_command(args) -> int:
+    from . import objects
+    from .refine import refine
+    from .tasks import Task
+
+    _check_output(args.out, (".json", ".csv", ".npz"))
+    _check_output(args.figure, (".png",))
+    grasps = read_grasps(args.grasps_file) if args.grasps_file else None
+    obj = objects.load_object(args.mesh, mass=args.mass, stiffness=args.stiffness)
+    if grasps is None:
+        grasps = _sampled(obj, args.grasps, args.friction, args.seed)
+    task = Task.named(args.task)
+    n = grasps.width.shape[0]
+    print(f"{obj.name}, {task.name}: refining {n} grasps for {args.steps} steps under {args.perturbations} "
+          f"perturbations (objective {args.objective}, learning rate {args.learning_rate:g})")
+    result = refine(obj, grasps, task, steps=args.steps, learning_rate=args.learning_rate,
+                    objective=args.objective, friction=args.friction, num_perturbations=args.perturbations,
+                    seed=args.seed)
+    before, after = (np.asarray(s.q_w, np.float64) for s in (result.before, result.after))
+    moved = np.asarray(result.chosen_step) > 0
+    print(f"re-scored on fresh perturbations: mean q_w {before.mean():.5f} -> {after.mean():.5f}, "
+          f"best {before.max():.5f} -> {after.max():.5f}; {int(np.sum(after > before))} of {n} improved, "
+          f"{int(np.sum(~moved))} kept their start; {result.step_s:.2f} s a step ({result.compile_s:.0f} s compile)")
+    _print_best(result.after, f"refined, {task.name}")
+    if args.out:
+        result.after.save(args.out)
+        print(f"wrote {args.out}")
+    if args.figure:
+        from .viz import plot_refinement
+
+        plot_refinement(obj, result, args.figure)
+        print(f"wrote {args.figure}")
+    return 0
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
-        commands = {"patches": patches_command, "demo": demo_command, "score": score_command}
+        commands = {"patches": patches_command, "demo": demo_command, "score": score_command,
+                    "refine": refine_command}
         return commands[args.command](args)
     except JaxworkError as error:
         print(f"jaxwork: error: {error}", file=sys.stderr)

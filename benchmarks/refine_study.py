@@ -1,0 +1,154 @@
+"""Does refinement pay? Issue 5's must-show study, on the built-in cup and the paper's objects, both tasks.
+
+Per object: 64 antipodal grasps (seed 0) are refined for 50 steps (`jaxwork.refine`, its defaults: K = 20
+fixed perturbations from the refinement stream of seed 0); the starting and refined grasps are re-scored by
+`score` on fresh perturbations (seed 0's scoring stream). A pool of sampled grasps (seed 1) is scored the
+same way, and:
+
+- best of 1,024: the best q_w among the pool's first 1,024 grasps;
+- equal compute: the refinement's wall time (its steps, compile excluded) buys ``N = time / (sampling + scoring
+  time per grasp)`` sampled grasps (compile excluded); the best q_w among the first N of the pool, or among
+  the whole pool as a lower bound on it when N is larger;
+- reference check (lift only): the slow exact pipeline (`reference.reference_score`, HiGHS LP with the
+  paper's linearised friction) on the scoring perturbations for the grasps that improved most and their
+  starts: does it see the same improvement?
+
+Run:  python benchmarks/refine_study.py [--objects cup plastic_cup shampoo box] [--pool 2048] [--json]
+The last line with --json is one JSON object with a record per object and task.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_cpu_enable_async_dispatch", False)  # jaxlib 0.10 CPU: avoids rare hangs in long runs
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common  # noqa: E402
+
+import jaxwork as jw  # noqa: E402
+from jaxwork import reference  # noqa: E402
+from jaxwork.gripper import sample_perturbations  # noqa: E402
+from jaxwork.scoring import ROTATION_STD, TRANSLATION_STD  # noqa: E402
+
+GRASPS, STEPS, PERTURBATIONS = 64, 50, 20
+REFERENCE_GRASPS = 4
+
+
+def load(name):
+    return jw.cup() if name == "cup" else jw.paper_object(name)
+
+
+def timed(fn, *args, **kwargs):
+    start = time.perf_counter()
+    out = fn(*args, **kwargs)
+    jax.block_until_ready(jax.tree.leaves(out))
+    return out, time.perf_counter() - start
+
+
+def study(name: str, pool_size: int) -> list[dict]:
+    obj = load(name)
+    print(f"{name}: sampling", flush=True)
+    start = jw.sample_grasps(obj, GRASPS, seed=0)
+    pool, sample_s = timed(jw.sample_grasps, obj, pool_size, seed=1)
+    tasks = [jw.Task.lift(), jw.Task.lift_and_rotate()]
+    records = []
+    for task in tasks:
+        kwargs = dict(num_perturbations=PERTURBATIONS, seed=0, progress=False)
+        warm = jax.tree.map(lambda x: x[:102], pool)  # the pool's chunk shape, so the timed run is compiled
+        timed(jw.score, obj, warm, task, **kwargs)
+        pool_scores, score_s = timed(jw.score, obj, pool, task, **kwargs)
+        per_grasp_s = (sample_s + score_s) / pool_size
+
+        result, refine_s = timed(jw.refine, obj, start, task, steps=STEPS, num_perturbations=PERTURBATIONS,
+                                 seed=0, progress=False)
+        before, after = np.asarray(result.before.q_w, np.float64), np.asarray(result.after.q_w, np.float64)
+        pool_q = np.asarray(pool_scores.q_w, np.float64)
+        steps_s = STEPS * result.step_s  # median step × steps: the search's cost, compile apart
+        n_equal = int(steps_s / per_grasp_s)
+        best_equal = float(pool_q[:n_equal].max())
+        record = {
+            "object": name, "task": task.name, "grasps": int(before.size), "steps": STEPS,
+            "perturbations": PERTURBATIONS, "dtype": "float32",
+            "mean_q_w_before": float(before.mean()), "mean_q_w_after": float(after.mean()),
+            "median_q_w_before": float(np.median(before)), "median_q_w_after": float(np.median(after)),
+            "improved_fraction": float(np.mean(after > before)), "worse_fraction": float(np.mean(after < before)),
+            "kept_start_fraction": float(np.mean(np.asarray(result.chosen_step) == 0)),
+            "mean_q_r_before": float(np.mean(result.before.q_r)), "mean_q_r_after": float(np.mean(result.after.q_r)),
+            "best_refined_q_w": float(after.max()), "best_start_q_w": float(before.max()),
+            "best_of_1024_q_w": float(pool_q[:1024].max()),
+            "refined_best_ge_best_of_1024": bool(after.max() >= pool_q[:1024].max()),
+            "accepted_step_fraction": float(np.mean(result.accepted)),
+            "step_s": result.step_s, "compile_s": result.compile_s, "refine_total_s": refine_s,
+            "refine_steps_s": steps_s, "sample_and_score_s_per_grasp": per_grasp_s,
+            "equal_compute_grasps": n_equal, "pool": pool_size,
+            "best_of_equal_compute_q_w": best_equal,
+            "equal_compute_is_lower_bound": n_equal > pool_size,
+            "equal_compute_winner": ("refinement" if after.max() > best_equal and n_equal <= pool_size
+                                     else "sampling" if after.max() < best_equal
+                                     else "refinement (vs the whole pool, a lower bound on best-of-N)"
+                                     if after.max() > best_equal else "tie"),
+            "any_nan": bool(not np.all(np.isfinite(np.asarray(result.objective)))),
+            "device": jax.devices()[0].device_kind,
+        }
+        if task.name == "lift":
+            record.update(reference_check(obj, result, task))
+        records.append(record)
+        print("  ".join(f"{k}={v:.6g}" if isinstance(v, float) else f"{k}={v}" for k, v in record.items()),
+              flush=True)
+    return records
+
+
+def reference_check(obj, result, task) -> dict:
+    gain = np.asarray(result.after.q_w, np.float64) - np.asarray(result.before.q_w, np.float64)
+    pick = np.argsort(-gain)[:REFERENCE_GRASPS]
+    tangents = np.asarray(sample_perturbations(jax.random.key(0), PERTURBATIONS, TRANSLATION_STD, ROTATION_STD,
+                                               jnp.float32), np.float64)
+
+    def ref(grasps):
+        g = jax.tree.map(lambda x: np.asarray(x)[pick], grasps)
+        return reference.reference_score(obj, _matrices(g), np.asarray(g.width, np.float64), tangents, task.disturbances(obj.mass),
+                                         jw.ParallelJawGripper(), friction=0.5)
+
+    ref_before, ref_after = ref(result.initial), ref(result.grasps)
+    return {"reference_grasps": pick.tolist(),
+            "jax_q_w_before": np.asarray(result.before.q_w, np.float64)[pick].tolist(),
+            "jax_q_w_after": np.asarray(result.after.q_w, np.float64)[pick].tolist(),
+            "reference_q_w_before": ref_before.q_w.tolist(), "reference_q_w_after": ref_after.q_w.tolist(),
+            "reference_confirms": bool(np.all(ref_after.q_w >= ref_before.q_w)),
+            "reference_improved": int(np.sum(ref_after.q_w > ref_before.q_w))}
+
+
+def _matrices(grasps):
+    import jaxlie
+
+    return np.asarray(jaxlie.SE3(jnp.asarray(grasps.T_object_gripper.wxyz_xyz, jnp.float64)).as_matrix())
+
+
+def main(argv=None):
+    global STEPS, GRASPS
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--objects", nargs="+", default=["cup", "plastic_cup", "shampoo", "box"])
+    parser.add_argument("--pool", type=int, default=2048, help="sampled grasps scored for the comparisons")
+    parser.add_argument("--steps", type=int, default=STEPS, help="refinement steps (50; fewer for a smoke run)")
+    parser.add_argument("--grasps", type=int, default=GRASPS, help="grasps refined (64; fewer for a smoke run)")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    STEPS, GRASPS = args.steps, args.grasps
+    records = []
+    for name in args.objects:
+        records += study(name, args.pool)
+    _common.emit({"benchmark": "refine_study", "environment": _common.environment(),
+                  "code": _common.code_version(), "records": records}, args.json)
+
+
+if __name__ == "__main__":
+    main()

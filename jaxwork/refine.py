@@ -1,0 +1,445 @@
+"""Gradient-based grasp refinement: climb the smoothed robust minimal-work quality with optax.
+
+Every grasp carries its own optimiser state. One compiled step takes a batch of grasps, differentiates the
+objective with respect to a gripper-frame twist ``δ`` at each pose (``T ← T · exp(δ)``, the retraction of
+the jaxlie SE(3) optimisation example; the twist is scaled so that one unit is `TRANSLATION_UNIT` m and
+`ROTATION_UNIT` rad), asks optax for an update, and accepts the longest of a few fractions of it that keeps
+the grasp physical (below). The opening is not optimised: it follows from the contacts, the object's extent
+between the pads plus `CLEARANCE` on each side, as the sampler sets it.
+
+The objective (to maximise) is the smoothed robust quality of a grasp: for perturbation ``k`` (``K``
+reparameterised twists ``exp(τ_k)``, drawn once per run) and task pose ``t``,
+
+    q̃_kt = 1 − W_kt / W_max − slack_weight · σ_kt,
+
+where ``W_kt`` is the work of the minimal grasp forces (the paper's ``q_w`` numerator; ``objective="force"``
+takes ``ΣF / F_max``, ``"exact_work"`` the minimal work of `solver.solve_min_work`) and ``σ_kt`` the solver's
+elastic slack (`solver.SolverResult.slack_fraction`, the unbalanced part of the disturbance): zero where the
+grasp holds, so ``q̃`` is then the paper's per-perturbation ``q_w``; where it cannot hold, the slack turns the
+paper's step down to 0 into a smooth penalty that points towards holding. ``q̃`` is averaged over ``k`` and
+reduced over ``t`` by ``pose_reduction``: ``"min"`` (the paper's task quality), ``"softmin"`` (a soft
+minimum, temperature ``temperature``) or ``"mean"``.
+
+Constraints, enforced by projection (step rejection) rather than penalties, because a violated constraint
+here has no useful gradient (a jaw that has slid off the object sees nothing): a step is accepted only if, at
+the new nominal pose, both pads touch the object (`contact.ContactPatch.touches`), no pad sample starts
+inside it (`contact.ContactPatch.too_wide`, the fingers do not pass through it), the opening it needs fits the
+gripper's stroke, and the approach axis stays within ``max_approach_change`` of where it started (default
+90°: the same side). The finger sweep along the approach (`sampling.check_grasps`, ray casts on the host)
+runs once over the whole trajectory at the end; each grasp returns its best pose (by objective) that passes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import jaxlie
+import numpy as np
+import optax
+from tqdm import tqdm
+
+from .contact import grasp_patches
+from .errors import JaxworkError
+from .friction import sample_screw_twists
+from .gripper import Grasp, ParallelJawGripper, sample_perturbations
+from .limit_surface import grasp_limit_surfaces
+from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, work
+from .sampling import check_grasps
+from .scoring import DEFAULT_PERTURBATIONS, ROTATION_STD, TRANSLATION_STD, Scores, _as_grasps, score
+from .solver import SolverOptions, grasp_problem, solve_min_force, solve_min_work
+from .tasks import Task
+
+OBJECTIVES = ("work", "force", "exact_work")
+POSE_REDUCTIONS = ("min", "softmin", "mean")
+
+TRANSLATION_UNIT = 1e-3
+"""m per unit of the optimised twist's translation (so ``learning_rate=1`` moves Adam about 1 mm a step)."""
+
+ROTATION_UNIT = 0.02
+"""rad per unit of the optimised twist's rotation (about 1.1°)."""
+
+CLEARANCE = 0.005
+"""m between each open pad and the object, as `sampling.sample_antipodal_grasps` leaves it."""
+
+MIN_CLEARANCE = 0.001
+"""m: the least room between each open pad and the object for a grasp to count as fitting the stroke (the
+opening is then `CLEARANCE` per side or the whole stroke, whichever is less)."""
+
+STEP_FRACTIONS = (1.0, 0.5, 0.25)
+"""Fractions of the optimiser's update tried, longest first; the first that keeps the grasp physical wins."""
+
+_NOISE_STREAM = 1  # refinement noise is drawn from fold_in(key(seed), 1); `score(seed=seed)` uses key(seed)
+
+
+@functools.lru_cache(maxsize=16)  # one object per setting, so repeated runs reuse the compiled step
+def default_optimizer(steps: int, learning_rate: float = 1.0) -> optax.GradientTransformation:
+    """Adam with a cosine decay from ``learning_rate`` to a tenth of it over ``steps`` (scaled twist units)."""
+    return optax.adam(optax.cosine_decay_schedule(learning_rate, max(steps, 1), alpha=0.1))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Config:
+    """Static settings of the compiled step (hashable)."""
+
+    gripper: ParallelJawGripper
+    solver_options: SolverOptions
+    objective: str
+    pose_reduction: str
+    temperature: float
+    slack_weight: float
+    clearance: float
+    min_approach_cos: float
+
+
+class _Setup(NamedTuple):
+    """Arrays the step needs besides the grasps (a pytree; shapes for ``K`` perturbations, ``T`` poses)."""
+
+    geometry: object  # contact.MeshGeometry
+    twists: object  # friction.ScrewTwists
+    stiffness_map: object  # stiffness.StiffnessMap
+    tangents: jax.Array  # (K, 6) perturbation twists
+    disturbances: jax.Array  # (T, 6)
+    center_of_mass: jax.Array  # (3,)
+    friction: jax.Array  # ()
+    max_force: jax.Array  # ()
+    epsilon: jax.Array  # ()
+    max_work: jax.Array  # () W_max
+    max_total_force: jax.Array  # () F_max of all jaws
+    twist_unit: jax.Array  # (6,) m and rad per unit of the optimised twist
+
+
+class RefineState(NamedTuple):
+    """State of a refinement of ``n`` grasps."""
+
+    grasps: Grasp  # (n,) current poses and openings
+    opt_state: optax.OptState  # per grasp, leading axis (n,)
+    approach0: jax.Array  # (n, 3) starting approach axes (object frame)
+    step: jax.Array  # () steps taken
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The objective
+
+
+def _reduce_poses(per_pose: jax.Array, config: _Config) -> jax.Array:
+    if config.pose_reduction == "min":
+        return jnp.min(per_pose, axis=-1)
+    if config.pose_reduction == "mean":
+        return jnp.mean(per_pose, axis=-1)
+    tau = config.temperature  # soft minimum −τ log Σ exp(−q/τ), within τ log T below the minimum
+    return -tau * jax.nn.logsumexp(-per_pose / tau, axis=-1)
+
+
+def _grasp_objective(delta, grasp: Grasp, setup: _Setup, config: _Config):
+    """Objective of one grasp moved by the scaled twist ``delta: (6,)``, and diagnostics."""
+    moved = grasp.perturbed(delta * setup.twist_unit)
+    perturbed = jax.vmap(moved.perturbed)(setup.tangents)  # (K,)
+    patches, surfaces = jax.vmap(
+        lambda g: grasp_limit_surfaces(setup.geometry, config.gripper, g, setup.twists, setup.friction))(perturbed)
+    compliance = jax.vmap(jax.vmap(setup.stiffness_map.compliance_at))(surfaces.center)  # (K, 2)
+
+    def solve(patch, surface, c, t):
+        problem = grasp_problem(patch, surface, setup.center_of_mass, t, setup.max_force)
+        if config.objective == "exact_work":
+            return solve_min_work(problem, c, setup.epsilon, config.solver_options)
+        return solve_min_force(problem, config.solver_options)
+
+    result = jax.vmap(lambda p, s, c: jax.vmap(lambda t: solve(p, s, c, t))(setup.disturbances))(
+        patches, surfaces, compliance)  # (K, T)
+    if config.objective == "force":
+        cost = result.total_force / setup.max_total_force
+    else:
+        cost = work(result.forces, compliance[:, None, :], setup.epsilon) / setup.max_work
+    quality = 1.0 - cost - config.slack_weight * result.slack_fraction  # (K, T)
+    value = _reduce_poses(jnp.mean(quality, axis=0), config)
+    return value, dict(resisted=jnp.mean(result.resisted.astype(quality.dtype)), cost=jnp.mean(cost),
+                       slack=jnp.mean(result.slack_fraction))
+
+
+def _batch_objective(deltas, grasps: Grasp, setup: _Setup, config: _Config):
+    values, aux = jax.vmap(lambda d, g: _grasp_objective(d, g, setup, config))(deltas, grasps)
+    return -jnp.sum(values), (values, aux)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Constraints: feasibility of a nominal pose, and the opening it needs
+
+
+def _physical(grasp: Grasp, approach0, setup: _Setup, config: _Config):
+    """Whether one grasp is physical (see the module docstring), and the opening its contacts ask for."""
+    gripper = config.gripper
+    # Look with a wider opening than the current one, so that a step onto a wider part is seen as such.
+    probe = Grasp(grasp.T_object_gripper, jnp.minimum(grasp.width + 2 * config.clearance, gripper.max_opening))
+    patches = grasp_patches(setup.geometry, gripper, probe)
+    extent = probe.width - jnp.sum(patches.travel)  # the object between the pads' first touches
+    approach = grasp.axes[:, 2]
+    ok = (jnp.all(patches.touches) & ~jnp.any(patches.too_wide) & (extent + 2 * MIN_CLEARANCE <= gripper.max_opening)
+          & (approach @ approach0 >= config.min_approach_cos))
+    return ok, jnp.minimum(extent + 2 * config.clearance, gripper.max_opening)
+
+
+def _project(grasp: Grasp, update, approach0, setup: _Setup, config: _Config):
+    """The longest fraction of ``update`` (scaled twist ``(6,)``) that keeps ``grasp`` physical, or none."""
+    best_grasp, accepted = grasp, jnp.zeros((), bool)
+    for fraction in reversed(STEP_FRACTIONS):  # shortest first, so the longest feasible one ends on top
+        moved = grasp.perturbed(fraction * update * setup.twist_unit)
+        ok, width = _physical(moved, approach0, setup, config)
+        candidate = Grasp(moved.T_object_gripper, width.astype(grasp.width.dtype))
+        best_grasp = jax.tree.map(lambda a, b, ok=ok: jnp.where(ok, a, b), candidate, best_grasp)
+        accepted = accepted | ok
+    return best_grasp, accepted
+
+
+@functools.partial(jax.jit, static_argnames=("optimizer", "config"))
+def _step(state: RefineState, setup: _Setup, *, optimizer, config: _Config):
+    """One refinement step of every grasp: (new state, objective and diagnostics before the step)."""
+    deltas = jnp.zeros(state.grasps.width.shape + (6,), state.grasps.width.dtype)
+    grads, (values, aux) = jax.grad(_batch_objective, has_aux=True)(deltas, state.grasps, setup, config)
+    # No NaN reaches a pose: a non-finite gradient (never seen) would stop that grasp instead.
+    grads = jnp.where(jnp.all(jnp.isfinite(grads), axis=-1, keepdims=True), grads, 0.0)
+    updates, opt_state = jax.vmap(optimizer.update)(grads, state.opt_state, deltas)
+    grasps, accepted = jax.vmap(lambda g, u, a: _project(g, u, a, setup, config))(
+        state.grasps, updates, state.approach0)
+    info = dict(objective=values, accepted=accepted, grad_norm=jnp.linalg.norm(grads, axis=-1), **aux)
+    return RefineState(grasps, opt_state, state.approach0, state.step + 1), info
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def _evaluate(grasps: Grasp, setup: _Setup, *, config: _Config):
+    deltas = jnp.zeros(grasps.width.shape + (6,), grasps.width.dtype)
+    _, (values, aux) = _batch_objective(deltas, grasps, setup, config)
+    return dict(objective=values, **aux)
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def _physical_batch(grasps: Grasp, approach0, setup: _Setup, *, config: _Config):
+    return jax.vmap(lambda g, a: _physical(g, a, setup, config))(grasps, approach0)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Public API
+
+
+@functools.partial(jax.tree_util.register_dataclass,
+         data_fields=["grasps", "initial", "objective", "trajectory", "widths", "accepted", "resisted",
+                      "collision_free", "chosen_step", "before", "after"],
+         meta_fields=["task_name", "step_s", "compile_s"])
+@dataclasses.dataclass(frozen=True)
+class RefineResult:
+    """Outcome of `refine` for ``n`` grasps and ``S`` steps.
+
+    Attributes:
+        grasps: the refined grasps, ``(n,)``: per grasp its best pose along the trajectory (by objective)
+            that passes `sampling.check_grasps`, with the opening its contacts ask for.
+        initial: the grasps refinement started from, ``(n,)``.
+        objective: the smoothed robust quality on the run's fixed perturbations at every pose of the
+            trajectory, ``(S + 1, n)`` (row 0: the start).
+        trajectory: the poses ``T_object_gripper`` along the way, ``(S + 1, n, 7)`` (jaxlie ``wxyz_xyz``).
+        widths: the openings along the way, ``(S + 1, n)``.
+        accepted: whether step ``s`` moved grasp ``i`` (some fraction of the update was physical), ``(S, n)``.
+        resisted: fraction of the run's perturbation–pose pairs held at every pose, ``(S + 1, n)``.
+        collision_free: `sampling.check_grasps` passed at every pose of the trajectory, ``(S + 1, n)``.
+        chosen_step: which trajectory pose each returned grasp is, ``(n,)``.
+        before, after: `scoring.Scores` of ``initial`` and ``grasps`` by `scoring.score` with fresh
+            perturbations (never seen by the optimiser), or ``None`` with ``rescore=False``.
+        task_name: the task's name.
+        step_s: median wall time of a step (s), compile excluded; compile_s: the first step's time.
+    """
+
+    grasps: Grasp
+    initial: Grasp
+    objective: jax.Array
+    trajectory: jax.Array
+    widths: jax.Array
+    accepted: jax.Array
+    resisted: jax.Array
+    collision_free: jax.Array
+    chosen_step: jax.Array
+    before: Scores | None
+    after: Scores | None
+    task_name: str = ""
+    step_s: float = float("nan")
+    compile_s: float = float("nan")
+
+    @property
+    def improved(self) -> jax.Array:
+        """Re-scored ``q_w`` after is above ``q_w`` before, per grasp ``(n,)`` (needs ``rescore``)."""
+        if self.before is None or self.after is None:
+            raise JaxworkError("This refinement was not re-scored (rescore=False).")
+        return self.after.q_w > self.before.q_w
+
+
+def _check_choice(name, value, allowed):
+    if value not in allowed:
+        raise JaxworkError(f"Unknown {name} {value!r}; choose one of {', '.join(allowed)}.")
+
+
+def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
+           optimizer: optax.GradientTransformation | None = None, learning_rate: float = 1.0,
+           num_perturbations: int = DEFAULT_PERTURBATIONS, seed: int = 0, objective: str = "work",
+           pose_reduction: str = "min", temperature: float = 0.01, slack_weight: float = 1.0,
+           max_approach_change: float = math.pi / 2, gripper: ParallelJawGripper | None = None,
+           friction: float = 0.5, translation_std: float = TRANSLATION_STD, rotation_std: float = ROTATION_STD,
+           num_twists: int = 64, solver_options: SolverOptions | None = None, epsilon: float = DEFAULT_EPSILON,
+           acquisition_force: float = ACQUISITION_FORCE, dtype=None, rescore: bool = True,
+           progress: bool | None = None) -> RefineResult:
+    """Refine ``grasps`` (a batched `Grasp`, ``(n,)``) on ``obj`` for ``task`` by gradient ascent on the
+    smoothed robust quality (module docstring), all grasps in one compiled step.
+
+    Args:
+        obj: an `objects.ObjectModel`.
+        grasps: the starting grasps, e.g. from `sampling.sample_grasps`.
+        task: a `tasks.Task` or its name (``"lift"``, ``"lift-rotate"``).
+        steps: optimiser steps (default 50).
+        optimizer: any optax transformation, run per grasp on the scaled twist (units `TRANSLATION_UNIT`,
+            `ROTATION_UNIT`); default `default_optimizer` (Adam, cosine decay from ``learning_rate``).
+        num_perturbations: ``K``, the perturbations averaged over (default 20), drawn once from ``seed`` (with
+            ``translation_std``, ``rotation_std``) and fixed for the run; run again with another ``seed``
+            (e.g. from ``result.grasps``) to resample them.
+        objective: ``"work"`` (default, the paper's work of the minimal forces), ``"force"`` (minimal total
+            force) or ``"exact_work"`` (`solver.solve_min_work`, minimal work itself).
+        pose_reduction: ``"min"`` (default, as ``q_w``), ``"softmin"`` (with ``temperature``) or ``"mean"``
+            over the task poses.
+        slack_weight: price of the unbalanced fraction of the disturbance (default 1: a perturbation that
+            holds nothing costs as much as its whole quality).
+        max_approach_change: how far (rad) the approach axis may turn from where it started (default π/2).
+        num_twists: screw twists per limit-surface fit in the objective (default 64, half of `scoring.score`'s:
+            the objective is a smoothed estimate anyway, and this saves ~10 % of a step; re-scoring uses 128).
+        gripper, friction, solver_options, epsilon, acquisition_force: as for `scoring.score`.
+        dtype: computation dtype (default the grasps'; float32 is the fast choice).
+        rescore: score the starting and refined grasps with `scoring.score` on fresh perturbations (``seed``'s
+            scoring stream, which the optimiser never sees) and return them as ``before`` and ``after``.
+        progress: show a progress bar (default: when there is more than one step).
+
+    Returns:
+        `RefineResult`: refined grasps, the objective's trajectory per grasp, and the re-scored qualities.
+    """
+    task = Task.named(task) if isinstance(task, str) else task
+    if not isinstance(task, Task):
+        raise JaxworkError(f"task must be a jaxwork Task or a task name, got {type(task).__name__}.")
+    if steps < 0:
+        raise JaxworkError(f"steps must be non-negative, got {steps}.")
+    if num_perturbations < 1:
+        raise JaxworkError(f"num_perturbations must be at least 1, got {num_perturbations}.")
+    _check_choice("objective", objective, OBJECTIVES)
+    _check_choice("pose_reduction", pose_reduction, POSE_REDUCTIONS)
+    if not (temperature > 0 and slack_weight >= 0 and 0 <= max_approach_change <= math.pi):
+        raise JaxworkError("temperature must be positive, slack_weight non-negative and max_approach_change in "
+                           f"[0, π]; got {temperature}, {slack_weight}, {max_approach_change}.")
+    if not (np.isfinite(friction) and friction > 0):
+        raise JaxworkError(f"The friction coefficient must be positive, got {friction}.")
+    gripper = gripper or ParallelJawGripper()
+    options = solver_options or SolverOptions()
+    optimizer = optimizer or default_optimizer(steps, learning_rate)
+    grasps = _as_grasps(grasps, dtype)
+    dtype = grasps.width.dtype
+    n = grasps.width.shape[0]
+
+    config = _Config(gripper=gripper, solver_options=options, objective=objective, pose_reduction=pose_reduction,
+                     temperature=float(temperature), slack_weight=float(slack_weight), clearance=CLEARANCE,
+                     min_approach_cos=float(np.cos(max_approach_change)))
+    setup = _make_setup(obj, task, gripper, friction, num_perturbations, translation_std, rotation_std, seed,
+                        num_twists, epsilon, acquisition_force, dtype)
+
+    approach0 = grasps.axes[:, :, 2]
+    deltas = jnp.zeros((n, 6), dtype)
+    state = RefineState(grasps, jax.vmap(optimizer.init)(deltas), approach0, jnp.zeros((), jnp.int32))
+    history, times = [], []
+    bar = tqdm(range(steps), desc=f"refining {n} grasps", unit="step", leave=False,
+               disable=(progress is False) or (progress is None and steps <= 1))
+    for _ in bar:
+        start = time.perf_counter()
+        new_state, info = _step(state, setup, optimizer=optimizer, config=config)
+        jax.block_until_ready(info)
+        times.append(time.perf_counter() - start)
+        history.append((state.grasps, info))
+        state = new_state
+        bar.set_postfix(objective=f"{float(jnp.mean(info['objective'])):.4f}",
+                        accepted=f"{float(jnp.mean(info['accepted'])):.2f}")
+    bar.close()
+    final = _evaluate(state.grasps, setup, config=config)
+
+    poses = np.stack([np.asarray(g.T_object_gripper.wxyz_xyz) for g, _ in history]
+                     + [np.asarray(state.grasps.T_object_gripper.wxyz_xyz)])  # (S+1, n, 7)
+    widths = np.stack([np.asarray(g.width) for g, _ in history] + [np.asarray(state.grasps.width)])
+    values = np.stack([np.asarray(i["objective"]) for _, i in history] + [np.asarray(final["objective"])])
+    resisted = np.stack([np.asarray(i["resisted"]) for _, i in history] + [np.asarray(final["resisted"])])
+    accepted = (np.stack([np.asarray(i["accepted"]) for _, i in history]) if history
+                else np.zeros((0, n), bool))
+
+    # The finger sweep on the host, over the whole trajectory at once; the start passes it if it was sampled.
+    flat_poses = np.asarray(jaxlie.SE3(jnp.asarray(poses.reshape(-1, 7), jnp.float64 if dtype == jnp.float64
+                                                   else jnp.float32)).as_matrix(), np.float64)
+    passed = check_grasps(obj.mesh, gripper, flat_poses, widths.reshape(-1)).passed.reshape(widths.shape)
+    passed[0] = True  # never worse than the start: the start is returned when nothing else passes
+    chosen = np.argmax(np.where(passed, values, -np.inf), axis=0)
+    pick = lambda x: x[chosen, np.arange(n)]  # noqa: E731
+    refined = Grasp(jaxlie.SE3(jnp.asarray(pick(poses), dtype)), jnp.asarray(pick(widths), dtype))
+
+    before = after = None
+    if rescore:
+        kwargs = dict(gripper=gripper, friction=friction, num_perturbations=num_perturbations,
+                      translation_std=translation_std, rotation_std=rotation_std, seed=seed,
+                      solver_options=options, epsilon=epsilon, acquisition_force=acquisition_force, progress=False)
+        before, after = score(obj, grasps, task, **kwargs), score(obj, refined, task, **kwargs)
+    return RefineResult(
+        grasps=refined, initial=grasps, objective=jnp.asarray(values), trajectory=jnp.asarray(poses),
+        widths=jnp.asarray(widths), accepted=jnp.asarray(accepted), resisted=jnp.asarray(resisted),
+        collision_free=jnp.asarray(passed), chosen_step=jnp.asarray(chosen), before=before, after=after,
+        task_name=task.name, step_s=float(np.median(times[1:])) if len(times) > 1 else float("nan"),
+        compile_s=float(times[0]) if times else float("nan"))
+
+
+def _make_setup(obj, task: Task, gripper, friction, num_perturbations, translation_std, rotation_std, seed,
+                num_twists, epsilon, acquisition_force, dtype) -> _Setup:
+    norm = Normalization.for_object(np.asarray(obj.stiffness.stiffness), gripper.max_force, 2, epsilon,
+                                    acquisition_force)
+    key = jax.random.fold_in(jax.random.key(seed), _NOISE_STREAM)
+    tangents = sample_perturbations(key, num_perturbations, translation_std, rotation_std, jnp.float32)
+    return _Setup(
+        geometry=obj.geometry_for(gripper).astype(dtype),
+        twists=sample_screw_twists(num_twists, dtype=dtype),
+        stiffness_map=jax.tree.map(lambda x: jnp.asarray(x, dtype), obj.stiffness),
+        tangents=tangents.astype(dtype),
+        disturbances=jnp.asarray(task.disturbances(obj.mass), dtype),
+        center_of_mass=jnp.asarray(obj.center_of_mass, dtype),
+        friction=jnp.asarray(friction, dtype),
+        max_force=jnp.asarray(gripper.max_force, dtype),
+        epsilon=jnp.asarray(epsilon, dtype),
+        max_work=jnp.asarray(norm.max_work, dtype),
+        max_total_force=jnp.asarray(norm.max_total_force, dtype),
+        twist_unit=jnp.asarray([TRANSLATION_UNIT] * 3 + [ROTATION_UNIT] * 3, dtype),
+    )
+
+
+def refinement_objective(obj, grasps: Grasp, task: Task | str = "lift", *, num_perturbations: int = 4,
+                         seed: int = 0, objective: str = "work", pose_reduction: str = "min",
+                         temperature: float = 0.01, slack_weight: float = 1.0,
+                         gripper: ParallelJawGripper | None = None, friction: float = 0.5, num_twists: int = 64,
+                         solver_options: SolverOptions | None = None, epsilon: float = DEFAULT_EPSILON,
+                         acquisition_force: float = ACQUISITION_FORCE, dtype=None):
+    """The objective `refine` climbs, as a function ``f(deltas: (n, 6)) -> (n,)`` of the scaled twists at
+    ``grasps`` (units `TRANSLATION_UNIT`, `ROTATION_UNIT`): for inspection, plotting and gradient checks.
+    Arguments as for `refine`."""
+    task = Task.named(task) if isinstance(task, str) else task
+    _check_choice("objective", objective, OBJECTIVES)
+    _check_choice("pose_reduction", pose_reduction, POSE_REDUCTIONS)
+    gripper = gripper or ParallelJawGripper()
+    grasps = _as_grasps(grasps, dtype)
+    dtype = grasps.width.dtype
+    config = _Config(gripper=gripper, solver_options=solver_options or SolverOptions(), objective=objective,
+                     pose_reduction=pose_reduction, temperature=float(temperature),
+                     slack_weight=float(slack_weight), clearance=CLEARANCE, min_approach_cos=-1.0)
+    setup = _make_setup(obj, task, gripper, friction, num_perturbations, TRANSLATION_STD, ROTATION_STD, seed,
+                        num_twists, epsilon, acquisition_force, dtype)
+
+    def f(deltas):
+        return _batch_objective(jnp.asarray(deltas, dtype), grasps, setup, config)[1][0]
+
+    return f
