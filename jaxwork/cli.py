@@ -337,6 +337,11 @@ def score_command(args) -> int:
 
 
 def refine_command(args) -> int:
+    import jax
+
+    # jaxlib 0.10 on CPU can hang waiting on a differentiated contact batch under asynchronous dispatch (see
+    # tests/conftest.py); the command is an application, so it may set this for its own process.
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
     from . import objects
     from .refine import refine
     from .tasks import Task

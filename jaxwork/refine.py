@@ -5,7 +5,7 @@ objective with respect to a gripper-frame twist ``δ`` at each pose (``T ← T �
 the jaxlie SE(3) optimisation example; the twist is scaled so that one unit is `TRANSLATION_UNIT` m and
 `ROTATION_UNIT` rad), asks optax for an update, and accepts the longest of a few fractions of it that keeps
 the grasp physical (below). The opening is not optimised: it follows from the contacts, the object's extent
-between the pads plus `CLEARANCE` on each side, as the sampler sets it.
+between the pads plus the room each grasp started with.
 
 The objective (to maximise) is the smoothed robust quality of a grasp: for perturbation ``k`` (``K``
 reparameterised twists ``exp(τ_k)``, drawn once per run) and task pose ``t``,
@@ -75,12 +75,21 @@ STEP_FRACTIONS = (1.0, 0.5, 0.25)
 """Fractions of the optimiser's update tried, longest first; the first that keeps the grasp physical wins."""
 
 _NOISE_STREAM = 1  # refinement noise is drawn from fold_in(key(seed), 1); `score(seed=seed)` uses key(seed)
+_VALIDATION_STREAM = 2  # the validation draws that pick the returned pose
 
 
 @functools.lru_cache(maxsize=16)  # one object per setting, so repeated runs reuse the compiled step
-def default_optimizer(steps: int, learning_rate: float = 1.0) -> optax.GradientTransformation:
-    """Adam with a cosine decay from ``learning_rate`` to a tenth of it over ``steps`` (scaled twist units)."""
-    return optax.adam(optax.cosine_decay_schedule(learning_rate, max(steps, 1), alpha=0.1))
+def default_optimizer(steps: int, learning_rate: float = 2.0) -> optax.GradientTransformation:
+    """Normalised gradient ascent: a step of length ``learning_rate`` (scaled twist units) along the gradient,
+    cosine-decayed to a tenth of it over ``steps``.
+
+    Not Adam: Adam's per-coordinate scaling moves every axis by about the learning rate whatever its share of
+    the gradient, which on this rough landscape (contact windows change) throws good grasps off. With the
+    backtracking of `refine` the length is halved per grasp until a step improves (measured on 16 cup grasps
+    × 20 steps: Adam kept 31 % of the grasps at their start, this 6 %).
+    """
+    schedule = optax.cosine_decay_schedule(learning_rate, max(steps, 1), alpha=0.1)
+    return optax.chain(optax.normalize_by_update_norm(), optax.sgd(schedule))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,6 +104,7 @@ class _Config:
     slack_weight: float
     clearance: float
     min_approach_cos: float
+    backtracking: bool = True
 
 
 class _Setup(NamedTuple):
@@ -115,11 +125,16 @@ class _Setup(NamedTuple):
 
 
 class RefineState(NamedTuple):
-    """State of a refinement of ``n`` grasps."""
+    """State of a refinement of ``n`` grasps: the pose to evaluate next and the best one so far."""
 
-    grasps: Grasp  # (n,) current poses and openings
-    opt_state: optax.OptState  # per grasp, leading axis (n,)
+    grasps: Grasp  # (n,) the poses this step evaluates (proposed from `base`)
+    base: Grasp  # (n,) the best pose so far on the run's perturbations
+    base_shortfall: jax.Array  # (n,) its 1 − objective (inf before the first step)
+    base_update: jax.Array  # (n, 6) the optimiser's update at `base` (scaled twist)
+    trust: jax.Array  # (n,) fraction of that update proposed (halved when a proposal is no better)
+    opt_state: optax.OptState  # per grasp at `base`, leading axis (n,)
     approach0: jax.Array  # (n, 3) starting approach axes (object frame)
+    margin: jax.Array  # (n,) opening minus the extent between the pads at the start (kept along the way)
     step: jax.Array  # () steps taken
 
 
@@ -128,16 +143,22 @@ class RefineState(NamedTuple):
 
 
 def _reduce_poses(per_pose: jax.Array, config: _Config) -> jax.Array:
+    """Shortfalls ``(T,)`` of the task poses → the grasp's: the worst (the quality's minimum), a soft maximum
+    ``τ log Σ exp(s/τ)`` (within ``τ log T`` above the worst) or the mean."""
     if config.pose_reduction == "min":
-        return jnp.min(per_pose, axis=-1)
+        return jnp.max(per_pose, axis=-1)
     if config.pose_reduction == "mean":
         return jnp.mean(per_pose, axis=-1)
-    tau = config.temperature  # soft minimum −τ log Σ exp(−q/τ), within τ log T below the minimum
-    return -tau * jax.nn.logsumexp(-per_pose / tau, axis=-1)
+    tau = config.temperature
+    return tau * jax.nn.logsumexp(per_pose / tau, axis=-1)
 
 
-def _grasp_objective(delta, grasp: Grasp, setup: _Setup, config: _Config):
-    """Objective of one grasp moved by the scaled twist ``delta: (6,)``, and diagnostics."""
+def _grasp_shortfall(delta, grasp: Grasp, setup: _Setup, config: _Config):
+    """``1 − objective`` of one grasp moved by the scaled twist ``delta: (6,)``, and diagnostics.
+
+    Kept as the shortfall, not the quality: holding grasps differ by ``W / W_max ~ 1e-5``, which float32
+    resolves as a shortfall but not next to 1.
+    """
     moved = grasp.perturbed(delta * setup.twist_unit)
     perturbed = jax.vmap(moved.perturbed)(setup.tangents)  # (K,)
     patches, surfaces = jax.vmap(
@@ -156,15 +177,19 @@ def _grasp_objective(delta, grasp: Grasp, setup: _Setup, config: _Config):
         cost = result.total_force / setup.max_total_force
     else:
         cost = work(result.forces, compliance[:, None, :], setup.epsilon) / setup.max_work
-    quality = 1.0 - cost - config.slack_weight * result.slack_fraction  # (K, T)
-    value = _reduce_poses(jnp.mean(quality, axis=0), config)
-    return value, dict(resisted=jnp.mean(result.resisted.astype(quality.dtype)), cost=jnp.mean(cost),
+    # Only slack beyond the solver's "resisted" tolerance counts: below it the barrier leaves a residue of
+    # about the smoothing (~1e-4 in float32) that would drown the work differences of holding grasps.
+    tolerance = config.solver_options.resisted_tolerance_for(cost.dtype)
+    unbalanced = jnp.maximum(result.slack_fraction - tolerance, 0.0)
+    shortfall = cost + config.slack_weight * unbalanced  # (K, T): 1 − q̃
+    value = _reduce_poses(jnp.mean(shortfall, axis=0), config)
+    return value, dict(resisted=jnp.mean(result.resisted.astype(cost.dtype)), cost=jnp.mean(cost),
                        slack=jnp.mean(result.slack_fraction))
 
 
-def _batch_objective(deltas, grasps: Grasp, setup: _Setup, config: _Config):
-    values, aux = jax.vmap(lambda d, g: _grasp_objective(d, g, setup, config))(deltas, grasps)
-    return -jnp.sum(values), (values, aux)
+def _batch_shortfall(deltas, grasps: Grasp, setup: _Setup, config: _Config):
+    values, aux = jax.vmap(lambda d, g: _grasp_shortfall(d, g, setup, config))(deltas, grasps)
+    return jnp.sum(values), (values, aux)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -172,25 +197,28 @@ def _batch_objective(deltas, grasps: Grasp, setup: _Setup, config: _Config):
 
 
 def _physical(grasp: Grasp, approach0, setup: _Setup, config: _Config):
-    """Whether one grasp is physical (see the module docstring), and the opening its contacts ask for."""
+    """Whether one grasp is physical (see the module docstring), and the object's extent between its pads'
+    first touches (m), from which the opening follows."""
     gripper = config.gripper
     # Look with a wider opening than the current one, so that a step onto a wider part is seen as such.
     probe = Grasp(grasp.T_object_gripper, jnp.minimum(grasp.width + 2 * config.clearance, gripper.max_opening))
     patches = grasp_patches(setup.geometry, gripper, probe)
-    extent = probe.width - jnp.sum(patches.travel)  # the object between the pads' first touches
+    extent = probe.width - jnp.sum(patches.travel)
     approach = grasp.axes[:, 2]
     ok = (jnp.all(patches.touches) & ~jnp.any(patches.too_wide) & (extent + 2 * MIN_CLEARANCE <= gripper.max_opening)
           & (approach @ approach0 >= config.min_approach_cos))
-    return ok, jnp.minimum(extent + 2 * config.clearance, gripper.max_opening)
+    return ok, extent
 
 
-def _project(grasp: Grasp, update, approach0, setup: _Setup, config: _Config):
-    """The longest fraction of ``update`` (scaled twist ``(6,)``) that keeps ``grasp`` physical, or none."""
+def _project(grasp: Grasp, update, approach0, margin, setup: _Setup, config: _Config):
+    """The longest fraction of ``update`` (scaled twist ``(6,)``) that keeps ``grasp`` physical, or none; the
+    opening is the new extent plus the grasp's own ``margin`` (what it had at the start)."""
     best_grasp, accepted = grasp, jnp.zeros((), bool)
     for fraction in reversed(STEP_FRACTIONS):  # shortest first, so the longest feasible one ends on top
         moved = grasp.perturbed(fraction * update * setup.twist_unit)
-        ok, width = _physical(moved, approach0, setup, config)
-        candidate = Grasp(moved.T_object_gripper, width.astype(grasp.width.dtype))
+        ok, extent = _physical(moved, approach0, setup, config)
+        width = jnp.minimum(extent + margin, config.gripper.max_opening).astype(grasp.width.dtype)
+        candidate = Grasp(moved.T_object_gripper, width)
         best_grasp = jax.tree.map(lambda a, b, ok=ok: jnp.where(ok, a, b), candidate, best_grasp)
         accepted = accepted | ok
     return best_grasp, accepted
@@ -198,23 +226,40 @@ def _project(grasp: Grasp, update, approach0, setup: _Setup, config: _Config):
 
 @functools.partial(jax.jit, static_argnames=("optimizer", "config"))
 def _step(state: RefineState, setup: _Setup, *, optimizer, config: _Config):
-    """One refinement step of every grasp: (new state, objective and diagnostics before the step)."""
+    """One refinement step of every grasp: evaluate the proposed poses; where one beats the best so far it
+    becomes the base and the optimiser takes its gradient, elsewhere the base stays and its update is halved
+    (a backtracking trust region, so the best objective never falls); then propose the next poses.
+    Returns (new state, objective and diagnostics at the evaluated poses)."""
     deltas = jnp.zeros(state.grasps.width.shape + (6,), state.grasps.width.dtype)
-    grads, (values, aux) = jax.grad(_batch_objective, has_aux=True)(deltas, state.grasps, setup, config)
+    grads, (shortfall, aux) = jax.grad(_batch_shortfall, has_aux=True)(deltas, state.grasps, setup, config)
     # No NaN reaches a pose: a non-finite gradient (never seen) would stop that grasp instead.
     grads = jnp.where(jnp.all(jnp.isfinite(grads), axis=-1, keepdims=True), grads, 0.0)
+    improved = shortfall < state.base_shortfall  # (n,)
+    if not config.backtracking:  # plain optimiser steps: every evaluated pose becomes the base
+        improved = jnp.ones_like(improved)
     updates, opt_state = jax.vmap(optimizer.update)(grads, state.opt_state, deltas)
-    grasps, accepted = jax.vmap(lambda g, u, a: _project(g, u, a, setup, config))(
-        state.grasps, updates, state.approach0)
-    info = dict(objective=values, accepted=accepted, grad_norm=jnp.linalg.norm(grads, axis=-1), **aux)
-    return RefineState(grasps, opt_state, state.approach0, state.step + 1), info
+
+    def keep(new, old):
+        return jnp.where(improved.reshape(improved.shape + (1,) * (new.ndim - 1)), new, old)
+
+    base = jax.tree.map(keep, state.grasps, state.base)
+    base_update = keep(updates.astype(deltas.dtype), state.base_update)
+    opt_state = jax.tree.map(lambda new, old: keep(new, old) if jnp.ndim(new) else new, opt_state, state.opt_state)
+    trust = jnp.where(improved, jnp.minimum(2.0 * state.trust, 1.0), 0.5 * state.trust).astype(state.trust.dtype)
+    proposal, moved = jax.vmap(lambda g, u, a, m: _project(g, u, a, m, setup, config))(
+        base, trust[:, None] * base_update, state.approach0, state.margin)
+    info = dict(shortfall=shortfall, improved=improved, moved=moved, trust=trust,
+                grad_norm=jnp.linalg.norm(grads, axis=-1), **aux)
+    new_state = RefineState(proposal, base, jnp.where(improved, shortfall, state.base_shortfall), base_update, trust,
+                            opt_state, state.approach0, state.margin, state.step + 1)
+    return new_state, info
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
 def _evaluate(grasps: Grasp, setup: _Setup, *, config: _Config):
     deltas = jnp.zeros(grasps.width.shape + (6,), grasps.width.dtype)
-    _, (values, aux) = _batch_objective(deltas, grasps, setup, config)
-    return dict(objective=values, **aux)
+    _, (shortfall, aux) = _batch_shortfall(deltas, grasps, setup, config)
+    return dict(shortfall=shortfall, **aux)
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
@@ -242,7 +287,8 @@ class RefineResult:
             trajectory, ``(S + 1, n)`` (row 0: the start).
         trajectory: the poses ``T_object_gripper`` along the way, ``(S + 1, n, 7)`` (jaxlie ``wxyz_xyz``).
         widths: the openings along the way, ``(S + 1, n)``.
-        accepted: whether step ``s`` moved grasp ``i`` (some fraction of the update was physical), ``(S, n)``.
+        accepted: whether the pose proposed at step ``s`` beat grasp ``i``'s best so far (and became the base
+            of the next step), ``(S, n)``.
         resisted: fraction of the run's perturbation–pose pairs held at every pose, ``(S + 1, n)``.
         collision_free: `sampling.check_grasps` passed at every pose of the trajectory, ``(S + 1, n)``.
         chosen_step: which trajectory pose each returned grasp is, ``(n,)``.
@@ -281,13 +327,14 @@ def _check_choice(name, value, allowed):
 
 
 def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
-           optimizer: optax.GradientTransformation | None = None, learning_rate: float = 1.0,
+           optimizer: optax.GradientTransformation | None = None, learning_rate: float = 2.0,
            num_perturbations: int = DEFAULT_PERTURBATIONS, seed: int = 0, objective: str = "work",
            pose_reduction: str = "min", temperature: float = 0.01, slack_weight: float = 1.0,
            max_approach_change: float = math.pi / 2, gripper: ParallelJawGripper | None = None,
            friction: float = 0.5, translation_std: float = TRANSLATION_STD, rotation_std: float = ROTATION_STD,
            num_twists: int = 64, solver_options: SolverOptions | None = None, epsilon: float = DEFAULT_EPSILON,
-           acquisition_force: float = ACQUISITION_FORCE, dtype=None, rescore: bool = True,
+           acquisition_force: float = ACQUISITION_FORCE, dtype=None, candidates: int = 4,
+           backtracking: bool = True, resample_every: int = 0, rescore: bool = True,
            progress: bool | None = None) -> RefineResult:
     """Refine ``grasps`` (a batched `Grasp`, ``(n,)``) on ``obj`` for ``task`` by gradient ascent on the
     smoothed robust quality (module docstring), all grasps in one compiled step.
@@ -343,57 +390,94 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
 
     config = _Config(gripper=gripper, solver_options=options, objective=objective, pose_reduction=pose_reduction,
                      temperature=float(temperature), slack_weight=float(slack_weight), clearance=CLEARANCE,
-                     min_approach_cos=float(np.cos(max_approach_change)))
+                     min_approach_cos=float(np.cos(max_approach_change)), backtracking=bool(backtracking))
     setup = _make_setup(obj, task, gripper, friction, num_perturbations, translation_std, rotation_std, seed,
                         num_twists, epsilon, acquisition_force, dtype)
 
     approach0 = grasps.axes[:, :, 2]
     deltas = jnp.zeros((n, 6), dtype)
-    state = RefineState(grasps, jax.vmap(optimizer.init)(deltas), approach0, jnp.zeros((), jnp.int32))
+    # Each grasp keeps the room it started with between its pads and the object (the sampler measures it on
+    # the grasp axis, the pads touch first where the object bulges): the opening changes only with the object.
+    physical, extent = _physical_batch(grasps, approach0, setup, config=config)
+    margin = jnp.where(physical, jnp.maximum(grasps.width - extent, 2 * MIN_CLEARANCE), 2 * CLEARANCE)
+    state = RefineState(grasps, grasps, jnp.full((n,), jnp.inf, dtype), deltas, jnp.ones((n,), dtype),
+                        jax.vmap(optimizer.init)(deltas), approach0, margin.astype(dtype), jnp.zeros((), jnp.int32))
     history, times = [], []
     bar = tqdm(range(steps), desc=f"refining {n} grasps", unit="step", leave=False,
                disable=(progress is False) or (progress is None and steps <= 1))
-    for _ in bar:
+    key = jax.random.fold_in(jax.random.key(seed), _NOISE_STREAM)
+    for step in bar:
+        if resample_every and step and step % resample_every == 0:  # fresh draws: a stochastic gradient
+            tangents = sample_perturbations(jax.random.fold_in(key, step), num_perturbations, translation_std,
+                                            rotation_std, jnp.float32).astype(dtype)
+            setup = setup._replace(tangents=tangents)
+            # Shortfalls on other draws do not compare: every evaluated pose becomes the base.
+            state = state._replace(base_shortfall=jnp.full((n,), jnp.inf, dtype))
         start = time.perf_counter()
         new_state, info = _step(state, setup, optimizer=optimizer, config=config)
         jax.block_until_ready(info)
         times.append(time.perf_counter() - start)
         history.append((state.grasps, info))
         state = new_state
-        bar.set_postfix(objective=f"{float(jnp.mean(info['objective'])):.4f}",
-                        accepted=f"{float(jnp.mean(info['accepted'])):.2f}")
+        bar.set_postfix(best=f"{1 - float(jnp.mean(new_state.base_shortfall)):.5f}",
+                        improved=f"{float(jnp.mean(info['improved'])):.2f}")
     bar.close()
     final = _evaluate(state.grasps, setup, config=config)
 
     poses = np.stack([np.asarray(g.T_object_gripper.wxyz_xyz) for g, _ in history]
                      + [np.asarray(state.grasps.T_object_gripper.wxyz_xyz)])  # (S+1, n, 7)
     widths = np.stack([np.asarray(g.width) for g, _ in history] + [np.asarray(state.grasps.width)])
-    values = np.stack([np.asarray(i["objective"]) for _, i in history] + [np.asarray(final["objective"])])
+    shortfall = np.stack([np.asarray(i["shortfall"]) for _, i in history] + [np.asarray(final["shortfall"])])
+    values = 1.0 - shortfall.astype(np.float64)
     resisted = np.stack([np.asarray(i["resisted"]) for _, i in history] + [np.asarray(final["resisted"])])
-    accepted = (np.stack([np.asarray(i["accepted"]) for _, i in history]) if history
-                else np.zeros((0, n), bool))
+    accepted = (np.stack([np.asarray(i["improved"]) for _, i in history[1:]] + [np.asarray(
+        final["shortfall"]) < np.asarray(state.base_shortfall)]) if history else np.zeros((0, n), bool))
 
     # The finger sweep on the host, over the whole trajectory at once; the start passes it if it was sampled.
     flat_poses = np.asarray(jaxlie.SE3(jnp.asarray(poses.reshape(-1, 7), jnp.float64 if dtype == jnp.float64
                                                    else jnp.float32)).as_matrix(), np.float64)
     passed = check_grasps(obj.mesh, gripper, flat_poses, widths.reshape(-1)).passed.reshape(widths.shape)
     passed[0] = True  # never worse than the start: the start is returned when nothing else passes
-    chosen = np.argmax(np.where(passed, values, -np.inf), axis=0)
+    score_kwargs = dict(gripper=gripper, friction=friction, num_perturbations=num_perturbations,
+                        translation_std=translation_std, rotation_std=rotation_std, solver_options=options,
+                        epsilon=epsilon, acquisition_force=acquisition_force, progress=False)
+    chosen = _select(obj, task, poses, widths, shortfall, passed, candidates, seed, dtype, score_kwargs)
     pick = lambda x: x[chosen, np.arange(n)]  # noqa: E731
     refined = Grasp(jaxlie.SE3(jnp.asarray(pick(poses), dtype)), jnp.asarray(pick(widths), dtype))
 
     before = after = None
     if rescore:
-        kwargs = dict(gripper=gripper, friction=friction, num_perturbations=num_perturbations,
-                      translation_std=translation_std, rotation_std=rotation_std, seed=seed,
-                      solver_options=options, epsilon=epsilon, acquisition_force=acquisition_force, progress=False)
-        before, after = score(obj, grasps, task, **kwargs), score(obj, refined, task, **kwargs)
+        before, after = (score(obj, g, task, seed=seed, **score_kwargs) for g in (grasps, refined))
     return RefineResult(
-        grasps=refined, initial=grasps, objective=jnp.asarray(values), trajectory=jnp.asarray(poses),
+        grasps=refined, initial=grasps, objective=values, trajectory=jnp.asarray(poses),
         widths=jnp.asarray(widths), accepted=jnp.asarray(accepted), resisted=jnp.asarray(resisted),
         collision_free=jnp.asarray(passed), chosen_step=jnp.asarray(chosen), before=before, after=after,
         task_name=task.name, step_s=float(np.median(times[1:])) if len(times) > 1 else float("nan"),
         compile_s=float(times[0]) if times else float("nan"))
+
+
+def _select(obj, task, poses, widths, shortfall, passed, candidates, seed, dtype, score_kwargs) -> np.ndarray:
+    """Which trajectory pose each grasp returns, ``(n,)``: among the start and the ``candidates − 1`` best
+    poses by the run's objective that pass the host checks, the best by ``q_w`` on validation perturbations
+    (a stream of ``seed`` that neither the optimiser nor the re-scoring sees; ties keep the earlier pose), so
+    that a pose that only suits the run's fixed draws is not returned. ``candidates = 1``: the best by the run's
+    objective."""
+    n = shortfall.shape[1]
+    ranked = np.argsort(np.where(passed, shortfall, np.inf), axis=0, kind="stable")
+    if candidates <= 1:
+        return ranked[0]
+    picks = [np.zeros(n, np.int64)]
+    for row in ranked:
+        if len(picks) == candidates:
+            break
+        picks.append(np.where(passed[row, np.arange(n)], row, 0))
+    picks = np.sort(np.stack(picks), axis=0)  # (C, n), earlier poses first
+    flat = lambda x: x[picks, np.arange(n)].reshape((-1,) + x.shape[2:])  # noqa: E731
+    grasps = Grasp(jaxlie.SE3(jnp.asarray(flat(poses), dtype)), jnp.asarray(flat(widths), dtype))
+    validation = int(jax.random.randint(jax.random.fold_in(jax.random.key(seed), _VALIDATION_STREAM), (), 0,
+                                        2**31 - 1))
+    q = np.asarray(score(obj, grasps, task, seed=validation, **score_kwargs).q_w).reshape(picks.shape)
+    return picks[np.argmax(q, axis=0), np.arange(n)]
 
 
 def _make_setup(obj, task: Task, gripper, friction, num_perturbations, translation_std, rotation_std, seed,
@@ -440,6 +524,6 @@ def refinement_objective(obj, grasps: Grasp, task: Task | str = "lift", *, num_p
                         num_twists, epsilon, acquisition_force, dtype)
 
     def f(deltas):
-        return _batch_objective(jnp.asarray(deltas, dtype), grasps, setup, config)[1][0]
+        return 1.0 - _batch_shortfall(jnp.asarray(deltas, dtype), grasps, setup, config)[1][0]
 
     return f

@@ -506,3 +506,93 @@ def _distinct_labels(ticks: np.ndarray) -> list[str]:
         if all(a != b for a, b in zip(labels, labels[1:], strict=False)):
             break
     return labels
+
+
+def plot_refinement(obj, result, path=None, *, max_faces: int = 4000, title: str | None = None,
+                    dpi: int = 120) -> matplotlib.figure.Figure:
+    """Before and after a `refine.refine` run: (a) the grasps on the object, (b) re-scored quality, (c) the
+    objective along the way.
+
+    (a) draws each starting grasp as a thin grey segment between its contacts, each refined grasp as a
+    segment coloured by its gain in re-scored ``q_w`` (`QUALITY_CMAP`, red worse, green better), and the path
+    of its centre from the start to the returned pose. (b) plots ``1 − q_w`` after against before on log
+    axes (below the diagonal: better; ``q_w = 1`` drawn at 1e-6). (c) the smoothed robust objective on the
+    run's fixed perturbations per grasp (thin) and its mean (bold), with the returned steps marked.
+    Axes labels: ``"grasps"``, ``"before-after"``, ``"objective"``.
+
+    Args:
+        obj: the `objects.ObjectModel` refined on; result: the `refine.RefineResult` (re-scored).
+        path: if given, the PNG is written there atomically.
+        max_faces, title, dpi: as for `plot_grasp_qualities`.
+    """
+    before, after = getattr(result, "before", None), getattr(result, "after", None)
+    if before is None or after is None:
+        raise JaxworkError("plot_refinement needs a re-scored RefineResult (refine(..., rescore=True)).")
+    max_faces = _checked_int(max_faces, "max_faces", minimum=1)
+    dpi = _checked_int(dpi, "dpi", minimum=1)
+    path = None if path is None else _checked_path(path)
+
+    from matplotlib import colormaps
+    from matplotlib.colors import TwoSlopeNorm
+    from matplotlib.figure import Figure
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+    q0, q1 = np.asarray(before.q_w, np.float64), np.asarray(after.q_w, np.float64)
+    c0, c1 = np.asarray(before.contact_points, np.float64), np.asarray(after.contact_points, np.float64)
+    objective = np.asarray(result.objective, np.float64)  # (S + 1, n)
+    centres = np.asarray(result.trajectory, np.float64)[..., 4:7]  # (S + 1, n, 3)
+    chosen = np.asarray(result.chosen_step)
+    n = q0.size
+
+    fig = Figure(figsize=(11.0, 3.6), dpi=dpi)
+    _attach_agg_canvas(fig)
+    fig.suptitle(title if title is not None else f"{getattr(obj, 'name', 'object')}: refinement, "
+                 f"{getattr(result, 'task_name', '')}", fontsize=12)
+    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.14, top=0.84, wspace=0.35)
+
+    ax = fig.add_subplot(1, 3, 1, projection="3d")
+    vertices, faces = _display_mesh(obj.mesh, max_faces)
+    ax.computed_zorder = False
+    _draw_mesh(ax, vertices, faces, base=np.array([0.80, 0.80, 0.83]), alpha=0.12, zorder=1)
+    gain = q1 - q0
+    span = max(float(np.max(np.abs(gain))), 1e-9)
+    colors = colormaps[QUALITY_CMAP](TwoSlopeNorm(0.0, -span, span)(gain))
+    ax.add_collection3d(Line3DCollection(c0, colors=[(0.45, 0.45, 0.45, 0.6)], linewidths=0.7, zorder=2))
+    paths = [centres[: chosen[i] + 1, i] for i in range(n) if chosen[i] > 0]
+    if paths:
+        ax.add_collection3d(Line3DCollection(paths, colors=[(0.1, 0.2, 0.6, 0.8)], linewidths=0.8, zorder=3))
+    lines = Line3DCollection(c1, colors=colors, linewidths=1.8, zorder=4)
+    lines.set_gid("refined")
+    ax.add_collection3d(lines)
+    _style_3d(ax, _bounds(vertices, np.concatenate([c0, c1])), "(a) start (grey), refined (gain), path")
+    ax.set_label("grasps")
+
+    ax = fig.add_subplot(1, 3, 2)
+    floor = 1e-6
+    x, y = np.clip(1.0 - q0, floor, 1.0), np.clip(1.0 - q1, floor, 1.0)
+    ax.scatter(x, y, s=12, c=colors, edgecolors="black", linewidths=0.3)
+    ax.plot([floor, 1.0], [floor, 1.0], color="grey", lw=0.8, ls="--")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("$1 - q_w$ before")
+    ax.set_ylabel("$1 - q_w$ after")
+    ax.set_title(f"(b) re-scored: mean $q_w$ {q0.mean():.4f} → {q1.mean():.4f},\n"
+                 f"{int(np.sum(q1 > q0))} of {n} better, {int(np.sum(q1 < q0))} worse", fontsize=9)
+    ax.set_label("before-after")
+
+    ax = fig.add_subplot(1, 3, 3)
+    steps = np.arange(objective.shape[0])
+    ax.plot(steps, objective, color="grey", lw=0.5, alpha=0.5)
+    ax.plot(steps, objective.mean(axis=1), color="black", lw=2.0, label="mean")
+    ax.scatter(chosen, objective[chosen, np.arange(n)], s=10, color="tab:green", zorder=3, label="returned")
+    lo = np.quantile(objective, 0.1)
+    ax.set_ylim(max(lo - 0.05 * (1 - lo), objective.min()), min(1.0, objective.max()) + 0.02 * (1 - lo))
+    ax.set_xlabel("step")
+    ax.set_ylabel("smoothed robust quality")
+    ax.set_title("(c) objective on the run's perturbations", fontsize=9)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.set_label("objective")
+
+    if path is not None:
+        _save_atomically(fig, path, dpi)
+    return fig

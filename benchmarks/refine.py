@@ -1,0 +1,118 @@
+"""Time a refinement step (`jaxwork.refine`): grasps × perturbations per step, compile apart.
+
+Per configuration (object, task, batch size, dtype, friction model) it samples the grasps, runs `refine` for
+``--steps`` steps and reports the median step (the first step, which compiles, is ``compile_s``) and the
+re-scored mean q_w before and after those steps (fresh perturbations). For the first configuration it also
+splits one step into its parts, each compiled apart and timed as a median of three: the contacts alone
+(perturbed REACH patches, friction wrenches and limit-surface fits), the whole objective forward (contacts,
+stiffness, minimal-force solves, work), and its gradient (the step's main cost).
+
+Run:  python benchmarks/refine.py [--json] [--steps 5] [--large-steps 3] [--skip-large]
+The last line with --json is one JSON object with a record per configuration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_cpu_enable_async_dispatch", False)  # jaxlib 0.10 CPU: avoids rare hangs in long runs
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common  # noqa: E402
+
+import jaxwork as jw  # noqa: E402
+from jaxwork import refinement  # noqa: E402  (the module jaxwork/refine.py; jw.refine is the function)
+from jaxwork.limit_surface import grasp_limit_surfaces  # noqa: E402
+
+PERTURBATIONS = 20
+
+
+def load(name):
+    return jw.cup() if name == "cup" else jw.paper_object(name)
+
+
+def run(name, task_name, grasps_n, model, steps, dtype=jnp.float32) -> dict:
+    obj = load(name)
+    grasps = jw.sample_grasps(obj, grasps_n, seed=0, dtype=dtype)
+    options = jw.SolverOptions(model=model)
+    start = time.perf_counter()
+    result = jw.refine(obj, grasps, task_name, steps=steps, num_perturbations=PERTURBATIONS, seed=0,
+                       solver_options=options, progress=False)
+    total = time.perf_counter() - start
+    return {
+        "object": name, "task": task_name, "grasps": int(grasps.width.shape[0]), "perturbations": PERTURBATIONS,
+        "dtype": jnp.dtype(dtype).name, "model": model, "steps": steps,
+        "step_s": result.step_s, "compile_s": result.compile_s,
+        "evaluations_per_s": grasps.width.shape[0] * PERTURBATIONS / result.step_s,
+        "mean_q_w_before": float(np.mean(result.before.q_w)), "mean_q_w_after": float(np.mean(result.after.q_w)),
+        "accepted_step_fraction": float(np.mean(result.accepted)), "total_s": total,
+        "device": jax.devices()[0].device_kind,
+    }
+
+
+def breakdown(name, task_name, grasps_n, dtype=jnp.float32) -> dict:
+    """Where a step's time goes: contacts forward, objective forward, objective gradient (median of 3 each)."""
+    obj = load(name)
+    grasps = jw.sample_grasps(obj, grasps_n, seed=0, dtype=dtype)
+    task = jw.Task.named(task_name)
+    gripper = jw.ParallelJawGripper()
+    config = refinement._Config(gripper=gripper, solver_options=jw.SolverOptions(), objective="work",
+                                pose_reduction="min", temperature=0.01, slack_weight=1.0,
+                                clearance=refinement.CLEARANCE, min_approach_cos=0.0)
+    setup = refinement._make_setup(obj, task, gripper, 0.5, PERTURBATIONS, 0.002, 0.05, 0, 64, 1e-4, 20.0, dtype)
+    deltas = jnp.zeros((grasps.width.shape[0], 6), dtype)
+
+    def contacts(d):
+        def one(delta, grasp):
+            moved = grasp.perturbed(delta * setup.twist_unit)
+            perturbed = jax.vmap(moved.perturbed)(setup.tangents)
+            return jax.vmap(lambda g: grasp_limit_surfaces(setup.geometry, gripper, g, setup.twists,
+                                                           setup.friction))(perturbed)
+        return jax.vmap(one)(d, grasps)
+
+    def forward(d):
+        return refinement._batch_shortfall(d, grasps, setup, config)[0]
+
+    record = {"object": name, "task": task_name, "grasps": int(grasps.width.shape[0]),
+              "perturbations": PERTURBATIONS, "dtype": jnp.dtype(dtype).name, "model": "ellipsoid",
+              "stage": "breakdown", "device": jax.devices()[0].device_kind}
+    for label, fn in (("contacts_forward", contacts), ("objective_forward", forward),
+                      ("objective_gradient", jax.grad(forward))):
+        compile_s, run_s, _ = _common.time_compiled(jax.jit(fn), deltas)
+        record[f"{label}_s"] = run_s
+        record[f"{label}_compile_s"] = compile_s
+    return record
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--steps", type=int, default=5, help="steps per 64-grasp configuration (median of the "
+                                                             "steps after the first)")
+    parser.add_argument("--large-steps", type=int, default=3, help="steps for the 1,024-grasp configuration")
+    parser.add_argument("--skip-large", action="store_true", help="leave out the 1,024-grasp configuration")
+    args = parser.parse_args(argv)
+    records = [breakdown("cup", "lift", 64)]
+    configs = [("cup", "lift", 64, "ellipsoid", args.steps), ("cup", "lift-rotate", 64, "ellipsoid", args.steps),
+               ("cup", "lift", 64, "linearized", args.steps)]
+    if (Path(__file__).resolve().parents[2] / "shared" / "data" / "paper-objects").is_dir():
+        configs.append(("plastic_cup", "lift", 64, "ellipsoid", args.steps))
+    if not args.skip_large:
+        configs.append(("cup", "lift", 1024, "ellipsoid", args.large_steps))
+    for config in configs:
+        records.append(run(*config))
+        print(records[-1], flush=True)
+    _common.emit({"benchmark": "refine", "environment": _common.environment(), "code": _common.code_version(),
+                  "target": "64 x 20 step under 0.1 s in float32 on 2 CPU cores", "records": records}, args.json)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,102 @@
+"""Grasp refinement (`jaxwork.refine`): gradients of the whole chain, no NaN on bad grasps, re-scored gains,
+the command line. The runs share one batch shape and step count (8 grasps, 8 perturbations, 3 steps), so the
+step compiles once per worker, the command line included (run in process); the full study (64 grasps × 50 steps, four objects, both tasks) is benchmarks/refine_study.py."""
+
+import jax
+import jax.numpy as jnp
+import jaxlie
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+import jaxwork as jw
+from jaxwork.cli import main, read_grasps
+
+N, K, STEPS = 8, 8, 3
+
+
+@pytest.fixture(scope="module")
+def cup():
+    return jw.cup()
+
+
+@pytest.fixture(scope="module")
+def sampled(cup):
+    grasps = jw.sample_grasps(cup, N, seed=3)
+    assert grasps.width.shape == (N,)
+    return grasps
+
+
+def _with_bad_grasps(grasps):
+    """Replace the last two grasps by one far from the object (both jaws miss) and one whose pads start
+    inside the wall (too wide for its opening)."""
+    params = np.array(grasps.T_object_gripper.wxyz_xyz)
+    widths = np.array(grasps.width)
+    params[-2, 4:] = [0.5, 0.5, 0.5]
+    widths[-1] = 0.01
+    return jw.Grasp(jaxlie.SE3(jnp.asarray(params, jnp.float32)), jnp.asarray(widths, jnp.float32))
+
+
+def test_gradients_of_the_whole_chain_pass_check_grads_in_float64(cup, sampled):
+    """Pose → perturbed REACH patches → friction fit → implicit min-force gradients → work and slack."""
+    grasps = jax.tree.map(lambda x: jnp.asarray(x[:3], jnp.float64), sampled)
+    f = jax.jit(jw.refinement_objective(cup, grasps, "lift", num_perturbations=2, dtype=jnp.float64))
+    deltas = jnp.zeros((3, 6), jnp.float64)
+    values = f(deltas)
+    assert values.dtype == jnp.float64 and bool(jnp.all(jnp.isfinite(values)))
+    # Reverse mode only: the solver's gradients are a custom VJP (implicit differentiation).
+    check_grads(f, (deltas,), order=1, modes=("rev",), eps=1e-5, atol=2e-4, rtol=2e-3)
+
+
+def test_refinement_gives_no_nan_for_grasps_that_miss_or_start_inside(cup, sampled):
+    grasps = _with_bad_grasps(sampled)
+    result = jw.refine(cup, grasps, "lift", steps=STEPS, num_perturbations=K, progress=False)
+    for name in ("objective", "trajectory", "widths", "resisted"):
+        assert bool(jnp.all(jnp.isfinite(getattr(result, name)))), name
+    assert bool(jnp.all(jnp.isfinite(result.after.q_w)))
+    accepted = np.asarray(result.accepted)
+    assert not accepted[:, -2:].any()  # neither bad grasp may move: no step keeps them physical
+    np.testing.assert_array_equal(np.asarray(result.grasps.T_object_gripper.wxyz_xyz)[-2:],
+                                  np.asarray(grasps.T_object_gripper.wxyz_xyz)[-2:])
+    assert float(result.after.q_w[-2]) == 0.0  # a grasp that misses holds nothing
+    assert accepted[:, :-2].mean() > 0.5  # the sampled grasps do move
+    assert result.grasps.width.dtype == jnp.float32  # dtype in, dtype out
+
+
+def test_refined_grasps_score_better_on_fresh_perturbations(cup, sampled):
+    result = jw.refine(cup, sampled, "lift", steps=STEPS, num_perturbations=K, progress=False)
+    before, after = np.asarray(result.before.q_w), np.asarray(result.after.q_w)
+    print(f"\nq_w {before.mean():.5f} -> {after.mean():.5f}, {np.sum(after > before)} of {N} better")
+    assert after.mean() > before.mean()
+    assert np.asarray(result.collision_free)[np.asarray(result.chosen_step), np.arange(N)].all()
+    # Re-scoring uses the scoring stream of the seed, never the refinement's own perturbations.
+    again = jw.score(cup, result.grasps, "lift", num_perturbations=K, seed=0, progress=False)
+    np.testing.assert_allclose(np.asarray(again.q_w), after)
+
+
+def test_bad_arguments_raise_one_clear_error(cup, sampled):
+    with pytest.raises(jw.JaxworkError, match="objective"):
+        jw.refine(cup, sampled, objective="energy")
+    with pytest.raises(jw.JaxworkError, match="steps"):
+        jw.refine(cup, sampled, steps=-1)
+    with pytest.raises(jw.JaxworkError, match="pose_reduction"):
+        jw.refine(cup, sampled, pose_reduction="max")
+
+
+def test_command_line_refines_and_writes_a_table_that_reads_back(cup, tmp_path, capsys):
+    mesh, stiffness = tmp_path / "cup.obj", tmp_path / "cup.json"
+    cup.mesh.export(mesh)
+    cup.stiffness.to_json(stiffness)
+    out, figure = tmp_path / "refined.csv", tmp_path / "refined.png"
+    code = main(["refine", str(mesh), "--stiffness", str(stiffness), "--grasps", str(N), "--steps", str(STEPS),
+                 "--perturbations", str(K), "--out", str(out), "--figure", str(figure)])
+    assert code == 0
+    assert "re-scored on fresh perturbations" in capsys.readouterr().out
+    assert read_grasps(str(out)).width.shape == (N,)
+    assert figure.stat().st_size > 10_000
+    with pytest.raises(SystemExit) as exit_info:
+        main(["refine", str(mesh), "--steps", "-1"])
+    assert exit_info.value.code == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert main(["refine", str(tmp_path / "missing.obj")]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
