@@ -99,12 +99,35 @@ def study(name: str, pool_size: int) -> list[dict]:
             "any_nan": bool(not np.all(np.isfinite(np.asarray(result.objective)))),
             "device": jax.devices()[0].device_kind,
         }
+        record.update(best_by_training_objective(obj, result, task))
         if task.name == "lift":
             record.update(reference_check(obj, result, task))
         records.append(record)
         print("  ".join(f"{k}={v:.6g}" if isinstance(v, float) else f"{k}={v}" for k, v in record.items()),
               flush=True)
     return records
+
+
+def best_by_training_objective(obj, result, task) -> dict:
+    """The selection `refine(..., candidates=1)` would make (best passing pose by the run's own objective,
+    else the start), re-scored the same way: what the validation selection changes."""
+    shortfall = 1.0 - np.asarray(result.objective)
+    passed = np.asarray(result.collision_free)
+    masked = np.where(passed, shortfall, np.inf)
+    masked[0] = np.where(passed[0], masked[0], shortfall[0])  # the start is the fallback
+    chosen = np.argmin(masked, axis=0)
+    n = chosen.size
+    poses = np.asarray(result.trajectory)[chosen, np.arange(n)]
+    widths = np.asarray(result.widths)[chosen, np.arange(n)]
+    import jaxlie
+
+    grasps = jw.Grasp(jaxlie.SE3(jnp.asarray(poses, jnp.float32)), jnp.asarray(widths, jnp.float32))
+    q = np.asarray(jw.score(obj, grasps, task, num_perturbations=PERTURBATIONS, seed=0, progress=False).q_w,
+                   np.float64)
+    before = np.asarray(result.before.q_w, np.float64)
+    return {"c1_mean_q_w_after": float(q.mean()), "c1_improved_fraction": float(np.mean(q > before)),
+            "c1_worse_fraction": float(np.mean(q < before)), "c1_best_refined_q_w": float(q.max()),
+            "c1_kept_start_fraction": float(np.mean(chosen == 0))}
 
 
 def reference_check(obj, result, task) -> dict:
@@ -115,8 +138,8 @@ def reference_check(obj, result, task) -> dict:
 
     def ref(grasps):
         g = jax.tree.map(lambda x: np.asarray(x)[pick], grasps)
-        return reference.reference_score(obj, _matrices(g), np.asarray(g.width, np.float64), tangents, task.disturbances(obj.mass),
-                                         jw.ParallelJawGripper(), friction=0.5)
+        return reference.reference_score(obj, _matrices(g), np.asarray(g.width, np.float64), tangents,
+                                         task.disturbances(obj.mass), jw.ParallelJawGripper(), friction=0.5)
 
     ref_before, ref_after = ref(result.initial), ref(result.grasps)
     return {"reference_grasps": pick.tolist(),

@@ -81,8 +81,8 @@ def _parser() -> argparse.ArgumentParser:
     refine = commands.add_parser("refine", help="refine grasps on a mesh by gradient steps on the robust quality")
     _add_object_and_grasps(refine, default_grasps=64)
     refine.add_argument("--steps", type=_non_negative_int, default=50, help="optimiser steps (default 50)")
-    refine.add_argument("--learning-rate", type=_positive(float), default=1.0,
-                        help="Adam's learning rate in units of 1 mm and 0.02 rad (default 1)")
+    refine.add_argument("--learning-rate", type=_positive(float), default=2.0,
+                        help="step length in units of 1 mm and 0.02 rad (default 2)")
     refine.add_argument("--objective", choices=("work", "force", "exact_work"), default="work",
                         help="what to minimise under the slack penalty (default work)")
     refine.add_argument("--friction", type=_positive(float), default=0.5, help="friction coefficient (0.5)")

@@ -3,30 +3,38 @@
 Every grasp carries its own optimiser state. One compiled step takes a batch of grasps, differentiates the
 objective with respect to a gripper-frame twist ``δ`` at each pose (``T ← T · exp(δ)``, the retraction of
 the jaxlie SE(3) optimisation example; the twist is scaled so that one unit is `TRANSLATION_UNIT` m and
-`ROTATION_UNIT` rad), asks optax for an update, and accepts the longest of a few fractions of it that keeps
-the grasp physical (below). The opening is not optimised: it follows from the contacts, the object's extent
-between the pads plus the room each grasp started with.
+`ROTATION_UNIT` rad), asks optax for an update, and proposes the longest of a few fractions of it that keeps
+the grasp physical (below). The next step evaluates the proposals: one that beats its grasp's best so far
+becomes the base of the next update; one that does not is dropped and the update from the base is halved (a
+backtracking trust region per grasp, so the best objective never falls; ``backtracking=False`` takes every
+step). The opening is not optimised: it follows from the contacts, the object's extent between the pads plus
+the room each grasp started with.
 
 The objective (to maximise) is the smoothed robust quality of a grasp: for perturbation ``k`` (``K``
 reparameterised twists ``exp(τ_k)``, drawn once per run) and task pose ``t``,
 
-    q̃_kt = 1 − W_kt / W_max − slack_weight · σ_kt,
+    q̃_kt = 1 − W_kt / W_max − slack_weight · max(σ_kt − σ_tol, 0),
 
 where ``W_kt`` is the work of the minimal grasp forces (the paper's ``q_w`` numerator; ``objective="force"``
 takes ``ΣF / F_max``, ``"exact_work"`` the minimal work of `solver.solve_min_work`) and ``σ_kt`` the solver's
-elastic slack (`solver.SolverResult.slack_fraction`, the unbalanced part of the disturbance): zero where the
-grasp holds, so ``q̃`` is then the paper's per-perturbation ``q_w``; where it cannot hold, the slack turns the
-paper's step down to 0 into a smooth penalty that points towards holding. ``q̃`` is averaged over ``k`` and
-reduced over ``t`` by ``pose_reduction``: ``"min"`` (the paper's task quality), ``"softmin"`` (a soft
-minimum, temperature ``temperature``) or ``"mean"``.
+elastic slack (`solver.SolverResult.slack_fraction`, the unbalanced part of the disturbance; ``σ_tol`` its
+"resisted" tolerance): zero where the grasp holds, so ``q̃`` is then the paper's per-perturbation ``q_w``;
+where it cannot hold, the slack turns the paper's step down to 0 into a smooth penalty that points towards
+holding. ``q̃`` is averaged over ``k`` and reduced over ``t`` by ``pose_reduction``: ``"min"`` (the paper's
+task quality), ``"softmin"`` (a soft minimum, temperature ``temperature``) or ``"mean"``.
 
 Constraints, enforced by projection (step rejection) rather than penalties, because a violated constraint
-here has no useful gradient (a jaw that has slid off the object sees nothing): a step is accepted only if, at
+here has no useful gradient (a jaw that has slid off the object sees nothing): a step is taken only if, at
 the new nominal pose, both pads touch the object (`contact.ContactPatch.touches`), no pad sample starts
 inside it (`contact.ContactPatch.too_wide`, the fingers do not pass through it), the opening it needs fits the
 gripper's stroke, and the approach axis stays within ``max_approach_change`` of where it started (default
 90°: the same side). The finger sweep along the approach (`sampling.check_grasps`, ray casts on the host)
-runs once over the whole trajectory at the end; each grasp returns its best pose (by objective) that passes.
+runs once over the whole trajectory at the end.
+
+Which pose a grasp returns: the start and the best few poses of its trajectory that pass the host checks
+are scored on *validation* perturbations (a third stream of the seed), and the best there wins, so that a
+pose which only suits the run's fixed draws is not returned. `RefineResult.before` and ``after`` are then
+scored on the seed's scoring stream, which neither the optimiser nor the selection has seen.
 """
 
 from __future__ import annotations
@@ -59,7 +67,7 @@ OBJECTIVES = ("work", "force", "exact_work")
 POSE_REDUCTIONS = ("min", "softmin", "mean")
 
 TRANSLATION_UNIT = 1e-3
-"""m per unit of the optimised twist's translation (so ``learning_rate=1`` moves Adam about 1 mm a step)."""
+"""m per unit of the optimised twist's translation (a step of length 1 moves up to 1 mm, or turns 0.02 rad)."""
 
 ROTATION_UNIT = 0.02
 """rad per unit of the optimised twist's rotation (about 1.1°)."""
@@ -81,7 +89,7 @@ _VALIDATION_STREAM = 2  # the validation draws that pick the returned pose
 @functools.lru_cache(maxsize=16)  # one object per setting, so repeated runs reuse the compiled step
 def default_optimizer(steps: int, learning_rate: float = 2.0) -> optax.GradientTransformation:
     """Normalised gradient ascent: a step of length ``learning_rate`` (scaled twist units) along the gradient,
-    cosine-decayed to a tenth of it over ``steps``.
+    cosine-decayed to a tenth of it over ``steps`` updates (with backtracking only accepted steps count).
 
     Not Adam: Adam's per-coordinate scaling moves every axis by about the learning rate whatever its share of
     the gradient, which on this rough landscape (contact windows change) throws good grasps off. With the
@@ -89,7 +97,8 @@ def default_optimizer(steps: int, learning_rate: float = 2.0) -> optax.GradientT
     × 20 steps: Adam kept 31 % of the grasps at their start, this 6 %).
     """
     schedule = optax.cosine_decay_schedule(learning_rate, max(steps, 1), alpha=0.1)
-    return optax.chain(optax.normalize_by_update_norm(), optax.sgd(schedule))
+    # eps far below any gradient here (holding grasps: ~1e-6 per unit), so that a step is the full length.
+    return optax.chain(optax.normalize_by_update_norm(eps=1e-20), optax.sgd(schedule))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -131,7 +140,8 @@ class RefineState(NamedTuple):
     base: Grasp  # (n,) the best pose so far on the run's perturbations
     base_shortfall: jax.Array  # (n,) its 1 − objective (inf before the first step)
     base_update: jax.Array  # (n, 6) the optimiser's update at `base` (scaled twist)
-    trust: jax.Array  # (n,) fraction of that update proposed (halved when a proposal is no better)
+    trust: jax.Array  # (n,) fraction of that update tried (halved below a rejected proposal)
+    taken: jax.Array  # (n,) fraction of trust × update the proposal took to stay physical (0: none)
     opt_state: optax.OptState  # per grasp at `base`, leading axis (n,)
     approach0: jax.Array  # (n, 3) starting approach axes (object frame)
     margin: jax.Array  # (n,) opening minus the extent between the pads at the start (kept along the way)
@@ -198,7 +208,13 @@ def _batch_shortfall(deltas, grasps: Grasp, setup: _Setup, config: _Config):
 
 def _physical(grasp: Grasp, approach0, setup: _Setup, config: _Config):
     """Whether one grasp is physical (see the module docstring), and the object's extent between its pads'
-    first touches (m), from which the opening follows."""
+    first touches (m), from which the opening follows.
+
+    Pads are probed at a wider opening than the grasp's; at the opening it gets (extent plus its margin) an
+    object off the grasp centre can leave one pad starting inside it. Checking that per step stopped most
+    sampled grasps from moving at all (their widths are set on the grasp axis, not at the pads), so it is left
+    to `sampling.check_grasps` at the end, which tests the pads at the actual opening.
+    """
     gripper = config.gripper
     # Look with a wider opening than the current one, so that a step onto a wider part is seen as such.
     probe = Grasp(grasp.T_object_gripper, jnp.minimum(grasp.width + 2 * config.clearance, gripper.max_opening))
@@ -211,47 +227,51 @@ def _physical(grasp: Grasp, approach0, setup: _Setup, config: _Config):
 
 
 def _project(grasp: Grasp, update, approach0, margin, setup: _Setup, config: _Config):
-    """The longest fraction of ``update`` (scaled twist ``(6,)``) that keeps ``grasp`` physical, or none; the
-    opening is the new extent plus the grasp's own ``margin`` (what it had at the start)."""
-    best_grasp, accepted = grasp, jnp.zeros((), bool)
+    """The longest fraction of ``update`` (scaled twist ``(6,)``) that keeps ``grasp`` physical, with the
+    opening its contacts ask for (extent plus the grasp's own ``margin``), and that fraction (0: none)."""
+    best_grasp, taken = grasp, jnp.zeros((), update.dtype)
     for fraction in reversed(STEP_FRACTIONS):  # shortest first, so the longest feasible one ends on top
         moved = grasp.perturbed(fraction * update * setup.twist_unit)
         ok, extent = _physical(moved, approach0, setup, config)
         width = jnp.minimum(extent + margin, config.gripper.max_opening).astype(grasp.width.dtype)
         candidate = Grasp(moved.T_object_gripper, width)
         best_grasp = jax.tree.map(lambda a, b, ok=ok: jnp.where(ok, a, b), candidate, best_grasp)
-        accepted = accepted | ok
-    return best_grasp, accepted
+        taken = jnp.where(ok, fraction, taken)
+    return best_grasp, taken
 
 
 @functools.partial(jax.jit, static_argnames=("optimizer", "config"))
 def _step(state: RefineState, setup: _Setup, *, optimizer, config: _Config):
     """One refinement step of every grasp: evaluate the proposed poses; where one beats the best so far it
-    becomes the base and the optimiser takes its gradient, elsewhere the base stays and its update is halved
-    (a backtracking trust region, so the best objective never falls); then propose the next poses.
-    Returns (new state, objective and diagnostics at the evaluated poses)."""
+    becomes the base and the optimiser takes its gradient there; elsewhere the base stays and the next
+    proposal is half as long as the rejected one (a backtracking trust region, so the best objective never
+    falls); then propose the next poses. Returns (new state, diagnostics: ``shortfall``, ``improved``,
+    ``resisted``, ``cost``, ``slack``, ``grad_norm`` at the evaluated poses)."""
     deltas = jnp.zeros(state.grasps.width.shape + (6,), state.grasps.width.dtype)
     grads, (shortfall, aux) = jax.grad(_batch_shortfall, has_aux=True)(deltas, state.grasps, setup, config)
+    shortfall = shortfall.astype(state.base_shortfall.dtype)
     # No NaN reaches a pose: a non-finite gradient (never seen) would stop that grasp instead.
     grads = jnp.where(jnp.all(jnp.isfinite(grads), axis=-1, keepdims=True), grads, 0.0)
     improved = shortfall < state.base_shortfall  # (n,)
-    if not config.backtracking:  # plain optimiser steps: every evaluated pose becomes the base
-        improved = jnp.ones_like(improved)
+    # Plain optimiser steps without backtracking: every evaluated pose becomes the base.
+    rebase = improved if config.backtracking else jnp.ones_like(improved)
     updates, opt_state = jax.vmap(optimizer.update)(grads, state.opt_state, deltas)
 
     def keep(new, old):
-        return jnp.where(improved.reshape(improved.shape + (1,) * (new.ndim - 1)), new, old)
+        return jnp.where(rebase.reshape(rebase.shape + (1,) * (new.ndim - 1)), new, old)
 
     base = jax.tree.map(keep, state.grasps, state.base)
     base_update = keep(updates.astype(deltas.dtype), state.base_update)
-    opt_state = jax.tree.map(lambda new, old: keep(new, old) if jnp.ndim(new) else new, opt_state, state.opt_state)
-    trust = jnp.where(improved, jnp.minimum(2.0 * state.trust, 1.0), 0.5 * state.trust).astype(state.trust.dtype)
-    proposal, moved = jax.vmap(lambda g, u, a, m: _project(g, u, a, m, setup, config))(
+    opt_state = jax.tree.map(keep, opt_state, state.opt_state)
+    # After a rejection, shorter than what was evaluated (a proposal that moved nothing was the base itself).
+    evaluated = state.trust * jnp.where(state.taken > 0, state.taken, STEP_FRACTIONS[-1])
+    trust = jnp.where(rebase, jnp.minimum(2.0 * state.trust, 1.0), 0.5 * evaluated).astype(state.trust.dtype)
+    proposal, taken = jax.vmap(lambda g, u, a, m: _project(g, u, a, m, setup, config))(
         base, trust[:, None] * base_update, state.approach0, state.margin)
-    info = dict(shortfall=shortfall, improved=improved, moved=moved, trust=trust,
-                grad_norm=jnp.linalg.norm(grads, axis=-1), **aux)
-    new_state = RefineState(proposal, base, jnp.where(improved, shortfall, state.base_shortfall), base_update, trust,
-                            opt_state, state.approach0, state.margin, state.step + 1)
+    info = dict(shortfall=shortfall, improved=improved, grad_norm=jnp.linalg.norm(grads, axis=-1), **aux)
+    new_state = state._replace(grasps=proposal, base=base, base_update=base_update, trust=trust,
+                               base_shortfall=jnp.where(rebase, shortfall, state.base_shortfall),
+                               taken=taken.astype(trust.dtype), opt_state=opt_state, step=state.step + 1)
     return new_state, info
 
 
@@ -280,15 +300,16 @@ class RefineResult:
     """Outcome of `refine` for ``n`` grasps and ``S`` steps.
 
     Attributes:
-        grasps: the refined grasps, ``(n,)``: per grasp its best pose along the trajectory (by objective)
-            that passes `sampling.check_grasps`, with the opening its contacts ask for.
+        grasps: the refined grasps, ``(n,)``: per grasp the pose of its trajectory that `refine` returns (the
+            best on validation perturbations among the start and a few of the best poses that pass
+            `sampling.check_grasps`), with the opening its contacts ask for.
         initial: the grasps refinement started from, ``(n,)``.
-        objective: the smoothed robust quality on the run's fixed perturbations at every pose of the
-            trajectory, ``(S + 1, n)`` (row 0: the start).
+        objective: the smoothed robust quality on the run's perturbations at every evaluated pose of the
+            trajectory, ``(S + 1, n)`` float64 numpy (row 0: the start; rejected proposals included).
         trajectory: the poses ``T_object_gripper`` along the way, ``(S + 1, n, 7)`` (jaxlie ``wxyz_xyz``).
         widths: the openings along the way, ``(S + 1, n)``.
-        accepted: whether the pose proposed at step ``s`` beat grasp ``i``'s best so far (and became the base
-            of the next step), ``(S, n)``.
+        accepted: whether the pose proposed at step ``s`` beat grasp ``i``'s best so far (with backtracking it
+            then became the base of the next step), ``(S, n)``.
         resisted: fraction of the run's perturbation–pose pairs held at every pose, ``(S + 1, n)``.
         collision_free: `sampling.check_grasps` passed at every pose of the trajectory, ``(S + 1, n)``.
         chosen_step: which trajectory pose each returned grasp is, ``(n,)``.
@@ -345,7 +366,9 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
         task: a `tasks.Task` or its name (``"lift"``, ``"lift-rotate"``).
         steps: optimiser steps (default 50).
         optimizer: any optax transformation, run per grasp on the scaled twist (units `TRANSLATION_UNIT`,
-            `ROTATION_UNIT`); default `default_optimizer` (Adam, cosine decay from ``learning_rate``).
+            `ROTATION_UNIT`) as a minimiser of the shortfall ``1 − q̃``; default `default_optimizer` (normalised
+            gradient steps of length ``learning_rate``, default 2, cosine-decayed). The optimiser is a static
+            argument of the compiled step: build yours once and reuse it, or every call compiles anew.
         num_perturbations: ``K``, the perturbations averaged over (default 20), drawn once from ``seed`` (with
             ``translation_std``, ``rotation_std``) and fixed for the run; run again with another ``seed``
             (e.g. from ``result.grasps``) to resample them.
@@ -360,6 +383,12 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
             the objective is a smoothed estimate anyway, and this saves ~10 % of a step; re-scoring uses 128).
         gripper, friction, solver_options, epsilon, acquisition_force: as for `scoring.score`.
         dtype: computation dtype (default the grasps'; float32 is the fast choice).
+        candidates: trajectory poses (the start among them) scored on validation perturbations to pick the
+            one returned (default 4; 1 returns the best by the run's own objective, with no extra scoring).
+        backtracking: drop proposals that do not improve and halve the step (default True).
+        resample_every: draw fresh perturbations every this many steps (default 0: fixed for the run, as the
+            objective's smoothing assumes; at a resampling step the evaluated pose becomes the base, as
+            shortfalls on different draws do not compare).
         rescore: score the starting and refined grasps with `scoring.score` on fresh perturbations (``seed``'s
             scoring stream, which the optimiser never sees) and return them as ``before`` and ``after``.
         progress: show a progress bar (default: when there is more than one step).
@@ -381,6 +410,9 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
                            f"[0, π]; got {temperature}, {slack_weight}, {max_approach_change}.")
     if not (np.isfinite(friction) and friction > 0):
         raise JaxworkError(f"The friction coefficient must be positive, got {friction}.")
+    if candidates < 1 or resample_every < 0:
+        raise JaxworkError(f"candidates must be at least 1 and resample_every non-negative, got {candidates} and "
+                           f"{resample_every}.")
     gripper = gripper or ParallelJawGripper()
     options = solver_options or SolverOptions()
     optimizer = optimizer or default_optimizer(steps, learning_rate)
@@ -400,8 +432,10 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
     # the grasp axis, the pads touch first where the object bulges): the opening changes only with the object.
     physical, extent = _physical_batch(grasps, approach0, setup, config=config)
     margin = jnp.where(physical, jnp.maximum(grasps.width - extent, 2 * MIN_CLEARANCE), 2 * CLEARANCE)
-    state = RefineState(grasps, grasps, jnp.full((n,), jnp.inf, dtype), deltas, jnp.ones((n,), dtype),
-                        jax.vmap(optimizer.init)(deltas), approach0, margin.astype(dtype), jnp.zeros((), jnp.int32))
+    state = RefineState(grasps=grasps, base=grasps, base_shortfall=jnp.full((n,), jnp.inf, dtype),
+                        base_update=deltas, trust=jnp.ones((n,), dtype), taken=jnp.ones((n,), dtype),
+                        opt_state=jax.vmap(optimizer.init)(deltas), approach0=approach0,
+                        margin=margin.astype(dtype), step=jnp.zeros((), jnp.int32))
     history, times = [], []
     bar = tqdm(range(steps), desc=f"refining {n} grasps", unit="step", leave=False,
                disable=(progress is False) or (progress is None and steps <= 1))
@@ -437,7 +471,6 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
     flat_poses = np.asarray(jaxlie.SE3(jnp.asarray(poses.reshape(-1, 7), jnp.float64 if dtype == jnp.float64
                                                    else jnp.float32)).as_matrix(), np.float64)
     passed = check_grasps(obj.mesh, gripper, flat_poses, widths.reshape(-1)).passed.reshape(widths.shape)
-    passed[0] = True  # never worse than the start: the start is returned when nothing else passes
     score_kwargs = dict(gripper=gripper, friction=friction, num_perturbations=num_perturbations,
                         translation_std=translation_std, rotation_std=rotation_std, solver_options=options,
                         epsilon=epsilon, acquisition_force=acquisition_force, progress=False)
@@ -457,27 +490,37 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
 
 
 def _select(obj, task, poses, widths, shortfall, passed, candidates, seed, dtype, score_kwargs) -> np.ndarray:
-    """Which trajectory pose each grasp returns, ``(n,)``: among the start and the ``candidates − 1`` best
-    poses by the run's objective that pass the host checks, the best by ``q_w`` on validation perturbations
-    (a stream of ``seed`` that neither the optimiser nor the re-scoring sees; ties keep the earlier pose), so
-    that a pose that only suits the run's fixed draws is not returned. ``candidates = 1``: the best by the run's
-    objective."""
+    """Which trajectory pose each grasp returns, ``(n,)``.
+
+    Candidates: the start (returned if nothing else qualifies, even if it fails the host checks) and the
+    ``candidates − 1`` distinct poses with the least shortfall on the run's perturbations among those that pass
+    `sampling.check_grasps`. The winner is the best by ``q_w`` on validation perturbations (a stream of
+    ``seed`` that neither the optimiser nor the re-scoring sees; ties keep the start), so that a pose that only
+    suits the run's fixed draws is not returned. ``candidates = 1``: the best passing pose by the run's
+    shortfall, or the start.
+    """
     n = shortfall.shape[1]
-    ranked = np.argsort(np.where(passed, shortfall, np.inf), axis=0, kind="stable")
+    picks = np.zeros((max(candidates, 1), n), np.int64)  # unfilled slots repeat the start
+    for i in range(n):
+        order = np.argsort(np.where(passed[:, i], shortfall[:, i], np.inf), kind="stable")
+        seen, slot = {poses[0, i].tobytes()}, 1 if candidates > 1 else 0
+        for row in order:
+            if slot == len(picks) or not passed[row, i] or not np.isfinite(shortfall[row, i]):
+                break
+            key = poses[row, i].tobytes()
+            if key not in seen:
+                seen.add(key)
+                picks[slot, i] = row
+                slot += 1
     if candidates <= 1:
-        return ranked[0]
-    picks = [np.zeros(n, np.int64)]
-    for row in ranked:
-        if len(picks) == candidates:
-            break
-        picks.append(np.where(passed[row, np.arange(n)], row, 0))
-    picks = np.sort(np.stack(picks), axis=0)  # (C, n), earlier poses first
+        return picks[0]
     flat = lambda x: x[picks, np.arange(n)].reshape((-1,) + x.shape[2:])  # noqa: E731
     grasps = Grasp(jaxlie.SE3(jnp.asarray(flat(poses), dtype)), jnp.asarray(flat(widths), dtype))
     validation = int(jax.random.randint(jax.random.fold_in(jax.random.key(seed), _VALIDATION_STREAM), (), 0,
                                         2**31 - 1))
-    q = np.asarray(score(obj, grasps, task, seed=validation, **score_kwargs).q_w).reshape(picks.shape)
-    return picks[np.argmax(q, axis=0), np.arange(n)]
+    q = np.asarray(score(obj, grasps, task, seed=validation, **score_kwargs).q_w, np.float64)
+    q = np.nan_to_num(q.reshape(picks.shape), nan=-np.inf)
+    return picks[np.argmax(q, axis=0), np.arange(n)]  # the first maximum: the start on ties
 
 
 def _make_setup(obj, task: Task, gripper, friction, num_perturbations, translation_std, rotation_std, seed,
@@ -510,7 +553,7 @@ def refinement_objective(obj, grasps: Grasp, task: Task | str = "lift", *, num_p
                          acquisition_force: float = ACQUISITION_FORCE, dtype=None):
     """The objective `refine` climbs, as a function ``f(deltas: (n, 6)) -> (n,)`` of the scaled twists at
     ``grasps`` (units `TRANSLATION_UNIT`, `ROTATION_UNIT`): for inspection, plotting and gradient checks.
-    Arguments as for `refine`."""
+    Arguments as for `refine`, except ``num_perturbations`` (default 4 here, for cheap checks)."""
     task = Task.named(task) if isinstance(task, str) else task
     _check_choice("objective", objective, OBJECTIVES)
     _check_choice("pose_reduction", pose_reduction, POSE_REDUCTIONS)

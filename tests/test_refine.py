@@ -1,6 +1,10 @@
 """Grasp refinement (`jaxwork.refine`): gradients of the whole chain, no NaN on bad grasps, re-scored gains,
-the command line. The runs share one batch shape and step count (8 grasps, 8 perturbations, 3 steps), so the
-step compiles once per worker, the command line included (run in process); the full study (64 grasps × 50 steps, four objects, both tasks) is benchmarks/refine_study.py."""
+the command line.
+
+The runs share one batch shape and step count (8 grasps, 8 perturbations, 3 steps), so the step compiles once
+per worker, the command line included (run in process). The full study (64 grasps × 50 steps, four objects,
+both tasks) is benchmarks/refine_study.py.
+"""
 
 import jax
 import jax.numpy as jnp
@@ -54,12 +58,13 @@ def test_refinement_gives_no_nan_for_grasps_that_miss_or_start_inside(cup, sampl
     for name in ("objective", "trajectory", "widths", "resisted"):
         assert bool(jnp.all(jnp.isfinite(getattr(result, name)))), name
     assert bool(jnp.all(jnp.isfinite(result.after.q_w)))
-    accepted = np.asarray(result.accepted)
-    assert not accepted[:, -2:].any()  # neither bad grasp may move: no step keeps them physical
-    np.testing.assert_array_equal(np.asarray(result.grasps.T_object_gripper.wxyz_xyz)[-2:],
-                                  np.asarray(grasps.T_object_gripper.wxyz_xyz)[-2:])
+    # Neither bad grasp may move (no step keeps them physical), so each returns its start.
+    np.testing.assert_array_equal(np.asarray(result.trajectory)[:, -2:],
+                                  np.broadcast_to(np.asarray(grasps.T_object_gripper.wxyz_xyz)[-2:],
+                                                  (STEPS + 1, 2, 7)))
     assert float(result.after.q_w[-2]) == 0.0  # a grasp that misses holds nothing
-    assert accepted[:, :-2].mean() > 0.5  # the sampled grasps do move
+    moved = np.any(np.asarray(result.trajectory)[1:, :-2] != np.asarray(result.trajectory)[0, :-2], axis=(0, 2))
+    assert moved.mean() > 0.5  # the sampled grasps do move
     assert result.grasps.width.dtype == jnp.float32  # dtype in, dtype out
 
 
