@@ -7,7 +7,7 @@ splits one step into its parts, each compiled apart and timed as a median of thr
 (perturbed REACH patches, friction wrenches and limit-surface fits), the whole objective forward (contacts,
 stiffness, minimal-force solves, work), and its gradient (the step's main cost).
 
-Run:  python benchmarks/refine.py [--json] [--steps 5] [--large-steps 3] [--skip-large]
+Run:  python benchmarks/refine.py [--json] [--steps 4] [--large-steps 2] [--skip-large]
 The last line with --json is one JSON object with a record per configuration.
 """
 
@@ -31,6 +31,8 @@ import _common  # noqa: E402
 import jaxwork as jw  # noqa: E402
 from jaxwork import refinement  # noqa: E402  (the module jaxwork/refine.py; jw.refine is the function)
 from jaxwork.limit_surface import grasp_limit_surfaces  # noqa: E402
+from jaxwork.metrics import ACQUISITION_FORCE, DEFAULT_EPSILON  # noqa: E402
+from jaxwork.scoring import ROTATION_STD, TRANSLATION_STD  # noqa: E402
 
 PERTURBATIONS = 20
 
@@ -44,8 +46,9 @@ def run(name, task_name, grasps_n, model, steps, dtype=jnp.float32) -> dict:
     grasps = jw.sample_grasps(obj, grasps_n, seed=0, dtype=dtype)
     options = jw.SolverOptions(model=model)
     start = time.perf_counter()
+    # candidates=1: no validation scoring after the steps, which this benchmark does not time.
     result = jw.refine(obj, grasps, task_name, steps=steps, num_perturbations=PERTURBATIONS, seed=0,
-                       solver_options=options, progress=False)
+                       solver_options=options, candidates=1, progress=False)
     total = time.perf_counter() - start
     return {
         "object": name, "task": task_name, "grasps": int(grasps.width.shape[0]), "perturbations": PERTURBATIONS,
@@ -67,7 +70,8 @@ def breakdown(name, task_name, grasps_n, dtype=jnp.float32) -> dict:
     config = refinement._Config(gripper=gripper, solver_options=jw.SolverOptions(), objective="work",
                                 pose_reduction="min", temperature=0.01, slack_weight=1.0,
                                 clearance=refinement.CLEARANCE, min_approach_cos=0.0)
-    setup = refinement._make_setup(obj, task, gripper, 0.5, PERTURBATIONS, 0.002, 0.05, 0, 64, 1e-4, 20.0, dtype)
+    setup = refinement._make_setup(obj, task, gripper, 0.5, PERTURBATIONS, TRANSLATION_STD, ROTATION_STD, 0, 64,
+                                   DEFAULT_EPSILON, ACQUISITION_FORCE, dtype)
     deltas = jnp.zeros((grasps.width.shape[0], 6), dtype)
 
     def contacts(d):
@@ -95,12 +99,13 @@ def breakdown(name, task_name, grasps_n, dtype=jnp.float32) -> dict:
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true")
-    parser.add_argument("--steps", type=int, default=5, help="steps per 64-grasp configuration (median of the "
+    parser.add_argument("--steps", type=int, default=4, help="steps per 64-grasp configuration (median of the "
                                                              "steps after the first)")
-    parser.add_argument("--large-steps", type=int, default=3, help="steps for the 1,024-grasp configuration")
+    parser.add_argument("--large-steps", type=int, default=2, help="steps for the 1,024-grasp configuration")
     parser.add_argument("--skip-large", action="store_true", help="leave out the 1,024-grasp configuration")
     args = parser.parse_args(argv)
     records = [breakdown("cup", "lift", 64)]
+    print(records[-1], flush=True)
     configs = [("cup", "lift", 64, "ellipsoid", args.steps), ("cup", "lift-rotate", 64, "ellipsoid", args.steps),
                ("cup", "lift", 64, "linearized", args.steps)]
     if (Path(__file__).resolve().parents[2] / "shared" / "data" / "paper-objects").is_dir():

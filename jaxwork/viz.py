@@ -515,9 +515,10 @@ def plot_refinement(obj, result, path=None, *, max_faces: int = 4000, title: str
 
     (a) draws each starting grasp as a thin grey segment between its contacts, each refined grasp as a
     segment coloured by its gain in re-scored ``q_w`` (`QUALITY_CMAP`, red worse, green better), and the path
-    of its centre from the start to the returned pose. (b) plots ``1 − q_w`` after against before on log
-    axes (below the diagonal: better; ``q_w = 1`` drawn at 1e-6). (c) the smoothed robust objective on the
-    run's fixed perturbations per grasp (thin) and its mean (bold), with the returned steps marked.
+    of its centre through the evaluated poses (rejected proposals included) up to the returned one. (b) plots
+    ``1 − q_w`` after against before on log axes (below the diagonal: better; ``q_w = 1`` drawn at 1e-6).
+    (c) the smoothed robust objective on the run's perturbations per grasp, best so far (thin), and its mean
+    (bold), with the returned poses marked.
     Axes labels: ``"grasps"``, ``"before-after"``, ``"objective"``.
 
     Args:
@@ -582,14 +583,15 @@ def plot_refinement(obj, result, path=None, *, max_faces: int = 4000, title: str
 
     ax = fig.add_subplot(1, 3, 3)
     steps = np.arange(objective.shape[0])
-    ax.plot(steps, objective, color="grey", lw=0.5, alpha=0.5)
-    ax.plot(steps, objective.mean(axis=1), color="black", lw=2.0, label="mean")
+    best = np.fmax.accumulate(objective, axis=0)  # rejected proposals are not kept: the best so far is
+    ax.plot(steps, best, color="grey", lw=0.5, alpha=0.5)
+    ax.plot(steps, best.mean(axis=1), color="black", lw=2.0, label="mean")
     ax.scatter(chosen, objective[chosen, np.arange(n)], s=10, color="tab:green", zorder=3, label="returned")
-    lo = np.quantile(objective, 0.1)
-    ax.set_ylim(max(lo - 0.05 * (1 - lo), objective.min()), min(1.0, objective.max()) + 0.02 * (1 - lo))
+    lo = np.quantile(best, 0.1)
+    ax.set_ylim(max(lo - 0.05 * (1 - lo), best.min()), min(1.0, best.max()) + 0.02 * (1 - lo))
     ax.set_xlabel("step")
     ax.set_ylabel("smoothed robust quality")
-    ax.set_title("(c) objective on the run's perturbations", fontsize=9)
+    ax.set_title("(c) best objective so far, run's perturbations", fontsize=9)
     ax.legend(fontsize=7, loc="lower right")
     ax.set_label("objective")
 

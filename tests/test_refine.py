@@ -15,6 +15,7 @@ from jax.test_util import check_grads
 
 import jaxwork as jw
 from jaxwork.cli import main, read_grasps
+from jaxwork.sampling import check_grasps
 
 N, K, STEPS = 8, 8, 3
 
@@ -54,7 +55,7 @@ def test_gradients_of_the_whole_chain_pass_check_grads_in_float64(cup, sampled):
 
 def test_refinement_gives_no_nan_for_grasps_that_miss_or_start_inside(cup, sampled):
     grasps = _with_bad_grasps(sampled)
-    result = jw.refine(cup, grasps, "lift", steps=STEPS, num_perturbations=K, progress=False)
+    result = jw.refine(cup, grasps, "lift", steps=STEPS, num_perturbations=K, candidates=1, progress=False)
     for name in ("objective", "trajectory", "widths", "resisted"):
         assert bool(jnp.all(jnp.isfinite(getattr(result, name)))), name
     assert bool(jnp.all(jnp.isfinite(result.after.q_w)))
@@ -65,7 +66,7 @@ def test_refinement_gives_no_nan_for_grasps_that_miss_or_start_inside(cup, sampl
     assert float(result.after.q_w[-2]) == 0.0  # a grasp that misses holds nothing
     moved = np.any(np.asarray(result.trajectory)[1:, :-2] != np.asarray(result.trajectory)[0, :-2], axis=(0, 2))
     assert moved.mean() > 0.5  # the sampled grasps do move
-    assert result.grasps.width.dtype == jnp.float32  # dtype in, dtype out
+    assert result.grasps.width.dtype == jnp.float32 and result.trajectory.dtype == jnp.float32  # dtype in = out
 
 
 def test_refined_grasps_score_better_on_fresh_perturbations(cup, sampled):
@@ -73,10 +74,11 @@ def test_refined_grasps_score_better_on_fresh_perturbations(cup, sampled):
     before, after = np.asarray(result.before.q_w), np.asarray(result.after.q_w)
     print(f"\nq_w {before.mean():.5f} -> {after.mean():.5f}, {np.sum(after > before)} of {N} better")
     assert after.mean() > before.mean()
-    assert np.asarray(result.collision_free)[np.asarray(result.chosen_step), np.arange(N)].all()
-    # Re-scoring uses the scoring stream of the seed, never the refinement's own perturbations.
-    again = jw.score(cup, result.grasps, "lift", num_perturbations=K, seed=0, progress=False)
-    np.testing.assert_allclose(np.asarray(again.q_w), after)
+    # Every grasp that moved passes the Dex-Net-style checks at its returned pose and opening (recomputed here).
+    moved = np.asarray(result.chosen_step) > 0
+    check = check_grasps(cup.mesh, jw.ParallelJawGripper(), np.asarray(result.grasps.T_object_gripper.as_matrix(),
+                                                                       np.float64), np.asarray(result.grasps.width))
+    assert check.passed[moved].all()
 
 
 def test_bad_arguments_raise_one_clear_error(cup, sampled):
