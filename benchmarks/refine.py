@@ -7,7 +7,7 @@ splits one step into its parts, each compiled apart and timed as a median of thr
 (perturbed REACH patches, friction wrenches and limit-surface fits), the whole objective forward (contacts,
 stiffness, minimal-force solves, work), and its gradient (the step's main cost).
 
-Run:  python benchmarks/refine.py [--json] [--steps 4] [--large-steps 2] [--skip-large]
+Run:  python benchmarks/refine.py [--json] [--steps 3] [--large-steps 2] [--skip-large]
 The last line with --json is one JSON object with a record per configuration.
 """
 
@@ -99,17 +99,16 @@ def breakdown(name, task_name, grasps_n, dtype=jnp.float32) -> dict:
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true")
-    parser.add_argument("--steps", type=int, default=4, help="steps per 64-grasp configuration (median of the "
+    parser.add_argument("--steps", type=int, default=3, help="steps per 64-grasp configuration (median of the "
                                                              "steps after the first)")
     parser.add_argument("--large-steps", type=int, default=2, help="steps for the 1,024-grasp configuration")
     parser.add_argument("--skip-large", action="store_true", help="leave out the 1,024-grasp configuration")
     args = parser.parse_args(argv)
     records = [breakdown("cup", "lift", 64)]
     print(records[-1], flush=True)
-    configs = [("cup", "lift", 64, "ellipsoid", args.steps), ("cup", "lift-rotate", 64, "ellipsoid", args.steps),
-               ("cup", "lift", 64, "linearized", args.steps)]
-    if (Path(__file__).resolve().parents[2] / "shared" / "data" / "paper-objects").is_dir():
-        configs.append(("plastic_cup", "lift", 64, "ellipsoid", args.steps))
+    # The 64 × 20 step on the paper's objects and for lifting-and-rotating is also measured, 50 steps each, by
+    # refine_study.py (its step_s).
+    configs = [("cup", "lift", 64, "ellipsoid", args.steps), ("cup", "lift", 64, "linearized", args.steps)]
     if not args.skip_large:
         configs.append(("cup", "lift", 1024, "ellipsoid", args.large_steps))
     for config in configs:

@@ -53,26 +53,24 @@ def test_gradients_of_the_whole_chain_pass_check_grads_in_float64(cup, sampled):
     check_grads(f, (deltas,), order=1, modes=("rev",), eps=1e-5, atol=2e-4, rtol=2e-3)
 
 
-def test_refinement_gives_no_nan_for_grasps_that_miss_or_start_inside(cup, sampled):
+def test_refinement_improves_sampled_grasps_and_gives_no_nan_for_grasps_that_miss_or_start_inside(cup, sampled):
     grasps = _with_bad_grasps(sampled)
-    result = jw.refine(cup, grasps, "lift", steps=STEPS, num_perturbations=K, candidates=1, progress=False)
+    result = jw.refine(cup, grasps, "lift", steps=STEPS, num_perturbations=K, progress=False)
     for name in ("objective", "trajectory", "widths", "resisted"):
-        assert bool(jnp.all(jnp.isfinite(getattr(result, name)))), name
+        assert bool(jnp.all(jnp.isfinite(jnp.asarray(getattr(result, name))))), name
     assert bool(jnp.all(jnp.isfinite(result.after.q_w)))
     # Neither bad grasp may move (no step keeps them physical), so each returns its start.
     np.testing.assert_array_equal(np.asarray(result.trajectory)[:, -2:],
                                   np.broadcast_to(np.asarray(grasps.T_object_gripper.wxyz_xyz)[-2:],
                                                   (STEPS + 1, 2, 7)))
     assert float(result.after.q_w[-2]) == 0.0  # a grasp that misses holds nothing
-    moved = np.any(np.asarray(result.trajectory)[1:, :-2] != np.asarray(result.trajectory)[0, :-2], axis=(0, 2))
-    assert moved.mean() > 0.5  # the sampled grasps do move
     assert result.grasps.width.dtype == jnp.float32 and result.trajectory.dtype == jnp.float32  # dtype in = out
 
-
-def test_refined_grasps_score_better_on_fresh_perturbations(cup, sampled):
-    result = jw.refine(cup, sampled, "lift", steps=STEPS, num_perturbations=K, progress=False)
-    before, after = np.asarray(result.before.q_w), np.asarray(result.after.q_w)
-    print(f"\nq_w {before.mean():.5f} -> {after.mean():.5f}, {np.sum(after > before)} of {N} better")
+    # The sampled grasps move, and score better on fresh perturbations.
+    trajectory = np.asarray(result.trajectory)[:, :-2]
+    assert np.any(trajectory[1:] != trajectory[0], axis=(0, 2)).mean() > 0.5
+    before, after = np.asarray(result.before.q_w)[:-2], np.asarray(result.after.q_w)[:-2]
+    print(f"\nq_w {before.mean():.5f} -> {after.mean():.5f}, {np.sum(after > before)} of {before.size} better")
     assert after.mean() > before.mean()
     # Every grasp that moved passes the Dex-Net-style checks at its returned pose and opening (recomputed here).
     moved = np.asarray(result.chosen_step) > 0
