@@ -103,19 +103,24 @@ def main(argv=None):
                                                              "steps after the first)")
     parser.add_argument("--large-steps", type=int, default=2, help="steps for the 1,024-grasp configuration")
     parser.add_argument("--skip-large", action="store_true", help="leave out the 1,024-grasp configuration")
+    parser.add_argument("--skip-linearized", action="store_true", help="leave out the linearised-model run")
+    parser.add_argument("--note", default="", help="a remark stored with the results (e.g. other load)")
     args = parser.parse_args(argv)
     records = [breakdown("cup", "lift", 64)]
     print(records[-1], flush=True)
     # The 64 × 20 step on the paper's objects and for lifting-and-rotating is also measured, 50 steps each, by
     # refine_study.py (its step_s).
-    configs = [("cup", "lift", 64, "ellipsoid", args.steps), ("cup", "lift", 64, "linearized", args.steps)]
+    configs = [("cup", "lift", 64, "ellipsoid", args.steps)]
+    if not args.skip_linearized:
+        configs.append(("cup", "lift", 64, "linearized", args.steps))
     if not args.skip_large:
         configs.append(("cup", "lift", 1024, "ellipsoid", args.large_steps))
     for config in configs:
         records.append(run(*config))
         print(records[-1], flush=True)
     _common.emit({"benchmark": "refine", "environment": _common.environment(), "code": _common.code_version(),
-                  "target": "64 x 20 step under 0.1 s in float32 on 2 CPU cores", "records": records}, args.json)
+                  "target": "64 x 20 step under 0.1 s in float32 on 2 CPU cores", "note": args.note,
+                  "records": records}, args.json)
 
 
 if __name__ == "__main__":
