@@ -104,14 +104,16 @@ def main(argv=None):
     parser.add_argument("--large-steps", type=int, default=2, help="steps for the 1,024-grasp configuration")
     parser.add_argument("--skip-large", action="store_true", help="leave out the 1,024-grasp configuration")
     parser.add_argument("--skip-linearized", action="store_true", help="leave out the linearised-model run")
+    parser.add_argument("--large-only", action="store_true", help="only the 1,024-grasp configuration")
     parser.add_argument("--note", default="", help="a remark stored with the results (e.g. other load)")
     args = parser.parse_args(argv)
-    records = [breakdown("cup", "lift", 64)]
-    print(records[-1], flush=True)
+    records = [] if args.large_only else [breakdown("cup", "lift", 64)]
+    if records:
+        print(records[-1], flush=True)
     # The 64 × 20 step on the paper's objects and for lifting-and-rotating is also measured, 50 steps each, by
     # refine_study.py (its step_s).
-    configs = [("cup", "lift", 64, "ellipsoid", args.steps)]
-    if not args.skip_linearized:
+    configs = [] if args.large_only else [("cup", "lift", 64, "ellipsoid", args.steps)]
+    if not (args.skip_linearized or args.large_only):
         configs.append(("cup", "lift", 64, "linearized", args.steps))
     if not args.skip_large:
         configs.append(("cup", "lift", 1024, "ellipsoid", args.large_steps))
