@@ -355,7 +355,7 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
            friction: float = 0.5, translation_std: float = TRANSLATION_STD, rotation_std: float = ROTATION_STD,
            num_twists: int = 64, solver_options: SolverOptions | None = None, epsilon: float = DEFAULT_EPSILON,
            acquisition_force: float = ACQUISITION_FORCE, dtype=None, candidates: int = 4,
-           backtracking: bool = True, resample_every: int = 0, rescore: bool = True,
+           backtracking: bool = True, resample_every: int = 0, chunk_size: int = 64, rescore: bool = True,
            progress: bool | None = None) -> RefineResult:
     """Refine ``grasps`` (a batched `Grasp`, ``(n,)``) on ``obj`` for ``task`` by gradient ascent on the
     smoothed robust quality (module docstring), all grasps in one compiled step.
@@ -389,6 +389,8 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
         resample_every: draw fresh perturbations every this many steps (default 0: fixed for the run, as the
             objective's smoothing assumes; at a resampling step the evaluated pose becomes the base, as
             shortfalls on different draws do not compare).
+        chunk_size: grasps per compiled step (default 64); larger batches run as several chunks a step, since
+            the gradient of 64 grasps × 20 perturbations holds ~4 GB in float32 (1,024 at once asked for 66 GB).
         rescore: score the starting and refined grasps with `scoring.score` on fresh perturbations (``seed``'s
             scoring stream, which the optimiser never sees) and return them as ``before`` and ``after``.
         progress: show a progress bar (default: when there is more than one step).
@@ -410,9 +412,9 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
                            f"[0, π]; got {temperature}, {slack_weight}, {max_approach_change}.")
     if not (np.isfinite(friction) and friction > 0):
         raise JaxworkError(f"The friction coefficient must be positive, got {friction}.")
-    if candidates < 1 or resample_every < 0:
-        raise JaxworkError(f"candidates must be at least 1 and resample_every non-negative, got {candidates} and "
-                           f"{resample_every}.")
+    if candidates < 1 or resample_every < 0 or chunk_size < 1:
+        raise JaxworkError(f"candidates and chunk_size must be at least 1 and resample_every non-negative, got "
+                           f"{candidates}, {chunk_size} and {resample_every}.")
     gripper = gripper or ParallelJawGripper()
     options = solver_options or SolverOptions()
     optimizer = optimizer or default_optimizer(steps, learning_rate)
@@ -448,7 +450,8 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
             # Shortfalls on other draws do not compare: every evaluated pose becomes the base.
             state = state._replace(base_shortfall=jnp.full((n,), jnp.inf, dtype))
         start = time.perf_counter()
-        new_state, info = _step(state, setup, optimizer=optimizer, config=config)
+        new_state, info = _in_chunks(lambda part, setup=setup: _step(part, setup, optimizer=optimizer,
+                                                                     config=config), state, n, chunk_size)
         jax.block_until_ready(info)
         times.append(time.perf_counter() - start)
         history.append((state.grasps, info))
@@ -456,7 +459,7 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
         bar.set_postfix(best=f"{1 - float(jnp.mean(new_state.base_shortfall)):.5f}",
                         improved=f"{float(jnp.mean(info['improved'])):.2f}")
     bar.close()
-    final = _evaluate(state.grasps, setup, config=config)
+    final = _in_chunks(lambda part: _evaluate(part, setup, config=config), state.grasps, n, chunk_size)
 
     poses = np.stack([np.asarray(g.T_object_gripper.wxyz_xyz) for g, _ in history]
                      + [np.asarray(state.grasps.T_object_gripper.wxyz_xyz)])  # (S+1, n, 7)
@@ -487,6 +490,27 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
         collision_free=jnp.asarray(passed), chosen_step=jnp.asarray(chosen), before=before, after=after,
         task_name=task.name, step_s=float(np.median(times[1:])) if len(times) > 1 else float("nan"),
         compile_s=float(times[0]) if times else float("nan"))
+
+
+def _in_chunks(fn, tree, n: int, size: int):
+    """``fn`` over chunks of ``size`` along the leading axis of ``tree``'s ``(n, …)`` leaves (the last chunk padded
+    with copies of its last row, so every chunk has one compiled shape), outputs joined back to ``n``; leaves
+    without that axis (the step count) pass through. Memory is that of one chunk."""
+    if n <= size:
+        return fn(tree)
+
+    def batched(x):
+        return jnp.ndim(x) >= 1 and x.shape[0] == n
+
+    def part(x, start):
+        if not batched(x):
+            return x
+        piece = x[start:start + size]
+        short = size - piece.shape[0]
+        return jnp.concatenate([piece, jnp.repeat(piece[-1:], short, axis=0)]) if short else piece
+
+    outs = [fn(jax.tree.map(lambda x, s=start: part(x, s), tree)) for start in range(0, n, size)]
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:n] if jnp.ndim(xs[0]) >= 1 else xs[0], *outs)
 
 
 def _select(obj, task, poses, widths, shortfall, passed, candidates, seed, dtype, score_kwargs) -> np.ndarray:
