@@ -105,3 +105,19 @@ def test_command_line_refines_and_writes_a_table_that_reads_back(cup, tmp_path, 
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
     assert main(["refine", str(tmp_path / "missing.obj")]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_chunks_of_a_batch_join_back_to_the_whole():
+    """`refine` runs batches larger than chunk_size as padded chunks of one compiled shape."""
+    tree = {"x": jnp.arange(10.0), "y": jnp.arange(30.0).reshape(10, 3), "step": jnp.asarray(7)}
+    shapes = []
+
+    def fn(part):
+        shapes.append(part["x"].shape)
+        return {"x": 2 * part["x"], "y": part["y"] + 1, "step": part["step"] + 1}
+
+    out = jw.refinement._in_chunks(fn, tree, 10, 4)
+    assert shapes == [(4,), (4,), (4,)]
+    np.testing.assert_array_equal(out["x"], 2 * tree["x"])
+    np.testing.assert_array_equal(out["y"], tree["y"] + 1)
+    assert int(out["step"]) == 8
