@@ -313,9 +313,9 @@ def demo_command(args) -> int:
     return 0
 
 
-def score_command(args) -> int:
+def _object_grasps_task(args):
+    """``score`` and ``refine``'s common start: check the outputs, load the mesh, read or sample the grasps."""
     from . import objects
-    from .scoring import score
     from .tasks import Task
 
     _check_output(args.out, (".json", ".csv", ".npz"))
@@ -324,7 +324,13 @@ def score_command(args) -> int:
     obj = objects.load_object(args.mesh, mass=args.mass, stiffness=args.stiffness)
     if grasps is None:
         grasps = _sampled(obj, args.grasps, args.friction, args.seed)
-    task = Task.named(args.task)
+    return obj, grasps, Task.named(args.task)
+
+
+def score_command(args) -> int:
+    from .scoring import score
+
+    obj, grasps, task = _object_grasps_task(args)
     scores = score(obj, grasps, task, friction=args.friction, num_perturbations=args.perturbations, seed=args.seed)
     _print_best(scores, f"{obj.name}, {task.name}")
     if args.out:
@@ -342,17 +348,9 @@ def refine_command(args) -> int:
     # jaxlib 0.10 on CPU can hang waiting on a differentiated contact batch under asynchronous dispatch (see
     # tests/conftest.py); the command is an application, so it may set this for its own process.
     jax.config.update("jax_cpu_enable_async_dispatch", False)
-    from . import objects
     from .refine import refine
-    from .tasks import Task
 
-    _check_output(args.out, (".json", ".csv", ".npz"))
-    _check_output(args.figure, (".png",))
-    grasps = read_grasps(args.grasps_file) if args.grasps_file else None
-    obj = objects.load_object(args.mesh, mass=args.mass, stiffness=args.stiffness)
-    if grasps is None:
-        grasps = _sampled(obj, args.grasps, args.friction, args.seed)
-    task = Task.named(args.task)
+    obj, grasps, task = _object_grasps_task(args)
     n = grasps.width.shape[0]
     print(f"{obj.name}, {task.name}: refining {n} grasps for {args.steps} steps under {args.perturbations} "
           f"perturbations (objective {args.objective}, learning rate {args.learning_rate:g})")
