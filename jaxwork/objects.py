@@ -304,24 +304,18 @@ def _line_maps(angles, heights, radius_at, value_at) -> StiffnessMap:
     return StiffnessMap.from_points(locations, value_at(theta, z))
 
 
-def cup(mass: float = 0.1) -> ObjectModel:
-    """A thin-walled open plastic cup, like the paper's plastic cup (0.076 x 0.076 x 0.111 m).
+def thin_cup_mesh(z0: float, z1: float, r_base: float, r_rim: float, wall: float, fillet: float = 0.003,
+                  sections: int = _SECTIONS) -> trimesh.Trimesh:
+    """A watertight thin-walled open cup: a solid shell of revolution about ``z``.
 
-    A solid shell of revolution: outer radius 0.026 m at the base (z = -0.055) widening to 0.0375 m at the
-    rim (z = +0.055), wall 0.5 mm thick (side and bottom, measured normal to the wall), a 3 mm fillet at
-    the base and a rounded rim; open top.
-
-    Stiffness: 8 vertical lines x 10 heights on the outer wall (z from -0.045 to 0.05). Log-linear in height
-    through 2400 N/m near the base, 900 N/m mid-wall and 460 N/m at the rim, times `1 + 0.05 cos(2 theta)`
-    (a slightly oval cup): within the paper cup's range 437-2,526 N/m.
-
-    Centre of mass: the cup filled to 80 mm with `mass` of wet towels (the shell's few grams neglected):
-    the centroid of that frustum, (0, 0, -0.011).
+    Outer radius ``r_base`` at the base (``z = z0``, the outer bottom) widening linearly to ``r_rim`` at the
+    rim (``z = z1``); ``wall`` thick (side and bottom, normal to the wall); a ``fillet`` at the base and a
+    half-round rim; open top. Used by `cup` and by the simulator's shells (`jaxwork.sim`).
     """
-    z0, z1, r_base, r_rim, t, fillet = -0.055, 0.055, 0.026, 0.0375, 0.0005, 0.003
     alpha = math.atan2(r_rim - r_base, z1 - z0)  # taper of the wall from the vertical
     sin_a, cos_a = math.sin(alpha), math.cos(alpha)
     outward = np.array([cos_a, -sin_a])  # outward normal of the side wall in (r, z)
+    t = wall
 
     def outer_radius(z):
         return r_base + (np.asarray(z) - z0) * math.tan(alpha)
@@ -342,7 +336,29 @@ def cup(mass: float = 0.1) -> ObjectModel:
         _arc(c, fillet - t, -alpha, -math.pi / 2, 7),
         _line([c[0], z0 + t], [0.0, z0 + t], 5),
     )
-    mesh = trimesh.creation.revolve(profile, sections=_SECTIONS)
+    return trimesh.creation.revolve(profile, sections=sections)
+
+
+def cup(mass: float = 0.1) -> ObjectModel:
+    """A thin-walled open plastic cup, like the paper's plastic cup (0.076 x 0.076 x 0.111 m).
+
+    A solid shell of revolution: outer radius 0.026 m at the base (z = -0.055) widening to 0.0375 m at the
+    rim (z = +0.055), wall 0.5 mm thick (side and bottom, measured normal to the wall), a 3 mm fillet at
+    the base and a rounded rim; open top.
+
+    Stiffness: 8 vertical lines x 10 heights on the outer wall (z from -0.045 to 0.05). Log-linear in height
+    through 2400 N/m near the base, 900 N/m mid-wall and 460 N/m at the rim, times `1 + 0.05 cos(2 theta)`
+    (a slightly oval cup): within the paper cup's range 437-2,526 N/m.
+
+    Centre of mass: the cup filled to 80 mm with `mass` of wet towels (the shell's few grams neglected):
+    the centroid of that frustum, (0, 0, -0.011).
+    """
+    z0, z1, r_base, r_rim, t = -0.055, 0.055, 0.026, 0.0375, 0.0005
+    mesh = thin_cup_mesh(z0, z1, r_base, r_rim, t, fillet=0.003)
+    alpha = math.atan2(r_rim - r_base, z1 - z0)  # taper of the wall from the vertical
+
+    def outer_radius(z):
+        return r_base + (np.asarray(z) - z0) * math.tan(alpha)
 
     def stiffness(theta, z):
         h = (z - z0) / (z1 - z0)

@@ -1,0 +1,188 @@
+"""The dataset runner: objects (simulated stiffness maps), a trial plan, and trials in parallel processes.
+
+A dataset is a folder in the format `jaxwork.evaluate.load_dataset` reads:
+
+- ``objects/NAME.json`` (mesh, stiffness map, mass, friction, the `CupShell` parameters),
+  ``NAME.obj``, ``NAME.stiffness.json`` and ``NAME.measurements.json`` (every acquisition closing);
+- ``plan.jsonl``: the trials to run (id, object, task, grasp, squeeze force);
+- ``trials.jsonl``: one row per finished trial, appended as each finishes, so a rerun skips what is done.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import multiprocessing
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import JaxworkError
+from .shell import CupShell
+
+TABLE_CLEARANCE = 0.003  # m: a planned grasp's pads stay this far above the table
+
+
+def _pose_to_params(T: np.ndarray) -> list[float]:
+    """4x4 → jaxlie SE3 parameters (qw, qx, qy, qz, x, y, z)."""
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
+    q = np.array([w, x, y, z]) * (1 if w >= 0 else -1)
+    return [*map(float, q), *map(float, T[:3, 3])]
+
+
+def params_to_pose(params) -> np.ndarray:
+    """jaxlie SE3 parameters (qw, qx, qy, qz, x, y, z) → 4x4."""
+    from scipy.spatial.transform import Rotation
+
+    w, x, y, z, *t = params
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat([x, y, z, w]).as_matrix()
+    T[:3, 3] = t
+    return T
+
+
+def _write_json(path: Path, data) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
+
+
+# --------------------------------------------------------------------------------------------- objects
+
+
+def _acquire(args):
+    shell, repeats, seed = args
+    from .acquisition import acquire_stiffness
+
+    started = time.perf_counter()
+    smap, measurements = acquire_stiffness(shell, repeats=repeats, seed=seed)
+    return shell, smap, measurements, time.perf_counter() - started
+
+
+def build_objects(folder, shells: dict[str, CupShell], *, repeats: int = 5, processes: int | None = None,
+                  progress: bool = True) -> None:
+    """Acquire each shell's stiffness map (one process per object) and write ``folder/objects/``."""
+    from tqdm.auto import tqdm
+
+    out = Path(folder) / "objects"
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [(shell, repeats, i) for i, shell in enumerate(shells.values())]
+    with multiprocessing.get_context("spawn").Pool(processes or min(len(jobs), os.cpu_count() or 1)) as pool:
+        for shell, smap, measurements, seconds in tqdm(pool.imap_unordered(_acquire, jobs), total=len(jobs),
+                                                        desc="stiffness acquisition", disable=not progress):
+            shell.mesh().export(out / f"{shell.name}.obj")
+            smap.to_json(out / f"{shell.name}.stiffness.json")
+            _write_json(out / f"{shell.name}.measurements.json",
+                        {"seconds": seconds, "measurements": [dataclasses.asdict(m) for m in measurements]})
+            vertices, _ = shell.mid_surface()
+            _write_json(out / f"{shell.name}.json", {
+                "mesh": f"{shell.name}.obj", "stiffness": f"{shell.name}.stiffness.json", "mass": shell.mass,
+                "center_of_mass": vertices.mean(axis=0).tolist(), "friction": shell.friction,
+                "shell": shell.to_dict(),
+            })
+
+
+def load_shell(folder, name: str) -> CupShell:
+    path = Path(folder) / "objects" / f"{name}.json"
+    if not path.exists():
+        raise JaxworkError(f"No object {name!r} in {path.parent}; run `python -m jaxwork.sim objects` first.")
+    return CupShell.from_dict(json.loads(path.read_text())["shell"])
+
+
+# ------------------------------------------------------------------------------------------------ plan
+
+
+def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "lift-rotate"),
+                squeeze_force: float = 20.0, seed: int = 0) -> int:
+    """Sample antipodal grasps over each object (area-uniform, so they cover it; good and bad alike), keep
+    those whose pads clear the table, and write one trial per grasp and task to ``plan.jsonl``.
+
+    Returns the number of planned trials.
+    """
+    from ..gripper import ParallelJawGripper
+    from ..sampling import sample_antipodal_grasps
+
+    gripper = ParallelJawGripper()
+    corners = np.array([[0, sy * gripper.pad_width / 2, sz * gripper.pad_height / 2]
+                        for sy in (-1, 1) for sz in (-1, 1)])
+    rows = []
+    for name in names:
+        shell = load_shell(folder, name)
+        poses, widths, _ = sample_antipodal_grasps(shell.mesh(), 4 * grasps_per_object, gripper, shell.friction, seed)
+        kept = 0
+        for T, width in zip(poses, widths, strict=True):
+            pads = []
+            for side in (-1, 1):
+                offset = np.array([side * width / 2, 0, 0])
+                pads.append((T[:3, :3] @ (corners + offset).T).T + T[:3, 3])
+            if np.concatenate(pads)[:, 2].min() < TABLE_CLEARANCE:
+                continue
+            for task in tasks:
+                rows.append({"id": f"{name}-{kept:03d}-{task}", "object": name, "task": task,
+                             "T_object_gripper": _pose_to_params(T), "width": float(width),
+                             "squeeze_force": squeeze_force})
+            kept += 1
+            if kept == grasps_per_object:
+                break
+        if kept < grasps_per_object:
+            raise JaxworkError(f"Only {kept} of {grasps_per_object} grasps on {name} clear the table.")
+    path = Path(folder) / "plan.jsonl"
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    os.replace(tmp, path)
+    return len(rows)
+
+
+# ---------------------------------------------------------------------------------------------- trials
+
+_SCENES: dict = {}
+
+
+def _trial(args):
+    folder, spec = args
+    from .scene import Scene
+    from .trials import run_trial
+
+    row = dict(spec)
+    try:
+        if spec["object"] not in _SCENES:
+            _SCENES[spec["object"]] = Scene(load_shell(folder, spec["object"]))
+        outcome = run_trial(_SCENES[spec["object"]], params_to_pose(spec["T_object_gripper"]), spec["width"],
+                            spec["task"], squeeze_force=spec["squeeze_force"])
+        row.update(outcome)
+    except Exception as error:  # one failed simulation must not stop the dataset; it is recorded
+        row["error"] = f"{type(error).__name__}: {error}"
+    return row
+
+
+def run_trials(folder, *, processes: int | None = None, limit: int | None = None, progress: bool = True) -> int:
+    """Run the planned trials not yet in ``trials.jsonl``, one process per core, appending rows as they
+    finish. Returns the number run now."""
+    from tqdm.auto import tqdm
+
+    folder = Path(folder)
+    plan_path = folder / "plan.jsonl"
+    if not plan_path.exists():
+        raise JaxworkError(f"No plan in {folder}; run `python -m jaxwork.sim plan` first.")
+    plan = [json.loads(line) for line in plan_path.read_text().splitlines() if line.strip()]
+    out = folder / "trials.jsonl"
+    done = set()
+    if out.exists():
+        for line in out.read_text().splitlines():
+            try:
+                done.add(json.loads(line)["id"])
+            except (json.JSONDecodeError, KeyError):
+                continue  # a line cut off by an interrupted run is rerun
+    todo = [spec for spec in plan if spec["id"] not in done][:limit]
+    if not todo:
+        return 0
+    with out.open("a") as f, multiprocessing.get_context("spawn").Pool(processes or os.cpu_count() or 1) as pool:
+        for row in tqdm(pool.imap_unordered(_trial, [(str(folder), s) for s in todo]), total=len(todo),
+                        desc="grasp trials", disable=not progress):
+            f.write(json.dumps(row) + "\n")
+            f.flush()
+    return len(todo)

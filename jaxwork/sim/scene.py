@@ -1,0 +1,219 @@
+"""The MuJoCo scene: a `CupShell` as a 2-D flex standing on a table, and a parallel-jaw gripper with pads.
+
+Modelling choices (facts from the feasibility trial quoted in issue 6, and ours):
+
+- The wall is a 2-D flex with membrane *and* bending elasticity (``elastic2d="both"``; bending alone blew
+  up), the discrete integrator and the Newton solver at a 1 ms step (`TIMESTEP`).
+- Every vertex moves freely (``dof="full"``, 145 vertices, 435 degrees of freedom for the default mesh).
+  The interpolated alternatives (``dof="quadratic"``/``"trilinear"``, 4-16x faster) cannot represent a
+  ring ovalising (a cubic field) and gave erratic stiffness, snapping flat or barely moving.
+- Contacts are stiff (``solref="0.001 1"``, ``solimp="0.95 0.99 0.0001"`` on pads and flex): with the
+  default softness the jaws sank into the light wall without deforming it. `Scene.penetration` reports the
+  deepest pad-wall overlap so tests can compare it with the wall's deflection.
+- Elliptic friction cones with ``impratio=10`` make Coulomb friction close to exact (the Coulomb test).
+- The cup is free, standing on the table (the paper's objects stood on a table), not pinned.
+- The gripper's hand is a body welded (a stiff constraint) to a mocap target moved every step, so it
+  moves smoothly, with velocities the contacts see (a teleported mocap hand slipped out of its grasps);
+  gravity-compensated like a robot arm's flange. Each jaw slides on the closing axis, coupled to
+  the other (the 2F-85's linkage keeps them symmetric), driven by one force actuator: the grip force is
+  what each pad presses with. Joint damping sets the closing speed (`Scene.set_grip`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import JaxworkError
+from ..gripper import ParallelJawGripper
+from .shell import CupShell
+
+TIMESTEP = 1e-3  # s; 0.5 ms (the feasibility trial's) gave the same settled openings to 0.1 % at half the speed
+SOLREF = "0.001 1"
+SOLIMP = "0.95 0.99 0.0001"
+PAD_THICKNESS = 0.004  # m; the pads' extent along the closing axis
+JAW_MASS = 0.05  # kg per jaw
+TABLE_FRICTION = 0.5
+
+
+def _mujoco():
+    try:
+        import mujoco
+    except ImportError as error:  # the core package does not need MuJoCo
+        raise JaxworkError("jaxwork.sim needs MuJoCo >= 4: pip install 'jaxwork[sim]'.") from error
+    return mujoco
+
+
+def _numbers(values) -> str:
+    return " ".join(f"{x:.9g}" for x in np.ravel(values))
+
+
+def scene_xml(shell: CupShell, gripper: ParallelJawGripper | None = None, *, dof: str = "full",
+              timestep: float = TIMESTEP) -> str:
+    """MJCF text of the scene (table, cup, gripper)."""
+    gripper = gripper or ParallelJawGripper()
+    vertices, faces = shell.mid_surface()
+    half = gripper.max_opening / 2
+    pad = _numbers([PAD_THICKNESS / 2, gripper.pad_width / 2, gripper.pad_height / 2])
+    contact = f'solref="{SOLREF}" solimp="{SOLIMP}" friction="{shell.friction} 0.005 0.0001"'
+    dof_attr = "" if dof == "full" else f'dof="{dof}"'
+    return f"""
+<mujoco model="jaxwork-{shell.name}">
+  <option timestep="{timestep}" integrator="discrete" solver="Newton" cone="elliptic" impratio="10"/>
+  <size memory="64M"/>
+  <worldbody>
+    <geom name="table" type="plane" size="0.5 0.5 0.01" friction="{TABLE_FRICTION}"/>
+    <flexcomp name="cup" type="direct" dim="2" radius="{shell.wall / 2:.9g}" mass="{shell.mass:.9g}" {dof_attr}
+              point="{_numbers(vertices)}" element="{_numbers(faces)}">
+      <elasticity young="{shell.young:.9g}" poisson="{shell.poisson:.9g}" thickness="{shell.wall:.9g}"
+                  elastic2d="both"/>
+      <contact {contact} condim="3" selfcollide="none"/>
+    </flexcomp>
+    <body name="target" mocap="true" pos="0 0 0.5"/>
+    <body name="hand" pos="0 0 0.5" gravcomp="1">
+      <freejoint name="hand"/>
+      <geom name="palm" type="sphere" size="0.005" mass="0.5" contype="0" conaffinity="0"/>
+      <body name="jaw0" pos="{-half:.9g} 0 0">
+        <joint name="jaw0" type="slide" axis="1 0 0" range="0 {half:.9g}" damping="100"/>
+        <geom name="pad0" type="box" size="{pad}" pos="{-PAD_THICKNESS / 2:.9g} 0 0" mass="{JAW_MASS}"
+              {contact} condim="3"/>
+      </body>
+      <body name="jaw1" pos="{half:.9g} 0 0">
+        <joint name="jaw1" type="slide" axis="-1 0 0" range="0 {half:.9g}" damping="100"/>
+        <geom name="pad1" type="box" size="{pad}" pos="{PAD_THICKNESS / 2:.9g} 0 0" mass="{JAW_MASS}"
+              {contact} condim="3"/>
+      </body>
+    </body>
+  </worldbody>
+  <equality>
+    <joint joint1="jaw0" joint2="jaw1"/>
+    <weld body1="target" body2="hand" solref="0.005 1"/>
+  </equality>
+  <tendon><fixed name="grip"><joint joint="jaw0" coef="1"/><joint joint="jaw1" coef="1"/></fixed></tendon>
+  <actuator><motor name="grip" tendon="grip" ctrllimited="false"/></actuator>
+</mujoco>
+"""
+
+
+class Scene:
+    """A compiled scene with helpers to place the gripper and read what the trials measure.
+
+    One `Scene` per process and object; `reset` starts a new trial without recompiling.
+    """
+
+    def __init__(self, shell: CupShell, gripper: ParallelJawGripper | None = None, *, dof: str = "full",
+                 timestep: float = TIMESTEP):
+        mujoco = _mujoco()
+        self.mujoco = mujoco
+        self.shell = shell
+        self.gripper = gripper or ParallelJawGripper()
+        self.model = mujoco.MjModel.from_xml_string(scene_xml(shell, self.gripper, dof=dof, timestep=timestep))
+        self.data = mujoco.MjData(self.model)
+        self._jaws = [self.model.joint(f"jaw{j}") for j in (0, 1)]
+        self._qpos = [int(j.qposadr[0]) for j in self._jaws]
+        self._dofs = [int(j.dofadr[0]) for j in self._jaws]
+        self._pads = {self.model.geom(f"pad{j}").id for j in (0, 1)}
+        self._faces = shell.mid_surface()[1]
+        self._rim = shell.rim_indices()
+        self._force = np.zeros(6)
+        mujoco.mj_forward(self.model, self.data)
+        self.rest_vertices = self.vertices()
+        self.rest_volume = self.enclosed_volume()
+
+    # ------------------------------------------------------------------------------------------- setup
+
+    def reset(self, T_world_gripper: np.ndarray, width: float) -> None:
+        """Start a trial: the cup at rest, the hand at ``T_world_gripper`` (4x4), the jaws ``width`` apart."""
+        if not 0 < width <= self.gripper.max_opening:
+            raise JaxworkError(f"Opening {width:.4f} m is outside the gripper's stroke (0, "
+                               f"{self.gripper.max_opening}] m.")
+        self.mujoco.mj_resetData(self.model, self.data)
+        self.set_hand(T_world_gripper)
+        adr = int(self.model.joint("hand").qposadr[0])
+        self.data.qpos[adr:adr + 3] = self.data.mocap_pos[0]
+        self.data.qpos[adr + 3:adr + 7] = self.data.mocap_quat[0]
+        for adr in self._qpos:
+            self.data.qpos[adr] = (self.gripper.max_opening - width) / 2
+        self.data.ctrl[:] = 0.0
+        self.mujoco.mj_forward(self.model, self.data)
+
+    def set_hand(self, T_world_gripper: np.ndarray) -> None:
+        """Move the hand (mocap) to a 4x4 pose."""
+        T = np.asarray(T_world_gripper, dtype=float)
+        quat = np.empty(4)
+        self.mujoco.mju_mat2Quat(quat, T[:3, :3].ravel())
+        self.data.mocap_pos[0] = T[:3, 3]
+        self.data.mocap_quat[0] = quat
+
+    def set_grip(self, force: float, closing_speed: float = 0.05) -> None:
+        """Each pad presses with ``force`` (N); free jaws close at about ``closing_speed`` (m/s)."""
+        self.data.ctrl[0] = force
+        self.model.dof_damping[self._dofs] = max(force, 1e-3) / closing_speed / 2  # the pair shares the force
+
+    def step(self, seconds: float) -> None:
+        steps = max(1, int(round(seconds / self.model.opt.timestep)))
+        self.mujoco.mj_step(self.model, self.data, nstep=steps)
+
+    # ------------------------------------------------------------------------------------------- readings
+
+    def opening(self) -> float:
+        """Distance between the pads' faces (m)."""
+        return self.gripper.max_opening - sum(float(self.data.qpos[a]) for a in self._qpos)
+
+    def _pad_contacts(self):
+        contact = self.data.contact
+        for i in range(self.data.ncon):
+            geoms = contact.geom[i]
+            flexes = contact.flex[i]
+            if (geoms[0] in self._pads or geoms[1] in self._pads) and (flexes[0] >= 0 or flexes[1] >= 0):
+                yield i
+
+    def pad_forces(self) -> np.ndarray:
+        """Normal force each pad presses on the wall ``(2,)`` (N)."""
+        totals = np.zeros(2)
+        pad1 = self.model.geom("pad1").id
+        for i in self._pad_contacts():
+            self.mujoco.mj_contactForce(self.model, self.data, i, self._force)
+            totals[int(pad1 in self.data.contact.geom[i])] += self._force[0]
+        return totals
+
+    def penetration(self) -> float:
+        """Deepest overlap of a pad and the wall (m, >= 0)."""
+        depths = [-float(self.data.contact.dist[i]) for i in self._pad_contacts()]
+        return max([0.0, *depths])
+
+    def vertices(self) -> np.ndarray:
+        """The wall's mid-surface vertices in the world ``(V, 3)``."""
+        return np.array(self.data.flexvert_xpos, dtype=float)
+
+    def enclosed_volume(self) -> float:
+        """Volume inside the mid-surface closed by a lid across the rim (m³)."""
+        v = self.vertices()
+        tri = v[self._faces]
+        centre = v[self._rim].mean(axis=0)
+        rim = v[self._rim]
+        lid = np.stack([np.broadcast_to(centre, rim.shape), rim, np.roll(rim, -1, axis=0)], axis=1)
+        tri = np.concatenate([tri, lid])
+        return abs(float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum()) / 6)
+
+    def object_pose(self) -> np.ndarray:
+        """The cup's best-fit rigid pose (4x4) relative to its rest pose (Kabsch on the vertices)."""
+        v, v0 = self.vertices(), self.rest_vertices
+        c, c0 = v.mean(axis=0), v0.mean(axis=0)
+        u, _, vt = np.linalg.svd((v0 - c0).T @ (v - c))
+        d = np.sign(np.linalg.det(vt.T @ u.T))
+        R = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, c - R @ c0
+        return T
+
+    def hand_pose(self) -> np.ndarray:
+        """The hand's pose (4x4)."""
+        body = self.data.body("hand")
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = body.xmat.reshape(3, 3), body.xpos
+        return T
+
+    def healthy(self) -> bool:
+        """No NaN or runaway state, and the solver did not warn."""
+        finite = np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel))
+        return bool(finite and np.abs(self.data.qvel).max() < 1e3)

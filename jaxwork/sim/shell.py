@@ -1,0 +1,144 @@
+"""Thin-walled cups for the simulator: geometry, material, and the matching jaxwork object.
+
+A `CupShell` is the mid-surface of an open cup (a tapered side wall and a bottom disc, no lid) meshed as
+triangles for a MuJoCo 2-D flex, plus the shell's material. `CupShell.object_model` builds the jaxwork
+`ObjectModel` of the same cup (a watertight solid shell, the wall thickness about the mid-surface) so that
+the simulated trials and `jaxwork.score` see one geometry.
+
+Object frame: the cup's axis is ``z``, the outer bottom lies on ``z = 0`` (it stands on the table), the
+rim is at ``z = height``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..errors import JaxworkError
+
+
+@dataclasses.dataclass(frozen=True)
+class CupShell:
+    """An open thin-walled cup for simulation (SI units).
+
+    Attributes:
+        name: object name used in datasets.
+        radius_base, radius_rim: outer radius at the base and at the rim (m).
+        height: base to rim (m).
+        wall: wall thickness (m); also the flex's collision thickness.
+        young: Young's modulus of the wall (Pa); default PET's.
+        poisson: Poisson's ratio.
+        mass: total mass (kg): the shell and its filling, spread evenly over the wall's vertices (the paper
+            filled its objects with wet towels pressed against the wall).
+        friction: Coulomb friction between pads and wall (also used by `jaxwork.score`).
+        sections, rings: mesh resolution around and along the wall; the bottom disc adds one ring.
+    """
+
+    name: str = "sim_cup"
+    radius_base: float = 0.027
+    radius_rim: float = 0.037
+    height: float = 0.11
+    wall: float = 0.0005
+    young: float = 2.5e9
+    poisson: float = 0.35
+    mass: float = 0.1
+    friction: float = 0.5
+    sections: int = 16
+    rings: int = 8
+
+    def __post_init__(self):
+        for field in ("radius_base", "radius_rim", "height", "wall", "young", "mass", "friction"):
+            value = getattr(self, field)
+            if not (np.isfinite(value) and value > 0):
+                raise JaxworkError(f"CupShell {field} must be a positive finite number, got {value}.")
+        if not 0 <= self.poisson < 0.5:
+            raise JaxworkError(f"CupShell poisson must lie in [0, 0.5), got {self.poisson}.")
+        if self.sections < 8 or self.rings < 3:
+            raise JaxworkError(f"CupShell needs sections >= 8 and rings >= 3, got {self.sections}, {self.rings}.")
+
+    def mid_radius(self, z) -> np.ndarray:
+        """Radius of the wall's mid-surface at height ``z`` (m)."""
+        z = np.asarray(z, dtype=float)
+        return self.radius_base - self.wall / 2 + (self.radius_rim - self.radius_base) * z / self.height
+
+    def outer_radius(self, z) -> np.ndarray:
+        """Radius of the wall's outer surface at height ``z`` (m)."""
+        return self.mid_radius(z) + self.wall / 2
+
+    def mid_surface(self) -> tuple[np.ndarray, np.ndarray]:
+        """Vertices ``(V, 3)`` and triangles ``(E, 3)`` of the mid-surface (bottom disc and side wall).
+
+        Vertex 0 is the bottom's centre; then a half-radius bottom ring; then `rings` rings up the wall, the
+        last one the rim. Triangles are wound with normals pointing out of the cup.
+        """
+        n = self.sections
+        theta = np.arange(n) * 2 * np.pi / n
+        ring = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+        z_bottom = self.wall / 2
+        zs = np.linspace(z_bottom, self.height - self.wall / 2, self.rings)
+        rings = [np.column_stack([0.5 * self.mid_radius(z_bottom) * ring, np.full(n, z_bottom)])]
+        rings += [np.column_stack([self.mid_radius(z) * ring, np.full(n, z)]) for z in zs]
+        vertices = np.concatenate([[[0.0, 0.0, z_bottom]], *rings])
+        nxt = (np.arange(n) + 1) % n
+        # Bottom fan, wound to face -z (outwards).
+        faces = [np.column_stack([np.zeros(n, int), 1 + nxt, 1 + np.arange(n)])]
+        for k in range(len(rings) - 1):
+            a, b = 1 + k * n + np.arange(n), 1 + k * n + nxt
+            faces += [np.column_stack([a, b, b + n]), np.column_stack([a, b + n, a + n])]
+        return vertices, np.concatenate(faces).astype(np.int64)
+
+    def rim_indices(self) -> np.ndarray:
+        """Indices of the rim ring's vertices in `mid_surface`."""
+        n = self.sections
+        return 1 + self.rings * n + np.arange(n)  # after the centre, the bottom ring and rings - 1 wall rings
+
+    def mesh(self):
+        """The jaxwork solid: a watertight shell of revolution ``wall`` thick about the mid-surface."""
+        from ..objects import thin_cup_mesh
+
+        return thin_cup_mesh(0.0, self.height, self.radius_base, self.radius_rim, self.wall,
+                             fillet=min(0.003, self.height / 20))
+
+    def object_model(self, stiffness):
+        """The jaxwork `ObjectModel` of this cup with ``stiffness`` (a map, or a path to its JSON file).
+
+        The centre of mass is the mid-surface's vertex centroid, matching how the simulator spreads mass.
+        """
+        from ..objects import load_object
+
+        vertices, _ = self.mid_surface()
+        return load_object(self.mesh(), mass=self.mass, center_of_mass=vertices.mean(axis=0),
+                           stiffness=stiffness, name=self.name)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @staticmethod
+    def from_dict(data: dict) -> CupShell:
+        fields = {f.name for f in dataclasses.fields(CupShell)}
+        unknown = set(data) - fields
+        if unknown:
+            raise JaxworkError(f"Unknown CupShell fields {sorted(unknown)}.")
+        return CupShell(**data)
+
+
+def procedural_cups() -> dict[str, CupShell]:
+    """The three procedural cups of the stored dataset (wall thickness, height and taper differ).
+
+    - ``sim_cup``: the paper's plastic cup's size (76 mm rim, 111 mm tall, tapered), 0.5 mm wall;
+    - ``sim_tumbler``: a straight 64 mm tumbler, 90 mm tall, 0.8 mm wall;
+    - ``sim_tall_cup``: a tall narrow tapered cup, 130 mm, 0.6 mm wall.
+
+    All PET (Young's modulus 2.5 GPa, the textbook value, not fitted): with a 0.5 mm wall the paper cup's
+    size measures in the paper cup's range of stiffness (a few hundred to a few thousand N/m).
+    """
+    return {
+        "sim_cup": CupShell("sim_cup", 0.027, 0.038, 0.111, 0.0005, PET_YOUNG, mass=0.1),
+        "sim_tumbler": CupShell("sim_tumbler", 0.032, 0.032, 0.09, 0.0008, PET_YOUNG, mass=0.15),
+        "sim_tall_cup": CupShell("sim_tall_cup", 0.024, 0.031, 0.13, 0.0006, PET_YOUNG, mass=0.12),
+    }
+
+
+PET_YOUNG = 2.5e9
+"""Young's modulus of PET (Pa), the usual material of clear plastic cups."""

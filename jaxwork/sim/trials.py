@@ -1,0 +1,125 @@
+"""Simulated grasp trials, the paper's protocol (Sec. V-B): squeeze, then lift, or lift and rotate 90°.
+
+A trial places the hand at the grasp (object frame = world frame while the cup stands on the table),
+squeezes with ``squeeze_force`` per pad (20 N by default, the 2F-85's least), lifts 5 cm, and for
+``lift-rotate`` turns the hand 90° about the object's ``x`` axis (a pouring tilt, as `tasks.Task.lift_and_rotate`).
+
+Success (the label) needs both:
+
+- **held**: at the end the cup has slipped less than `MAX_SLIP` (10 mm) and `MAX_TURN` (15°) relative to
+  the hand since the squeeze settled, and it is off the table;
+- **intact**: the volume enclosed by the wall and its rim never shrank by more than `MAX_VOLUME_LOSS`
+  (10 %) during the trial. This stands for "returns to shape and spills nothing": a cup filled to 90 %
+  spills once squeezed by a tenth, and a wall pressed that far is near buckling (our cups buckle at about
+  a quarter).
+
+Everything measured is returned, not just the label.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ..errors import JaxworkError
+from .acquisition import squeeze
+from .scene import Scene
+
+MAX_SLIP = 0.010  # m
+MAX_TURN = 15.0  # degrees
+MAX_VOLUME_LOSS = 0.10
+LIFT_HEIGHT = 0.05  # m
+TASKS = ("lift", "lift-rotate")
+
+
+def _smooth(u: float) -> float:
+    """Cosine ramp 0 → 1 on ``u`` in [0, 1] (zero velocity at both ends)."""
+    u = min(max(u, 0.0), 1.0)
+    return 0.5 - 0.5 * math.cos(math.pi * u)
+
+
+def _relative(scene: Scene) -> np.ndarray:
+    """The cup's pose in the hand frame (4x4)."""
+    return np.linalg.inv(scene.hand_pose()) @ scene.object_pose()
+
+
+def _turn_degrees(R: np.ndarray) -> float:
+    return math.degrees(math.acos(min(1.0, max(-1.0, (np.trace(R) - 1) / 2))))
+
+
+def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: str = "lift", *,
+              squeeze_force: float = 20.0, lift_time: float = 0.3, rotate_time: float = 0.4,
+              hold_time: float = 0.1, chunk: float = 0.001) -> dict:
+    """Run one trial; returns the outcome and what was measured (lengths in m, volumes as fractions).
+
+    Keys: ``success``, ``held``, ``intact``, ``contact`` (both pads touched), ``L_s``, ``L_e``, ``squeeze``
+    (``L_s − L_e``), ``settled``, ``slip`` (m), ``turn`` (deg), ``lifted`` (m the cup's lowest point rose),
+    ``max_volume_loss``, ``penetration`` (deepest pad-wall overlap after the squeeze, m), ``start_overlap``
+    (pads overlapping the wall before closing), ``healthy`` (no NaN or runaway), ``sim_time``, ``wall_s``.
+    """
+    if task not in TASKS:
+        raise JaxworkError(f"Unknown task {task!r}; choose one of {', '.join(TASKS)}.")
+    started = time.perf_counter()
+    T0 = np.asarray(T_object_gripper, dtype=float)
+    scene.reset(T0, width)
+    start_overlap = scene.penetration() > 1e-4
+    volume_loss = [0.0]
+
+    def track():
+        volume_loss.append(1.0 - scene.enclosed_volume() / scene.rest_volume)
+
+    L_s, L_e, settled = squeeze(scene, squeeze_force, max_time=0.5)
+    track()
+    contact = not math.isnan(L_s)
+    penetration = scene.penetration()
+    reference = _relative(scene)
+    floor0 = scene.vertices()[:, 2].min()
+
+    def move(duration, pose_at):
+        t0 = scene.data.time
+        while scene.data.time - t0 < duration - 1e-9:
+            scene.set_hand(pose_at(min(1.0, (scene.data.time - t0 + chunk) / duration)))
+            scene.step(chunk)
+            track()
+            if not scene.healthy():
+                return False
+        return True
+
+    healthy = scene.healthy()
+    lift = np.eye(4)
+
+    def lifted_pose(u):
+        lift[:3, 3] = [0.0, 0.0, LIFT_HEIGHT * _smooth(u)]
+        return lift @ T0
+
+    healthy = healthy and move(lift_time, lifted_pose) and move(hold_time, lambda u: lifted_pose(1.0))
+    if task == "lift-rotate" and healthy:
+        top = lifted_pose(1.0)
+
+        def turned_pose(u):
+            a = 0.5 * math.pi * _smooth(u)
+            R = np.eye(4)
+            R[1:3, 1:3] = [[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]
+            pivot = top[:3, 3]
+            R[:3, 3] = pivot - R[:3, :3] @ pivot  # rotate about the object's x axis through the grasp centre
+            return R @ top
+
+        healthy = move(rotate_time, turned_pose) and move(hold_time, lambda u: turned_pose(1.0))
+
+    relative = _relative(scene)
+    slip = float(np.linalg.norm(relative[:3, 3] - reference[:3, 3]))
+    turn = _turn_degrees(reference[:3, :3].T @ relative[:3, :3])
+    lifted = float(scene.vertices()[:, 2].min() - floor0)
+    held = bool(healthy and contact and slip < MAX_SLIP and turn < MAX_TURN and lifted > 0.5 * LIFT_HEIGHT * 0.5)
+    max_loss = float(max(volume_loss))
+    intact = bool(max_loss <= MAX_VOLUME_LOSS)
+    return {
+        "success": bool(held and intact), "held": held, "intact": intact, "contact": contact,
+        "L_s": None if math.isnan(L_s) else float(L_s), "L_e": float(L_e),
+        "squeeze": None if math.isnan(L_s) else float(L_s - L_e), "settled": bool(settled),
+        "slip": slip, "turn": turn, "lifted": lifted, "max_volume_loss": max_loss,
+        "penetration": float(penetration), "start_overlap": bool(start_overlap), "healthy": bool(healthy),
+        "sim_time": float(scene.data.time), "wall_s": time.perf_counter() - started,
+    }

@@ -1,0 +1,383 @@
+"""Table I (`jaxwork.evaluate`): balanced accuracy, thresholds, cross-validation, datasets, the table and the CLI."""
+
+import json
+import subprocess
+import sys
+
+import jax.numpy as jnp
+import jaxlie
+import numpy as np
+import pytest
+
+import jaxwork
+from jaxwork import evaluate
+from jaxwork.errors import JaxworkError
+
+# ---------------------------------------------------------------------------------------------- statistics
+
+
+@pytest.mark.parametrize("labels, predictions, expected", [
+    ([1, 1, 1, 0], [1, 0, 1, 0], (2 / 3 + 1) / 2),
+    ([1] * 9 + [0], [1] * 10, 0.5),  # the majority guess: 90 % raw accuracy, but no skill
+    ([1] * 90 + [0] * 10, [1] * 81 + [0] * 9 + [0] * 5 + [1] * 5, (0.9 + 0.5) / 2),
+    ([0, 0, 1, 1], [1, 1, 0, 0], 0.0),
+    ([1, 1, 1, 1], [1, 1, 0, 0], 0.5),  # no failures: the true positive rate alone
+    ([0, 0, 0, 0], [0, 1, 1, 1], 0.25),  # no successes: the true negative rate alone
+])
+def test_balanced_accuracy_matches_hand_computed_cases(labels, predictions, expected):
+    assert evaluate.balanced_accuracy(np.array(labels, bool), np.array(predictions, bool)) == pytest.approx(expected)
+
+
+def test_balanced_accuracy_rejects_empty_and_mismatched_input():
+    with pytest.raises(JaxworkError, match="no trials"):
+        evaluate.balanced_accuracy([], [])
+    with pytest.raises(JaxworkError, match="differ in shape"):
+        evaluate.balanced_accuracy([True, False], [True])
+    with pytest.raises(JaxworkError, match="booleans"):
+        evaluate.balanced_accuracy([2, 0], [1, 0])
+
+
+def _separable(n, seed=0):
+    """Failures score in [0, 1], successes in [3, 4]: any training half separates the held-out half too."""
+    rng = np.random.default_rng(seed)
+    labels = rng.random(n) < 0.3
+    scores = np.where(labels, 3 + rng.random(n), rng.random(n))
+    return scores, labels
+
+
+def test_best_threshold_separates_separable_data_at_the_midpoint_of_the_gap():
+    scores, labels = _separable(200)
+    t = evaluate.best_threshold(scores, labels)
+    assert t == pytest.approx((scores[~labels].max() + scores[labels].min()) / 2)
+    assert evaluate.balanced_accuracy(labels, scores >= t) == 1.0
+
+
+def _brute_force_threshold(scores, labels):
+    """The documented rule, written out: every candidate, the best balanced accuracy, the lower median tie."""
+    unique = np.unique(scores)
+    candidates = np.concatenate([[-np.inf], (unique[:-1] + unique[1:]) / 2, [np.inf]])
+    accuracy = np.array([evaluate.balanced_accuracy(labels, scores >= t) for t in candidates])
+    tied = candidates[np.isclose(accuracy, accuracy.max(), rtol=0, atol=1e-12)]
+    return tied[(len(tied) - 1) // 2]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_best_threshold_agrees_with_brute_force_including_tied_scores(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 40))
+    scores = np.round(rng.random(n), 1)  # many tied scores
+    labels = rng.random(n) < rng.random()
+    assert evaluate.best_threshold(scores, labels) == _brute_force_threshold(scores, labels)
+
+
+def test_best_threshold_breaks_ties_toward_the_median_candidate():
+    # Candidates -inf, 0.5, 1.5, 2.5, inf have balanced accuracies 1/2, 2/3, 2/3, 2/3, 1/2: the middle one wins.
+    scores, labels = [0.0, 1.0, 1.0, 2.0, 2.0, 3.0], [False, True, False, True, False, True]
+    assert evaluate.best_threshold(scores, labels) == 1.5
+    # Two tied (0.75 at 0.5 and 2.5): the lower of the middle two.
+    assert evaluate.best_threshold([0.0, 1.0, 2.0, 3.0], [False, True, False, True]) == 0.5
+    # Constant scores: "all succeed" (-inf) and "none succeed" (+inf) tie at 0.5; the lower one is taken.
+    assert evaluate.best_threshold([0.3, 0.3, 0.3], [True, False, True]) == -np.inf
+    # One class only: predicting it for every trial is the unique best.
+    assert evaluate.best_threshold([0.1, 0.9], [False, False]) == np.inf
+
+
+def test_best_threshold_rejects_nan_scores():
+    with pytest.raises(JaxworkError, match="NaN"):
+        evaluate.best_threshold([0.1, np.nan], [True, False])
+
+
+def test_stratified_folds_balance_classes_and_sizes_and_follow_the_seed():
+    labels = np.random.default_rng(1).random(103) < 0.2
+    fold = evaluate.stratified_folds(labels, 5, seed=3)
+    sizes = np.bincount(fold, minlength=5)
+    successes = np.bincount(fold[labels], minlength=5)
+    assert sizes.max() - sizes.min() <= 1 and successes.max() - successes.min() <= 1
+    assert np.array_equal(fold, evaluate.stratified_folds(labels, 5, seed=3))
+    assert not np.array_equal(fold, evaluate.stratified_folds(labels, 5, seed=4))
+    # Fewer rows than folds: leave-one-out.
+    assert sorted(evaluate.stratified_folds(np.array([True, False, True]), 5)) == [0, 1, 2]
+
+
+def test_cross_validated_predictions_are_perfect_on_separable_data():
+    scores, labels = _separable(200, seed=2)
+    predicted = evaluate.cross_validated_predictions(scores, labels, folds=5, seed=0)
+    assert predicted.dtype == bool and np.array_equal(predicted, labels)
+
+
+def test_cross_validated_predictions_are_chance_on_random_labels():
+    rng = np.random.default_rng(5)
+    scores, labels = rng.normal(size=4000), rng.random(4000) < 0.4
+    predicted = evaluate.cross_validated_predictions(scores, labels, folds=5, seed=0)
+    assert evaluate.balanced_accuracy(labels, predicted) == pytest.approx(0.5, abs=0.04)
+
+
+def test_threshold_is_never_fitted_on_the_labels_it_predicts():
+    # Two trials, perfectly separable: a threshold fitted on both predicts both right (balanced accuracy 1),
+    # but each held-out trial sees only the other class in training and is predicted wrong.
+    scores, labels = np.array([0.0, 1.0]), np.array([False, True])
+    assert evaluate.balanced_accuracy(labels, scores >= evaluate.best_threshold(scores, labels)) == 1.0
+    predicted = evaluate.cross_validated_predictions(scores, labels, folds=5)
+    assert evaluate.balanced_accuracy(labels, predicted) == 0.0
+
+
+def test_every_fold_is_predicted_by_a_threshold_fitted_on_the_other_folds(monkeypatch):
+    rng = np.random.default_rng(7)
+    n = 37
+    scores = rng.permutation(n) / n  # distinct: each training set names its rows by their scores
+    labels = rng.random(n) < 0.5
+    calls = []
+    fit = evaluate.best_threshold
+
+    def spy(s, y):
+        calls.append((np.asarray(s).copy(), fit(s, y)))
+        return calls[-1][1]
+
+    monkeypatch.setattr(evaluate, "best_threshold", spy)
+    predicted = evaluate.cross_validated_predictions(scores, labels, folds=5, seed=11)
+    fold = evaluate.stratified_folds(labels, 5, seed=11)
+    assert len(calls) == 5
+    held_out = []
+    for trained, threshold in calls:
+        test = ~np.isin(scores, trained)
+        assert len(set(fold[test])) == 1 and np.array_equal(test, fold == fold[test][0])  # exactly one fold
+        assert np.array_equal(predicted[test], scores[test] >= threshold)
+        held_out.append(fold[test][0])
+    assert sorted(held_out) == list(range(5))
+
+
+def test_roc_auc_is_the_pairwise_win_rate_with_ties_counting_half():
+    rng = np.random.default_rng(3)
+    scores, labels = np.round(rng.random(60), 1), rng.random(60) < 0.5
+    fpr, tpr = evaluate.roc_curve(scores, labels)
+    assert (fpr[0], tpr[0], fpr[-1], tpr[-1]) == (0, 0, 1, 1)
+    assert np.all(np.diff(fpr) >= 0) and np.all(np.diff(tpr) >= 0)
+    pos, neg = scores[labels], scores[~labels]
+    wins = (pos[:, None] > neg[None, :]).mean() + 0.5 * (pos[:, None] == neg[None, :]).mean()
+    assert evaluate.roc_auc(scores, labels) == pytest.approx(wins)
+    with pytest.raises(JaxworkError, match="both successes and failures"):
+        evaluate.roc_curve([0.1, 0.2], [True, True])
+
+
+# ---------------------------------------------------------------------------------------------- datasets
+
+
+@pytest.fixture(scope="module")
+def cup():
+    return jaxwork.cup()
+
+
+@pytest.fixture(scope="module")
+def grasps(cup):
+    """8 antipodal grasps on the cup: parameters (8, 7) and widths (8,), float64 numpy."""
+    g = jaxwork.sample_grasps(cup, 8, seed=0)
+    return np.asarray(g.T_object_gripper.wxyz_xyz, np.float64), np.asarray(g.width, np.float64)
+
+
+def write_dataset(folder, cup, rows, objects=(("cup", 0.1, 0.5),), extra_lines=()):
+    """A dataset folder with the cup's mesh and stiffness under each (name, mass, friction) of ``objects``."""
+    (folder / "objects").mkdir(parents=True)
+    cup.mesh.export(folder / "objects" / "cup.obj")
+    cup.stiffness.to_json(folder / "objects" / "cup.stiffness.json")
+    for name, mass, friction in objects:
+        spec = {"mesh": "cup.obj", "stiffness": "cup.stiffness.json", "mass": mass,
+                "center_of_mass": cup.center_of_mass.tolist(), "friction": friction}
+        (folder / "objects" / f"{name}.json").write_text(json.dumps(spec))
+    lines = [json.dumps(row) for row in rows] + list(extra_lines)
+    (folder / "trials.jsonl").write_text("\n".join(lines) + "\n")
+    return folder
+
+
+def trial(i, params, width, obj="cup", task="lift", success=True, **extra):
+    return {"id": f"t{i}", "object": obj, "task": task, "T_object_gripper": list(map(float, params)),
+            "width": float(width), "squeeze_force": 40.0, "success": bool(success), **extra}
+
+
+def test_load_dataset_reads_rows_objects_and_skips_errors(tmp_path, cup, grasps):
+    params, widths = grasps
+    rows = [trial(i, params[i], widths[i], success=i % 2, tactile=[1, 2]) for i in range(3)]
+    rows[2]["T_object_gripper"][:4] = [1.0004 * q for q in rows[2]["T_object_gripper"][:4]]  # rounded in a file
+    rows.insert(1, {"id": "crashed", "object": "cup", "task": "lift", "error": "solver diverged"})
+    dataset = evaluate.load_dataset(write_dataset(tmp_path / "d", cup, rows))
+    assert len(dataset) == 3 and dataset.skipped == 1
+    assert [row["id"] for row in dataset.rows] == ["t0", "t1", "t2"] and dataset.rows[0]["tactile"] == [1, 2]
+    assert list(dataset.objects) == ["cup"] and dataset.friction == {"cup": 0.5}
+    assert dataset.objects["cup"].mass == 0.1 and np.array_equal(dataset.labels(), [False, True, False])
+    assert np.linalg.norm(dataset.rows[2]["T_object_gripper"][:4]) == pytest.approx(1, abs=1e-12)
+    np.testing.assert_allclose(dataset.rows[2]["T_object_gripper"], params[2], atol=1e-6)
+
+
+@pytest.mark.parametrize("bad_line, needle", [
+    ("{not json", "line 2 is not valid JSON"),
+    (json.dumps({"object": "cup", "task": "lift", "width": 0.05, "success": True}), "line 2 lacks T_object_gripper"),
+    (json.dumps(trial(9, [1, 0, 0, 0, 0, 0, 0], 0.05, task="pour")), "line 2: unknown task 'pour'"),
+    (json.dumps(trial(9, [2, 0, 0, 0, 0, 0, 0], 0.05)), "line 2: the quaternion"),
+    (json.dumps(trial(9, [1, 0, 0, 0, 0, 0, 0], 0.05, obj="mug")), "line 2 names object 'mug'"),
+])
+def test_load_dataset_names_the_bad_line(tmp_path, cup, grasps, bad_line, needle):
+    params, widths = grasps
+    folder = write_dataset(tmp_path / "d", cup, [trial(0, params[0], widths[0])], extra_lines=[bad_line])
+    with pytest.raises(JaxworkError, match=needle):
+        evaluate.load_dataset(folder)
+
+
+def test_load_dataset_says_when_the_folder_or_the_default_is_missing(tmp_path, monkeypatch):
+    with pytest.raises(JaxworkError, match="does not exist"):
+        evaluate.load_dataset(tmp_path / "nowhere")
+    monkeypatch.setattr(evaluate, "DEFAULT_DATASET", tmp_path / "sim_trials")
+    with pytest.raises(JaxworkError, match="default dataset .* does not exist yet"):
+        evaluate.load_dataset()
+
+
+# ---------------------------------------------------------------------------------------------- the table
+
+
+@pytest.fixture(scope="module")
+def two_objects_two_tasks(tmp_path_factory, cup, grasps):
+    """40 trials, 10 in each cell of objects "a", "b" (the cup's mesh) × lift, lift-rotate, half successes,
+    with synthetic scores: q_r constant; q_w separates every group; q_f separates each object at its own
+    threshold (a: successes 0.85-0.95, failures 0.6-0.7; b: successes 0.35-0.45, failures 0.1-0.2) but not the
+    pooled rows. Each gap is wider than the ranges beside it, so a threshold fitted on any training folds
+    separates the held-out fold too."""
+    params, widths = grasps
+    rng = np.random.default_rng(0)
+    rows, q_f, q_w = [], [], []
+    for i in range(40):
+        obj, task, success = "ab"[i % 2], ("lift", "lift-rotate")[(i // 2) % 2], (i // 4) % 2 == 0
+        rows.append(trial(i, params[i % 8], widths[i % 8], obj=obj, task=task, success=success))
+        if obj == "a":
+            q_f.append(rng.uniform(0.85, 0.95) if success else rng.uniform(0.6, 0.7))
+        else:
+            q_f.append(rng.uniform(0.35, 0.45) if success else rng.uniform(0.1, 0.2))
+        q_w.append(rng.uniform(0.8, 1.0) if success else rng.uniform(0.0, 0.2))
+    folder = write_dataset(tmp_path_factory.mktemp("table") / "d", cup, rows,
+                           objects=(("a", 0.1, 0.5), ("b", 0.2, 0.4)))
+    scores = {"q_r": np.full(40, 0.7), "q_f": np.array(q_f), "q_w": np.array(q_w)}
+    return evaluate.load_dataset(folder), scores
+
+
+def test_table_has_every_group_with_its_counts_and_cross_validates_within_each(two_objects_two_tasks):
+    dataset, scores = two_objects_two_tasks
+    labels = dataset.labels()
+    records = evaluate.table(dataset, scores, folds=5, seed=0)
+    groups = [r["group"] for r in records]
+    assert groups == ["a/lift", "a/lift-rotate", "b/lift", "b/lift-rotate", "a", "b", "lift", "lift-rotate", "all"]
+    by = {r["group"]: r for r in records}
+    assert by["all"]["trials"] == 40 and by["all"]["successes"] == int(labels.sum()) == 20
+    assert by["a"]["trials"] == 20 and by["a/lift"]["trials"] == 10 and by["lift-rotate"]["trials"] == 20
+    assert [by[g]["successes"] for g in groups[:4]] == [5, 5, 5, 5]
+    assert (by["a/lift"]["object"], by["a/lift"]["task"], by["lift"]["object"]) == ("a", "lift", None)
+    for record in records:
+        assert record["q_r"] == 0.5  # a constant metric has no skill
+        assert record["q_w"] == 1.0
+    # q_f separates each object's trials, at thresholds of its own: perfect within a group, but one pooled
+    # threshold (a's failures outscore b's successes) cannot be right for both objects.
+    for group in ("a/lift", "a/lift-rotate", "a", "b/lift", "b/lift-rotate", "b"):
+        assert by[group]["q_f"] == 1.0
+    assert 0.5 < by["all"]["q_f"] < 1.0 and 0.5 < by["lift"]["q_f"] < 1.0
+
+
+def test_format_table_is_markdown_with_counts_bold_best_and_na(two_objects_two_tasks):
+    dataset, scores = two_objects_two_tasks
+    records = evaluate.table(dataset, scores)
+    records.append({"group": "single", "trials": 1, "successes": 1, "q_r": float("nan"), "q_f": float("nan"),
+                    "q_w": float("nan")})
+    lines = evaluate.format_table(records).splitlines()
+    assert lines[0] == "| group | trials | successes | q_r | q_f | q_w |" and len(lines) == 2 + len(records)
+    assert lines[-2].startswith("| all | 40 | 20 | 0.500 |") and lines[-2].endswith("| **1.000** |")
+    assert lines[-1] == "| single | 1 | 1 | n/a | n/a | n/a |"
+
+
+def test_a_group_of_one_trial_gets_nan(tmp_path, cup, grasps):
+    params, widths = grasps
+    rows = [trial(i, params[i], widths[i], task=t, success=i % 2) for i, t in enumerate(["lift"] * 4 + ["lift-rotate"])]
+    dataset = evaluate.load_dataset(write_dataset(tmp_path / "d", cup, rows))
+    scores = {m: np.linspace(0, 1, 5) for m in evaluate.METRICS}
+    by = {r["group"]: r for r in evaluate.table(dataset, scores)}
+    assert by["cup/lift-rotate"]["trials"] == 1 and np.isnan(by["cup/lift-rotate"]["q_w"])
+    assert by["all"]["trials"] == 5 and np.isfinite(by["all"]["q_w"])
+
+
+def test_plot_roc_draws_a_panel_per_task_with_the_auc_and_writes_a_png(tmp_path, two_objects_two_tasks):
+    from matplotlib.image import imread
+
+    dataset, scores = two_objects_two_tasks
+    path = tmp_path / "roc.png"
+    fig = evaluate.plot_roc(dataset, scores, path, dpi=40)
+    assert [ax.get_label() for ax in fig.axes] == ["roc:all", "roc:lift", "roc:lift-rotate"]
+    auc = evaluate.roc_auc(scores["q_r"], dataset.labels())
+    legend = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert auc == 0.5 and any("$q_r$" in t and "AUC 0.500" in t for t in legend)
+    assert any("$q_w$" in t and "AUC 1.000" in t for t in legend)
+    assert imread(path).shape[:2] == (160, 480)
+    with pytest.raises(JaxworkError, match="does not exist"):
+        evaluate.plot_roc(dataset, scores, tmp_path / "no" / "roc.png")
+
+
+# ---------------------------------------------------------------------------------------------- end to end
+
+
+@pytest.fixture(scope="module")
+def scored(tmp_path_factory, cup, grasps):
+    """16 lifting trials on two objects (the cup at two masses and frictions), interleaved, plus an error row,
+    scored with 2 perturbations (one task, one compiled program: this is the slow part)."""
+    params, widths = grasps
+    rows = []
+    for i in range(16):
+        obj = ("cup", "heavy_cup")[i % 2]
+        rows.append(trial(i, params[i // 2], widths[i // 2], obj=obj, success=(i // 3) % 2 == 0))
+    error = json.dumps({"id": "crashed", "object": "cup", "task": "lift", "error": "MuJoCo: simulation unstable"})
+    folder = write_dataset(tmp_path_factory.mktemp("e2e") / "d", cup, rows,
+                           objects=(("cup", 0.1, 0.5), ("heavy_cup", 0.4, 0.3)), extra_lines=[error])
+    dataset = evaluate.load_dataset(folder)
+    return dataset, evaluate.score_dataset(dataset, num_perturbations=2, progress=False)
+
+
+def test_score_dataset_scatters_each_object_groups_scores_back_to_its_rows(scored):
+    dataset, scores = scored
+    assert set(scores) == {"q_r", "q_f", "q_w"} and all(v.shape == (16,) for v in scores.values())
+    for k, (name, friction) in enumerate((("cup", 0.5), ("heavy_cup", 0.3))):
+        rows = dataset.rows[k::2]
+        assert all(row["object"] == name for row in rows)
+        g = jaxwork.Grasp(jaxlie.SE3(jnp.asarray([row["T_object_gripper"] for row in rows], jnp.float32)),
+                          jnp.asarray([row["width"] for row in rows], jnp.float32))
+        direct = jaxwork.score(dataset.objects[name], g, "lift", friction=friction, num_perturbations=2, seed=0,
+                               progress=False)
+        for metric in evaluate.METRICS:
+            np.testing.assert_allclose(scores[metric][k::2], np.asarray(getattr(direct, metric)), atol=1e-6)
+    # The heavier, more slippery object needs more force: never a higher q_f.
+    assert np.all(scores["q_f"][1::2] <= scores["q_f"][0::2] + 1e-6) and np.any(scores["q_f"][1::2] < 1)
+
+
+def test_evaluate_command_prints_the_table_and_json_last_and_writes_the_roc(scored, tmp_path, capsys):
+    dataset, scores = scored
+    roc = tmp_path / "roc.png"
+    code = evaluate.main([str(dataset.path), "--json", "--perturbations", "2", "--no-progress", "--roc", str(roc)])
+    out = capsys.readouterr().out
+    assert code == 0 and "| all | 16 |" in out
+    result = json.loads(out.strip().splitlines()[-1])
+    assert result["skipped"] == 1 and result["dataset"] == str(dataset.path)
+    expected = evaluate.table(dataset, scores)
+    assert result["table"] == expected and result["all"] == expected[-1]
+    assert result["all"]["trials"] == 16 and result["all"]["successes"] == int(dataset.labels().sum())
+    assert roc.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_evaluate_command_missing_dataset_is_one_sentence_and_exit_2(tmp_path):
+    result = subprocess.run([sys.executable, "-m", "jaxwork.evaluate", str(tmp_path / "missing"), "--json"],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 2 and result.stdout == ""
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "does not exist" in lines[0] and "Traceback" not in result.stderr
+
+
+def test_evaluate_command_rejects_bad_options_in_one_line(capsys, monkeypatch, tmp_path):
+    with pytest.raises(SystemExit) as exit_:
+        evaluate.main(["--folds", "1"])
+    assert exit_.value.code == 2 and "at least 2" in capsys.readouterr().err
+    assert evaluate.main([str(tmp_path), "--roc", str(tmp_path / "roc.svg")]) == 2
+    assert "must end in .png" in capsys.readouterr().err
+    monkeypatch.setattr(evaluate, "DEFAULT_DATASET", tmp_path / "sim_trials")
+    assert evaluate.main([]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "default dataset" in err[0]
