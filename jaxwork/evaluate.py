@@ -17,7 +17,8 @@ A dataset is a folder:
 - ``trials.jsonl``: one JSON object per line with (at least) ``object`` (a name in ``objects/``), ``task``
   (``"lift"`` or ``"lift-rotate"``), ``T_object_gripper`` (7 floats, jaxlie's ``wxyz_xyz``: the gripper pose
   in the object frame), ``width`` (opening before closing, m) and ``success`` (the label); usually also
-  ``id``, ``squeeze_force`` and measured extras, which are kept but not used. Rows with ``"error"`` set (a
+  ``id``, ``squeeze_force`` (N per pad; the scoring gripper's maximum force, see `score_dataset`) and
+  measured extras, which are kept but not used. Rows with ``"error"`` set (a
   failed simulation) are skipped and counted.
 - ``objects/NAME.json``: ``{"mesh": "NAME.obj", "stiffness": "NAME.stiffness.json", "mass": kg,
   "center_of_mass": [x, y, z] or null, "friction": mu}``, paths relative to ``objects/``.
@@ -54,6 +55,8 @@ DEFAULT_DATASET = Path(__file__).parent / "data" / "sim_trials"
 """The dataset `load_dataset` reads when given no path."""
 
 METRICS = ("q_r", "q_f", "q_w")
+DIAGNOSTICS = ("expected_work", "contact_stiffness")
+DEFAULT_SQUEEZE_FORCE = 20.0  # N per pad, the 2F-85's least and the paper's grasping force
 """The quality metrics compared, in the paper's column order."""
 
 TASKS = ("lift", "lift-rotate")
@@ -193,29 +196,44 @@ def _load_object(objects_dir: Path, name: str, where: str):
 
 
 def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 0, dtype=jnp.float32,
-                  progress: bool = True) -> dict[str, np.ndarray]:
+                  max_force: float | None = None, progress: bool = True) -> dict[str, np.ndarray]:
     """q_r, q_f and q_w of every trial, ``{"q_r": (n,), "q_f": (n,), "q_w": (n,)}`` float64 aligned with
-    ``dataset.rows``.
+    ``dataset.rows``, and two diagnostics: ``expected_work`` (J, the mean work over resisted perturbations)
+    and ``contact_stiffness`` (N/m, the harmonic mean of the map's stiffness at the two nominal contacts).
 
-    Rows are grouped by (object, task) and each group is scored in one batched `jaxwork.score` call (the
-    object's friction, ``num_perturbations`` pose perturbations drawn from ``seed``, in ``dtype``). The
-    trial's squeeze force is not an input: the metrics judge the pose alone, as in the paper.
+    Rows are grouped by (object, task, squeeze force) and each group is scored in one batched
+    `jaxwork.score` call (the object's friction, ``num_perturbations`` pose perturbations drawn from
+    ``seed``, in ``dtype``) at the planned pose ``T_object_gripper``. The gripper's ``max_force`` is, as in
+    the paper (§V: "F_max is the maximal grasp force used in the experiments"), the force the trial squeezed
+    with (its ``squeeze_force``, 20 N when absent): a grasp needing more cannot hold, and ``F_max`` and
+    ``W_max`` normalise q_f and q_w. Give ``max_force`` (N per jaw) to score every trial with one gripper
+    instead (235 N: the 2F-85's rated maximum).
     """
     import jaxlie
 
-    from .gripper import Grasp
+    from .gripper import Grasp, ParallelJawGripper
     from .scoring import score
     from .tasks import Task
 
-    out = {metric: np.full(len(dataset.rows), np.nan) for metric in METRICS}
-    for (name, task), index in _cells(dataset).items():
-        params = np.array([dataset.rows[i]["T_object_gripper"] for i in index], dtype=np.float64)
-        width = np.array([dataset.rows[i]["width"] for i in index], dtype=np.float64)
-        grasps = Grasp(jaxlie.SE3(jnp.asarray(params, dtype)), jnp.asarray(width, dtype))
-        scores = score(dataset.objects[name], grasps, Task.named(task), friction=dataset.friction[name],
-                       num_perturbations=num_perturbations, seed=seed, dtype=dtype, progress=progress)
-        for metric in METRICS:
-            out[metric][index] = np.asarray(getattr(scores, metric), np.float64)
+    if max_force is not None and not (np.isfinite(max_force) and max_force > 0):
+        raise JaxworkError(f"max_force must be a positive force (N), got {max_force}.")
+    out = {metric: np.full(len(dataset.rows), np.nan) for metric in (*METRICS, *DIAGNOSTICS)}
+    for (name, task), cell in _cells(dataset).items():
+        forces = np.array([float(dataset.rows[i].get("squeeze_force", DEFAULT_SQUEEZE_FORCE)) for i in cell])
+        for force in np.unique(forces) if max_force is None else [max_force]:
+            index = cell if max_force is not None else cell[forces == force]
+            gripper = ParallelJawGripper(min_force=min(20.0, float(force)), max_force=float(force))
+            params = np.array([dataset.rows[i]["T_object_gripper"] for i in index], dtype=np.float64)
+            width = np.array([dataset.rows[i]["width"] for i in index], dtype=np.float64)
+            grasps = Grasp(jaxlie.SE3(jnp.asarray(params, dtype)), jnp.asarray(width, dtype))
+            scores = score(dataset.objects[name], grasps, Task.named(task), friction=dataset.friction[name],
+                           gripper=gripper, num_perturbations=num_perturbations, seed=seed, dtype=dtype,
+                           progress=progress)
+            for metric in METRICS:
+                out[metric][index] = np.asarray(getattr(scores, metric), np.float64)
+            out["expected_work"][index] = np.asarray(scores.expected_work, np.float64)
+            s = np.asarray(scores.contact_stiffness, np.float64)
+            out["contact_stiffness"][index] = 2.0 / np.sum(1.0 / s, axis=-1)
     return out
 
 
@@ -535,6 +553,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--folds", type=at_least_two, default=5, help="cross-validation folds (default 5)")
     parser.add_argument("--seed", type=int, default=0, help="fold and perturbation seed (default 0)")
     parser.add_argument("--perturbations", type=_non_negative_int, default=20, help="pose perturbations K (20)")
+    parser.add_argument("--max-force", type=float, default=None,
+                        help="the scoring gripper's force limit per jaw (N); default each trial's squeeze force")
     parser.add_argument("--roc", help="write the ROC curves to this .png")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     return parser
@@ -558,7 +578,7 @@ def main(argv=None) -> int:
               f"{len(dataset.objects)} objects, {dataset.skipped} skipped for simulation errors; "
               f"{args.perturbations} perturbations, {args.folds}-fold cross-validated thresholds")
         scores = score_dataset(dataset, num_perturbations=args.perturbations, seed=args.seed,
-                               progress=not args.no_progress)
+                               max_force=args.max_force, progress=not args.no_progress)
         records = table(dataset, scores, folds=args.folds, seed=args.seed)
         print()
         print(format_table(records))

@@ -5,3 +5,13 @@ jax.config.update("jax_enable_x64", True)
 # (about 1 run in 3 for a 250-grasp value_and_grad batch) when dispatch is asynchronous; synchronous
 # dispatch has not hung in our runs. Tests only: the library sets no global configuration.
 jax.config.update("jax_cpu_enable_async_dispatch", False)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Keep each test file on one xdist worker (its module fixtures compile once), except the notebooks,
+    which are independent and the slowest tests: each notebook is its own group so both workers run them."""
+    import pytest
+
+    for item in items:
+        group = item.name if item.path.name == "test_notebooks.py" else item.path.stem
+        item.add_marker(pytest.mark.xdist_group(group))

@@ -341,8 +341,10 @@ def test_score_dataset_scatters_each_object_groups_scores_back_to_its_rows(score
         assert all(row["object"] == name for row in rows)
         g = jaxwork.Grasp(jaxlie.SE3(jnp.asarray([row["T_object_gripper"] for row in rows], jnp.float32)),
                           jnp.asarray([row["width"] for row in rows], jnp.float32))
+        # The trials squeezed with 40 N: that is the scoring gripper's force limit (the paper's F_max).
+        gripper = jaxwork.ParallelJawGripper(min_force=20.0, max_force=40.0)
         direct = jaxwork.score(dataset.objects[name], g, "lift", friction=friction, num_perturbations=2, seed=0,
-                               progress=False)
+                               gripper=gripper, progress=False)
         for metric in evaluate.METRICS:
             np.testing.assert_allclose(scores[metric][k::2], np.asarray(getattr(direct, metric)), atol=1e-6)
     # The heavier, more slippery object needs more force: never a higher q_f.

@@ -26,6 +26,11 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=5, help="closings per stiffness location (median kept)")
     parser.add_argument("--grasps", type=int, default=40, help="grasps per object (each tried in both tasks)")
     parser.add_argument("--force", type=float, default=20.0, help="squeeze force per pad (N), default 20")
+    parser.add_argument("--trial-repeats", type=int, default=2,
+                        help="trials per grasp and task, each with its own execution pose error (default 2)")
+    parser.add_argument("--execution-noise", type=float, nargs=2, default=None, metavar=("METRES", "RADIANS"),
+                        help="std of the execution pose error per axis (default: the metrics' perturbations, "
+                             "2 mm and 0.05 rad); 0 0 executes the planned poses")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--processes", type=int, default=None, help="worker processes (default: one per core)")
     parser.add_argument("--limit", type=int, default=None, help="run at most this many trials now")
@@ -44,7 +49,9 @@ def main(argv=None) -> int:
             runner.build_objects(args.folder, {n: cups[n] for n in names}, repeats=args.repeats,
                                  processes=args.processes, progress=not args.no_progress)
         if args.command in ("plan", "all"):
+            t_std, r_std = args.execution_noise or (None, None)
             n = runner.plan_trials(args.folder, names, grasps_per_object=args.grasps, squeeze_force=args.force,
+                                   repeats=args.trial_repeats, translation_std=t_std, rotation_std=r_std,
                                    seed=args.seed)
             print(f"planned {n} trials in {args.folder}/plan.jsonl")
         if args.command in ("run", "all"):

@@ -4,7 +4,7 @@ A dataset is a folder in the format `jaxwork.evaluate.load_dataset` reads:
 
 - ``objects/NAME.json`` (mesh, stiffness map, mass, friction, the `CupShell` parameters),
   ``NAME.obj``, ``NAME.stiffness.json`` and ``NAME.measurements.json`` (every acquisition closing);
-- ``plan.jsonl``: the trials to run (id, object, task, grasp, squeeze force);
+- ``plan.jsonl``: the trials to run (id, object, task, planned and executed grasp pose, squeeze force);
 - ``trials.jsonl``: one row per finished trial, appended as each finishes, so a rerun skips what is done.
 """
 
@@ -97,14 +97,28 @@ def load_shell(folder, name: str) -> CupShell:
 
 
 def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "lift-rotate"),
-                squeeze_force: float = 20.0, seed: int = 0) -> int:
+                squeeze_force: float = 20.0, repeats: int = 2, translation_std: float | None = None,
+                rotation_std: float | None = None, seed: int = 0) -> int:
     """Sample antipodal grasps over each object (area-uniform, so they cover it; good and bad alike), keep
-    those whose pads clear the table, and write one trial per grasp and task to ``plan.jsonl``.
+    those whose pads clear the table, and write ``repeats`` trials per grasp and task to ``plan.jsonl``.
+
+    Each trial executes its grasp with a pose error, as a robot does (the paper repeated each real grasp 5
+    times): a gripper-frame twist with Gaussian translation and rotation of ``translation_std`` m and
+    ``rotation_std`` rad per axis, by default the perturbations the metrics assume
+    (`scoring.TRANSLATION_STD`, `scoring.ROTATION_STD`); 0 executes the planned pose. A row holds the planned
+    pose (``T_object_gripper``, what the metrics score) and the executed one.
 
     Returns the number of planned trials.
     """
     from ..gripper import ParallelJawGripper
-    from ..sampling import sample_antipodal_grasps
+    from ..sampling import sample_antipodal_grasps, se3_exp
+    from ..scoring import ROTATION_STD, TRANSLATION_STD
+
+    translation_std = TRANSLATION_STD if translation_std is None else translation_std
+    rotation_std = ROTATION_STD if rotation_std is None else rotation_std
+    if repeats < 1:
+        raise JaxworkError(f"repeats must be at least 1, got {repeats}.")
+    noise = np.random.default_rng(seed)
 
     gripper = ParallelJawGripper()
     corners = np.array([[0, sy * gripper.pad_width / 2, sz * gripper.pad_height / 2]
@@ -122,9 +136,14 @@ def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "l
             if np.concatenate(pads)[:, 2].min() < TABLE_CLEARANCE:
                 continue
             for task in tasks:
-                rows.append({"id": f"{name}-{kept:03d}-{task}", "object": name, "task": task,
-                             "T_object_gripper": _pose_to_params(T), "width": float(width),
-                             "squeeze_force": squeeze_force})
+                for r in range(repeats):
+                    twist = np.concatenate([noise.normal(0, translation_std, 3), noise.normal(0, rotation_std, 3)])
+                    executed = T @ se3_exp(twist[None])[0]
+                    rows.append({"id": f"{name}-{kept:03d}-{task}-{r}", "object": name, "task": task,
+                                 "grasp": kept, "repeat": r, "T_object_gripper": _pose_to_params(T),
+                                 "width": float(width), "squeeze_force": squeeze_force,
+                                 "executed_T_object_gripper": _pose_to_params(executed),
+                                 "execution_twist": twist.tolist()})
             kept += 1
             if kept == grasps_per_object:
                 break
@@ -151,8 +170,9 @@ def _trial(args):
     try:
         if spec["object"] not in _SCENES:
             _SCENES[spec["object"]] = Scene(load_shell(folder, spec["object"]))
-        outcome = run_trial(_SCENES[spec["object"]], params_to_pose(spec["T_object_gripper"]), spec["width"],
-                            spec["task"], squeeze_force=spec["squeeze_force"])
+        pose = spec.get("executed_T_object_gripper", spec["T_object_gripper"])
+        outcome = run_trial(_SCENES[spec["object"]], params_to_pose(pose), spec["width"], spec["task"],
+                            squeeze_force=spec["squeeze_force"])
         row.update(outcome)
     except Exception as error:  # one failed simulation must not stop the dataset; it is recorded
         row["error"] = f"{type(error).__name__}: {error}"

@@ -35,11 +35,18 @@ JAW_MASS = 0.05  # kg per jaw
 TABLE_FRICTION = 0.5
 
 
+WARNINGS: list[str] = []
+"""MuJoCo's warnings in this process (e.g. an ill-conditioned flex solve on a crushed cup), collected here
+instead of printed; trials report how many they raised."""
+
+
 def _mujoco():
     try:
         import mujoco
     except ImportError as error:  # the core package does not need MuJoCo
         raise JaxworkError("jaxwork.sim needs MuJoCo >= 4: pip install 'jaxwork[sim]'.") from error
+    if mujoco.get_mju_user_warning() is None:
+        mujoco.set_mju_user_warning(lambda message: WARNINGS.append(str(message)))
     return mujoco
 
 

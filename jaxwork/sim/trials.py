@@ -24,6 +24,7 @@ import time
 import numpy as np
 
 from ..errors import JaxworkError
+from . import scene as _scene
 from .acquisition import squeeze
 from .scene import Scene
 
@@ -57,11 +58,13 @@ def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: st
     Keys: ``success``, ``held``, ``intact``, ``contact`` (both pads touched), ``L_s``, ``L_e``, ``squeeze``
     (``L_s − L_e``), ``settled``, ``slip`` (m), ``turn`` (deg), ``lifted`` (m the cup's lowest point rose),
     ``max_volume_loss``, ``penetration`` (deepest pad-wall overlap after the squeeze, m), ``start_overlap``
-    (pads overlapping the wall before closing), ``healthy`` (no NaN or runaway), ``sim_time``, ``wall_s``.
+    (pads overlapping the wall before closing), ``healthy`` (no NaN or runaway), ``sim_time``, ``wall_s``,
+    ``solver_warnings`` (MuJoCo warnings raised, e.g. an ill-conditioned solve on a crushed wall).
     """
     if task not in TASKS:
         raise JaxworkError(f"Unknown task {task!r}; choose one of {', '.join(TASKS)}.")
     started = time.perf_counter()
+    warnings_before = len(_scene.WARNINGS)
     T0 = np.asarray(T_object_gripper, dtype=float)
     scene.reset(T0, width)
     start_overlap = scene.penetration() > 1e-4
@@ -122,4 +125,5 @@ def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: st
         "slip": slip, "turn": turn, "lifted": lifted, "max_volume_loss": max_loss,
         "penetration": float(penetration), "start_overlap": bool(start_overlap), "healthy": bool(healthy),
         "sim_time": float(scene.data.time), "wall_s": time.perf_counter() - started,
+        "solver_warnings": len(_scene.WARNINGS) - warnings_before,
     }

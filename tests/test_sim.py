@@ -1,0 +1,129 @@
+"""The MuJoCo oracle obeys Coulomb friction, and its stiffness acquisition finds the rim softer than the wall."""
+
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco", reason="jaxwork.sim needs the optional MuJoCo extra")
+
+from jaxwork.errors import JaxworkError  # noqa: E402
+from jaxwork.sim import CupShell, Scene  # noqa: E402
+from jaxwork.sim.acquisition import measure, side_grasp_pose  # noqa: E402
+from jaxwork.sim.trials import run_trial  # noqa: E402
+
+G = 9.81
+
+
+@pytest.fixture(scope="module")
+def tumbler():
+    # A straight wall, so the pads' normal forces are horizontal and friction alone carries the weight; a
+    # finer mesh than the dataset's, so the wall does not catch on the pads' edges (see test below).
+    shell = CupShell("tumbler", 0.032, 0.032, 0.09, 0.0008, mass=0.1, friction=0.5, sections=24, rings=16)
+    return Scene(shell)
+
+
+def _lift(scene, force):
+    height = 0.045
+    width = 2 * float(scene.shell.outer_radius(height)) + 0.01
+    return run_trial(scene, side_grasp_pose(height, 0.0), width, "lift", squeeze_force=force, lift_time=0.6,
+                     hold_time=0.3)
+
+
+def test_lift_starts_to_hold_at_the_coulomb_force(tumbler):
+    """Two pads of friction μ hold a cup of mass m from slipping once each presses with mg / (2μ): a trial
+    25 % below slips, one 25 % above does not (bracketing the threshold within 25 %)."""
+    coulomb = tumbler.shell.mass * G / (2 * tumbler.shell.friction)
+    below, above = _lift(tumbler, 0.75 * coulomb), _lift(tumbler, 1.25 * coulomb)
+    assert below["contact"] and above["contact"]
+    assert below["slip"] > 1.5e-3, below  # it slid down the pads (then the wall, dented, catches)
+    assert above["slip"] < 5e-4, above  # it rose with the hand (the wall shears elastically)
+    assert above["lifted"] > 0.045
+
+
+def test_pads_do_not_sink_into_the_wall(tumbler):
+    """With the stiff contact parameters, the pads' overlap with the wall is a small fraction of how far
+    the wall deflects (with MuJoCo's default softness the jaws sank 2 mm without deforming the wall)."""
+    m = measure(tumbler, 0.06, 0.0, force=20.0)
+    assert m.settled
+    assert m.L_s - m.L_e > 1e-3
+    assert m.penetration < 0.05 * (m.L_s - m.L_e)
+
+
+def test_open_rim_is_softer_than_mid_wall():
+    shell = CupShell("cup", 0.027, 0.038, 0.111, 0.0006, mass=0.1)
+    scene = Scene(shell)
+    rim = measure(scene, shell.height - 0.01, 0.0, force=20.0)
+    mid = measure(scene, shell.height / 2, 0.0, force=20.0)
+    assert np.isfinite(rim.stiffness) and np.isfinite(mid.stiffness)
+    assert rim.stiffness < 0.8 * mid.stiffness, (rim, mid)
+    # The published maps' range for the paper's cup is 437-2,526 N/m; ours is of that order.
+    assert 100 < rim.stiffness < mid.stiffness < 20_000
+
+
+def test_mid_surface_is_a_closed_cup_with_outward_faces():
+    shell = CupShell()
+    vertices, faces = shell.mid_surface()
+    assert faces.max() == len(vertices) - 1
+    rim = vertices[shell.rim_indices()]
+    assert np.allclose(rim[:, 2], shell.height - shell.wall / 2)
+    # Signed volume of the surface closed by a lid over the rim: positive for outward faces, and close
+    # to the frustum's volume.
+    centre = rim.mean(axis=0)
+    lid = np.stack([np.broadcast_to(centre, rim.shape), rim, np.roll(rim, -1, axis=0)], axis=1)
+    tri = np.concatenate([vertices[faces], lid])
+    volume = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6
+    r0, r1, h = shell.mid_radius(shell.wall / 2), shell.mid_radius(shell.height - shell.wall / 2), shell.height
+    frustum = math.pi * h / 3 * (r0**2 + r0 * r1 + r1**2)
+    assert 0.9 * frustum < volume < frustum
+
+
+def test_bad_inputs_are_named():
+    with pytest.raises(JaxworkError, match="wall"):
+        CupShell(wall=-1.0)
+    with pytest.raises(JaxworkError, match="task"):
+        run_trial(Scene(CupShell(sections=8, rings=3)), np.eye(4), 0.05, task="throw")
+
+
+def test_runner_plans_runs_and_resumes(tmp_path):
+    """plan → run writes one row per planned trial (with the outcome and the executed pose); a rerun skips
+    what is done, and the rows are what `jaxwork.evaluate.load_dataset` reads."""
+    import json
+
+    from jaxwork import evaluate
+    from jaxwork.sim import runner
+    from jaxwork.stiffness import StiffnessMap
+
+    shell = CupShell("coarse_cup", 0.03, 0.034, 0.08, 0.0008, mass=0.1, sections=12, rings=5)
+    objects = tmp_path / "objects"
+    objects.mkdir()
+    shell.mesh().export(objects / "coarse_cup.obj")
+    r = float(shell.outer_radius(0.04))
+    StiffnessMap.from_points([[r, 0, 0.04], [-r, 0, 0.04]], [3000.0, 3000.0]).to_json(objects / "coarse.json")
+    (objects / "coarse_cup.json").write_text(json.dumps({
+        "mesh": "coarse_cup.obj", "stiffness": "coarse.json", "mass": shell.mass, "center_of_mass": None,
+        "friction": shell.friction, "shell": shell.to_dict()}))
+    assert runner.plan_trials(tmp_path, ["coarse_cup"], grasps_per_object=1, tasks=("lift",), repeats=2) == 2
+    plan = [json.loads(line) for line in (tmp_path / "plan.jsonl").read_text().splitlines()]
+    assert plan[0]["T_object_gripper"] == plan[1]["T_object_gripper"]
+    assert plan[0]["executed_T_object_gripper"] != plan[1]["executed_T_object_gripper"]  # own pose errors
+    assert runner.run_trials(tmp_path, processes=1, limit=1, progress=False) == 1
+    assert runner.run_trials(tmp_path, processes=1, progress=False) == 1  # only the one not yet done
+    assert runner.run_trials(tmp_path, processes=1, progress=False) == 0
+    rows = [json.loads(line) for line in (tmp_path / "trials.jsonl").read_text().splitlines()]
+    assert sorted(row["id"] for row in rows) == sorted(spec["id"] for spec in plan)
+    assert all("error" not in row and isinstance(row["success"], bool) for row in rows), rows
+    assert len(evaluate.load_dataset(tmp_path)) == 2
+
+
+def test_command_line_help_documents_the_runner():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "jaxwork.sim", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0
+    for word in ("objects", "plan", "run", "--force", "--trial-repeats", "skip"):
+        assert word in out.stdout, word
+    bad = subprocess.run([sys.executable, "-m", "jaxwork.sim", "run", "/nonexistent/folder"], capture_output=True,
+                         text=True)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "Traceback" not in bad.stderr
