@@ -201,10 +201,11 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 
     ``dataset.rows``, and two diagnostics: ``expected_work`` (J, the mean work over resisted perturbations)
     and ``contact_stiffness`` (N/m, the harmonic mean of the map's stiffness at the two nominal contacts).
 
-    Rows are grouped by (object, task, squeeze force) and each group is scored in one batched
-    `jaxwork.score` call (the object's friction, ``num_perturbations`` pose perturbations drawn from
-    ``seed``, in ``dtype``) at the planned pose ``T_object_gripper``. The gripper's ``max_force`` is, as in
-    the paper (§V: "F_max is the maximal grasp force used in the experiments"), the force the trial squeezed
+    Each object's distinct planned grasps (pose ``T_object_gripper``, opening, squeeze force) are scored
+    once, for all the tasks its rows ask for, in one `jaxwork.score_tasks` call (contacts computed once;
+    the object's friction, ``num_perturbations`` pose perturbations drawn from ``seed``, in ``dtype``);
+    repeated executions of one planned grasp share its score. The gripper's ``max_force`` is, as in the
+    paper (§V: "F_max is the maximal grasp force used in the experiments"), the force the trial squeezed
     with (its ``squeeze_force``, 20 N when absent): a grasp needing more cannot hold, and ``F_max`` and
     ``W_max`` normalise q_f and q_w. Give ``max_force`` (N per jaw) to score every trial with one gripper
     instead (235 N: the 2F-85's rated maximum).
@@ -212,28 +213,36 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 
     import jaxlie
 
     from .gripper import Grasp, ParallelJawGripper
-    from .scoring import score
+    from .scoring import score_tasks
     from .tasks import Task
 
     if max_force is not None and not (np.isfinite(max_force) and max_force > 0):
         raise JaxworkError(f"max_force must be a positive force (N), got {max_force}.")
     out = {metric: np.full(len(dataset.rows), np.nan) for metric in (*METRICS, *DIAGNOSTICS)}
-    for (name, task), cell in _cells(dataset).items():
-        forces = np.array([float(dataset.rows[i].get("squeeze_force", DEFAULT_SQUEEZE_FORCE)) for i in cell])
-        for force in np.unique(forces) if max_force is None else [max_force]:
-            index = cell if max_force is not None else cell[forces == force]
-            gripper = ParallelJawGripper(min_force=min(20.0, float(force)), max_force=float(force))
-            params = np.array([dataset.rows[i]["T_object_gripper"] for i in index], dtype=np.float64)
-            width = np.array([dataset.rows[i]["width"] for i in index], dtype=np.float64)
-            grasps = Grasp(jaxlie.SE3(jnp.asarray(params, dtype)), jnp.asarray(width, dtype))
-            scores = score(dataset.objects[name], grasps, Task.named(task), friction=dataset.friction[name],
-                           gripper=gripper, num_perturbations=num_perturbations, seed=seed, dtype=dtype,
-                           progress=progress)
+    groups: dict[tuple[str, float], list[int]] = {}
+    for i, row in enumerate(dataset.rows):
+        force = float(row.get("squeeze_force", DEFAULT_SQUEEZE_FORCE)) if max_force is None else max_force
+        groups.setdefault((row["object"], force), []).append(i)
+    for (name, force), index in groups.items():
+        keys = {i: (tuple(dataset.rows[i]["T_object_gripper"]), dataset.rows[i]["width"]) for i in index}
+        unique = list(dict.fromkeys(keys.values()))
+        where = {key: k for k, key in enumerate(unique)}
+        tasks = [t for t in TASKS if any(dataset.rows[i]["task"] == t for i in index)]
+        gripper = ParallelJawGripper(min_force=min(20.0, force), max_force=force)
+        params = np.array([key[0] for key in unique], dtype=np.float64)
+        width = np.array([key[1] for key in unique], dtype=np.float64)
+        grasps = Grasp(jaxlie.SE3(jnp.asarray(params, dtype)), jnp.asarray(width, dtype))
+        scored = score_tasks(dataset.objects[name], grasps, [Task.named(t) for t in tasks],
+                             friction=dataset.friction[name], gripper=gripper, num_perturbations=num_perturbations,
+                             seed=seed, dtype=dtype, progress=progress)
+        for task, scores in scored.items():
+            rows = [i for i in index if dataset.rows[i]["task"] == task]
+            at = np.array([where[keys[i]] for i in rows])
             for metric in METRICS:
-                out[metric][index] = np.asarray(getattr(scores, metric), np.float64)
-            out["expected_work"][index] = np.asarray(scores.expected_work, np.float64)
-            s = np.asarray(scores.contact_stiffness, np.float64)
-            out["contact_stiffness"][index] = 2.0 / np.sum(1.0 / s, axis=-1)
+                out[metric][rows] = np.asarray(getattr(scores, metric), np.float64)[at]
+            out["expected_work"][rows] = np.asarray(scores.expected_work, np.float64)[at]
+            stiffness = np.asarray(scores.contact_stiffness, np.float64)[at]
+            out["contact_stiffness"][rows] = 2.0 / np.sum(1.0 / stiffness, axis=-1)
     return out
 
 

@@ -538,12 +538,14 @@ def _select(obj, task, poses, widths, shortfall, passed, candidates, seed, dtype
                 slot += 1
     if candidates <= 1:
         return picks[0]
-    flat = lambda x: x[picks, np.arange(n)].reshape((-1,) + x.shape[2:])  # noqa: E731
-    grasps = Grasp(jaxlie.SE3(jnp.asarray(flat(poses), dtype)), jnp.asarray(flat(widths), dtype))
     validation = int(jax.random.randint(jax.random.fold_in(jax.random.key(seed), _VALIDATION_STREAM), (), 0,
                                         2**31 - 1))
-    q = np.asarray(score(obj, grasps, task, seed=validation, **score_kwargs).q_w, np.float64)
-    q = np.nan_to_num(q.reshape(picks.shape), nan=-np.inf)
+    # One candidate slot at a time: n grasps, the batch shape of the before/after re-scoring, so all of
+    # refine's scoring shares one compiled program.
+    q = np.stack([np.asarray(score(obj, Grasp(jaxlie.SE3(jnp.asarray(poses[slot, np.arange(n)], dtype)),
+                                              jnp.asarray(widths[slot, np.arange(n)], dtype)),
+                                   task, seed=validation, **score_kwargs).q_w, np.float64) for slot in picks])
+    q = np.nan_to_num(q, nan=-np.inf)
     return picks[np.argmax(q, axis=0), np.arange(n)]  # the first maximum: the start on ties
 
 

@@ -77,7 +77,7 @@ def test_score_writes_a_table_that_reads_back(tmp_path):
     assert "by q_w" in result.stdout
     header, *rows = out.read_text().splitlines()
     assert len(rows) >= 1 and "q_w" in header.split(",")
-    again = run("score", str(mesh), "--mass", "0.2", "--grasps-file", str(out), "--perturbations", "0",
+    again = run("score", str(mesh), "--mass", "0.2", "--grasps-file", str(out), "--perturbations", "2",
                 "--task", "lift-rotate")
     assert again.returncode == 0, again.stderr
 

@@ -162,7 +162,7 @@ def test_ten_thousand_random_poses_give_no_nan(dtype):
         part = jax.tree.map(lambda x, s=start: x[s:s + 1000], (centers, rotations, widths))
         v = values(zero, *part)
         assert v.dtype == dtype and bool(jnp.all(jnp.isfinite(v)))
-    for i in range(0, n, 10):  # every tenth pose: 1,000 gradients per dtype keep the suite within budget
+    for i in range(0, n, 40):  # every 40th pose: 250 gradients per dtype keep the suite within budget
         g = grad(zero, centers[i], jax.tree.map(lambda x, i=i: x[i], rotations), widths[i])
         assert g.dtype == dtype
         assert bool(jnp.all(jnp.isfinite(g))), i

@@ -335,7 +335,8 @@ def scored(tmp_path_factory, cup, grasps):
 
 def test_score_dataset_scatters_each_object_groups_scores_back_to_its_rows(scored):
     dataset, scores = scored
-    assert set(scores) == {"q_r", "q_f", "q_w"} and all(v.shape == (16,) for v in scores.values())
+    assert set(scores) == {"q_r", "q_f", "q_w", "expected_work", "contact_stiffness"}
+    assert all(v.shape == (16,) for v in scores.values())
     for k, (name, friction) in enumerate((("cup", 0.5), ("heavy_cup", 0.3))):
         rows = dataset.rows[k::2]
         assert all(row["object"] == name for row in rows)
@@ -383,3 +384,19 @@ def test_evaluate_command_rejects_bad_options_in_one_line(capsys, monkeypatch, t
     assert evaluate.main([]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "default dataset" in err[0]
+
+
+def test_the_stored_dataset_covers_three_objects_and_both_tasks():
+    """The labelled dataset shipped in the package (made by `python -m jaxwork.sim`; not rerun here)."""
+    dataset = evaluate.load_dataset()
+    rows = dataset.rows
+    assert len(rows) >= 240 and dataset.skipped == 0
+    assert len(dataset.objects) >= 3
+    for name in dataset.objects:
+        tasks = {row["task"] for row in rows if row["object"] == name}
+        assert tasks == {"lift", "lift-rotate"}, name
+    labels = dataset.labels()
+    assert 0.2 < labels.mean() < 0.9  # both outcomes, not only good grasps
+    for row in rows:  # the measurements behind each label are there
+        assert {"held", "intact", "slip", "max_volume_loss", "squeeze_force", "executed_T_object_gripper"} <= set(row)
+        assert row["success"] == (row["held"] and row["intact"])

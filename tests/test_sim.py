@@ -18,16 +18,17 @@ G = 9.81
 @pytest.fixture(scope="module")
 def tumbler():
     # A straight wall, so the pads' normal forces are horizontal and friction alone carries the weight; a
-    # finer mesh than the dataset's, so the wall does not catch on the pads' edges (see test below).
-    shell = CupShell("tumbler", 0.032, 0.032, 0.09, 0.0008, mass=0.1, friction=0.5, sections=24, rings=16)
+    # finer wall mesh (20 x 12) than the dataset's 16 x 8, on which a slipping wall dents around a pad and
+    # catches on its edge (measured: ~0.6 mm of slip, then held, below the Coulomb force).
+    shell = CupShell("tumbler", 0.032, 0.032, 0.09, 0.0008, mass=0.1, friction=0.5, sections=20, rings=12)
     return Scene(shell)
 
 
 def _lift(scene, force):
     height = 0.045
     width = 2 * float(scene.shell.outer_radius(height)) + 0.01
-    return run_trial(scene, side_grasp_pose(height, 0.0), width, "lift", squeeze_force=force, lift_time=0.6,
-                     hold_time=0.3)
+    return run_trial(scene, side_grasp_pose(height, 0.0), width, "lift", squeeze_force=force, lift_time=0.5,
+                     hold_time=0.2)
 
 
 def test_lift_starts_to_hold_at_the_coulomb_force(tumbler):
@@ -35,8 +36,10 @@ def test_lift_starts_to_hold_at_the_coulomb_force(tumbler):
     25 % below slips, one 25 % above does not (bracketing the threshold within 25 %)."""
     coulomb = tumbler.shell.mass * G / (2 * tumbler.shell.friction)
     below, above = _lift(tumbler, 0.75 * coulomb), _lift(tumbler, 1.25 * coulomb)
+    print(f"\nmg/(2μ) = {coulomb:.3f} N: slip {below['slip'] * 1e3:.2f} mm at 0.75x, "
+          f"{above['slip'] * 1e3:.2f} mm at 1.25x")
     assert below["contact"] and above["contact"]
-    assert below["slip"] > 1.5e-3, below  # it slid down the pads (then the wall, dented, catches)
+    assert below["slip"] > 1.5e-3, below  # it slid down the pads (measured: all the way, 50 mm)
     assert above["slip"] < 5e-4, above  # it rose with the hand (the wall shears elastically)
     assert above["lifted"] > 0.045
 

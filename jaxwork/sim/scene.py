@@ -4,7 +4,7 @@ Modelling choices (facts from the feasibility trial quoted in issue 6, and ours)
 
 - The wall is a 2-D flex with membrane *and* bending elasticity (``elastic2d="both"``; bending alone blew
   up), the discrete integrator and the Newton solver at a 1 ms step (`TIMESTEP`).
-- Every vertex moves freely (``dof="full"``, 145 vertices, 435 degrees of freedom for the default mesh).
+- Every vertex moves freely (``dof="full"``, 261 vertices, 783 degrees of freedom for the default mesh).
   The interpolated alternatives (``dof="quadratic"``/``"trilinear"``, 4-16x faster) cannot represent a
   ring ovalising (a cubic field) and gave erratic stiffness, snapping flat or barely moving.
 - Contacts are stiff (``solref="0.001 1"``, ``solimp="0.95 0.99 0.0001"`` on pads and flex): with the

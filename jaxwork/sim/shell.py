@@ -32,7 +32,8 @@ class CupShell:
         mass: total mass (kg): the shell and its filling, spread evenly over the wall's vertices (the paper
             filled its objects with wet towels pressed against the wall).
         friction: Coulomb friction between pads and wall (also used by `jaxwork.score`).
-        sections, rings: mesh resolution around and along the wall; the bottom disc adds one ring.
+        sections, rings: mesh resolution around and along the wall (the bottom disc adds one ring); on a
+            coarser 16 x 8 wall a slipping cup dents around a pad and catches on its edge.
     """
 
     name: str = "sim_cup"
@@ -44,8 +45,8 @@ class CupShell:
     poisson: float = 0.35
     mass: float = 0.1
     friction: float = 0.5
-    sections: int = 16
-    rings: int = 8
+    sections: int = 20
+    rings: int = 12
 
     def __post_init__(self):
         for field in ("radius_base", "radius_rim", "height", "wall", "young", "mass", "friction"):
