@@ -9,9 +9,10 @@ jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 def pytest_collection_modifyitems(config, items):
     """Keep each test file on one xdist worker (its module fixtures compile once), except the notebooks,
-    which are independent and the slowest tests: each notebook is its own group so both workers run them."""
+    which are independent and the slowest tests: each notebook is its own group so both workers run them
+    (test_0_notebooks.py is named to be collected, and so handed out, first: the long groups start early)."""
     import pytest
 
     for item in items:
-        group = item.name if item.path.name == "test_notebooks.py" else item.path.stem
+        group = item.name if item.path.name == "test_0_notebooks.py" else item.path.stem
         item.add_marker(pytest.mark.xdist_group(group))
