@@ -107,14 +107,24 @@ def _add_object_and_grasps(parser, default_grasps: int) -> None:
                                              "or .npz with poses (n, 4, 4) and widths (n,)")
 
 
-def _non_negative_int(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must not be negative, got {text}")
-    return value
+def _int_at_least(minimum: int, complaint: str | None = None):
+    """An argparse type: a whole number >= ``minimum`` (``complaint`` words the error, default "must be at
+    least ...")."""
+    complaint = complaint or f"must be at least {minimum}"
+
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{complaint}, got {text}")
+        return value
+
+    return parse
+
+
+_non_negative_int = _int_at_least(0, "must not be negative")
 
 
 def _write_atomically(path: str, text: str) -> None:

@@ -544,16 +544,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parser() -> argparse.ArgumentParser:
-    from .cli import _non_negative_int
+    from .cli import _int_at_least, _non_negative_int
 
-    def at_least_two(text):
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-        if value < 2:
-            raise argparse.ArgumentTypeError(f"must be at least 2, got {text}")
-        return value
+    at_least_two = _int_at_least(2)
 
     parser = _Parser(prog="python -m jaxwork.evaluate",
                      description="Balanced accuracy of q_r, q_f, q_w against grasp outcomes (the paper's Table I).")

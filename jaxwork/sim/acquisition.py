@@ -62,11 +62,12 @@ def squeeze(scene: Scene, force: float, *, closing_speed: float = 0.05, max_time
     L_s, history, start = math.nan, [], scene.data.time
     while scene.data.time - start < max_time:
         scene.step(chunk)
-        if math.isnan(L_s) and np.all(scene.pad_forces() > CONTACT_FORCE):
+        forces = scene.pad_forces()  # a Python loop over the contacts: once per chunk
+        if math.isnan(L_s) and np.all(forces > CONTACT_FORCE):
             L_s = scene.opening()
         history.append(scene.opening())
         window = int(0.02 / chunk)
-        if (not math.isnan(L_s) and len(history) > window and scene.pad_forces().min() > 0.95 * force
+        if (not math.isnan(L_s) and len(history) > window and forces.min() > 0.95 * force
                 and abs(history[-1] - history[-1 - window]) < SETTLE_TOLERANCE):
             return L_s, history[-1], True
         if scene.opening() < 1e-3:  # closed on nothing

@@ -221,6 +221,6 @@ class Scene:
         return T
 
     def healthy(self) -> bool:
-        """No NaN or runaway state, and the solver did not warn."""
+        """No NaN and no runaway velocity (MuJoCo's warnings are counted apart, in `WARNINGS`)."""
         finite = np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel))
         return bool(finite and np.abs(self.data.qvel).max() < 1e3)

@@ -115,7 +115,8 @@ def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: st
     slip = float(np.linalg.norm(relative[:3, 3] - reference[:3, 3]))
     turn = _turn_degrees(reference[:3, :3].T @ relative[:3, :3])
     lifted = float(scene.vertices()[:, 2].min() - floor0)
-    held = bool(healthy and contact and slip < MAX_SLIP and turn < MAX_TURN and lifted > 0.5 * LIFT_HEIGHT * 0.5)
+    held = bool(healthy and contact and slip < MAX_SLIP and turn < MAX_TURN
+                and lifted > LIFT_HEIGHT / 4)  # off the table: a cup left standing rises by ~0
     max_loss = float(max(volume_loss))
     intact = bool(max_loss <= MAX_VOLUME_LOSS)
     return {
