@@ -229,15 +229,16 @@ def _physical(grasp: Grasp, approach0, setup: _Setup, config: _Config):
 def _project(grasp: Grasp, update, approach0, margin, setup: _Setup, config: _Config):
     """The longest fraction of ``update`` (scaled twist ``(6,)``) that keeps ``grasp`` physical, with the
     opening its contacts ask for (extent plus the grasp's own ``margin``), and that fraction (0: none)."""
-    best_grasp, taken = grasp, jnp.zeros((), update.dtype)
-    for fraction in reversed(STEP_FRACTIONS):  # shortest first, so the longest feasible one ends on top
-        moved = grasp.perturbed(fraction * update * setup.twist_unit)
-        ok, extent = _physical(moved, approach0, setup, config)
-        width = jnp.minimum(extent + margin, config.gripper.max_opening).astype(grasp.width.dtype)
-        candidate = Grasp(moved.T_object_gripper, width)
-        best_grasp = jax.tree.map(lambda a, b, ok=ok: jnp.where(ok, a, b), candidate, best_grasp)
-        taken = jnp.where(ok, fraction, taken)
-    return best_grasp, taken
+    fractions = jnp.asarray(STEP_FRACTIONS, update.dtype)  # longest first
+    # The fractions as one batch: a single copy of the contact code in the compiled step, not one per fraction.
+    moved = jax.vmap(lambda f: grasp.perturbed(f * update * setup.twist_unit))(fractions)
+    ok, extent = jax.vmap(lambda g: _physical(g, approach0, setup, config))(moved)
+    first = jnp.argmax(ok)  # the longest that is physical (index 0 if none is, masked below)
+    width = jnp.minimum(extent[first] + margin, config.gripper.max_opening).astype(grasp.width.dtype)
+    candidate = Grasp(jax.tree.map(lambda x: x[first], moved.T_object_gripper), width)
+    any_ok = jnp.any(ok)
+    best_grasp = jax.tree.map(lambda a, b: jnp.where(any_ok, a, b), candidate, grasp)
+    return best_grasp, jnp.where(any_ok, fractions[first], 0.0)
 
 
 @functools.partial(jax.jit, static_argnames=("optimizer", "config"))
@@ -273,13 +274,6 @@ def _step(state: RefineState, setup: _Setup, *, optimizer, config: _Config):
                                base_shortfall=jnp.where(rebase, shortfall, state.base_shortfall),
                                taken=taken.astype(trust.dtype), opt_state=opt_state, step=state.step + 1)
     return new_state, info
-
-
-@functools.partial(jax.jit, static_argnames=("config",))
-def _evaluate(grasps: Grasp, setup: _Setup, *, config: _Config):
-    deltas = jnp.zeros(grasps.width.shape + (6,), grasps.width.dtype)
-    _, (shortfall, aux) = _batch_shortfall(deltas, grasps, setup, config)
-    return dict(shortfall=shortfall, **aux)
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
@@ -459,7 +453,10 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
         bar.set_postfix(best=f"{1 - float(jnp.mean(new_state.base_shortfall)):.5f}",
                         improved=f"{float(jnp.mean(info['improved'])):.2f}")
     bar.close()
-    final = _in_chunks(lambda part: _evaluate(part, setup, config=config), state.grasps, n, chunk_size)
+    # The last proposals are evaluated by the step itself (its new state is dropped): one compiled program
+    # for the whole run instead of a second, forward-only one (~8 s of compiling for a gradient's ~1.3x).
+    _, final = _in_chunks(lambda part: _step(part, setup, optimizer=optimizer, config=config), state, n,
+                          chunk_size)
 
     poses = np.stack([np.asarray(g.T_object_gripper.wxyz_xyz) for g, _ in history]
                      + [np.asarray(state.grasps.T_object_gripper.wxyz_xyz)])  # (S+1, n, 7)

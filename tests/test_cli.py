@@ -8,6 +8,8 @@ import tempfile
 
 import pytest
 
+from jaxwork.cli import main
+
 CACHE = tempfile.mkdtemp(prefix="jaxwork-test-cache-")  # compiled programs shared by the runs below
 
 
@@ -57,29 +59,30 @@ def test_non_positive_mass_is_rejected():
     assert result.returncode == 2 and "must be positive" in result.stderr
 
 
-def test_demo_prints_the_best_grasps_and_writes_the_figure(tmp_path):
+def test_demo_prints_the_best_grasps_and_writes_the_figure(tmp_path, capsys):
+    # In process (the entry point itself is exercised by the subprocess runs above and below): the demo and
+    # the score run share their solver programs (24 grasps × 2 perturbations, both tasks).
     figure = tmp_path / "demo.png"
-    result = run("demo", "--grasps", "24", "--perturbations", "2", "--figure", str(figure))
-    assert result.returncode == 0, result.stderr
+    assert main(["demo", "--grasps", "24", "--perturbations", "2", "--figure", str(figure)]) == 0
+    out = capsys.readouterr().out
     for needle in ("lift:", "lift-rotate:", "by q_r", "by q_f", "by q_w", "mean stiffness"):
-        assert needle in result.stdout
+        assert needle in out
     assert figure.stat().st_size > 10_000
 
 
-def test_score_writes_a_table_that_reads_back(tmp_path):
+def test_score_writes_a_table_that_reads_back(tmp_path, capsys):
     import trimesh
 
     mesh = tmp_path / "box.stl"
     trimesh.creation.box(extents=(0.05, 0.04, 0.08)).export(mesh)
     out = tmp_path / "scores.csv"
-    result = run("score", str(mesh), "--mass", "0.2", "--grasps", "8", "--perturbations", "2", "--out", str(out))
-    assert result.returncode == 0, result.stderr
-    assert "by q_w" in result.stdout
+    assert main(["score", str(mesh), "--mass", "0.2", "--grasps", "24", "--perturbations", "2",
+                 "--out", str(out)]) == 0
+    assert "by q_w" in capsys.readouterr().out
     header, *rows = out.read_text().splitlines()
     assert len(rows) >= 1 and "q_w" in header.split(",")
-    again = run("score", str(mesh), "--mass", "0.2", "--grasps-file", str(out), "--perturbations", "2",
-                "--task", "lift-rotate")
-    assert again.returncode == 0, again.stderr
+    assert main(["score", str(mesh), "--mass", "0.2", "--grasps-file", str(out), "--perturbations", "2",
+                 "--task", "lift-rotate"]) == 0
 
 
 @pytest.mark.parametrize("args, needle", [
