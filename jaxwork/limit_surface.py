@@ -78,10 +78,10 @@ def fit_limit_surface(wrenches_scaled: jax.Array, length_scale: jax.Array, cente
     basis of the samples (so the normal equations are well conditioned however flat the patch) with a tiny
     relative ``ridge``. Directions whose extent is below `NULL_SEMI_AXIS` of the largest are pinned to that
     semi-axis. Eigenvalues of the fit below a floor (semi-axes beyond twice the longest sampled wrench, or
-    negative ones) are raised to it (`LimitSurface.psd_shift` says by how much). The basis, the whitening,
-    the pinned set and the eigenvalue floor are held constant under differentiation: the fit itself does not
-    depend on the basis, and eigenvector gradients are singular for the repeated eigenvalues of symmetric
-    patches.
+    negative ones) are raised to it (`LimitSurface.psd_shift` says by how much), and differentiated as the
+    matrix function they are (`_floor_eigenvalues`). The basis, the whitening and the pinned set are held
+    constant under differentiation: the least-squares fit itself does not depend on the basis, and
+    eigenvector gradients are singular for the repeated eigenvalues of symmetric patches.
     """
     dtype = wrenches_scaled.dtype
     w = jnp.where(valid, wrenches_scaled, 0.0)
@@ -109,16 +109,15 @@ def fit_limit_surface(wrenches_scaled: jax.Array, length_scale: jax.Array, cente
     A = basis @ (unwhiten[:, None] * A_white * unwhiten[None, :]) @ basis.T
     A = 0.5 * (A + A.T)
     # Keep A positive definite: raise eigenvalues below a floor (a non-ellipsoidal sample set can give an
-    # indefinite least-squares fit).
-    a_evals, a_vecs = jnp.linalg.eigh(jax.lax.stop_gradient(A))
-    # The floor: no semi-axis longer than twice the largest sampled wrench (every friction wrench of the patch
-    # is at most that long), and 10 eps of the largest eigenvalue. Without the first an indefinite fit leaves
-    # friction all but unbounded in one direction (condition numbers of 1e15 seen on real patches).
-    reach = jax.lax.stop_gradient(jnp.max(jnp.sum(w**2, axis=-1)))
+    # indefinite least-squares fit). The floor: no semi-axis longer than twice the largest sampled wrench
+    # (every friction wrench of the patch is at most that long), and 10 eps of the largest eigenvalue. Without
+    # the first an indefinite fit leaves friction all but unbounded in one direction (condition numbers of
+    # 1e15 seen on real patches).
+    top_eval = jax.lax.stop_gradient(jnp.linalg.eigvalsh(A)[-1])
+    reach = jnp.max(jnp.sum(w**2, axis=-1))
     reach_floor = jnp.where(reach > jnp.finfo(dtype).tiny * 1e4, 0.25 / jnp.where(reach > 0, reach, 1.0), 0.0)
-    floor = jnp.maximum(10 * eps(dtype) * jnp.maximum(a_evals[-1], 1.0), reach_floor)
-    raise_by = jnp.maximum(floor - a_evals, 0.0)
-    A = A + jax.lax.stop_gradient((a_vecs * raise_by) @ a_vecs.T)
+    floor = jnp.maximum(10 * eps(dtype) * jnp.maximum(top_eval, 1.0), reach_floor)
+    A, raise_by = _floor_eigenvalues(A, floor)
     quad = jnp.einsum("ti,ij,tj->t", w, A, w)
     spanned = jnp.sum(w**2, axis=-1) > 0
     residual = jnp.sqrt(safe_div(jnp.sum(jnp.where(spanned, (quad - 1) ** 2, 0.0)), jnp.sum(spanned).astype(dtype)))
@@ -176,3 +175,39 @@ def grasp_limit_surfaces(geometry, gripper, grasp, twists, friction: float | jax
 
     patches = grasp_patches(geometry, gripper, grasp)
     return patches, jax.vmap(lambda p: patch_limit_surface(p, twists, friction))(patches)
+
+
+@jax.custom_jvp
+def _floor_eigenvalues(A: jax.Array, floor: jax.Array):
+    """``V max(Λ, floor) Vᵀ`` for symmetric ``A = V Λ Vᵀ`` ``(6, 6)``, and by how much each eigenvalue rose.
+    Computed as ``A + V diag(raise) Vᵀ``, so an ``A`` that needs no raise comes back exactly (rebuilding it from
+    its eigenvectors would cost float32 the small eigenvalues of a fit with condition number ~1e6)."""
+    lam, V = jnp.linalg.eigh(A)
+    raise_by = jnp.maximum(floor - lam, 0.0)
+    return A + (V * raise_by) @ V.T, raise_by
+
+
+@_floor_eigenvalues.defjvp
+def _floor_eigenvalues_jvp(primals, tangents):
+    """The Daleckii–Krein derivative of the matrix function ``φ(λ) = max(λ, floor)``:
+    ``dφ(A) = V (M ∘ Vᵀ dA V) Vᵀ`` with ``M_ij`` the divided difference ``(φ(λ_i) − φ(λ_j)) / (λ_i − λ_j)``
+    (``φ'(λ_i)`` on ties), plus ``dfloor`` along the raised eigenvectors. Every ``M_ij`` lies in [0, 1], so
+    repeated eigenvalues (symmetric patches) need no eigenvector derivatives. Holding the raise constant
+    instead passes the indefinite fit's own eigenvalue derivative through a raised direction, which the
+    solver then amplified into pose gradients of the wrong sign (seen on 3 of 20 perturbations of a cup
+    grasp)."""
+    A, floor = primals
+    dA, dfloor = tangents
+    lam, V = jnp.linalg.eigh(A)
+    raise_by = jnp.maximum(floor - lam, 0.0)
+    phi = lam + raise_by
+    active = (lam > floor).astype(A.dtype)  # φ'(λ): 1 where the eigenvalue is its own
+    same = active[:, None] == active[None, :]  # both kept (M = 1) or both raised (M = 0)
+    diff = lam[:, None] - lam[None, :]  # non-zero where exactly one of the pair is raised
+    M = jnp.where(same, active[:, None] * active[None, :], (phi[:, None] - phi[None, :]) / jnp.where(same, 1.0, diff))
+    dA_eigen = V.T @ dA @ V
+    # dA itself plus the correction (zero when nothing is raised, so dA passes unrounded).
+    correction = V @ ((M - 1.0) * dA_eigen + jnp.diag((1.0 - active) * dfloor)) @ V.T
+    dout = dA + 0.5 * (correction + correction.T)
+    draise = (1.0 - active) * (dfloor - jnp.diag(dA_eigen))
+    return (A + (V * raise_by) @ V.T, raise_by), (dout, draise)

@@ -77,6 +77,27 @@ def test_fit_recovers_an_exact_ellipsoid():
     assert float(surface.residual) < 1e-6  # the tiny ridge biases the fit slightly
 
 
+def test_an_indefinite_fit_is_floored_and_the_floor_is_differentiated_exactly():
+    """Samples on a hyperboloid fᵀBf = 1 (B with a negative eigenvalue) give an indefinite least-squares fit,
+    whose eigenvalue is raised to the floor. The raised matrix's derivative (Daleckii–Krein) must match finite
+    differences in both modes: a raise held constant passed the indefinite eigenvalue's derivative through
+    and gave pose gradients of the wrong sign downstream."""
+    rng = np.random.default_rng(1)
+    B = np.diag([1.0, 2.0, 1.5, 1.0, 3.0, -0.5])
+    g = rng.normal(size=(600, 6))
+    q = np.einsum("ti,ij,tj->t", g, B, g)
+    g = g[q > 0.2] / np.sqrt(q[q > 0.2])[:, None]  # on the hyperboloid
+    points = jnp.asarray(g[:200])
+
+    def fitted(w):
+        return fit_limit_surface(w, jnp.asarray(1.0), jnp.zeros(3), jnp.array(True)).A_scaled
+
+    surface = fit_limit_surface(points, jnp.asarray(1.0), jnp.zeros(3), jnp.array(True))
+    assert float(surface.psd_shift) > 0.4  # the -0.5 eigenvalue was raised to the floor
+    assert float(jnp.min(jnp.linalg.eigvalsh(surface.A_scaled))) > 0
+    check_grads(jax.jit(fitted), (points,), order=1, modes=("fwd", "rev"), eps=1e-6, atol=1e-6, rtol=1e-5)
+
+
 def test_linearization_points_on_surface_and_polytope_contains_ellipsoid():
     surface = patch_limit_surface(disk_patch(), sample_screw_twists(128, dtype=jnp.float64), MU)
     points, normals = linearize(surface, ellipsoid_directions(128, dtype=jnp.float64))

@@ -43,14 +43,19 @@ def _with_bad_grasps(grasps):
 
 
 def test_gradients_of_the_whole_chain_pass_check_grads_in_float64(cup, sampled):
-    """Pose → perturbed REACH patches → friction fit → implicit min-force gradients → work and slack."""
+    """Pose → perturbed REACH patches → friction fit → implicit min-force gradients → work and slack.
+
+    Checked on the shortfall relative to its value at the start (holding grasps' shortfalls are ~1e-4, their
+    gradients ~1e-5 per unit: an absolute tolerance on the quality itself would pass anything)."""
     grasps = jax.tree.map(lambda x: jnp.asarray(x[:3], jnp.float64), sampled)
-    f = jax.jit(jw.refinement_objective(cup, grasps, "lift", num_perturbations=2, dtype=jnp.float64))
+    f = jw.refinement_objective(cup, grasps, "lift", num_perturbations=4, dtype=jnp.float64)
     deltas = jnp.zeros((3, 6), jnp.float64)
-    values = f(deltas)
+    values = jax.jit(f)(deltas)
     assert values.dtype == jnp.float64 and bool(jnp.all(jnp.isfinite(values)))
+    scale = 1.0 - values
+    relative = jax.jit(lambda d: (1.0 - f(d)) / scale)
     # Reverse mode only: the solver's gradients are a custom VJP (implicit differentiation).
-    check_grads(f, (deltas,), order=1, modes=("rev",), eps=1e-5, atol=2e-4, rtol=2e-3)
+    check_grads(relative, (deltas,), order=1, modes=("rev",), eps=1e-5, atol=1e-3, rtol=1e-3)
 
 
 def test_refinement_improves_sampled_grasps_and_gives_no_nan_for_grasps_that_miss_or_start_inside(cup, sampled):
