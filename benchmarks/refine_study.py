@@ -13,7 +13,8 @@ same way, and:
   paper's linearised friction) on the scoring perturbations for the grasps that improved most and their
   starts: does it see the same improvement?
 
-Run:  python benchmarks/refine_study.py [--objects cup plastic_cup shampoo box] [--pool 2048] [--json]
+Run:  python benchmarks/refine_study.py [--objects cup plastic_cup shampoo box] [--tasks lift lift-rotate]
+      [--pool 2048] [--json]
 The last line with --json is one JSON object with a record per object and task.
 """
 
@@ -54,12 +55,12 @@ def timed(fn, *args, **kwargs):
     return out, time.perf_counter() - start
 
 
-def study(name: str, pool_size: int) -> list[dict]:
+def study(name: str, pool_size: int, task_names=("lift", "lift-rotate")) -> list[dict]:
     obj = load(name)
     print(f"{name}: sampling", flush=True)
     start = jw.sample_grasps(obj, GRASPS, seed=0)
     pool, sample_s = timed(jw.sample_grasps, obj, pool_size, seed=1)
-    tasks = [jw.Task.lift(), jw.Task.lift_and_rotate()]
+    tasks = [jw.Task.named(t) for t in task_names]
     records = []
     for task in tasks:
         kwargs = dict(num_perturbations=PERTURBATIONS, seed=0, progress=False)
@@ -163,12 +164,13 @@ def main(argv=None):
     parser.add_argument("--pool", type=int, default=2048, help="sampled grasps scored for the comparisons")
     parser.add_argument("--steps", type=int, default=STEPS, help="refinement steps (50; fewer for a smoke run)")
     parser.add_argument("--grasps", type=int, default=GRASPS, help="grasps refined (64; fewer for a smoke run)")
+    parser.add_argument("--tasks", nargs="+", default=["lift", "lift-rotate"], choices=["lift", "lift-rotate"])
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     STEPS, GRASPS = args.steps, args.grasps
     records = []
     for name in args.objects:
-        records += study(name, args.pool)
+        records += study(name, args.pool, args.tasks)
     _common.emit({"benchmark": "refine_study", "environment": _common.environment(),
                   "code": _common.code_version(), "records": records}, args.json)
 
