@@ -113,11 +113,9 @@ def fit_limit_surface(wrenches_scaled: jax.Array, length_scale: jax.Array, cente
     # (every friction wrench of the patch is at most that long), and 10 eps of the largest eigenvalue. Without
     # the first an indefinite fit leaves friction all but unbounded in one direction (condition numbers of
     # 1e15 seen on real patches).
-    top_eval = jax.lax.stop_gradient(jnp.linalg.eigvalsh(A)[-1])
     reach = jnp.max(jnp.sum(w**2, axis=-1))
     reach_floor = jnp.where(reach > jnp.finfo(dtype).tiny * 1e4, 0.25 / jnp.where(reach > 0, reach, 1.0), 0.0)
-    floor = jnp.maximum(10 * eps(dtype) * jnp.maximum(top_eval, 1.0), reach_floor)
-    A, raise_by = _floor_eigenvalues(A, floor)
+    A, raise_by = _floor_eigenvalues(A, reach_floor)
     quad = jnp.einsum("ti,ij,tj->t", w, A, w)
     spanned = jnp.sum(w**2, axis=-1) > 0
     residual = jnp.sqrt(safe_div(jnp.sum(jnp.where(spanned, (quad - 1) ** 2, 0.0)), jnp.sum(spanned).astype(dtype)))
@@ -177,13 +175,21 @@ def grasp_limit_surfaces(geometry, gripper, grasp, twists, friction: float | jax
     return patches, jax.vmap(lambda p: patch_limit_surface(p, twists, friction))(patches)
 
 
+def _floor(lam: jax.Array, reach_floor: jax.Array) -> jax.Array:
+    """The eigenvalue floor: ``reach_floor`` or 10 eps of the largest eigenvalue, whichever is larger."""
+    return jnp.maximum(10 * eps(lam.dtype) * jnp.maximum(jax.lax.stop_gradient(lam[-1]), 1.0), reach_floor)
+
+
 @jax.custom_jvp
-def _floor_eigenvalues(A: jax.Array, floor: jax.Array):
-    """``V max(Λ, floor) Vᵀ`` for symmetric ``A = V Λ Vᵀ`` ``(6, 6)``, and by how much each eigenvalue rose.
-    Computed as ``A + V diag(raise) Vᵀ``, so an ``A`` that needs no raise comes back exactly (rebuilding it from
-    its eigenvectors would cost float32 the small eigenvalues of a fit with condition number ~1e6)."""
+def _floor_eigenvalues(A: jax.Array, reach_floor: jax.Array):
+    """``V max(Λ, floor) Vᵀ`` for symmetric ``A = V Λ Vᵀ`` ``(6, 6)`` (floor: `_floor`), and by how much each
+    eigenvalue rose. Computed as ``A + V diag(raise) Vᵀ``, so an ``A`` that needs no raise comes back exactly
+    (rebuilding it from its eigenvectors would cost float32 the small eigenvalues of a fit with condition
+    number ~1e6). One ``eigh`` per fit, shared by the derivative: jaxlib 0.10.2's batched LAPACK kernels wait
+    on the same 2-thread pool that runs them, and two such calls at once deadlock (seen in the refinement
+    step when the derivative made its own decomposition)."""
     lam, V = jnp.linalg.eigh(A)
-    raise_by = jnp.maximum(floor - lam, 0.0)
+    raise_by = jnp.maximum(_floor(lam, reach_floor) - lam, 0.0)
     return A + (V * raise_by) @ V.T, raise_by
 
 
@@ -196,9 +202,11 @@ def _floor_eigenvalues_jvp(primals, tangents):
     instead passes the indefinite fit's own eigenvalue derivative through a raised direction, which the
     solver then amplified into pose gradients of the wrong sign (seen on 3 of 20 perturbations of a cup
     grasp)."""
-    A, floor = primals
-    dA, dfloor = tangents
+    A, reach_floor = primals
+    dA, dreach_floor = tangents
     lam, V = jnp.linalg.eigh(A)
+    floor = _floor(lam, reach_floor)
+    dfloor = jnp.where(reach_floor >= floor, dreach_floor, 0.0)  # the eps term is held constant
     raise_by = jnp.maximum(floor - lam, 0.0)
     phi = lam + raise_by
     active = (lam > floor).astype(A.dtype)  # φ'(λ): 1 where the eigenvalue is its own

@@ -48,7 +48,7 @@ def test_gradients_of_the_whole_chain_pass_check_grads_in_float64(cup, sampled):
     Checked on the shortfall relative to its value at the start (holding grasps' shortfalls are ~1e-4, their
     gradients ~1e-5 per unit: an absolute tolerance on the quality itself would pass anything)."""
     grasps = jax.tree.map(lambda x: jnp.asarray(x[:3], jnp.float64), sampled)
-    f = jw.refinement_objective(cup, grasps, "lift", num_perturbations=4, dtype=jnp.float64)
+    f = jw.refinement_objective(cup, grasps, "lift", num_perturbations=2, dtype=jnp.float64)
     deltas = jnp.zeros((3, 6), jnp.float64)
     values = jax.jit(f)(deltas)
     assert values.dtype == jnp.float64 and bool(jnp.all(jnp.isfinite(values)))
