@@ -524,7 +524,8 @@ def _select(obj, task, poses, widths, shortfall, passed, candidates, seed, dtype
     picks = np.zeros((max(candidates, 1), n), np.int64)  # unfilled slots repeat the start
     for i in range(n):
         order = np.argsort(np.where(passed[:, i], shortfall[:, i], np.inf), kind="stable")
-        seen, slot = {poses[0, i].tobytes()}, 1 if candidates > 1 else 0
+        # With validation the start holds slot 0; alone, the start competes on the run's shortfall like the rest.
+        seen, slot = ({poses[0, i].tobytes()}, 1) if candidates > 1 else (set(), 0)
         for row in order:
             if slot == len(picks) or not passed[row, i] or not np.isfinite(shortfall[row, i]):
                 break

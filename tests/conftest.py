@@ -1,9 +1,10 @@
 import jax
 
 jax.config.update("jax_enable_x64", True)
-# jaxlib 0.10.2 on CPU intermittently hangs waiting for the result of the differentiated contact chain
-# (about 1 run in 3 for a 250-grasp value_and_grad batch) when dispatch is asynchronous; synchronous
-# dispatch has not hung in our runs. Tests only: the library sets no global configuration.
+# jaxlib 0.10.2 on CPU: a batched LAPACK kernel (eigh, LU, Cholesky) splits its batch over the intra-op pool
+# that runs it and waits, so two at once on a 2-thread pool deadlock (gdb: both tf_XLAEigen threads in
+# ParallelBatchMap). The library keeps one eigh per limit-surface fit; synchronous dispatch made the hang rarer
+# still in our runs. Tests only: the library sets no global configuration.
 jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 
