@@ -188,9 +188,15 @@ def _floor_eigenvalues(A: jax.Array, reach_floor: jax.Array):
     number ~1e6). One ``eigh`` per fit, shared by the derivative: jaxlib 0.10.2's batched LAPACK kernels wait
     on the same 2-thread pool that runs them, and two such calls at once deadlock (seen in the refinement
     step when the derivative made its own decomposition)."""
+    return _raised(A, reach_floor)[0]
+
+
+def _raised(A, reach_floor):
+    """``((A + V diag(raise) Vᵀ, raise), (λ, V, floor))``: the floored matrix and what its derivative needs."""
     lam, V = jnp.linalg.eigh(A)
-    raise_by = jnp.maximum(_floor(lam, reach_floor) - lam, 0.0)
-    return A + (V * raise_by) @ V.T, raise_by
+    floor = _floor(lam, reach_floor)
+    raise_by = jnp.maximum(floor - lam, 0.0)
+    return (A + (V * raise_by) @ V.T, raise_by), (lam, V, floor)
 
 
 @_floor_eigenvalues.defjvp
@@ -204,11 +210,9 @@ def _floor_eigenvalues_jvp(primals, tangents):
     grasp)."""
     A, reach_floor = primals
     dA, dreach_floor = tangents
-    lam, V = jnp.linalg.eigh(A)
-    floor = _floor(lam, reach_floor)
+    out, (lam, V, floor) = _raised(A, reach_floor)
     dfloor = jnp.where(reach_floor >= floor, dreach_floor, 0.0)  # the eps term is held constant
-    raise_by = jnp.maximum(floor - lam, 0.0)
-    phi = lam + raise_by
+    phi = lam + out[1]
     active = (lam > floor).astype(A.dtype)  # φ'(λ): 1 where the eigenvalue is its own
     same = active[:, None] == active[None, :]  # both kept (M = 1) or both raised (M = 0)
     diff = lam[:, None] - lam[None, :]  # non-zero where exactly one of the pair is raised
@@ -218,4 +222,4 @@ def _floor_eigenvalues_jvp(primals, tangents):
     correction = V @ ((M - 1.0) * dA_eigen + jnp.diag((1.0 - active) * dfloor)) @ V.T
     dout = dA + 0.5 * (correction + correction.T)
     draise = (1.0 - active) * (dfloor - jnp.diag(dA_eigen))
-    return (A + (V * raise_by) @ V.T, raise_by), (dout, draise)
+    return out, (dout, draise)
