@@ -21,15 +21,22 @@ elastic slack (`solver.SolverResult.slack_fraction`, the unbalanced part of the 
 "resisted" tolerance): zero where the grasp holds, so ``q̃`` is then the paper's per-perturbation ``q_w``;
 where it cannot hold, the slack turns the paper's step down to 0 into a smooth penalty that points towards
 holding. ``q̃`` is averaged over ``k`` and reduced over ``t`` by ``pose_reduction``: ``"min"`` (the paper's
-task quality), ``"softmin"`` (a soft minimum, temperature ``temperature``) or ``"mean"``.
+task quality), ``"softmin"`` (a soft minimum, temperature ``temperature``) or ``"mean"``. Its gradient is the
+pathwise derivative of the fixed draws, plus, for a grasp that fails on some draw, the likelihood-ratio
+estimate ``mean_k (f_k − f̄) Σ⁻¹ τ_k`` of the Gaussian-smoothed objective's gradient (the perturbations are
+Gaussian, so ``E_τ f`` is a smoothing of ``f``): a draw on which a pad slides off the object, or a grasp that
+starts to hold, is a jump with no pathwise derivative, but it moves that estimate.
 
 Constraints, enforced by projection (step rejection) rather than penalties, because a violated constraint
 here has no useful gradient (a jaw that has slid off the object sees nothing): a step is taken only if, at
 the new nominal pose, both pads touch the object (`contact.ContactPatch.touches`), no pad sample starts
 inside it (`contact.ContactPatch.too_wide`, the fingers do not pass through it), the opening it needs fits the
-gripper's stroke, and the approach axis stays within ``max_approach_change`` of where it started (default
-90°: the same side). The finger sweep along the approach (`sampling.check_grasps`, ray casts on the host)
-runs once over the whole trajectory at the end.
+gripper's stroke, the approach axis stays within ``max_approach_change`` of where it started (default 90°: the
+same side), and the pose passes `sampling.check_grasps` at the opening it gets (pads outside the object, the
+fingers' sweep in along the approach free). That last check casts rays on the host (Embree), called from the
+compiled step through `jax.pure_callback` once per step for all proposals (a few hundred poses, milliseconds);
+without it a trajectory can wander where the fingers would hit the object and every pose it found is
+discarded at the end.
 
 Which pose a grasp returns: the start and the best few poses of its trajectory that pass the host checks
 are scored on *validation* perturbations (a third stream of the seed), and the best there wins, so that a
@@ -114,6 +121,8 @@ class _Config:
     clearance: float
     min_approach_cos: float
     backtracking: bool = True
+    likelihood_ratio: bool = True
+    host_check: object = None  # _HostCheck of the object, or None (no host collision checks)
 
 
 class _Setup(NamedTuple):
@@ -131,6 +140,7 @@ class _Setup(NamedTuple):
     max_work: jax.Array  # () W_max
     max_total_force: jax.Array  # () F_max of all jaws
     twist_unit: jax.Array  # (6,) m and rad per unit of the optimised twist
+    perturbation_std: jax.Array  # (6,) m and rad, of the perturbation twists' Gaussian
 
 
 class RefineState(NamedTuple):
@@ -192,9 +202,30 @@ def _grasp_shortfall(delta, grasp: Grasp, setup: _Setup, config: _Config):
     tolerance = config.solver_options.resisted_tolerance_for(cost.dtype)
     unbalanced = jnp.maximum(result.slack_fraction - tolerance, 0.0)
     shortfall = cost + config.slack_weight * unbalanced  # (K, T): 1 − q̃
-    value = _reduce_poses(jnp.mean(shortfall, axis=0), config)
+    per_pose = jnp.mean(shortfall, axis=0)
+    value = _reduce_poses(per_pose, config)
+    if config.likelihood_ratio:
+        value = value + _jump_gradient_term(delta, shortfall, per_pose, result.resisted, setup, config)
     return value, dict(resisted=jnp.mean(result.resisted.astype(cost.dtype)), cost=jnp.mean(cost),
                        slack=jnp.mean(result.slack_fraction))
+
+
+def _jump_gradient_term(delta, shortfall, per_pose, resisted, setup: _Setup, config: _Config):
+    """A term whose value is 0 and whose gradient is the likelihood-ratio (Stein) estimate of the Gaussian-smoothed
+    shortfall's: ``∇_δ E_τ f(T·exp(δ)·exp(τ)) ≈ mean_k (f_k − f̄) Σ⁻¹ τ_k`` (to first order in the twists).
+
+    The pathwise derivative of the fixed draws sees no hold/no-hold jump (a draw on which a pad slides off the
+    object has no gradient); this estimate does, from the same ``K`` draws at no extra cost. Added only for grasps
+    that fail on some draw: where all hold the objective is smooth and the pathwise derivative the better one.
+    """
+    weights = jax.grad(lambda m: _reduce_poses(m, config))(per_pose)  # (T,) how each pose enters the value
+    per_draw = jax.lax.stop_gradient(shortfall @ weights)  # (K,)
+    centred = per_draw - jnp.mean(per_draw)  # the mean as baseline: same expectation, less variance
+    precision_tangents = setup.tangents / setup.perturbation_std**2 * setup.twist_unit  # (K, 6): Σ⁻¹τ, scaled
+    estimate = jnp.mean(centred[:, None] * precision_tangents, axis=0)  # (6,)
+    some_fail = jax.lax.stop_gradient(jnp.any(~resisted))
+    linear = jnp.where(some_fail, estimate @ delta, 0.0)
+    return linear - jax.lax.stop_gradient(linear)
 
 
 def _batch_shortfall(deltas, grasps: Grasp, setup: _Setup, config: _Config):
@@ -213,7 +244,7 @@ def _physical(grasp: Grasp, approach0, setup: _Setup, config: _Config):
     Pads are probed at a wider opening than the grasp's; at the opening it gets (extent plus its margin) an
     object off the grasp centre can leave one pad starting inside it. Checking that per step stopped most
     sampled grasps from moving at all (their widths are set on the grasp axis, not at the pads), so it is left
-    to `sampling.check_grasps` at the end, which tests the pads at the actual opening.
+    to `sampling.check_grasps` (`_project`), which tests the pads at the actual opening.
     """
     gripper = config.gripper
     # Look with a wider opening than the current one, so that a step onto a wider part is seen as such.
@@ -226,6 +257,24 @@ def _physical(grasp: Grasp, approach0, setup: _Setup, config: _Config):
     return ok, extent
 
 
+@dataclasses.dataclass(frozen=True, eq=False)  # hashed by identity: a static argument of the compiled step
+class _HostCheck:
+    """`sampling.check_grasps` on one mesh as a host callback: poses ``(*, 4, 4)``, widths ``(*,)`` → passed."""
+
+    mesh: object  # trimesh.Trimesh
+    gripper: ParallelJawGripper
+
+    def __call__(self, poses, widths):
+        widths = np.asarray(widths, np.float64)
+        flat = np.asarray(poses, np.float64).reshape(-1, 4, 4)
+        return check_grasps(self.mesh, self.gripper, flat, widths.reshape(-1)).passed.reshape(widths.shape)
+
+
+@functools.lru_cache(maxsize=16)  # one checker per object and gripper, so repeated runs reuse the compiled step
+def _host_check_for(mesh, gripper) -> _HostCheck:
+    return _HostCheck(mesh, gripper)
+
+
 def _project(grasp: Grasp, update, approach0, margin, setup: _Setup, config: _Config):
     """The longest fraction of ``update`` (scaled twist ``(6,)``) that keeps ``grasp`` physical, with the
     opening its contacts ask for (extent plus the grasp's own ``margin``), and that fraction (0: none)."""
@@ -233,9 +282,12 @@ def _project(grasp: Grasp, update, approach0, margin, setup: _Setup, config: _Co
     # The fractions as one batch: a single copy of the contact code in the compiled step, not one per fraction.
     moved = jax.vmap(lambda f: grasp.perturbed(f * update * setup.twist_unit))(fractions)
     ok, extent = jax.vmap(lambda g: _physical(g, approach0, setup, config))(moved)
+    widths = jnp.minimum(extent + margin, config.gripper.max_opening).astype(grasp.width.dtype)  # (F,)
+    if config.host_check is not None:
+        ok &= jax.pure_callback(config.host_check, jax.ShapeDtypeStruct(ok.shape, jnp.bool_),
+                                moved.T_object_gripper.as_matrix(), widths, vmap_method="expand_dims")
     first = jnp.argmax(ok)  # the longest that is physical (index 0 if none is, masked below)
-    width = jnp.minimum(extent[first] + margin, config.gripper.max_opening).astype(grasp.width.dtype)
-    candidate = Grasp(jax.tree.map(lambda x: x[first], moved.T_object_gripper), width)
+    candidate = Grasp(jax.tree.map(lambda x: x[first], moved.T_object_gripper), widths[first])
     any_ok = jnp.any(ok)
     best_grasp = jax.tree.map(lambda a, b: jnp.where(any_ok, a, b), candidate, grasp)
     return best_grasp, jnp.where(any_ok, fractions[first], 0.0)
@@ -349,7 +401,8 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
            friction: float = 0.5, translation_std: float = TRANSLATION_STD, rotation_std: float = ROTATION_STD,
            num_twists: int = 64, solver_options: SolverOptions | None = None, epsilon: float = DEFAULT_EPSILON,
            acquisition_force: float = ACQUISITION_FORCE, dtype=None, candidates: int = 4,
-           backtracking: bool = True, resample_every: int = 0, chunk_size: int = 64, rescore: bool = True,
+           backtracking: bool = True, likelihood_ratio: bool = True, resample_every: int = 0, chunk_size: int = 64,
+           rescore: bool = True,
            progress: bool | None = None) -> RefineResult:
     """Refine ``grasps`` (a batched `Grasp`, ``(n,)``) on ``obj`` for ``task`` by gradient ascent on the
     smoothed robust quality (module docstring), all grasps in one compiled step.
@@ -380,6 +433,9 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
         candidates: trajectory poses (the start among them) scored on validation perturbations to pick the
             one returned (default 4; 1 returns the best by the run's own objective, with no extra scoring).
         backtracking: drop proposals that do not improve and halve the step (default True).
+        likelihood_ratio: for grasps that fail on some of the run's draws, add the likelihood-ratio estimate of
+            the Gaussian-smoothed objective's gradient to the pathwise one (default True; `_jump_gradient_term`):
+            it sees the hold/no-hold jumps, which have no pathwise derivative.
         resample_every: draw fresh perturbations every this many steps (default 0: fixed for the run, as the
             objective's smoothing assumes; at a resampling step the evaluated pose becomes the base, as
             shortfalls on different draws do not compare).
@@ -418,7 +474,8 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
 
     config = _Config(gripper=gripper, solver_options=options, objective=objective, pose_reduction=pose_reduction,
                      temperature=float(temperature), slack_weight=float(slack_weight), clearance=CLEARANCE,
-                     min_approach_cos=float(np.cos(max_approach_change)), backtracking=bool(backtracking))
+                     min_approach_cos=float(np.cos(max_approach_change)), backtracking=bool(backtracking),
+                     likelihood_ratio=bool(likelihood_ratio), host_check=_host_check_for(obj.mesh, gripper))
     setup = _make_setup(obj, task, gripper, friction, num_perturbations, translation_std, rotation_std, seed,
                         num_twists, epsilon, acquisition_force, dtype)
 
@@ -467,7 +524,8 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
     accepted = (np.stack([np.asarray(i["improved"]) for _, i in history[1:]] + [np.asarray(
         final["shortfall"]) < np.asarray(state.base_shortfall)]) if history else np.zeros((0, n), bool))
 
-    # The finger sweep on the host, over the whole trajectory at once; the start passes it if it was sampled.
+    # The host checks over the whole trajectory: proposals passed them when proposed; the start passes if it was
+    # sampled (a given start may not, and is then returned only if nothing else qualifies).
     flat_poses = np.asarray(jaxlie.SE3(jnp.asarray(poses.reshape(-1, 7), jnp.float64 if dtype == jnp.float64
                                                    else jnp.float32)).as_matrix(), np.float64)
     passed = check_grasps(obj.mesh, gripper, flat_poses, widths.reshape(-1)).passed.reshape(widths.shape)
@@ -566,6 +624,7 @@ def _make_setup(obj, task: Task, gripper, friction, num_perturbations, translati
         max_work=jnp.asarray(norm.max_work, dtype),
         max_total_force=jnp.asarray(norm.max_total_force, dtype),
         twist_unit=jnp.asarray([TRANSLATION_UNIT] * 3 + [ROTATION_UNIT] * 3, dtype),
+        perturbation_std=jnp.asarray([translation_std] * 3 + [rotation_std] * 3, dtype),
     )
 
 
@@ -586,7 +645,8 @@ def refinement_objective(obj, grasps: Grasp, task: Task | str = "lift", *, num_p
     dtype = grasps.width.dtype
     config = _Config(gripper=gripper, solver_options=solver_options or SolverOptions(), objective=objective,
                      pose_reduction=pose_reduction, temperature=float(temperature),
-                     slack_weight=float(slack_weight), clearance=CLEARANCE, min_approach_cos=-1.0)
+                     slack_weight=float(slack_weight), clearance=CLEARANCE, min_approach_cos=-1.0,
+                     likelihood_ratio=False)
     setup = _make_setup(obj, task, gripper, friction, num_perturbations, TRANSLATION_STD, ROTATION_STD, seed,
                         num_twists, epsilon, acquisition_force, dtype)
 

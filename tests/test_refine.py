@@ -6,6 +6,8 @@ per worker, the command line included (run in process). The full study (64 grasp
 both tasks) is benchmarks/refine_study.py.
 """
 
+from types import SimpleNamespace
+
 import jax
 import jax.numpy as jnp
 import jaxlie
@@ -15,6 +17,7 @@ from jax.test_util import check_grads
 
 import jaxwork as jw
 from jaxwork.cli import main, read_grasps
+from jaxwork.refine import _jump_gradient_term
 from jaxwork.sampling import check_grasps
 
 N, K, STEPS = 8, 8, 3
@@ -58,6 +61,33 @@ def test_gradients_of_the_whole_chain_pass_check_grads_in_float64(cup, sampled):
     check_grads(relative, (deltas,), order=1, modes=("rev",), eps=1e-5, atol=1e-3, rtol=1e-3)
 
 
+def test_jump_gradient_is_the_smoothed_step_derivative():
+    """A draw that holds or not by the sign of its x translation: the Gaussian smoothing of that step has
+    derivative φ(0)/σ_x along x and none elsewhere (analytic), the term's value is exactly 0, the pose the
+    minimum picks is the one used, and a grasp that holds on every draw gets no term."""
+    draws = 200_000
+    std = jnp.asarray([0.002] * 3 + [0.05] * 3, jnp.float64)
+    unit = jnp.asarray([1e-3] * 3 + [0.02] * 3, jnp.float64)
+    tangents = jax.random.normal(jax.random.key(0), (draws, 6), jnp.float64) * std
+    setup = SimpleNamespace(tangents=tangents, perturbation_std=std, twist_unit=unit)
+    config = SimpleNamespace(pose_reduction="min", temperature=0.01)
+    step = (tangents[:, 0] > 0).astype(jnp.float64)
+    shortfall = jnp.stack([0.1 * jnp.ones(draws), step], axis=1)  # (K, T): pose 1 is the worse, on average
+    resisted = shortfall < 0.5
+
+    def term(delta, resisted=resisted):
+        return _jump_gradient_term(delta, shortfall, jnp.mean(shortfall, axis=0), resisted, setup, config)
+
+    delta = jnp.zeros(6, jnp.float64)
+    assert float(jax.jit(term)(delta)) == 0.0
+    gradient = np.asarray(jax.jit(jax.grad(term))(delta))
+    expected = np.zeros(6)
+    expected[0] = 1e-3 / (0.002 * np.sqrt(2 * np.pi))  # per scaled unit (1 mm): 0.1995
+    np.testing.assert_allclose(gradient, expected, atol=3e-3)  # standard error ~6e-4 at 200k draws
+    held = jnp.ones_like(resisted)
+    np.testing.assert_array_equal(np.asarray(jax.grad(lambda d: term(d, held))(delta)), np.zeros(6))
+
+
 def test_refinement_improves_sampled_grasps_and_gives_no_nan_for_grasps_that_miss_or_start_inside(cup, sampled):
     grasps = _with_bad_grasps(sampled)
     result = jw.refine(cup, grasps, "lift", steps=STEPS, num_perturbations=K, progress=False)
@@ -82,6 +112,8 @@ def test_refinement_improves_sampled_grasps_and_gives_no_nan_for_grasps_that_mis
     check = check_grasps(cup.mesh, jw.ParallelJawGripper(), np.asarray(result.grasps.T_object_gripper.as_matrix(),
                                                                        np.float64), np.asarray(result.grasps.width))
     assert check.passed[moved].all()
+    # Proposals are checked on the host when proposed: every pose of a sampled grasp's trajectory passes.
+    assert np.asarray(result.collision_free)[:, :-2].all()
 
 
 def test_bad_arguments_raise_one_clear_error(cup, sampled):
