@@ -48,8 +48,10 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import math
 import time
+import weakref
 from typing import NamedTuple
 
 import jax
@@ -122,7 +124,7 @@ class _Config:
     min_approach_cos: float
     backtracking: bool = True
     likelihood_ratio: bool = True
-    host_check: object = None  # _HostCheck of the object, or None (no host collision checks)
+    host_checks: bool = True  # proposals must pass `sampling.check_grasps` (a host callback)
 
 
 class _Setup(NamedTuple):
@@ -141,6 +143,7 @@ class _Setup(NamedTuple):
     max_total_force: jax.Array  # () F_max of all jaws
     twist_unit: jax.Array  # (6,) m and rad per unit of the optimised twist
     perturbation_std: jax.Array  # (6,) m and rad, of the perturbation twists' Gaussian
+    mesh_index: jax.Array  # () int32: the object's mesh for the host checks (`_mesh_index`)
 
 
 class RefineState(NamedTuple):
@@ -257,22 +260,28 @@ def _physical(grasp: Grasp, approach0, setup: _Setup, config: _Config):
     return ok, extent
 
 
-@dataclasses.dataclass(frozen=True, eq=False)  # hashed by identity: a static argument of the compiled step
-class _HostCheck:
-    """`sampling.check_grasps` on one mesh as a host callback: poses ``(*, 4, 4)``, widths ``(*,)`` → passed."""
-
-    mesh: object  # trimesh.Trimesh
-    gripper: ParallelJawGripper
-
-    def __call__(self, poses, widths):
-        widths = np.asarray(widths, np.float64)
-        flat = np.asarray(poses, np.float64).reshape(-1, 4, 4)
-        return check_grasps(self.mesh, self.gripper, flat, widths.reshape(-1)).passed.reshape(widths.shape)
+_HOST_MESHES: weakref.WeakValueDictionary = weakref.WeakValueDictionary()  # index → mesh, for `_host_check`
+_HOST_MESH_COUNTER = itertools.count()
 
 
-@functools.lru_cache(maxsize=16)  # one checker per object and gripper, so repeated runs reuse the compiled step
-def _host_check_for(mesh, gripper) -> _HostCheck:
-    return _HostCheck(mesh, gripper)
+def _mesh_index(mesh) -> int:
+    """A small integer naming ``mesh`` for the host checks. The compiled step takes it as data, not as a static
+    argument, so that every object (e.g. the same mesh loaded twice) shares one compiled program."""
+    for index, known in _HOST_MESHES.items():
+        if known is mesh:
+            return index
+    index = next(_HOST_MESH_COUNTER)
+    _HOST_MESHES[index] = mesh
+    return index
+
+
+def _host_check(index, poses, widths, *, gripper):
+    """`sampling.check_grasps` as a host callback: mesh ``index`` (any shape, one value), poses ``(*, 4, 4)``,
+    widths ``(*,)`` → passed ``(*,)``."""
+    mesh = _HOST_MESHES[int(np.asarray(index).reshape(-1)[0])]
+    widths = np.asarray(widths, np.float64)
+    flat = np.asarray(poses, np.float64).reshape(-1, 4, 4)
+    return check_grasps(mesh, gripper, flat, widths.reshape(-1)).passed.reshape(widths.shape)
 
 
 def _project(grasp: Grasp, update, approach0, margin, setup: _Setup, config: _Config):
@@ -283,8 +292,9 @@ def _project(grasp: Grasp, update, approach0, margin, setup: _Setup, config: _Co
     moved = jax.vmap(lambda f: grasp.perturbed(f * update * setup.twist_unit))(fractions)
     ok, extent = jax.vmap(lambda g: _physical(g, approach0, setup, config))(moved)
     widths = jnp.minimum(extent + margin, config.gripper.max_opening).astype(grasp.width.dtype)  # (F,)
-    if config.host_check is not None:
-        ok &= jax.pure_callback(config.host_check, jax.ShapeDtypeStruct(ok.shape, jnp.bool_),
+    if config.host_checks:
+        ok &= jax.pure_callback(functools.partial(_host_check, gripper=config.gripper),
+                                jax.ShapeDtypeStruct(ok.shape, jnp.bool_), setup.mesh_index,
                                 moved.T_object_gripper.as_matrix(), widths, vmap_method="expand_dims")
     first = jnp.argmax(ok)  # the longest that is physical (index 0 if none is, masked below)
     candidate = Grasp(jax.tree.map(lambda x: x[first], moved.T_object_gripper), widths[first])
@@ -475,7 +485,7 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
     config = _Config(gripper=gripper, solver_options=options, objective=objective, pose_reduction=pose_reduction,
                      temperature=float(temperature), slack_weight=float(slack_weight), clearance=CLEARANCE,
                      min_approach_cos=float(np.cos(max_approach_change)), backtracking=bool(backtracking),
-                     likelihood_ratio=bool(likelihood_ratio), host_check=_host_check_for(obj.mesh, gripper))
+                     likelihood_ratio=bool(likelihood_ratio))
     setup = _make_setup(obj, task, gripper, friction, num_perturbations, translation_std, rotation_std, seed,
                         num_twists, epsilon, acquisition_force, dtype)
 
@@ -625,6 +635,7 @@ def _make_setup(obj, task: Task, gripper, friction, num_perturbations, translati
         max_total_force=jnp.asarray(norm.max_total_force, dtype),
         twist_unit=jnp.asarray([TRANSLATION_UNIT] * 3 + [ROTATION_UNIT] * 3, dtype),
         perturbation_std=jnp.asarray([translation_std] * 3 + [rotation_std] * 3, dtype),
+        mesh_index=jnp.asarray(_mesh_index(obj.mesh), jnp.int32),
     )
 
 
