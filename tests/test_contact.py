@@ -153,19 +153,19 @@ def test_ten_thousand_random_poses_give_no_nan(dtype):
         return (jnp.sum(p.center_of_pressure) + jnp.sum(p.normal_wrench()) + jnp.sum(s.A_scaled) * 1e-3
                 + jnp.sum(p.area))
 
-    # Values for all poses in vmapped chunks; gradients one pose at a time: jaxlib 0.10.2 on CPU has been
-    # seen to hang in the reverse pass of the vmapped chain (see the closing note of issue 2).
+    # Values for all poses in vmapped chunks; gradients of every 40th pose (250 per dtype keep the suite within
+    # budget) as one vmapped batch (the limit-surface fit's single eigh keeps the batched chain clear of the
+    # jaxlib 0.10.2 LAPACK deadlock; see tests/conftest.py).
     values = jax.jit(jax.vmap(scalar, in_axes=(None, 0, 0, 0)))
-    grad = jax.jit(jax.grad(scalar))
+    grads = jax.jit(jax.vmap(jax.grad(scalar), in_axes=(None, 0, 0, 0)))
     zero = jnp.zeros(6, dtype)
     for start in range(0, n, 1000):
         part = jax.tree.map(lambda x, s=start: x[s:s + 1000], (centers, rotations, widths))
         v = values(zero, *part)
         assert v.dtype == dtype and bool(jnp.all(jnp.isfinite(v)))
-    for i in range(0, n, 40):  # every 40th pose: 250 gradients per dtype keep the suite within budget
-        g = grad(zero, centers[i], jax.tree.map(lambda x, i=i: x[i], rotations), widths[i])
-        assert g.dtype == dtype
-        assert bool(jnp.all(jnp.isfinite(g))), i
+    g = grads(zero, *jax.tree.map(lambda x: x[::40], (centers, rotations, widths)))
+    assert g.dtype == dtype and g.shape == (len(range(0, n, 40)), 6)
+    assert bool(jnp.all(jnp.isfinite(g))), np.flatnonzero(~np.all(np.isfinite(np.asarray(g)), axis=1)) * 40
 
 
 def test_float32_patches_match_float64():
