@@ -124,7 +124,6 @@ class _Config:
     min_approach_cos: float
     backtracking: bool = True
     likelihood_ratio: bool = True
-    host_checks: bool = True  # proposals must pass `sampling.check_grasps` (a host callback)
 
 
 class _Setup(NamedTuple):
@@ -226,8 +225,7 @@ def _jump_gradient_term(delta, shortfall, per_pose, resisted, setup: _Setup, con
     centred = per_draw - jnp.mean(per_draw)  # the mean as baseline: same expectation, less variance
     precision_tangents = setup.tangents / setup.perturbation_std**2 * setup.twist_unit  # (K, 6): Σ⁻¹τ, scaled
     estimate = jnp.mean(centred[:, None] * precision_tangents, axis=0)  # (6,)
-    some_fail = jax.lax.stop_gradient(jnp.any(~resisted))
-    linear = jnp.where(some_fail, estimate @ delta, 0.0)
+    linear = jnp.where(jnp.any(~resisted), estimate @ delta, 0.0)
     return linear - jax.lax.stop_gradient(linear)
 
 
@@ -292,10 +290,9 @@ def _project(grasp: Grasp, update, approach0, margin, setup: _Setup, config: _Co
     moved = jax.vmap(lambda f: grasp.perturbed(f * update * setup.twist_unit))(fractions)
     ok, extent = jax.vmap(lambda g: _physical(g, approach0, setup, config))(moved)
     widths = jnp.minimum(extent + margin, config.gripper.max_opening).astype(grasp.width.dtype)  # (F,)
-    if config.host_checks:
-        ok &= jax.pure_callback(functools.partial(_host_check, gripper=config.gripper),
-                                jax.ShapeDtypeStruct(ok.shape, jnp.bool_), setup.mesh_index,
-                                moved.T_object_gripper.as_matrix(), widths, vmap_method="expand_dims")
+    ok &= jax.pure_callback(functools.partial(_host_check, gripper=config.gripper),
+                            jax.ShapeDtypeStruct(ok.shape, jnp.bool_), setup.mesh_index,
+                            moved.T_object_gripper.as_matrix(), widths, vmap_method="expand_dims")
     first = jnp.argmax(ok)  # the longest that is physical (index 0 if none is, masked below)
     candidate = Grasp(jax.tree.map(lambda x: x[first], moved.T_object_gripper), widths[first])
     any_ok = jnp.any(ok)

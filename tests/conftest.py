@@ -9,24 +9,32 @@ jax.config.update("jax_cpu_enable_async_dispatch", False)
 
 
 # Groups longest first (a worker takes the next group when it runs dry), so that the run does not end on one
-# long group: the notebooks, then the slowest files (`pytest --durations`, 2 cores); the rest in file order.
-SLOW_FIRST = ("test_refine", "test_contact", "test_solver_reference", "test_score_reference", "test_solver",
-              "test_scoring", "test_cli", "test_solver_work", "test_evaluate", "test_sim")
+# long group: the notebooks (the slowest two first), then the slowest files (`pytest --durations`, 2 cores),
+# then the rest in file order.
+SLOW_FIRST = ("02_refinement", "03_evaluation", "test_refine", "test_contact", "test_solver_reference",
+              "test_score_reference", "test_solver", "test_scoring", "test_cli", "test_solver_work", "test_evaluate",
+              "test_sim")
+
+
+def _is_notebook(item):
+    return item.path.name == "test_0_notebooks.py"
+
+
+def _group(item):
+    return item.name if _is_notebook(item) else item.path.stem
 
 
 def pytest_collection_modifyitems(config, items):
     """Keep each test file on one xdist worker (its module fixtures compile once), except the notebooks,
     which are independent and the slowest tests: each notebook is its own group so both workers run them.
     Groups are handed out in the order of the items (pyproject turns off xdist's reordering by test count,
-    which put the one-test notebook groups last): notebooks first, then `SLOW_FIRST`, then the rest."""
+    which put the one-test notebook groups last): notebooks first, then by `SLOW_FIRST`, then the rest."""
     import pytest
 
     def rank(item):
-        if item.path.name == "test_0_notebooks.py":
-            return -1 if "02_" in item.name or "03_" in item.name else -0.5
-        return SLOW_FIRST.index(item.path.stem) if item.path.stem in SLOW_FIRST else len(SLOW_FIRST)
+        name = item.callspec.id.removesuffix(".ipynb") if _is_notebook(item) else item.path.stem
+        return not _is_notebook(item), SLOW_FIRST.index(name) if name in SLOW_FIRST else len(SLOW_FIRST)
 
     items.sort(key=rank)  # stable: file order within a rank
     for item in items:
-        group = item.name if item.path.name == "test_0_notebooks.py" else item.path.stem
-        item.add_marker(pytest.mark.xdist_group(group))
+        item.add_marker(pytest.mark.xdist_group(_group(item)))
