@@ -4,11 +4,13 @@ Every grasp carries its own optimiser state. One compiled step takes a batch of 
 objective with respect to a gripper-frame twist ``δ`` at each pose (``T ← T · exp(δ)``, the retraction of
 the jaxlie SE(3) optimisation example; the twist is scaled so that one unit is `TRANSLATION_UNIT` m and
 `ROTATION_UNIT` rad), asks optax for an update, and proposes the longest of a few fractions of it that keeps
-the grasp physical (below). The next step evaluates the proposals: one that beats its grasp's best so far
-becomes the base of the next update; one that does not is dropped and the update from the base is halved (a
-backtracking trust region per grasp, so the best objective never falls; ``backtracking=False`` takes every
-step). The opening is not optimised: it follows from the contacts, the object's extent between the pads plus
-the room each grasp started with.
+the grasp physical (below). The next step evaluates the proposals and takes the gradient there: every step
+is taken, and the pose returned is chosen from the whole trajectory (below), so a step that makes things worse
+costs nothing but the step. ``backtracking=True`` instead drops a proposal that does not beat its grasp's best
+so far and halves the update from the best (a trust region per grasp, whose best objective never falls); on
+this rough landscape that shrinks the steps of most grasps within a few rejections (measured on 64 cup grasps
+× 50 steps: a median move of 1.4 mm), so it is not the default. The opening is not optimised: it follows
+from the contacts, the object's extent between the pads plus the room each grasp started with.
 
 The objective (to maximise) is the smoothed robust quality of a grasp: for perturbation ``k`` (``K``
 reparameterised twists ``exp(τ_k)``, drawn once per run) and task pose ``t``,
@@ -98,12 +100,13 @@ _VALIDATION_STREAM = 2  # the validation draws that pick the returned pose
 @functools.lru_cache(maxsize=16)  # one object per setting, so repeated runs reuse the compiled step
 def default_optimizer(steps: int, learning_rate: float = 2.0) -> optax.GradientTransformation:
     """Normalised gradient ascent: a step of length ``learning_rate`` (scaled twist units) along the gradient,
-    cosine-decayed to a tenth of it over ``steps`` updates (with backtracking only accepted steps count).
+    cosine-decayed to a tenth of it over ``steps`` updates (with ``backtracking=True`` only accepted steps
+    count).
 
     Not Adam: Adam's per-coordinate scaling moves every axis by about the learning rate whatever its share of
-    the gradient, which on this rough landscape (contact windows change) throws good grasps off. With the
-    backtracking of `refine` the length is halved per grasp until a step improves (measured on 16 cup grasps
-    × 20 steps: Adam kept 31 % of the grasps at their start, this 6 %).
+    the gradient, which on this rough landscape (contact windows change) throws good grasps off (measured
+    with ``backtracking=True`` on 16 cup grasps × 20 steps: Adam kept 31 % of the grasps at their start, this
+    6 %).
     """
     schedule = optax.cosine_decay_schedule(learning_rate, max(steps, 1), alpha=0.1)
     # eps far below any gradient here (holding grasps: ~1e-6 per unit), so that a step is the full length.
@@ -122,7 +125,7 @@ class _Config:
     slack_weight: float
     clearance: float
     min_approach_cos: float
-    backtracking: bool = True
+    backtracking: bool = False
     likelihood_ratio: bool = True
 
 
@@ -302,11 +305,11 @@ def _project(grasp: Grasp, update, approach0, margin, setup: _Setup, config: _Co
 
 @functools.partial(jax.jit, static_argnames=("optimizer", "config"))
 def _step(state: RefineState, setup: _Setup, *, optimizer, config: _Config):
-    """One refinement step of every grasp: evaluate the proposed poses; where one beats the best so far it
-    becomes the base and the optimiser takes its gradient there; elsewhere the base stays and the next
-    proposal is half as long as the rejected one (a backtracking trust region, so the best objective never
-    falls); then propose the next poses. Returns (new state, diagnostics: ``shortfall``, ``improved``,
-    ``resisted``, ``cost``, ``slack``, ``grad_norm`` at the evaluated poses)."""
+    """One refinement step of every grasp: evaluate the proposed poses, which become the base where the
+    optimiser takes its gradient (with ``backtracking``: only where one beats the best so far; elsewhere the
+    base stays and the next proposal is half as long as the rejected one); then propose the next poses.
+    Returns (new state, diagnostics: ``shortfall``, ``improved``, ``resisted``, ``cost``, ``slack``,
+    ``grad_norm`` at the evaluated poses)."""
     deltas = jnp.zeros(state.grasps.width.shape + (6,), state.grasps.width.dtype)
     grads, (shortfall, aux) = jax.grad(_batch_shortfall, has_aux=True)(deltas, state.grasps, setup, config)
     shortfall = shortfall.astype(state.base_shortfall.dtype)
@@ -361,8 +364,8 @@ class RefineResult:
             trajectory, ``(S + 1, n)`` float64 numpy (row 0: the start; rejected proposals included).
         trajectory: the poses ``T_object_gripper`` along the way, ``(S + 1, n, 7)`` (jaxlie ``wxyz_xyz``).
         widths: the openings along the way, ``(S + 1, n)``.
-        accepted: whether the pose proposed at step ``s`` beat grasp ``i``'s best so far (with backtracking it
-            then became the base of the next step), ``(S, n)``.
+        accepted: whether the pose proposed at step ``s`` beat grasp ``i``'s base (the pose before it; with
+            ``backtracking=True`` the best so far, and only then did it become the base), ``(S, n)``.
         resisted: fraction of the run's perturbation–pose pairs held at every pose, ``(S + 1, n)``.
         collision_free: `sampling.check_grasps` passed at every pose of the trajectory, ``(S + 1, n)``.
         chosen_step: which trajectory pose each returned grasp is, ``(n,)``.
@@ -408,7 +411,7 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
            friction: float = 0.5, translation_std: float = TRANSLATION_STD, rotation_std: float = ROTATION_STD,
            num_twists: int = 64, solver_options: SolverOptions | None = None, epsilon: float = DEFAULT_EPSILON,
            acquisition_force: float = ACQUISITION_FORCE, dtype=None, candidates: int = 4,
-           backtracking: bool = True, likelihood_ratio: bool = True, resample_every: int = 0, chunk_size: int = 64,
+           backtracking: bool = False, likelihood_ratio: bool = True, resample_every: int = 0, chunk_size: int = 64,
            rescore: bool = True,
            progress: bool | None = None) -> RefineResult:
     """Refine ``grasps`` (a batched `Grasp`, ``(n,)``) on ``obj`` for ``task`` by gradient ascent on the
@@ -439,7 +442,10 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
         dtype: computation dtype (default the grasps'; float32 is the fast choice).
         candidates: trajectory poses (the start among them) scored on validation perturbations to pick the
             one returned (default 4; 1 returns the best by the run's own objective, with no extra scoring).
-        backtracking: drop proposals that do not improve and halve the step (default True).
+        backtracking: drop proposals that do not beat the grasp's best so far and halve the step (default
+            False: every step is taken and the returned pose is chosen from the whole trajectory; measured on
+            the study's 64 grasps × 50 steps, lift, True → False: improved 80 → 86 % on the cup, 39 → 52 % on
+            `shampoo`, 36 → 64 % on `box`, where the mean q_w rose 0.426 → 0.510).
         likelihood_ratio: for grasps that fail on some of the run's draws, add the likelihood-ratio estimate of
             the Gaussian-smoothed objective's gradient to the pathwise one (default True; `_jump_gradient_term`):
             it sees the hold/no-hold jumps, which have no pathwise derivative.

@@ -1,4 +1,15 @@
-import jax
+import os
+
+# Compile time is most of this suite's time (each test module compiles its own programs), and XLA:CPU's newer
+# fusion emitters compile slowly: without them the whole suite ran 680 → 592 s on 2 cores (same semantics; the
+# older emitters' code for the pad raster runs ~2× slower, so the run-time-heavy 10k-pose test compiles its own
+# programs with the default back on). Set before jax is imported; the workers, notebook kernels and CLI
+# subprocesses inherit it. The library itself sets no flags.
+FUSION_EMITTERS_OFF = "--xla_cpu_use_fusion_emitters=false"
+if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FUSION_EMITTERS_OFF}".strip()
+
+import jax  # noqa: E402  (after XLA_FLAGS)
 
 jax.config.update("jax_enable_x64", True)
 # jaxlib 0.10.2 on CPU: a batched LAPACK kernel (eigh, LU, Cholesky) splits its batch over the intra-op pool

@@ -156,14 +156,20 @@ def test_ten_thousand_random_poses_give_no_nan(dtype):
     # Values for all poses in vmapped chunks; gradients of every 40th pose (250 per dtype keep the suite within
     # budget) as one vmapped batch (the limit-surface fit's single eigh keeps the batched chain clear of the
     # jaxlib 0.10.2 LAPACK deadlock; see tests/conftest.py).
-    values = jax.jit(jax.vmap(scalar, in_axes=(None, 0, 0, 0)))
-    grads = jax.jit(jax.vmap(jax.grad(scalar), in_axes=(None, 0, 0, 0)))
+    # Run time, not compile time, dominates here: compiled with XLA's default fusion emitters (conftest.py turns
+    # them off for the rest of the suite).
+    def compiled(fn, *args):
+        return jax.jit(fn).lower(*args).compile(compiler_options={"xla_cpu_use_fusion_emitters": True})
+
     zero = jnp.zeros(6, dtype)
-    for start in range(0, n, 1000):
-        part = jax.tree.map(lambda x, s=start: x[s:s + 1000], (centers, rotations, widths))
-        v = values(zero, *part)
+    size = min(n, 1000)
+    poses = jax.tree.map(lambda x: jnp.concatenate([x, x[:-n % size]]), (centers, rotations, widths))  # whole chunks
+    values = compiled(jax.vmap(scalar, in_axes=(None, 0, 0, 0)), zero, *jax.tree.map(lambda x: x[:size], poses))
+    for start in range(0, n, size):
+        v = values(zero, *jax.tree.map(lambda x, s=start: x[s:s + size], poses))
         assert v.dtype == dtype and bool(jnp.all(jnp.isfinite(v)))
-    g = grads(zero, *jax.tree.map(lambda x: x[::40], (centers, rotations, widths)))
+    sparse = jax.tree.map(lambda x: x[::40], (centers, rotations, widths))
+    g = compiled(jax.vmap(jax.grad(scalar), in_axes=(None, 0, 0, 0)), zero, *sparse)(zero, *sparse)
     assert g.dtype == dtype and g.shape == (len(range(0, n, 40)), 6)
     assert bool(jnp.all(jnp.isfinite(g))), np.flatnonzero(~np.all(np.isfinite(np.asarray(g)), axis=1)) * 40
 
