@@ -163,7 +163,8 @@ def test_ten_thousand_random_poses_give_no_nan(dtype):
 
     zero = jnp.zeros(6, dtype)
     size = min(n, 1000)
-    poses = jax.tree.map(lambda x: jnp.concatenate([x, x[:-n % size]]), (centers, rotations, widths))  # whole chunks
+    pad = -n % size  # rows repeated from the start so that every chunk is whole: one compiled program
+    poses = jax.tree.map(lambda x: jnp.concatenate([x, x[:pad]]), (centers, rotations, widths))
     values = compiled(jax.vmap(scalar, in_axes=(None, 0, 0, 0)), zero, *jax.tree.map(lambda x: x[:size], poses))
     for start in range(0, n, size):
         v = values(zero, *jax.tree.map(lambda x, s=start: x[s:s + size], poses))
