@@ -9,12 +9,14 @@ same way, and:
 - equal compute: the refinement's wall time (its steps, compile excluded) buys ``N = time / (sampling + scoring
   time per grasp)`` sampled grasps (compile excluded); the best q_w among the first N of the pool, or among
   the whole pool as a lower bound on it when N is larger;
+- ablation (``--ablate``): the same run without the gradient (``learning_rate=0``: exploration noise and the
+  elitist selection alone), re-scored the same way: what the gradient adds;
 - reference check (lift only): the slow exact pipeline (`reference.reference_score`, HiGHS LP with the
   paper's linearised friction) on the scoring perturbations for the grasps that improved most and their
   starts: does it see the same improvement?
 
 Run:  python benchmarks/refine_study.py [--objects cup plastic_cup shampoo box] [--tasks lift lift-rotate]
-      [--pool 2048] [--json]
+      [--pool 2048] [--ablate lift] [--json]
 The last line with --json is one JSON object with a record per object and task.
 """
 
@@ -55,7 +57,7 @@ def timed(fn, *args, **kwargs):
     return out, time.perf_counter() - start
 
 
-def study(name: str, pool_size: int, task_names=("lift", "lift-rotate")) -> list[dict]:
+def study(name: str, pool_size: int, task_names=("lift", "lift-rotate"), ablate=()) -> list[dict]:
     obj = load(name)
     print(f"{name}: sampling", flush=True)
     start = jw.sample_grasps(obj, GRASPS, seed=0)
@@ -101,6 +103,8 @@ def study(name: str, pool_size: int, task_names=("lift", "lift-rotate")) -> list
             "device": jax.devices()[0].device_kind,
         }
         record.update(best_by_training_objective(obj, result, task))
+        if task.name in ablate:
+            record.update(without_gradient(obj, start, task, before))
         if task.name == "lift":
             record.update(reference_check(obj, result, task))
         records.append(record)
@@ -129,6 +133,15 @@ def best_by_training_objective(obj, result, task) -> dict:
     return {"c1_mean_q_w_after": float(q.mean()), "c1_improved_fraction": float(np.mean(q > before)),
             "c1_worse_fraction": float(np.mean(q < before)), "c1_best_refined_q_w": float(q.max()),
             "c1_kept_start_fraction": float(np.mean(chosen == 0))}
+
+
+def without_gradient(obj, start, task, before) -> dict:
+    """The same refinement with ``learning_rate=0``: exploration and the elitist selection, no gradient."""
+    result = jw.refine(obj, start, task, steps=STEPS, num_perturbations=PERTURBATIONS, seed=0, learning_rate=0.0,
+                       progress=False)
+    q = np.asarray(result.after.q_w, np.float64)
+    return {"no_gradient_mean_q_w_after": float(q.mean()), "no_gradient_improved_fraction": float(np.mean(q > before)),
+            "no_gradient_worse_fraction": float(np.mean(q < before)), "no_gradient_best_refined_q_w": float(q.max())}
 
 
 def reference_check(obj, result, task) -> dict:
@@ -165,12 +178,14 @@ def main(argv=None):
     parser.add_argument("--steps", type=int, default=STEPS, help="refinement steps (50; fewer for a smoke run)")
     parser.add_argument("--grasps", type=int, default=GRASPS, help="grasps refined (64; fewer for a smoke run)")
     parser.add_argument("--tasks", nargs="+", default=["lift", "lift-rotate"], choices=["lift", "lift-rotate"])
+    parser.add_argument("--ablate", nargs="*", default=[], choices=["lift", "lift-rotate"],
+                        help="tasks on which to rerun without the gradient (learning_rate=0)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     STEPS, GRASPS = args.steps, args.grasps
     records = []
     for name in args.objects:
-        records += study(name, args.pool, args.tasks)
+        records += study(name, args.pool, args.tasks, args.ablate)
     _common.emit({"benchmark": "refine_study", "environment": _common.environment(),
                   "code": _common.code_version(), "records": records}, args.json)
 

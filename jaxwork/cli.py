@@ -31,14 +31,16 @@ from ._io import atomic_open
 from .errors import JaxworkError
 
 
-def _positive(kind):
+def _positive(kind, *, zero_allowed: bool = False):
+    """An argparse type: a number of ``kind`` above 0 (at least 0 with ``zero_allowed``)."""
+
     def parse(text):
         try:
             value = kind(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-        if not value > 0:
-            raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+        if not (value >= 0 if zero_allowed else value > 0):
+            raise argparse.ArgumentTypeError(f"must be {'non-negative' if zero_allowed else 'positive'}, got {text}")
         return value
 
     return parse
@@ -83,6 +85,9 @@ def _parser() -> argparse.ArgumentParser:
     refine.add_argument("--steps", type=_non_negative_int, default=50, help="optimiser steps (default 50)")
     refine.add_argument("--learning-rate", type=_positive(float), default=2.0,
                         help="step length in units of 1 mm and 0.02 rad (default 2)")
+    refine.add_argument("--exploration", type=_positive(float, zero_allowed=True), default=1.0,
+                        help="exploration noise added to each step, in units of 3 mm and 0.05 rad (default 1; 0: "
+                             "plain gradient steps)")
     refine.add_argument("--objective", choices=("work", "force", "exact_work"), default="work",
                         help="what to minimise under the slack penalty (default work)")
     refine.add_argument("--friction", type=_positive(float), default=0.5, help="friction coefficient (0.5)")
@@ -363,10 +368,11 @@ def refine_command(args) -> int:
     obj, grasps, task = _object_grasps_task(args)
     n = grasps.width.shape[0]
     print(f"{obj.name}, {task.name}: refining {n} grasps for {args.steps} steps under {args.perturbations} "
-          f"perturbations (objective {args.objective}, learning rate {args.learning_rate:g})")
+          f"perturbations (objective {args.objective}, learning rate {args.learning_rate:g}, exploration "
+          f"{args.exploration:g})")
     result = refine(obj, grasps, task, steps=args.steps, learning_rate=args.learning_rate,
-                    objective=args.objective, friction=args.friction, num_perturbations=args.perturbations,
-                    seed=args.seed)
+                    exploration=args.exploration, objective=args.objective, friction=args.friction,
+                    num_perturbations=args.perturbations, seed=args.seed)
     before, after = (np.asarray(s.q_w, np.float64) for s in (result.before, result.after))
     moved = np.asarray(result.chosen_step) > 0
     print(f"re-scored on fresh perturbations: mean q_w {before.mean():.5f} -> {after.mean():.5f}, "

@@ -3,14 +3,21 @@
 Every grasp carries its own optimiser state. One compiled step takes a batch of grasps, differentiates the
 objective with respect to a gripper-frame twist ``δ`` at each pose (``T ← T · exp(δ)``, the retraction of
 the jaxlie SE(3) optimisation example; the twist is scaled so that one unit is `TRANSLATION_UNIT` m and
-`ROTATION_UNIT` rad), asks optax for an update, and proposes the longest of a few fractions of it that keeps
-the grasp physical (below). The next step evaluates the proposals and takes the gradient there: every step
-is taken, and the pose returned is chosen from the whole trajectory (below), so a step that makes things worse
-costs nothing but the step. ``backtracking=True`` instead drops a proposal that does not beat its grasp's best
-so far and halves the update from the best (a trust region per grasp, whose best objective never falls); on
-this rough landscape that shrinks the steps of most grasps within a few rejections (measured on 64 cup grasps
-× 50 steps: a median move of 1.4 mm), so it is not the default. The opening is not optimised: it follows
-from the contacts, the object's extent between the pads plus the room each grasp started with.
+`ROTATION_UNIT` rad), asks optax for an update, adds exploration noise (Gaussian, `EXPLORATION_STD` per axis
+times ``exploration``, cosine-decayed like the step), and proposes the longest of a few fractions of that twist
+that keeps the grasp physical (below). The next step evaluates the proposals: one that beats its grasp's best
+so far becomes the new best, where the gradient is taken next; one that does not is dropped and the next
+proposal starts from the best again with fresh noise (elitist, a (1+1) evolution strategy whose mean step is
+the optimiser's). The objective is rough at the scale of the perturbations (contact windows change, and draws
+start or stop holding), so a gradient step alone seldom beats the start on the run's own draws: measured on the
+study's 64 `shampoo` grasps × 50 steps (lift), plain gradient steps left 19 grasps never above their start, and
+exploration (default 1) raised the share of grasps that improve on fresh perturbations from 52 to 92 % (mean
+q_w 0.513 → 0.748). ``exploration=0`` gives plain optimiser steps, every one taken (the pose returned is still
+chosen from the whole trajectory); ``backtracking=True`` with it drops a proposal that does not beat the best
+and halves the update from the best (a trust region per grasp, which on this landscape shrinks most grasps'
+steps within a few rejections: a median move of 1.4 mm on 64 cup grasps × 50 steps). The opening is not
+optimised: it follows from the contacts, the object's extent between the pads plus the room each grasp started
+with.
 
 The objective (to maximise) is the smoothed robust quality of a grasp: for perturbation ``k`` (``K``
 reparameterised twists ``exp(τ_k)``, drawn once per run) and task pose ``t``,
@@ -95,6 +102,10 @@ STEP_FRACTIONS = (1.0, 0.5, 0.25)
 
 _NOISE_STREAM = 1  # refinement noise is drawn from fold_in(key(seed), 1); `score(seed=seed)` uses key(seed)
 _VALIDATION_STREAM = 2  # the validation draws that pick the returned pose
+_EXPLORE_STREAM = 3  # exploration noise of the proposals
+
+EXPLORATION_STD = (0.003, 0.05)
+"""m and rad per axis of the exploration noise at ``exploration=1``."""
 
 
 @functools.lru_cache(maxsize=16)  # one object per setting, so repeated runs reuse the compiled step
@@ -126,6 +137,7 @@ class _Config:
     clearance: float
     min_approach_cos: float
     backtracking: bool = False
+    explore: bool = False
     likelihood_ratio: bool = True
 
 
@@ -160,6 +172,7 @@ class RefineState(NamedTuple):
     opt_state: optax.OptState  # per grasp at `base`, leading axis (n,)
     approach0: jax.Array  # (n, 3) starting approach axes (object frame)
     margin: jax.Array  # (n,) opening minus the extent between the pads at the start (kept along the way)
+    noise: jax.Array  # (n, 6) exploration twist added to the next proposal (scaled units; zero without)
     step: jax.Array  # () steps taken
 
 
@@ -306,8 +319,9 @@ def _project(grasp: Grasp, update, approach0, margin, setup: _Setup, config: _Co
 @functools.partial(jax.jit, static_argnames=("optimizer", "config"))
 def _step(state: RefineState, setup: _Setup, *, optimizer, config: _Config):
     """One refinement step of every grasp: evaluate the proposed poses, which become the base where the
-    optimiser takes its gradient (with ``backtracking``: only where one beats the best so far; elsewhere the
-    base stays and the next proposal is half as long as the rejected one); then propose the next poses.
+    optimiser takes its gradient (with exploration or ``backtracking``: only where one beats the best so far;
+    elsewhere the base stays, and the next proposal adds fresh noise or, backtracking, is half as long as the
+    rejected one); then propose the next poses.
     Returns (new state, diagnostics: ``shortfall``, ``improved``, ``resisted``, ``cost``, ``slack``,
     ``grad_norm`` at the evaluated poses)."""
     deltas = jnp.zeros(state.grasps.width.shape + (6,), state.grasps.width.dtype)
@@ -317,7 +331,7 @@ def _step(state: RefineState, setup: _Setup, *, optimizer, config: _Config):
     grads = jnp.where(jnp.all(jnp.isfinite(grads), axis=-1, keepdims=True), grads, 0.0)
     improved = shortfall < state.base_shortfall  # (n,)
     # Plain optimiser steps without backtracking: every evaluated pose becomes the base.
-    rebase = improved if config.backtracking else jnp.ones_like(improved)
+    rebase = improved if (config.backtracking or config.explore) else jnp.ones_like(improved)
     updates, opt_state = jax.vmap(optimizer.update)(grads, state.opt_state, deltas)
 
     def keep(new, old):
@@ -329,8 +343,10 @@ def _step(state: RefineState, setup: _Setup, *, optimizer, config: _Config):
     # After a rejection, shorter than what was evaluated (a proposal that moved nothing was the base itself).
     evaluated = state.trust * jnp.where(state.taken > 0, state.taken, STEP_FRACTIONS[-1])
     trust = jnp.where(rebase, jnp.minimum(2.0 * state.trust, 1.0), 0.5 * evaluated).astype(state.trust.dtype)
+    if config.explore:  # elitist: every proposal is the best's update plus fresh noise, at full length
+        trust = jnp.ones_like(trust)
     proposal, taken = jax.vmap(lambda g, u, a, m: _project(g, u, a, m, setup, config))(
-        base, trust[:, None] * base_update, state.approach0, state.margin)
+        base, trust[:, None] * base_update + state.noise, state.approach0, state.margin)
     info = dict(shortfall=shortfall, improved=improved, grad_norm=jnp.linalg.norm(grads, axis=-1), **aux)
     new_state = state._replace(grasps=proposal, base=base, base_update=base_update, trust=trust,
                                base_shortfall=jnp.where(rebase, shortfall, state.base_shortfall),
@@ -365,7 +381,7 @@ class RefineResult:
         trajectory: the poses ``T_object_gripper`` along the way, ``(S + 1, n, 7)`` (jaxlie ``wxyz_xyz``).
         widths: the openings along the way, ``(S + 1, n)``.
         accepted: whether the pose proposed at step ``s`` beat grasp ``i``'s base (the pose before it; with
-            ``backtracking=True`` the best so far, and only then did it become the base), ``(S, n)``.
+            exploration or ``backtracking=True`` the best so far, and only then did it become the base), ``(S, n)``.
         resisted: fraction of the run's perturbation–pose pairs held at every pose, ``(S + 1, n)``.
         collision_free: `sampling.check_grasps` passed at every pose of the trajectory, ``(S + 1, n)``.
         chosen_step: which trajectory pose each returned grasp is, ``(n,)``.
@@ -411,7 +427,8 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
            friction: float = 0.5, translation_std: float = TRANSLATION_STD, rotation_std: float = ROTATION_STD,
            num_twists: int = 64, solver_options: SolverOptions | None = None, epsilon: float = DEFAULT_EPSILON,
            acquisition_force: float = ACQUISITION_FORCE, dtype=None, candidates: int = 4,
-           backtracking: bool = False, likelihood_ratio: bool = True, resample_every: int = 0, chunk_size: int = 64,
+           exploration: float = 1.0, backtracking: bool = False, likelihood_ratio: bool = True,
+           resample_every: int = 0, chunk_size: int = 64,
            rescore: bool = True,
            progress: bool | None = None) -> RefineResult:
     """Refine ``grasps`` (a batched `Grasp`, ``(n,)``) on ``obj`` for ``task`` by gradient ascent on the
@@ -442,10 +459,14 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
         dtype: computation dtype (default the grasps'; float32 is the fast choice).
         candidates: trajectory poses (the start among them) scored on validation perturbations to pick the
             one returned (default 4; 1 returns the best by the run's own objective, with no extra scoring).
-        backtracking: drop proposals that do not beat the grasp's best so far and halve the step (default
-            False: every step is taken and the returned pose is chosen from the whole trajectory; measured on
-            the study's 64 grasps × 50 steps, lift, True → False: improved 80 → 86 % on the cup, 39 → 52 % on
-            `shampoo`, 36 → 64 % on `box`, where the mean q_w rose 0.426 → 0.510).
+        exploration: scale of the exploration noise added to every proposal, in units of `EXPLORATION_STD`
+            (default 1: 3 mm and 0.05 rad per axis at the first step, cosine-decayed to a tenth); proposals that
+            do not beat the grasp's best are dropped. 0: plain optimiser steps (module docstring). Measured on
+            the study's 64 grasps × 50 steps, lift, 0 → 1: improved 86 → 91 % on the cup, 52 → 92 % on
+            `shampoo`.
+        backtracking: with ``exploration=0`` only: drop proposals that do not beat the grasp's best so far and
+            halve the step (default False: every step is taken; measured, lift, True → False: improved 80 → 86 %
+            on the cup, 39 → 52 % on `shampoo`, 36 → 64 % on `box`).
         likelihood_ratio: for grasps that fail on some of the run's draws, add the likelihood-ratio estimate of
             the Gaussian-smoothed objective's gradient to the pathwise one (default True; `_jump_gradient_term`):
             it sees the hold/no-hold jumps, which have no pathwise derivative.
@@ -475,6 +496,8 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
                            f"[0, π]; got {temperature}, {slack_weight}, {max_approach_change}.")
     if not (np.isfinite(friction) and friction > 0):
         raise JaxworkError(f"The friction coefficient must be positive, got {friction}.")
+    if not (np.isfinite(exploration) and exploration >= 0):
+        raise JaxworkError(f"exploration must be non-negative, got {exploration}.")
     if candidates < 1 or resample_every < 0 or chunk_size < 1:
         raise JaxworkError(f"candidates and chunk_size must be at least 1 and resample_every non-negative, got "
                            f"{candidates}, {chunk_size} and {resample_every}.")
@@ -488,7 +511,7 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
     config = _Config(gripper=gripper, solver_options=options, objective=objective, pose_reduction=pose_reduction,
                      temperature=float(temperature), slack_weight=float(slack_weight), clearance=CLEARANCE,
                      min_approach_cos=float(np.cos(max_approach_change)), backtracking=bool(backtracking),
-                     likelihood_ratio=bool(likelihood_ratio))
+                     explore=exploration > 0, likelihood_ratio=bool(likelihood_ratio))
     setup = _make_setup(obj, task, gripper, friction, num_perturbations, translation_std, rotation_std, seed,
                         num_twists, epsilon, acquisition_force, dtype)
 
@@ -501,7 +524,11 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
     state = RefineState(grasps=grasps, base=grasps, base_shortfall=jnp.full((n,), jnp.inf, dtype),
                         base_update=deltas, trust=jnp.ones((n,), dtype), taken=jnp.ones((n,), dtype),
                         opt_state=jax.vmap(optimizer.init)(deltas), approach0=approach0,
-                        margin=margin.astype(dtype), step=jnp.zeros((), jnp.int32))
+                        margin=margin.astype(dtype), noise=deltas, step=jnp.zeros((), jnp.int32))
+    explore_key = jax.random.fold_in(jax.random.key(seed), _EXPLORE_STREAM)
+    explore_std = exploration * jnp.asarray([EXPLORATION_STD[0] / TRANSLATION_UNIT] * 3
+                                            + [EXPLORATION_STD[1] / ROTATION_UNIT] * 3, dtype)
+    noise_schedule = optax.cosine_decay_schedule(1.0, max(steps, 1), alpha=0.1)
     history, times = [], []
     bar = tqdm(range(steps), desc=f"refining {n} grasps", unit="step", leave=False,
                disable=(progress is False) or (progress is None and steps <= 1))
@@ -513,6 +540,9 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
             setup = setup._replace(tangents=tangents)
             # Shortfalls on other draws do not compare: every evaluated pose becomes the base.
             state = state._replace(base_shortfall=jnp.full((n,), jnp.inf, dtype))
+        if exploration > 0:
+            noise = jax.random.normal(jax.random.fold_in(explore_key, step), (n, 6), dtype) * explore_std
+            state = state._replace(noise=(noise * noise_schedule(step)).astype(dtype))
         start = time.perf_counter()
         new_state, info = _in_chunks(lambda part, setup=setup: _step(part, setup, optimizer=optimizer,
                                                                      config=config), state, n, chunk_size)

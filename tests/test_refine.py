@@ -114,6 +114,10 @@ def test_refinement_improves_sampled_grasps_and_gives_no_nan_for_grasps_that_mis
     assert check.passed[moved].all()
     # Proposals are checked on the host when proposed: every pose of a sampled grasp's trajectory passes.
     assert np.asarray(result.collision_free)[:, :-2].all()
+    # Exploration is elitist: a proposal is accepted exactly when it beats the best pose so far.
+    objective = np.asarray(result.objective)
+    best_so_far = np.maximum.accumulate(objective, axis=0)[:-1]
+    np.testing.assert_array_equal(np.asarray(result.accepted), objective[1:] > best_so_far)
 
 
 def test_bad_arguments_raise_one_clear_error(cup, sampled):
@@ -123,6 +127,8 @@ def test_bad_arguments_raise_one_clear_error(cup, sampled):
         jw.refine(cup, sampled, steps=-1)
     with pytest.raises(jw.JaxworkError, match="pose_reduction"):
         jw.refine(cup, sampled, pose_reduction="max")
+    with pytest.raises(jw.JaxworkError, match="exploration"):
+        jw.refine(cup, sampled, exploration=-1.0)
 
 
 def test_command_line_refines_and_writes_a_table_that_reads_back(cup, tmp_path, capsys):
