@@ -111,8 +111,8 @@ EXPLORATION_STD = (0.003, 0.05)
 @functools.lru_cache(maxsize=16)  # one object per setting, so repeated runs reuse the compiled step
 def default_optimizer(steps: int, learning_rate: float = 2.0) -> optax.GradientTransformation:
     """Normalised gradient ascent: a step of length ``learning_rate`` (scaled twist units) along the gradient,
-    cosine-decayed to a tenth of it over ``steps`` updates (with ``backtracking=True`` only accepted steps
-    count).
+    cosine-decayed to a tenth of it over ``steps`` updates (with exploration or ``backtracking=True`` only
+    accepted steps count; the exploration noise decays with every step).
 
     Not Adam: Adam's per-coordinate scaling moves every axis by about the learning rate whatever its share of
     the gradient, which on this rough landscape (contact windows change) throws good grasps off (measured
