@@ -330,7 +330,8 @@ def _step(state: RefineState, setup: _Setup, *, optimizer, config: _Config):
     # No NaN reaches a pose: a non-finite gradient (never seen) would stop that grasp instead.
     grads = jnp.where(jnp.all(jnp.isfinite(grads), axis=-1, keepdims=True), grads, 0.0)
     improved = shortfall < state.base_shortfall  # (n,)
-    # Plain optimiser steps without backtracking: every evaluated pose becomes the base.
+    # Elitist (exploration or backtracking): only a pose that beats the best becomes the base; plain optimiser
+    # steps: every evaluated pose does.
     rebase = improved if (config.backtracking or config.explore) else jnp.ones_like(improved)
     updates, opt_state = jax.vmap(optimizer.update)(grads, state.opt_state, deltas)
 
@@ -340,11 +341,11 @@ def _step(state: RefineState, setup: _Setup, *, optimizer, config: _Config):
     base = jax.tree.map(keep, state.grasps, state.base)
     base_update = keep(updates.astype(deltas.dtype), state.base_update)
     opt_state = jax.tree.map(keep, opt_state, state.opt_state)
-    # After a rejection, shorter than what was evaluated (a proposal that moved nothing was the base itself).
-    evaluated = state.trust * jnp.where(state.taken > 0, state.taken, STEP_FRACTIONS[-1])
-    trust = jnp.where(rebase, jnp.minimum(2.0 * state.trust, 1.0), 0.5 * evaluated).astype(state.trust.dtype)
-    if config.explore:  # elitist: every proposal is the best's update plus fresh noise, at full length
-        trust = jnp.ones_like(trust)
+    if config.explore:  # every proposal is the best's full update plus fresh noise
+        trust = jnp.ones_like(state.trust)
+    else:  # after a rejection, shorter than what was evaluated (a proposal that moved nothing was the base itself)
+        evaluated = state.trust * jnp.where(state.taken > 0, state.taken, STEP_FRACTIONS[-1])
+        trust = jnp.where(rebase, jnp.minimum(2.0 * state.trust, 1.0), 0.5 * evaluated).astype(state.trust.dtype)
     proposal, taken = jax.vmap(lambda g, u, a, m: _project(g, u, a, m, setup, config))(
         base, trust[:, None] * base_update + state.noise, state.approach0, state.margin)
     info = dict(shortfall=shortfall, improved=improved, grad_norm=jnp.linalg.norm(grads, axis=-1), **aux)
