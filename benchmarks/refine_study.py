@@ -11,6 +11,9 @@ same way, and:
   the whole pool as a lower bound on it when N is larger;
 - ablation (``--ablate``): the same run without the gradient (``learning_rate=0``: exploration noise and the
   elitist selection alone), re-scored the same way: what the gradient adds;
+- second opinion: the best refined grasp and the best of 1,024 re-scored on `CONFIRM_PERTURBATIONS` draws of
+  another seed. Each "best" is the maximum of noisy 20-draw estimates, the pool's over 16× as many grasps, so
+  it is the more inflated by the noise (winner's curse); the many-draw scores say which grasp is better;
 - reference check (lift only): the slow exact pipeline (`reference.reference_score`, HiGHS LP with the
   paper's linearised friction) on the scoring perturbations for the grasps that improved most and their
   starts: does it see the same improvement?
@@ -44,6 +47,7 @@ from jaxwork.scoring import ROTATION_STD, TRANSLATION_STD  # noqa: E402
 
 GRASPS, STEPS, PERTURBATIONS = 64, 50, 20
 REFERENCE_GRASPS = 4
+CONFIRM_PERTURBATIONS, CONFIRM_SEED = 200, 1000  # the second opinion on the two best grasps
 
 
 def load(name):
@@ -103,6 +107,8 @@ def study(name: str, pool_size: int, task_names=("lift", "lift-rotate"), ablate=
             "device": jax.devices()[0].device_kind,
         }
         record.update(best_by_training_objective(obj, result, task))
+        record.update(second_opinion(obj, result.grasps, int(np.argmax(after)), pool, int(np.argmax(pool_q[:1024])),
+                                     task))
         if task.name in ablate:
             record.update(without_gradient(obj, start, task, before))
         if task.name == "lift":
@@ -133,6 +139,16 @@ def best_by_training_objective(obj, result, task) -> dict:
     return {"c1_mean_q_w_after": float(q.mean()), "c1_improved_fraction": float(np.mean(q > before)),
             "c1_worse_fraction": float(np.mean(q < before)), "c1_best_refined_q_w": float(q.max()),
             "c1_kept_start_fraction": float(np.mean(chosen == 0))}
+
+
+def second_opinion(obj, refined, i, pool, j, task) -> dict:
+    """The best refined grasp (``refined[i]``) and the best of 1,024 (``pool[j]``) scored on
+    `CONFIRM_PERTURBATIONS` fresh draws of `CONFIRM_SEED` (neither refinement, selection nor scoring saw them)."""
+    both = jax.tree.map(lambda a, b: jnp.stack([a[i], b[j]]), refined, pool)
+    q = np.asarray(jw.score(obj, both, task, num_perturbations=CONFIRM_PERTURBATIONS, seed=CONFIRM_SEED,
+                            progress=False).q_w, np.float64)
+    return {"confirm_perturbations": CONFIRM_PERTURBATIONS, "best_refined_q_w_confirm": float(q[0]),
+            "best_of_1024_q_w_confirm": float(q[1]), "refined_best_ge_best_of_1024_confirm": bool(q[0] >= q[1])}
 
 
 def without_gradient(obj, start, task, before) -> dict:

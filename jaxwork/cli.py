@@ -86,8 +86,8 @@ def _parser() -> argparse.ArgumentParser:
     refine.add_argument("--learning-rate", type=_positive(float), default=2.0,
                         help="step length in units of 1 mm and 0.02 rad (default 2)")
     refine.add_argument("--exploration", type=_positive(float, zero_allowed=True), default=1.0,
-                        help="exploration noise added to each step, in units of 3 mm and 0.05 rad (default 1; 0: "
-                             "plain gradient steps)")
+                        help="exploration noise added to each step, in units of refine.EXPLORATION_STD (6 mm and "
+                             "0.1 rad per axis; default 1; 0: plain gradient steps)")
     refine.add_argument("--objective", choices=("work", "force", "exact_work"), default="work",
                         help="what to minimise under the slack penalty (default work)")
     refine.add_argument("--friction", type=_positive(float), default=0.5, help="friction coefficient (0.5)")

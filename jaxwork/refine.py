@@ -11,11 +11,12 @@ proposal starts from the best again with fresh noise (elitist, a (1+1) evolution
 the optimiser's). The objective is rough at the scale of the perturbations (contact windows change, and draws
 start or stop holding), so a gradient step alone seldom beats the start on the run's own draws: measured on the
 study's 64 `shampoo` grasps × 50 steps (lift), plain gradient steps left 19 grasps never above their start, and
-exploration (default 1) raised the share of grasps that improve on fresh perturbations from 52 to 92 % (mean
-q_w 0.513 → 0.748). ``exploration=0`` gives plain optimiser steps, every one taken (the pose returned is still
-chosen from the whole trajectory); ``backtracking=True`` with it drops a proposal that does not beat the best
-and halves the update from the best (a trust region per grasp, which on this landscape shrinks most grasps'
-steps within a few rejections: a median move of 1.4 mm on 64 cup grasps × 50 steps). The opening is not
+exploration (3 mm and 0.05 rad per axis) raised the share of grasps that improve on fresh perturbations from 52
+to 92 % (mean q_w 0.513 → 0.748); the default `EXPLORATION_STD` is twice that. ``exploration=0`` gives plain
+optimiser steps, every one taken (the pose returned is still chosen from the whole trajectory);
+``backtracking=True`` with it drops a proposal that does not beat the best and halves the update from the best (a
+trust region per grasp, which on this landscape shrinks most grasps' steps within a few rejections: a median move
+of 1.4 mm on 64 cup grasps × 50 steps). The opening is not
 optimised: it follows from the contacts, the object's extent between the pads plus the room each grasp started
 with.
 
@@ -104,8 +105,11 @@ _NOISE_STREAM = 1  # refinement noise is drawn from fold_in(key(seed), 1); `scor
 _VALIDATION_STREAM = 2  # the validation draws that pick the returned pose
 _EXPLORE_STREAM = 3  # exploration noise of the proposals
 
-EXPLORATION_STD = (0.003, 0.05)
-"""m and rad per axis of the exploration noise at ``exploration=1``."""
+EXPLORATION_STD = (0.006, 0.1)
+"""m and rad per axis of the exploration noise at ``exploration=1``. Larger steps than the gradient's reach other
+measured stiffness points (the maps' points lie centimetres apart); measured on the study's 64 grasps × 50 steps
+(lift) against half of it, (3 mm, 0.05 rad): the cup's best refined q_w 0.999955 → 0.999964 (improved 91 → 95 %,
+mean after 0.981 → 0.984), `plastic_cup`'s 0.999932 → 0.999937 (improved 88 → 88 %, mean 0.919 → 0.917)."""
 
 
 @functools.lru_cache(maxsize=16)  # one object per setting, so repeated runs reuse the compiled step
@@ -461,10 +465,10 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
         candidates: trajectory poses (the start among them) scored on validation perturbations to pick the
             one returned (default 4; 1 returns the best by the run's own objective, with no extra scoring).
         exploration: scale of the exploration noise added to every proposal, in units of `EXPLORATION_STD`
-            (default 1: 3 mm and 0.05 rad per axis at the first step, cosine-decayed to a tenth); proposals that
+            (default 1: 6 mm and 0.1 rad per axis at the first step, cosine-decayed to a tenth); proposals that
             do not beat the grasp's best are dropped. 0: plain optimiser steps (module docstring). Measured on
-            the study's 64 grasps × 50 steps, lift, 0 → 1: improved 86 → 91 % on the cup, 52 → 92 % on
-            `shampoo`.
+            the study's 64 grasps × 50 steps, lift, 0 → 0.5 (half the default): improved 86 → 91 % on the cup,
+            52 → 92 % on `shampoo`.
         backtracking: with ``exploration=0`` only: drop proposals that do not beat the grasp's best so far and
             halve the step (default False: every step is taken; measured, lift, True → False: improved 80 → 86 %
             on the cup, 39 → 52 % on `shampoo`, 36 → 64 % on `box`).

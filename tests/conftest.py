@@ -1,13 +1,16 @@
 import os
 
-# Compile time is most of this suite's time (each test module compiles its own programs), and XLA:CPU's newer
-# fusion emitters compile slowly: without them the whole suite ran 680 → 592 s on 2 cores (same semantics; the
-# older emitters' code for the pad raster runs ~2× slower, so the run-time-heavy 10k-pose test compiles its own
-# programs with the default back on). Set before jax is imported; the workers, notebook kernels and CLI
-# subprocesses inherit it. The library itself sets no flags.
+# Compile time is most of this suite's time (each test module compiles its own programs). Two XLA:CPU settings
+# compile faster with the same semantics: without the newer fusion emitters (the whole suite 680 → 592 s on 2
+# cores) and at LLVM backend optimisation level 0 (564 → 532 s). Their code runs slower (the pad raster ~2×),
+# so the run-time-bound tests ask for XLA's defaults back (`RUN_TIME_COMPILER_OPTIONS`; the notebooks that run
+# long drop `BACKEND_LEVEL_0`). Set before jax is imported; the workers, notebook kernels and CLI subprocesses
+# inherit it. The library itself sets no flags.
 FUSION_EMITTERS_OFF = "--xla_cpu_use_fusion_emitters=false"
+BACKEND_LEVEL_0 = "--xla_backend_optimization_level=0"
+RUN_TIME_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": True, "xla_backend_optimization_level": 2}
 if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {FUSION_EMITTERS_OFF}".strip()
+    os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), FUSION_EMITTERS_OFF, BACKEND_LEVEL_0]).strip()
 
 import jax  # noqa: E402  (after XLA_FLAGS)
 

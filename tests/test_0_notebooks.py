@@ -4,13 +4,18 @@ The committed notebooks keep their outputs for readers; this test executes a cop
 back. Each cell may take up to 300 s. Needs the ``test`` extra's nbformat, nbclient and ipykernel.
 """
 
+import os
 import time
 from pathlib import Path
 
 import pytest
+from conftest import BACKEND_LEVEL_0
 
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 CELL_TIMEOUT = 300  # s
+# Run time outweighs compile time in these (refinement steps, scoring the dataset): measured alone, 71 and 40 s at
+# XLA's default backend optimisation, 74 and 47 s at the suite's level 0 (conftest.py).
+RUN_TIME_BOUND = ("02_refinement.ipynb", "03_evaluation.ipynb")
 
 try:
     import ipykernel  # noqa: F401  (the kernel nbclient starts)
@@ -22,7 +27,9 @@ except ImportError as error:
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
-def test_notebook_executes_without_error(path):
+def test_notebook_executes_without_error(path, monkeypatch):
+    if path.name in RUN_TIME_BOUND:  # the kernel inherits the environment
+        monkeypatch.setenv("XLA_FLAGS", os.environ.get("XLA_FLAGS", "").replace(BACKEND_LEVEL_0, "").strip())
     notebook = nbformat.read(path, as_version=4)
     client = nbclient.NotebookClient(notebook, timeout=CELL_TIMEOUT, kernel_name="python3",
                                      resources={"metadata": {"path": str(path.parent)}})

@@ -9,6 +9,7 @@ import jaxlie
 import numpy as np
 import pytest
 import trimesh
+from conftest import RUN_TIME_COMPILER_OPTIONS
 from jax.test_util import check_grads
 
 from jaxwork import objects
@@ -156,10 +157,10 @@ def test_ten_thousand_random_poses_give_no_nan(dtype):
     # Values for all poses in vmapped chunks; gradients of every 40th pose (250 per dtype keep the suite within
     # budget) as one vmapped batch (the limit-surface fit's single eigh keeps the batched chain clear of the
     # jaxlib 0.10.2 LAPACK deadlock; see tests/conftest.py).
-    # Run time, not compile time, dominates here: compiled with XLA's default fusion emitters (conftest.py turns
-    # them off for the rest of the suite).
+    # Run time, not compile time, dominates here: compiled with XLA's defaults (conftest.py compiles the rest of
+    # the suite for compile speed).
     def compiled(fn, *args):
-        return jax.jit(fn).lower(*args).compile(compiler_options={"xla_cpu_use_fusion_emitters": True})
+        return jax.jit(fn).lower(*args).compile(compiler_options=RUN_TIME_COMPILER_OPTIONS)
 
     zero = jnp.zeros(6, dtype)
     size = min(n, 1000)
