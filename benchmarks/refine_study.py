@@ -18,8 +18,12 @@ same way, and:
   paper's linearised friction) on the scoring perturbations for the grasps that improved most and their
   starts: does it see the same improvement?
 
+``--replicate R`` repeats the study on other draws: starting grasps of seed ``2R``, the pool of seed ``2R + 1``,
+refinement and scoring seed ``R`` (``R = 0`` is the study above), to tell a systematic miss from the noise of
+one draw of 64 grasps.
+
 Run:  python benchmarks/refine_study.py [--objects cup plastic_cup shampoo box] [--tasks lift lift-rotate]
-      [--pool 2048] [--ablate lift] [--json]
+      [--pool 2048] [--ablate lift] [--replicate R] [--skip-reference] [--json]
 The last line with --json is one JSON object with a record per object and task.
 """
 
@@ -46,6 +50,7 @@ from jaxwork.gripper import sample_perturbations  # noqa: E402
 from jaxwork.scoring import ROTATION_STD, TRANSLATION_STD  # noqa: E402
 
 GRASPS, STEPS, PERTURBATIONS = 64, 50, 20
+REPLICATE = 0  # --replicate R: the same study on other seeds (below)
 REFERENCE_GRASPS = 4
 CONFIRM_PERTURBATIONS, CONFIRM_SEED = 200, 1000  # the second opinion on the two best grasps
 
@@ -61,29 +66,30 @@ def timed(fn, *args, **kwargs):
     return out, time.perf_counter() - start
 
 
-def study(name: str, pool_size: int, task_names=("lift", "lift-rotate"), ablate=()) -> list[dict]:
+def study(name: str, pool_size: int, task_names=("lift", "lift-rotate"), ablate=(),
+          reference_subset=True) -> list[dict]:
     obj = load(name)
     print(f"{name}: sampling", flush=True)
-    start = jw.sample_grasps(obj, GRASPS, seed=0)
-    pool, sample_s = timed(jw.sample_grasps, obj, pool_size, seed=1)
+    start = jw.sample_grasps(obj, GRASPS, seed=2 * REPLICATE)
+    pool, sample_s = timed(jw.sample_grasps, obj, pool_size, seed=2 * REPLICATE + 1)
     tasks = [jw.Task.named(t) for t in task_names]
     records = []
     for task in tasks:
-        kwargs = dict(num_perturbations=PERTURBATIONS, seed=0, progress=False)
+        kwargs = dict(num_perturbations=PERTURBATIONS, seed=REPLICATE, progress=False)
         warm = jax.tree.map(lambda x: x[:102], pool)  # the pool's chunk shape, so the timed run is compiled
         timed(jw.score, obj, warm, task, **kwargs)
         pool_scores, score_s = timed(jw.score, obj, pool, task, **kwargs)
         per_grasp_s = (sample_s + score_s) / pool_size
 
         result, refine_s = timed(jw.refine, obj, start, task, steps=STEPS, num_perturbations=PERTURBATIONS,
-                                 seed=0, progress=False)
+                                 seed=REPLICATE, progress=False)
         before, after = np.asarray(result.before.q_w, np.float64), np.asarray(result.after.q_w, np.float64)
         pool_q = np.asarray(pool_scores.q_w, np.float64)
         steps_s = STEPS * result.step_s  # median step × steps: the search's cost, compile apart
         n_equal = int(steps_s / per_grasp_s)
         best_equal = float(pool_q[:n_equal].max())
         record = {
-            "object": name, "task": task.name, "grasps": int(before.size), "steps": STEPS,
+            "object": name, "task": task.name, "replicate": REPLICATE, "grasps": int(before.size), "steps": STEPS,
             "perturbations": PERTURBATIONS, "dtype": "float32",
             "mean_q_w_before": float(before.mean()), "mean_q_w_after": float(after.mean()),
             "median_q_w_before": float(np.median(before)), "median_q_w_after": float(np.median(after)),
@@ -111,7 +117,7 @@ def study(name: str, pool_size: int, task_names=("lift", "lift-rotate"), ablate=
                                      task))
         if task.name in ablate:
             record.update(without_gradient(obj, start, task, before))
-        if task.name == "lift":
+        if task.name == "lift" and reference_subset:
             record.update(reference_check(obj, result, task))
         records.append(record)
         print("  ".join(f"{k}={v:.6g}" if isinstance(v, float) else f"{k}={v}" for k, v in record.items()),
@@ -133,7 +139,8 @@ def best_by_training_objective(obj, result, task) -> dict:
     import jaxlie
 
     grasps = jw.Grasp(jaxlie.SE3(jnp.asarray(poses, jnp.float32)), jnp.asarray(widths, jnp.float32))
-    q = np.asarray(jw.score(obj, grasps, task, num_perturbations=PERTURBATIONS, seed=0, progress=False).q_w,
+    q = np.asarray(jw.score(obj, grasps, task, num_perturbations=PERTURBATIONS, seed=REPLICATE,
+                            progress=False).q_w,
                    np.float64)
     before = np.asarray(result.before.q_w, np.float64)
     return {"c1_mean_q_w_after": float(q.mean()), "c1_improved_fraction": float(np.mean(q > before)),
@@ -153,7 +160,8 @@ def second_opinion(obj, refined, i, pool, j, task) -> dict:
 
 def without_gradient(obj, start, task, before) -> dict:
     """The same refinement with ``learning_rate=0``: exploration and the elitist selection, no gradient."""
-    result = jw.refine(obj, start, task, steps=STEPS, num_perturbations=PERTURBATIONS, seed=0, learning_rate=0.0,
+    result = jw.refine(obj, start, task, steps=STEPS, num_perturbations=PERTURBATIONS, seed=REPLICATE,
+                       learning_rate=0.0,
                        progress=False)
     q = np.asarray(result.after.q_w, np.float64)
     return {"no_gradient_mean_q_w_after": float(q.mean()), "no_gradient_improved_fraction": float(np.mean(q > before)),
@@ -163,7 +171,7 @@ def without_gradient(obj, start, task, before) -> dict:
 def reference_check(obj, result, task) -> dict:
     gain = np.asarray(result.after.q_w, np.float64) - np.asarray(result.before.q_w, np.float64)
     pick = np.argsort(-gain)[:REFERENCE_GRASPS]
-    tangents = np.asarray(sample_perturbations(jax.random.key(0), PERTURBATIONS, TRANSLATION_STD, ROTATION_STD,
+    tangents = np.asarray(sample_perturbations(jax.random.key(REPLICATE), PERTURBATIONS, TRANSLATION_STD, ROTATION_STD,
                                                jnp.float32), np.float64)
 
     def ref(grasps):
@@ -187,7 +195,7 @@ def _matrices(grasps):
 
 
 def main(argv=None):
-    global STEPS, GRASPS
+    global STEPS, GRASPS, REPLICATE
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--objects", nargs="+", default=["cup", "plastic_cup", "shampoo", "box"])
     parser.add_argument("--pool", type=int, default=2048, help="sampled grasps scored for the comparisons")
@@ -196,12 +204,16 @@ def main(argv=None):
     parser.add_argument("--tasks", nargs="+", default=["lift", "lift-rotate"], choices=["lift", "lift-rotate"])
     parser.add_argument("--ablate", nargs="*", default=[], choices=["lift", "lift-rotate"],
                         help="tasks on which to rerun without the gradient (learning_rate=0)")
+    parser.add_argument("--replicate", type=int, default=0,
+                        help="R: starting grasps of seed 2R, the pool of seed 2R + 1, refinement and scoring seed R "
+                             "(default 0: the study)")
+    parser.add_argument("--skip-reference", action="store_true", help="no reference check (lift)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    STEPS, GRASPS = args.steps, args.grasps
+    STEPS, GRASPS, REPLICATE = args.steps, args.grasps, args.replicate
     records = []
     for name in args.objects:
-        records += study(name, args.pool, args.tasks, args.ablate)
+        records += study(name, args.pool, args.tasks, args.ablate, not args.skip_reference)
     _common.emit({"benchmark": "refine_study", "environment": _common.environment(),
                   "code": _common.code_version(), "records": records}, args.json)
 
