@@ -140,8 +140,7 @@ def best_by_training_objective(obj, result, task) -> dict:
 
     grasps = jw.Grasp(jaxlie.SE3(jnp.asarray(poses, jnp.float32)), jnp.asarray(widths, jnp.float32))
     q = np.asarray(jw.score(obj, grasps, task, num_perturbations=PERTURBATIONS, seed=REPLICATE,
-                            progress=False).q_w,
-                   np.float64)
+                            progress=False).q_w, np.float64)
     before = np.asarray(result.before.q_w, np.float64)
     return {"c1_mean_q_w_after": float(q.mean()), "c1_improved_fraction": float(np.mean(q > before)),
             "c1_worse_fraction": float(np.mean(q < before)), "c1_best_refined_q_w": float(q.max()),
@@ -161,8 +160,7 @@ def second_opinion(obj, refined, i, pool, j, task) -> dict:
 def without_gradient(obj, start, task, before) -> dict:
     """The same refinement with ``learning_rate=0``: exploration and the elitist selection, no gradient."""
     result = jw.refine(obj, start, task, steps=STEPS, num_perturbations=PERTURBATIONS, seed=REPLICATE,
-                       learning_rate=0.0,
-                       progress=False)
+                       learning_rate=0.0, progress=False)
     q = np.asarray(result.after.q_w, np.float64)
     return {"no_gradient_mean_q_w_after": float(q.mean()), "no_gradient_improved_fraction": float(np.mean(q > before)),
             "no_gradient_worse_fraction": float(np.mean(q < before)), "no_gradient_best_refined_q_w": float(q.max())}
