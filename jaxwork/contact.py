@@ -14,8 +14,9 @@ so casting them is rasterising the mesh into the pad's grid (a z-buffer):
   triangles) and groups of clusters (``G``), each with a bounding sphere.
 * Per jaw, the ``K_g`` groups nearest along the closing direction that meet the pad's swept prism are
   chosen, then up to ``K`` of their clusters that meet it; each gathered triangle tests its one candidate
-  sample, and a scatter-min over packed (depth, triangle) keys keeps each sample's first hit. The winning
-  triangle's depth is then recomputed exactly, so values and gradients are those of an exact ray cast.
+  sample, and a scatter-min over packed (depth, triangle) keys keeps each sample's first hit (only the pairs
+  that hit enter it, compacted first). The winning triangle's depth is then recomputed exactly, so values and
+  gradients are those of an exact ray cast.
 * A patch whose contact window may reach past what was gathered sets ``culling_overflow``.
 """
 
@@ -35,6 +36,10 @@ from .gripper import JAW_SIDES, Grasp, ParallelJawGripper
 
 _GRAZING_COS = 0.05  # cap on the surface-area stretch 1/|cos θ| of a grazing pad cell
 INSIDE_REACH = 0.01  # m looked behind each pad: flags objects up to 2 cm wider than the opening at the pads
+HITS_PER_SAMPLE = 8
+"""Ray–triangle hits kept per pad sample (ahead within the travel or within `INSIDE_REACH` behind); a patch with
+more sets ``culling_overflow``. Measured on 2,560 perturbed pads of the cup and of `plastic_cup`: at most
+between 2 and 4 per sample (a hollow wall is crossed twice, a ray through an edge hits both triangles)."""
 
 
 @partial(jax.tree_util.register_dataclass,
@@ -251,7 +256,8 @@ class ContactPatch:
         touches: the jaw touches the object within its travel, ``(*,)``.
         too_wide: some pad sample starts inside the object (seen up to `INSIDE_REACH` behind the pad): it is
             wider than the opening there, ``(*,)``.
-        culling_overflow: the contact window may reach triangles that were not gathered, ``(*,)``.
+        culling_overflow: the contact window may reach triangles that were not gathered, or the pad's rays hit
+            more than `HITS_PER_SAMPLE` triangles a sample, ``(*,)``.
     """
 
     points: jax.Array
@@ -306,6 +312,16 @@ def _sortable_keys(depth: jax.Array, index: jax.Array, index_bits: int) -> jax.A
     int_dtype = jnp.int64 if depth.dtype == jnp.float64 else jnp.int32
     bits = jax.lax.bitcast_convert_type(depth, int_dtype)  # monotonic for non-negative floats
     return (bits >> index_bits << index_bits) | index.astype(int_dtype)
+
+
+def _compact(mask: jax.Array, size: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Positions of the first ``size`` True entries of ``mask: (N,)``, in order, ``(size,)`` int32 (slots past
+    the last True entry hold ``N − 1``), which slots are filled ``(size,)``, and whether ``mask`` had more than
+    ``size`` ``()``. A prefix sum and a binary search: no scatter."""
+    slots = jnp.arange(1, size + 1, dtype=jnp.int32)
+    count = jnp.cumsum(mask.astype(jnp.int32))
+    position = jnp.minimum(jnp.searchsorted(count, slots, method="scan_unrolled"), mask.shape[0] - 1)
+    return position.astype(jnp.int32), slots <= count[-1], count[-1] > size
 
 
 def contact_patch(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Grasp, jaw: int) -> ContactPatch:
@@ -378,13 +394,22 @@ def contact_patch(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Gr
 
     num_tri = facing.shape[0]
     index_bits = max(1, int(np.ceil(np.log2(num_tri + 1))))
-    triangle = jnp.arange(num_tri).repeat(n_c * n_c)
-    keys = _sortable_keys(jax.lax.stop_gradient(jnp.maximum(h, 0.0)).reshape(-1), triangle, index_bits)
+    # Only the (triangle, sample) pairs that hit go into the scatter-mins, compacted to a fixed number of slots:
+    # XLA's CPU scatter costs ~8 ns an entry, and of the K·C·n² pairs a few per sample hit (`HITS_PER_SAMPLE`).
+    # The compaction is a prefix sum and a binary search (no scatter); a min is order-free, so the result is
+    # exactly that of scattering every pair.
+    hit = (sample < num_samples) | (behind < num_samples)
+    pair, filled, too_many_hits = _compact(hit, min(hit.shape[0], HITS_PER_SAMPLE * num_samples))
+    sample = jnp.where(filled, sample[pair], num_samples)
+    behind = jnp.where(filled, behind[pair], num_samples)
+    triangle = pair // (n_c * n_c)
+    h_pair = jax.lax.stop_gradient(h.reshape(-1)[pair])
+    keys = _sortable_keys(jnp.maximum(h_pair, 0.0), triangle, index_bits)
     none = jnp.iinfo(keys.dtype).max
-    facing_pair = facing.repeat(n_c * n_c)
-    first_front = jnp.full(num_samples + 1, none, keys.dtype).at[sample].min(jnp.where(facing_pair < 0, keys, none))
+    first_front = jnp.full(num_samples + 1, none, keys.dtype).at[sample].min(
+        jnp.where(facing[triangle] < 0, keys, none))
     first_any = jnp.full(num_samples + 1, none, keys.dtype).at[sample].min(keys)
-    behind_keys = _sortable_keys(jax.lax.stop_gradient(jnp.maximum(-h, 0.0)).reshape(-1), triangle, index_bits)
+    behind_keys = _sortable_keys(jnp.maximum(-h_pair, 0.0), triangle, index_bits)
     last_behind = jnp.full(num_samples + 1, none, keys.dtype).at[behind].min(behind_keys)
     first_front, first_any, last_behind = first_front[:-1], first_any[:-1], last_behind[:-1]
     index_mask = (1 << index_bits) - 1
@@ -414,7 +439,7 @@ def contact_patch(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Gr
     # Triangles not gathered lie at least as deep as the first entry that was dropped.
     _, _, t_any = tri.take(any_winner).barycentric_depth(samples[:, 0], samples[:, 1])
     window_end = jax.lax.stop_gradient(jnp.min(jnp.where(has_any, t_any, far))) + depth
-    overflow = touches & ((next_group_entry <= window_end) | (dropped_entry <= window_end))
+    overflow = (touches & ((next_group_entry <= window_end) | (dropped_entry <= window_end))) | too_many_hits
 
     normals = handedness * tri.take(winner).unit_normals() @ rows  # pad frame -> object frame
     n_in = jnp.where(has_front[:, None], -normals, rows[2])

@@ -12,7 +12,7 @@ import trimesh
 from conftest import RUN_TIME_COMPILER_OPTIONS
 from jax.test_util import check_grads
 
-from jaxwork import objects
+from jaxwork import contact, objects
 from jaxwork.contact import bake_mesh, grasp_patches
 from jaxwork.friction import sample_screw_twists
 from jaxwork.gripper import Grasp, ParallelJawGripper
@@ -76,6 +76,39 @@ def test_thin_cup_wall_meets_the_outer_wall_not_the_inner():
     hits, _, _ = mesh.ray.intersects_location([[-0.1, 0, 0]], [[1.0, 0, 0]], multiple_hits=False)
     assert bool(p.touches.all()) and not bool(p.too_wide.any())
     np.testing.assert_allclose(r_outer, abs(hits[0, 0]), atol=1e-3)
+
+
+@pytest.mark.parametrize("density", [0.0, 0.01, 0.3, 1.0])
+@pytest.mark.parametrize("size", [1, 40, 500])
+def test_compact_finds_the_first_true_entries_in_order(density, size):
+    mask = np.random.default_rng(int(density * 100) + size).random(400) < density
+    position, filled, overflow = jax.jit(contact._compact, static_argnums=1)(jnp.asarray(mask), size)
+    expected = np.flatnonzero(mask)[:size]
+    assert position.shape == (size,) and position.dtype == jnp.int32
+    np.testing.assert_array_equal(np.asarray(filled), np.arange(size) < len(expected))
+    np.testing.assert_array_equal(np.asarray(position)[:len(expected)], expected)
+    assert 0 <= int(position.min()) and int(position.max()) < len(mask)
+    assert bool(overflow) == (mask.sum() > size)
+
+
+def test_compacted_raster_equals_scattering_every_pair(monkeypatch):
+    """Only hitting (triangle, sample) pairs enter the scatter-mins: with room for every pair (the uncompacted
+    raster) the patches are bit for bit the same; with room for one hit a sample, a thin wall's two faces
+    overflow and the patch says so."""
+    _, geometry = baked("cup")
+    grasps = jax.vmap(lambda z: x_grasp(center=(0.0, 0.0, 0.0)).perturbed(jnp.array([0, 0, z, 0, 0.2 * z, 0])))(
+        jnp.linspace(-0.02, 0.02, 5))
+    def batch():  # traced anew each call, so it reads the current HITS_PER_SAMPLE
+        return jax.jit(jax.vmap(lambda g: grasp_patches(geometry, GRIPPER, g)))(grasps)
+
+    default = batch()
+    assert bool(default.touches.all()) and not bool(default.culling_overflow.any())
+    monkeypatch.setattr(contact, "HITS_PER_SAMPLE", 10**6)
+    every_pair = batch()
+    for a, b in zip(jax.tree.leaves(default), jax.tree.leaves(every_pair), strict=True):
+        np.testing.assert_array_equal(a, b)
+    monkeypatch.setattr(contact, "HITS_PER_SAMPLE", 1)
+    assert bool(batch().culling_overflow.all())
 
 
 def test_miss_gives_flags_and_finite_numbers():
