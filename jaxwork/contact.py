@@ -37,9 +37,10 @@ from .gripper import JAW_SIDES, Grasp, ParallelJawGripper
 _GRAZING_COS = 0.05  # cap on the surface-area stretch 1/|cos θ| of a grazing pad cell
 INSIDE_REACH = 0.01  # m looked behind each pad: flags objects up to 2 cm wider than the opening at the pads
 HITS_PER_SAMPLE = 8
-"""Ray–triangle hits kept per pad sample (ahead within the travel or within `INSIDE_REACH` behind); a patch with
-more sets ``culling_overflow``. Measured on 2,560 perturbed pads of the cup and of `plastic_cup`: at most
-between 2 and 4 per sample (a hollow wall is crossed twice, a ray through an edge hits both triangles)."""
+"""Slots per pad sample for the ray–triangle pairs that hit (ahead within the travel, or within `INSIDE_REACH`
+behind): a patch whose pairs that hit number more than ``HITS_PER_SAMPLE · P`` sets ``culling_overflow``.
+Measured on 2,560 perturbed pads each of the cup and of `plastic_cup`: a few patches exceed ``2 P``, none ``4 P``
+(a hollow wall is crossed twice; a ray through an edge hits both triangles)."""
 
 
 @partial(jax.tree_util.register_dataclass,
