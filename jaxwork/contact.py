@@ -257,8 +257,8 @@ class ContactPatch:
         touches: the jaw touches the object within its travel, ``(*,)``.
         too_wide: some pad sample starts inside the object (seen up to `INSIDE_REACH` behind the pad): it is
             wider than the opening there, ``(*,)``.
-        culling_overflow: the contact window may reach triangles that were not gathered, or the pad's rays hit
-            more than `HITS_PER_SAMPLE` triangles a sample, ``(*,)``.
+        culling_overflow: the contact window may reach triangles that were not gathered, or more ray–triangle
+            pairs hit than the ``HITS_PER_SAMPLE · P`` slots that are kept, ``(*,)``.
     """
 
     points: jax.Array
@@ -318,7 +318,8 @@ def _sortable_keys(depth: jax.Array, index: jax.Array, index_bits: int) -> jax.A
 def _compact(mask: jax.Array, size: int) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Positions of the first ``size`` True entries of ``mask: (N,)``, in order, ``(size,)`` int32 (slots past
     the last True entry hold ``N − 1``), which slots are filled ``(size,)``, and whether ``mask`` had more than
-    ``size`` ``()``. A prefix sum and a binary search: no scatter."""
+    ``size`` ``()``. A prefix sum and a binary search: no scatter (``jnp.nonzero(size=…)`` counts with one;
+    measured on 2,560 masks of 22,016 entries, 768 slots: 0.28 s against 0.66 s)."""
     slots = jnp.arange(1, size + 1, dtype=jnp.int32)
     count = jnp.cumsum(mask.astype(jnp.int32))
     position = jnp.minimum(jnp.searchsorted(count, slots, method="scan_unrolled"), mask.shape[0] - 1)

@@ -98,6 +98,7 @@ def test_compacted_raster_equals_scattering_every_pair(monkeypatch):
     _, geometry = baked("cup")
     grasps = jax.vmap(lambda z: x_grasp(center=(0.0, 0.0, 0.0)).perturbed(jnp.array([0, 0, z, 0, 0.2 * z, 0])))(
         jnp.linspace(-0.02, 0.02, 5))
+
     def batch():  # traced anew each call, so it reads the current HITS_PER_SAMPLE
         return jax.jit(jax.vmap(lambda g: grasp_patches(geometry, GRIPPER, g)))(grasps)
 
