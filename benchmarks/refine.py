@@ -30,7 +30,6 @@ import _common  # noqa: E402
 
 import jaxwork as jw  # noqa: E402
 from jaxwork import refinement  # noqa: E402  (the module jaxwork/refine.py; jw.refine is the function)
-from jaxwork.limit_surface import grasp_limit_surfaces  # noqa: E402
 from jaxwork.metrics import ACQUISITION_FORCE, DEFAULT_EPSILON  # noqa: E402
 from jaxwork.scoring import ROTATION_STD, TRANSLATION_STD  # noqa: E402
 
@@ -75,12 +74,7 @@ def breakdown(name, task_name, grasps_n, dtype=jnp.float32) -> dict:
     deltas = jnp.zeros((grasps.width.shape[0], 6), dtype)
 
     def contacts(d):
-        def one(delta, grasp):
-            moved = grasp.perturbed(delta * setup.twist_unit)
-            perturbed = jax.vmap(moved.perturbed)(setup.tangents)
-            return jax.vmap(lambda g: grasp_limit_surfaces(setup.geometry, gripper, g, setup.twists,
-                                                           setup.friction))(perturbed)
-        return jax.vmap(one)(d, grasps)
+        return jax.vmap(lambda delta, g: refinement._perturbed_contacts(delta, g, setup, config))(d, grasps)
 
     def forward(d):
         return refinement._batch_shortfall(d, grasps, setup, config)[0]

@@ -195,26 +195,48 @@ def _reduce_poses(per_pose: jax.Array, config: _Config) -> jax.Array:
     return tau * jax.nn.logsumexp(per_pose / tau, axis=-1)
 
 
-def _grasp_shortfall(delta, grasp: Grasp, setup: _Setup, config: _Config):
-    """``1 − objective`` of one grasp moved by the scaled twist ``delta: (6,)``, and diagnostics.
-
-    Kept as the shortfall, not the quality: holding grasps differ by ``W / W_max ~ 1e-5``, which float32
-    resolves as a shortfall but not next to 1.
-    """
+def _perturbed_contacts(delta, grasp: Grasp, setup: _Setup, config: _Config):
+    """Patches, limit surfaces and compliance ``(K, 2)`` of one grasp moved by the scaled twist ``delta: (6,)``
+    under the run's ``K`` perturbations."""
     moved = grasp.perturbed(delta * setup.twist_unit)
     perturbed = jax.vmap(moved.perturbed)(setup.tangents)  # (K,)
     patches, surfaces = jax.vmap(
         lambda g: grasp_limit_surfaces(setup.geometry, config.gripper, g, setup.twists, setup.friction))(perturbed)
     compliance = jax.vmap(jax.vmap(setup.stiffness_map.compliance_at))(surfaces.center)  # (K, 2)
+    return patches, surfaces, compliance
 
-    def solve(patch, surface, c, t):
-        problem = grasp_problem(patch, surface, setup.center_of_mass, t, setup.max_force)
-        if config.objective == "exact_work":
-            return solve_min_work(problem, c, setup.epsilon, config.solver_options)
-        return solve_min_force(problem, config.solver_options)
 
-    result = jax.vmap(lambda p, s, c: jax.vmap(lambda t: solve(p, s, c, t))(setup.disturbances))(
-        patches, surfaces, compliance)  # (K, T)
+def _solve_all(patches, surfaces, compliance, setup: _Setup, config: _Config):
+    """The solver over every grasp, perturbation and task pose, ``(n, K)`` contacts → ``(n, K, T)`` results.
+
+    The problems are built per pose and solved as one flat batch, as `scoring` does: the solver's batched
+    while loop nested in three ``vmap`` (grasps, perturbations, poses) ran 2.3× slower than the same problems
+    flat when there is one pose (1,280 cup lifting problems, float32: 3.2 s against 1.4 s), and no faster with
+    three (3,840 plastic_cup lifting and rotating problems: 3.1 s against 3.3 s).
+    """
+    def problem(patch, surface, t):
+        return grasp_problem(patch, surface, setup.center_of_mass, t, setup.max_force)
+
+    problems = jax.vmap(jax.vmap(lambda p, s: jax.vmap(lambda t: problem(p, s, t))(setup.disturbances)))(
+        patches, surfaces)  # (n, K, T)
+    batch = compliance.shape[:2] + setup.disturbances.shape[:1]  # (n, K, T)
+    flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[3:]), problems)
+    if config.objective == "exact_work":
+        per_pose = jnp.broadcast_to(compliance[:, :, None], batch + compliance.shape[2:])
+        result = jax.vmap(lambda p, c: solve_min_work(p, c, setup.epsilon, config.solver_options))(
+            flat, per_pose.reshape((-1,) + compliance.shape[2:]))
+    else:
+        result = jax.vmap(lambda p: solve_min_force(p, config.solver_options))(flat)
+    return jax.tree.map(lambda x: x.reshape(batch + x.shape[1:]), result)
+
+
+def _grasp_shortfall(delta, result, compliance, setup: _Setup, config: _Config):
+    """``1 − objective`` of one grasp moved by ``delta: (6,)`` from its solver results ``(K, T)`` and
+    compliance ``(K, 2)``, and diagnostics.
+
+    Kept as the shortfall, not the quality: holding grasps differ by ``W / W_max ~ 1e-5``, which float32
+    resolves as a shortfall but not next to 1.
+    """
     if config.objective == "force":
         cost = result.total_force / setup.max_total_force
     else:
@@ -250,7 +272,9 @@ def _jump_gradient_term(delta, shortfall, per_pose, resisted, setup: _Setup, con
 
 
 def _batch_shortfall(deltas, grasps: Grasp, setup: _Setup, config: _Config):
-    values, aux = jax.vmap(lambda d, g: _grasp_shortfall(d, g, setup, config))(deltas, grasps)
+    patches, surfaces, compliance = jax.vmap(lambda d, g: _perturbed_contacts(d, g, setup, config))(deltas, grasps)
+    result = _solve_all(patches, surfaces, compliance, setup, config)
+    values, aux = jax.vmap(lambda d, r, c: _grasp_shortfall(d, r, c, setup, config))(deltas, result, compliance)
     return jnp.sum(values), (values, aux)
 
 

@@ -164,3 +164,42 @@ def test_chunks_of_a_batch_join_back_to_the_whole():
     np.testing.assert_array_equal(out["x"], 2 * tree["x"])
     np.testing.assert_array_equal(out["y"], tree["y"] + 1)
     assert int(out["step"]) == 8
+
+
+@pytest.mark.parametrize("objective", ["work", "exact_work"])
+def test_flat_solve_keeps_each_grasp_perturbation_and_task_pose_apart(cup, sampled, objective):
+    """The objective solves (grasps × perturbations × task poses) as one flat batch: each result must be the
+    one problem of its grasp, perturbation and pose, solved alone."""
+    from jaxwork.solver import grasp_problem, solve_min_force, solve_min_work
+
+    grasps = jax.tree.map(lambda x: jnp.asarray(x[:2], jnp.float64), sampled)
+    refinement = jw.refinement
+    task = jw.Task.named("lift-rotate")
+    gripper = jw.ParallelJawGripper()
+    config = refinement._Config(gripper=gripper, solver_options=jw.SolverOptions(), objective=objective,
+                                pose_reduction="min", temperature=0.01, slack_weight=1.0,
+                                clearance=refinement.CLEARANCE, min_approach_cos=-1.0)
+    setup = refinement._make_setup(cup, task, gripper, 0.5, 2, 4e-3, 0.1, 0, 64, 1e-3, 5.0, jnp.float64)
+    assert setup.disturbances.shape[0] == 3  # distinct poses, so a mixed-up axis shows
+    deltas = jnp.zeros((2, 6), jnp.float64)
+    patches, surfaces, compliance = jax.vmap(
+        lambda d, g: refinement._perturbed_contacts(d, g, setup, config))(deltas, grasps)
+    result = jax.jit(lambda p, s, c: refinement._solve_all(p, s, c, setup, config))(patches, surfaces, compliance)
+    assert result.total_force.shape == (2, 2, 3)
+
+    @jax.jit
+    def alone(patch, surface, c, t):
+        problem = grasp_problem(patch, surface, setup.center_of_mass, t, setup.max_force)
+        if objective == "exact_work":
+            return solve_min_work(problem, c, setup.epsilon, config.solver_options)
+        return solve_min_force(problem, config.solver_options)
+
+    for i in range(2):
+        for k in range(2):
+            for t in range(3):
+                pick = jax.tree.map(lambda x, i=i, k=k: x[i, k], (patches, surfaces, compliance))
+                one = alone(*pick, setup.disturbances[t])
+                np.testing.assert_allclose(result.total_force[i, k, t], one.total_force, rtol=1e-9, atol=1e-9)
+                np.testing.assert_allclose(result.slack_fraction[i, k, t], one.slack_fraction, rtol=1e-9,
+                                           atol=1e-12)
+                np.testing.assert_allclose(result.forces[i, k, t], one.forces, rtol=1e-9, atol=1e-9)
