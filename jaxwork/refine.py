@@ -78,8 +78,8 @@ from .gripper import Grasp, ParallelJawGripper, sample_perturbations
 from .limit_surface import grasp_limit_surfaces
 from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, work
 from .sampling import check_grasps
-from .scoring import DEFAULT_PERTURBATIONS, ROTATION_STD, TRANSLATION_STD, Scores, _as_grasps, score
-from .solver import SolverOptions, grasp_problem, solve_min_force, solve_min_work
+from .scoring import DEFAULT_PERTURBATIONS, ROTATION_STD, TRANSLATION_STD, Scores, _as_grasps, _problems, _solve, score
+from .solver import SolverOptions
 from .tasks import Task
 
 OBJECTIVES = ("work", "force", "exact_work")
@@ -209,24 +209,16 @@ def _perturbed_contacts(delta, grasp: Grasp, setup: _Setup, config: _Config):
 def _solve_all(patches, surfaces, compliance, setup: _Setup, config: _Config):
     """The solver over every grasp, perturbation and task pose, ``(n, K)`` contacts → ``(n, K, T)`` results.
 
-    The problems are built per pose and solved as one flat batch, as `scoring` does: the solver's batched
+    The problems are built and solved as one flat batch by `scoring`'s own pieces: the solver's batched
     while loop nested in three ``vmap`` (grasps, perturbations, poses) ran 2.3× slower than the same problems
     flat when there is one pose (1,280 cup lifting problems, float32: 3.2 s against 1.4 s), and no faster with
     three (3,840 plastic_cup lifting and rotating problems: 3.1 s against 3.3 s).
     """
-    def problem(patch, surface, t):
-        return grasp_problem(patch, surface, setup.center_of_mass, t, setup.max_force)
-
-    problems = jax.vmap(jax.vmap(lambda p, s: jax.vmap(lambda t: problem(p, s, t))(setup.disturbances)))(
-        patches, surfaces)  # (n, K, T)
     batch = compliance.shape[:2] + setup.disturbances.shape[:1]  # (n, K, T)
-    flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[3:]), problems)
-    if config.objective == "exact_work":
-        per_pose = jnp.broadcast_to(compliance[:, :, None], batch + compliance.shape[2:])
-        result = jax.vmap(lambda p, c: solve_min_work(p, c, setup.epsilon, config.solver_options))(
-            flat, per_pose.reshape((-1,) + compliance.shape[2:]))
-    else:
-        result = jax.vmap(lambda p: solve_min_force(p, config.solver_options))(flat)
+    contacts = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), (patches, surfaces, compliance))  # (n·K,)
+    problems = _problems(*contacts[:2], setup.disturbances, setup.center_of_mass, setup.max_force)  # (n·K·T,)
+    per_problem = jnp.repeat(contacts[2], batch[2], axis=0) if config.objective == "exact_work" else None
+    result = _solve(problems, per_problem, setup.epsilon, config.solver_options)
     return jax.tree.map(lambda x: x.reshape(batch + x.shape[1:]), result)
 
 
