@@ -13,9 +13,10 @@ from conftest import BACKEND_LEVEL_0
 
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 CELL_TIMEOUT = 300  # s
-# Run time outweighs compile time in these (refinement steps, scoring the dataset): measured alone, 71 and 40 s at
-# XLA's default backend optimisation, 74 and 47 s at the suite's level 0 (conftest.py).
-RUN_TIME_BOUND = ("02_refinement.ipynb", "03_evaluation.ipynb")
+# Run time outweighs compile time in this one (scoring the dataset): measured alone, 100 s at XLA's default backend
+# optimisation, 107 s at the suite's level 0 (conftest.py). 02_refinement is compile-bound (its refinement step
+# compiles in 53 s at the default level): 147 s at level 0 against 226 s at the default, measured alone.
+RUN_TIME_BOUND = ("03_evaluation.ipynb",)
 
 try:
     import ipykernel  # noqa: F401  (the kernel nbclient starts)
