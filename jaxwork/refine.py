@@ -215,9 +215,11 @@ def _solve_all(patches, surfaces, compliance, setup: _Setup, config: _Config):
     three (3,840 plastic_cup lifting and rotating problems: 3.1 s against 3.3 s).
     """
     batch = compliance.shape[:2] + setup.disturbances.shape[:1]  # (n, K, T)
-    contacts = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), (patches, surfaces, compliance))  # (n·K,)
-    problems = _problems(*contacts[:2], setup.disturbances, setup.center_of_mass, setup.max_force)  # (n·K·T,)
-    per_problem = jnp.repeat(contacts[2], batch[2], axis=0) if config.objective == "exact_work" else None
+    patches, surfaces, compliance = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]),
+                                                 (patches, surfaces, compliance))  # (n·K, …)
+    problems = _problems(patches, surfaces, setup.disturbances, setup.center_of_mass, setup.max_force)  # (n·K·T,)
+    # Poses vary fastest in `_problems`' flat order, so each contact pair's compliance repeats T times.
+    per_problem = jnp.repeat(compliance, batch[2], axis=0) if config.objective == "exact_work" else None
     result = _solve(problems, per_problem, setup.epsilon, config.solver_options)
     return jax.tree.map(lambda x: x.reshape(batch + x.shape[1:]), result)
 
