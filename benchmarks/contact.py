@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import emit, environment, time_compiled  # noqa: E402
 
 from jaxwork import objects  # noqa: E402
+from jaxwork.contact import baked_geometry  # noqa: E402
 from jaxwork.friction import sample_screw_twists  # noqa: E402
 from jaxwork.gripper import Grasp, ParallelJawGripper  # noqa: E402
 from jaxwork.limit_surface import grasp_limit_surfaces  # noqa: E402
@@ -84,7 +85,7 @@ def main(argv=None) -> dict:
     for name in args.objects:
         obj = objects.cup() if name == "cup" else objects.paper_object(name)
         start = time.perf_counter()
-        geometry64 = obj.geometry_for(gripper)
+        geometry64 = baked_geometry(obj, gripper)
         bake_s = time.perf_counter() - start
         nominal, widths, _ = sample_antipodal_grasps(obj.mesh, 100, gripper, friction=FRICTION, seed=1)
         for size in args.sizes:

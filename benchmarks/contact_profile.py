@@ -20,6 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import emit, environment, time_compiled  # noqa: E402
 
 from jaxwork import objects  # noqa: E402
+from jaxwork.contact import baked_geometry  # noqa: E402
 from jaxwork.contact import grasp_patches  # noqa: E402
 from jaxwork.friction import friction_wrenches, sample_screw_twists  # noqa: E402
 from jaxwork.gripper import Grasp, ParallelJawGripper  # noqa: E402
@@ -35,7 +36,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     obj = objects.cup() if args.object == "cup" else objects.paper_object(args.object)
     gripper = ParallelJawGripper()
-    geometry = obj.geometry_for(gripper).astype(jnp.float32)
+    geometry = baked_geometry(obj, gripper).astype(jnp.float32)
     nominal, widths, _ = sample_antipodal_grasps(obj.mesh, 100, gripper, seed=1)
     poses, batch_widths = perturbed_poses(nominal, -(-args.grasps // len(nominal)), seed=2, widths=widths)
     n = min(args.grasps, len(poses))

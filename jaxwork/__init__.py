@@ -15,7 +15,7 @@ from . import (
                tasks,
 )
 from . import refine as refinement  # the module jaxwork/refine.py; `jaxwork.refine` is its function
-from .contact import ContactPatch, MeshGeometry, bake_mesh, contact_patch, grasp_patches
+from .contact import ContactPatch, MeshGeometry, bake_mesh, baked_geometry, contact_patch, grasp_patches
 from .errors import JaxworkError
 from .friction import ScrewTwists, friction_wrenches, patch_length, sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper, sample_perturbations

@@ -146,6 +146,7 @@ def patches_command(args) -> int:
     import jaxlie
 
     from . import objects
+    from .contact import baked_geometry
     from .friction import sample_screw_twists
     from .gripper import Grasp, ParallelJawGripper
     from .limit_surface import grasp_limit_surfaces
@@ -157,7 +158,7 @@ def patches_command(args) -> int:
         obj = objects.load_object(args.mesh, mass=args.mass or 0.2, stiffness=args.stiffness)
     gripper = ParallelJawGripper()
     start = time.perf_counter()
-    geometry = obj.geometry_for(gripper).astype(jnp.float32)
+    geometry = baked_geometry(obj, gripper).astype(jnp.float32)
     bake_s = time.perf_counter() - start
     poses, widths, _ = sample_antipodal_grasps(obj.mesh, args.grasps, gripper, friction=args.friction,
                                                seed=args.seed)

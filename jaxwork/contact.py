@@ -23,6 +23,7 @@ so casting them is rasterising the mesh into the pad's grid (a z-buffer):
 from __future__ import annotations
 
 import dataclasses
+import weakref
 from functools import partial
 from typing import NamedTuple
 
@@ -236,6 +237,19 @@ def bake_mesh(mesh: trimesh.Trimesh, gripper: ParallelJawGripper | None = None, 
         max_clusters=int(min(max_clusters, max_groups * group_size)),
         candidates=candidates,
     )
+
+
+_BAKED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # object → {gripper: MeshGeometry}
+
+
+def baked_geometry(obj, gripper: ParallelJawGripper | None = None) -> MeshGeometry:
+    """`bake_mesh` of ``obj.mesh`` (an `objects.ObjectModel`) for ``gripper`` (default `ParallelJawGripper()`),
+    baked once per object and gripper and kept as long as the object lives."""
+    gripper = gripper or ParallelJawGripper()
+    per_gripper = _BAKED.setdefault(obj, {})
+    if gripper not in per_gripper:
+        per_gripper[gripper] = bake_mesh(obj.mesh, gripper)
+    return per_gripper[gripper]
 
 
 @jax.tree_util.register_dataclass

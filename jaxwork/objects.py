@@ -1,7 +1,7 @@
 """The object model (mesh, mass, centre of mass, stiffness map), loading with validation, built-in objects.
 
-Everything here is host side (numpy/trimesh) and runs once per object. `ObjectModel.geometry` bakes the
-arrays the JAX contact model needs.
+Everything here is host side (numpy/trimesh) and runs once per object; the contact stage bakes the arrays
+its JAX model needs (`contact.baked_geometry`).
 
 Built-in procedural objects, at the scale of the paper's objects and centred on the origin:
 
@@ -56,22 +56,6 @@ class ObjectModel:
     mass: float
     center_of_mass: np.ndarray
     stiffness: StiffnessMap
-
-    @property
-    def geometry(self):
-        """The mesh baked for the JAX contact model and the default gripper (`geometry_for`)."""
-        return self.geometry_for(None)
-
-    def geometry_for(self, gripper=None):
-        """The mesh baked by `contact.bake_mesh` for ``gripper`` (default `ParallelJawGripper()`), once each."""
-        from .contact import bake_mesh
-        from .gripper import ParallelJawGripper
-
-        gripper = gripper or ParallelJawGripper()
-        cache = self.__dict__.setdefault("_geometry_cache", {})
-        if gripper not in cache:
-            cache[gripper] = bake_mesh(self.mesh, gripper)
-        return cache[gripper]
 
 
 # ---------------------------------------------------------------------------------------------- loading

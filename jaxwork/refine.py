@@ -71,7 +71,7 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
-from .contact import grasp_patches
+from .contact import baked_geometry, grasp_patches
 from .errors import JaxworkError
 from .friction import sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper, sample_perturbations
@@ -678,7 +678,7 @@ def _make_setup(obj, task: Task, gripper, friction, num_perturbations, translati
     key = jax.random.fold_in(jax.random.key(seed), _NOISE_STREAM)
     tangents = sample_perturbations(key, num_perturbations, translation_std, rotation_std, jnp.float32)
     return _Setup(
-        geometry=obj.geometry_for(gripper).astype(dtype),
+        geometry=baked_geometry(obj, gripper).astype(dtype),
         twists=sample_screw_twists(num_twists, dtype=dtype),
         stiffness_map=jax.tree.map(lambda x: jnp.asarray(x, dtype), obj.stiffness),
         tangents=tangents.astype(dtype),

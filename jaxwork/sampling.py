@@ -20,7 +20,7 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from .contact import INSIDE_REACH
+from .contact import INSIDE_REACH, baked_geometry
 from .errors import JaxworkError
 from .friction import sample_screw_twists
 from .gripper import JAW_SIDES, Grasp, ParallelJawGripper
@@ -420,7 +420,7 @@ def sample_grasp_problems(obj, num_grasps: int, perturbations: int = 4, gravity_
     nominal, widths, _ = sample_antipodal_grasps(obj.mesh, num_grasps, gripper, friction, seed)
     poses, widths = perturbed_poses(nominal, perturbations, seed=seed + 1, widths=widths)
     grasps = Grasp(jaxlie.SE3.from_matrix(jnp.asarray(poses, dtype)), jnp.asarray(widths, dtype))
-    geometry = obj.geometry_for(gripper).astype(dtype)
+    geometry = baked_geometry(obj, gripper).astype(dtype)
     twists = sample_screw_twists(num_twists, dtype=dtype)
     # Geometry and twists are arguments, not closed over, so they are not baked into the program as constants.
     chain = jax.jit(jax.vmap(lambda geo, tw, g: grasp_limit_surfaces(geo, gripper, g, tw, friction),

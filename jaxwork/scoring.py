@@ -23,7 +23,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ._io import atomic_open
-from .contact import grasp_patches
+from .contact import baked_geometry, grasp_patches
 from .errors import JaxworkError
 from .friction import sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper, sample_perturbations
@@ -309,7 +309,7 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
     wanted = np.concatenate([t.disturbances(obj.mass) for t in tasks])
     unique, pose_index = np.unique(wanted, axis=0, return_inverse=True)
     disturbances = jnp.asarray(unique, dtype)
-    geometry = obj.geometry_for(gripper).astype(dtype)
+    geometry = baked_geometry(obj, gripper).astype(dtype)
     twists = sample_screw_twists(num_twists, dtype=dtype)
     stiffness_map = jax.tree.map(lambda x: jnp.asarray(x, dtype), obj.stiffness)
     com = jnp.asarray(obj.center_of_mass, dtype)

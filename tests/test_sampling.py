@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from jaxwork.contact import grasp_patches
+from jaxwork.contact import baked_geometry, grasp_patches
 from jaxwork.errors import JaxworkError
 from jaxwork.gripper import JAW_SIDES, Grasp, ParallelJawGripper
 from jaxwork.objects import cup
@@ -103,7 +103,7 @@ def test_sampled_grasps_pass_brute_force_checks(cup_obj, cup_grasps):
 
 def test_jax_patches_agree_on_cup(cup_obj, cup_grasps):
     poses, widths, _ = cup_grasps
-    geometry = cup_obj.geometry_for(GRIPPER)
+    geometry = baked_geometry(cup_obj, GRIPPER)
     grasps = Grasp(jaxlie.SE3.from_matrix(jnp.asarray(poses)), jnp.asarray(widths))
     patches = jax.jit(jax.vmap(lambda geo, g: grasp_patches(geo, GRIPPER, g), in_axes=(None, 0)))(geometry, grasps)
     good = np.asarray(patches.touches).all(axis=1) & ~np.asarray(patches.too_wide).any(axis=1)

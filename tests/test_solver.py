@@ -22,7 +22,7 @@ import pytest
 from jax.test_util import check_grads
 from scipy.spatial.transform import Rotation
 
-from jaxwork.contact import ContactPatch
+from jaxwork.contact import ContactPatch, baked_geometry
 from jaxwork.errors import JaxworkError
 from jaxwork.friction import friction_wrenches, patch_length, sample_screw_twists
 from jaxwork.gripper import Grasp, ParallelJawGripper
@@ -382,7 +382,7 @@ def cup_data():
     nominal, widths, _ = sample_antipodal_grasps(obj.mesh, GRASPS, gripper, 0.5, SEED)
     poses, widths = perturbed_poses(nominal, PERTURBATIONS, seed=SEED + 1, widths=widths)
     grasps = Grasp(jaxlie.SE3.from_matrix(jnp.asarray(poses, F64)), jnp.asarray(widths, F64))
-    geometry = obj.geometry_for(gripper).astype(F64)
+    geometry = baked_geometry(obj, gripper).astype(F64)
     twists = sample_screw_twists(128, dtype=F64)
     chain = jax.jit(jax.vmap(lambda geo, tw, g, mu: grasp_limit_surfaces(geo, gripper, g, tw, mu),
                              in_axes=(None, None, 0, None)))
