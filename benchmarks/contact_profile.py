@@ -20,8 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import emit, environment, time_compiled  # noqa: E402
 
 from jaxwork import objects  # noqa: E402
-from jaxwork.contact import baked_geometry  # noqa: E402
-from jaxwork.contact import grasp_patches  # noqa: E402
+from jaxwork.contact import baked_geometry, grasp_patches  # noqa: E402
 from jaxwork.friction import friction_wrenches, sample_screw_twists  # noqa: E402
 from jaxwork.gripper import Grasp, ParallelJawGripper  # noqa: E402
 from jaxwork.limit_surface import grasp_limit_surfaces  # noqa: E402

@@ -19,19 +19,14 @@ import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
-jax.config.update("jax_cpu_enable_async_dispatch", False)  # jaxlib 0.10 CPU: avoids rare hangs in long runs
-
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
+import jaxwork as jw
+from jaxwork import refinement
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402
-
-import jaxwork as jw  # noqa: E402
-from jaxwork import refinement  # noqa: E402  (the module jaxwork/refine.py; jw.refine is the function)
-from jaxwork.metrics import ACQUISITION_FORCE, DEFAULT_EPSILON  # noqa: E402
-from jaxwork.scoring import ROTATION_STD, TRANSLATION_STD  # noqa: E402
 
 PERTURBATIONS = 20
 
@@ -64,20 +59,16 @@ def breakdown(name, task_name, grasps_n, dtype=jnp.float32) -> dict:
     """Where a step's time goes: contacts forward, objective forward, objective gradient (median of 3 each)."""
     obj = load(name)
     grasps = jw.sample_grasps(obj, grasps_n, seed=0, dtype=dtype)
-    task = jw.Task.named(task_name)
-    gripper = jw.ParallelJawGripper()
-    config = refinement._Config(gripper=gripper, solver_options=jw.SolverOptions(), objective="work",
-                                pose_reduction="min", temperature=0.01, slack_weight=1.0,
-                                clearance=refinement.CLEARANCE, min_approach_cos=0.0)
-    setup = refinement._make_setup(obj, task, gripper, 0.5, PERTURBATIONS, TRANSLATION_STD, ROTATION_STD, 0, 64,
-                                   DEFAULT_EPSILON, ACQUISITION_FORCE, dtype)
+    problem = jw.refinement_problem(obj, task_name, dtype=dtype, num_perturbations=PERTURBATIONS, seed=0,
+                                    max_approach_change=np.pi / 2)
+    setup, config = problem.setup, problem.config
     deltas = jnp.zeros((grasps.width.shape[0], 6), dtype)
 
     def contacts(d):
-        return jax.vmap(lambda delta, g: refinement._perturbed_contacts(delta, g, setup, config))(d, grasps)
+        return jax.vmap(lambda delta, g: refinement.perturbed_contacts(delta, g, setup, config))(d, grasps)
 
     def forward(d):
-        return refinement._batch_shortfall(d, grasps, setup, config)[0]
+        return refinement.batch_shortfall(d, grasps, setup, config)[0]
 
     record = {"object": name, "task": task_name, "grasps": int(grasps.width.shape[0]),
               "perturbations": PERTURBATIONS, "dtype": jnp.dtype(dtype).name, "model": "ellipsoid",
@@ -91,6 +82,7 @@ def breakdown(name, task_name, grasps_n, dtype=jnp.float32) -> dict:
 
 
 def main(argv=None):
+    jw.runtime.synchronous_cpu_dispatch()  # jaxlib 0.10 CPU: see jaxwork.runtime
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--steps", type=int, default=3, help="steps per 64-grasp configuration (median of the "

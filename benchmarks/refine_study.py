@@ -36,7 +36,9 @@ from pathlib import Path
 
 import jax
 
-jax.config.update("jax_cpu_enable_async_dispatch", False)  # jaxlib 0.10 CPU: avoids rare hangs in long runs
+from jaxwork.runtime import synchronous_cpu_dispatch
+
+synchronous_cpu_dispatch()  # jaxlib 0.10 CPU: see jaxwork.runtime
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402

@@ -19,6 +19,8 @@ twists, timed once -> ``reference_evaluations_per_s``; ``speedup`` is the ratio.
 ``_q_f``) rank-correlate JAX and reference qualities on that subset; ``q_r_agreement`` is the fraction of
 subset grasps with equal q_r. ``mean_stiffness_best10_*`` is the mean stiffness at the nominal contacts of the
 ten best grasps under each metric (all grasps), ``spearman_q_f_vs_q_w`` how alike the two rankings are.
+``best10_q_w`` and ``q_w_ranking_sha1`` (the ten best grasps by q_w, and a digest of the whole ranking) tell
+whether two code versions rank the same grasps alike on the same seeds.
 ``peak_rss_mb`` is the process's peak resident memory after the record.
 
 ``--memory-check N`` also scores N grasp-perturbations (N / K grasps, lift) in a fresh subprocess and records
@@ -28,6 +30,7 @@ its peak RSS. The last line with --json is one JSON object.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import resource
 import statistics
 import subprocess
@@ -76,8 +79,8 @@ def memory_check(count: int, perturbations: int) -> dict:
     """Peak RSS of a fresh process that scores ``count`` grasp-perturbations of the built-in cup."""
     code = f"""
 import time, jax
-jax.config.update("jax_cpu_enable_async_dispatch", False)
 import jaxwork as jw
+jw.runtime.synchronous_cpu_dispatch()
 cup = jw.cup()
 grasps = jw.sample_grasps(cup, {max(1, count // max(perturbations, 1))}, seed=0)
 start = time.perf_counter()
@@ -104,7 +107,7 @@ def main() -> None:
     parser.add_argument("--chunk-size", type=int, default=1024)
     parser.add_argument("--memory-check", type=int, default=0)
     args = parser.parse_args()
-    jax.config.update("jax_cpu_enable_async_dispatch", False)
+    jw.runtime.synchronous_cpu_dispatch()  # jaxlib 0.10 CPU: see jaxwork.runtime
     if args.dtype == "float64":
         jax.config.update("jax_enable_x64", True)
     dtype = jnp.dtype(args.dtype)
@@ -160,6 +163,9 @@ def main() -> None:
                        for m in ("q_r", "q_f", "q_w")},
                     "mean_stiffness_all": float(stiffness.mean()),
                     "spearman_q_f_vs_q_w": float(spearmanr(np.asarray(scores.q_f), np.asarray(scores.q_w)).statistic),
+                    # The q_w ranking of all n grasps (ties broken as `Scores.best` does), to compare code versions.
+                    "best10_q_w": [int(i) for i in scores.best("q_w", 10)],
+                    "q_w_ranking_sha1": hashlib.sha1(scores.best("q_w", n).astype(np.int64).tobytes()).hexdigest(),
                     "peak_rss_mb": peak_rss_mb(), "device": jax.devices()[0].platform,
                 }
                 records.append(record)

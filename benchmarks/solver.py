@@ -59,6 +59,7 @@ from _common import code_version, emit, environment, time_compiled  # noqa: E402
 from jaxwork import objects  # noqa: E402
 from jaxwork.limit_surface import ellipsoid_directions  # noqa: E402
 from jaxwork.reference import reference_min_force_lp  # noqa: E402
+from jaxwork.runtime import synchronous_cpu_dispatch  # noqa: E402
 from jaxwork.sampling import sample_grasp_problems  # noqa: E402
 from jaxwork.solver import CONVERGED, MAX_ITERATIONS, STALLED, SolverOptions, solve_min_force  # noqa: E402
 
@@ -263,7 +264,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--no-qpax", action="store_true", help="skip qpax even if installed")
     args = parser.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
-    jax.config.update("jax_cpu_enable_async_dispatch", False)
+    synchronous_cpu_dispatch()  # jaxlib 0.10 CPU: see jaxwork.runtime
     count = args.instances or (1000 if args.quick else 10000)
     n_highs = min(args.highs_instances or (200 if args.quick else 1000), count)
     chunk = min(args.chunk, count)

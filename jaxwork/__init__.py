@@ -1,53 +1,62 @@
 """jaxwork: minimal-work grasp quality for deformable hollow objects (Xu et al., ICRA 2020), in JAX."""
 
 from . import (
-               contact,
-               friction,
-               gripper,
-               limit_surface,
-               metrics,
-               objects,
-               reference,
-               sampling,
-               scoring,
-               solver,
-               stiffness,
-               tasks,
+    arguments,
+    batching,
+    contact,
+    friction,
+    gripper,
+    limit_surface,
+    metrics,
+    objects,
+    reference,
+    refinement,
+    runtime,
+    sampling,
+    scoring,
+    solver,
+    stiffness,
+    tasks,
 )
-from . import refine as refinement  # the module jaxwork/refine.py; `jaxwork.refine` is its function
 from .contact import ContactPatch, MeshGeometry, bake_mesh, baked_geometry, contact_patch, grasp_patches
 from .errors import JaxworkError
 from .friction import ScrewTwists, friction_wrenches, patch_length, sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper, sample_perturbations
 from .limit_surface import (
-               LimitSurface,
-               ellipsoid_directions,
-               fit_limit_surface,
-               grasp_limit_surfaces,
-               linearize,
-               patch_limit_surface,
+    LimitSurface,
+    ellipsoid_directions,
+    fit_limit_surface,
+    grasp_limit_surfaces,
+    linearize,
+    patch_limit_surface,
 )
 from .metrics import Normalization, Qualities, grasp_qualities, work
 from .objects import ObjectModel, bottle, box, cup, load_object, paper_object
-from .refine import RefineResult, refine, refinement_objective
+from .refinement import RefinementProblem, RefineResult, refine, refinement_objective, refinement_problem
 from .sampling import perturbed_poses, sample_antipodal_grasps, sample_grasp_problems, sample_grasps
 from .scoring import Scores, score, score_tasks
 from .solver import GraspProblem, SolverOptions, SolverResult, grasp_problem, solve_min_force, solve_min_work
-from .stiffness import StiffnessMap, stiffness_from_measurement
+from .stiffness import (
+    StiffnessMap,
+    read_measurements_csv,
+    read_stiffness_json,
+    stiffness_from_measurement,
+    write_stiffness_json,
+)
 from .tasks import Task
 
 __version__ = "0.1.0"
 
-__all__ = [
+__all__ = [  # sorted
     "ContactPatch", "Grasp", "GraspProblem", "JaxworkError", "LimitSurface", "MeshGeometry", "Normalization",
-    "ObjectModel", "ParallelJawGripper", "Qualities", "Scores", "ScrewTwists", "SolverOptions", "SolverResult",
-    "StiffnessMap", "Task", "bake_mesh", "bottle", "grasp_qualities", "metrics", "score", "score_tasks", "scoring",
-    "tasks", "work",
-    "box", "contact", "contact_patch", "cup", "ellipsoid_directions", "fit_limit_surface", "friction",
-    "friction_wrenches", "grasp_limit_surfaces", "grasp_patches", "grasp_problem", "gripper", "limit_surface",
-    "linearize", "load_object", "objects", "paper_object", "patch_length", "patch_limit_surface",
-    "perturbed_poses", "reference", "refinement", "refine", "RefineResult", "refinement_objective",
-    "sample_antipodal_grasps", "sample_grasp_problems", "sample_perturbations",
-    "sample_grasps", "sample_screw_twists", "sampling", "solve_min_force", "solve_min_work", "solver", "stiffness",
-    "stiffness_from_measurement",
+    "ObjectModel", "ParallelJawGripper", "Qualities", "RefineResult", "RefinementProblem", "Scores", "ScrewTwists",
+    "SolverOptions", "SolverResult", "StiffnessMap", "Task", "arguments", "bake_mesh", "baked_geometry", "batching",
+    "bottle", "box", "contact", "contact_patch", "cup", "ellipsoid_directions", "fit_limit_surface", "friction",
+    "friction_wrenches", "grasp_limit_surfaces", "grasp_patches", "grasp_problem", "grasp_qualities", "gripper",
+    "limit_surface", "linearize", "load_object", "metrics", "objects", "paper_object", "patch_length",
+    "patch_limit_surface", "perturbed_poses", "read_measurements_csv", "read_stiffness_json", "reference", "refine",
+    "refinement", "refinement_objective", "refinement_problem", "runtime", "sample_antipodal_grasps",
+    "sample_grasp_problems", "sample_grasps", "sample_perturbations", "sample_screw_twists", "sampling", "score",
+    "score_tasks", "scoring", "solve_min_force", "solve_min_work", "solver", "stiffness",
+    "stiffness_from_measurement", "tasks", "work", "write_stiffness_json",
 ]

@@ -28,70 +28,49 @@ import time
 import numpy as np
 
 from ._io import atomic_open
+from .arguments import OneLineParser, non_negative_int, output_path, positive
 from .errors import JaxworkError
-
-
-def _positive(kind, *, zero_allowed: bool = False):
-    """An argparse type: a number of ``kind`` above 0 (at least 0 with ``zero_allowed``)."""
-
-    def parse(text):
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-        if not (value >= 0 if zero_allowed else value > 0):
-            raise argparse.ArgumentTypeError(f"must be {'non-negative' if zero_allowed else 'positive'}, got {text}")
-        return value
-
-    return parse
-
-
-class _Parser(argparse.ArgumentParser):
-    """Bad arguments end in one line (``jaxwork: error: …``) and exit status 2, without the usage block."""
-
-    def error(self, message):
-        self.exit(2, f"jaxwork: error: {message} (see jaxwork {self.prog.split()[-1]} --help).\n"
-                  if " " in self.prog else f"jaxwork: error: {message} (see jaxwork --help).\n")
+from .runtime import synchronous_cpu_dispatch
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="jaxwork", description="Minimal-work grasp quality in JAX.")
-    commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    parser = OneLineParser(prog="jaxwork", description="Minimal-work grasp quality in JAX.")
+    commands = parser.add_commands(dest="command", required=True)
     patches = commands.add_parser("patches", help="contact patches and limit surfaces for sampled grasps")
     patches.add_argument("mesh", nargs="?", help="mesh file (OBJ, STL, PLY, GLB); default: the built-in cup")
     patches.add_argument("--stiffness", help="stiffness map (.json as in the paper's data, or measurement .csv)")
-    patches.add_argument("--mass", type=_positive(float), help="object mass in kg (default 0.2 for a mesh file)")
-    patches.add_argument("--grasps", type=_positive(int), default=5, help="antipodal grasps to sample (default 5)")
-    patches.add_argument("--friction", type=_positive(float), default=0.5, help="friction coefficient (0.5)")
+    patches.add_argument("--mass", type=positive(float), help="object mass in kg (default 0.2 for a mesh file)")
+    patches.add_argument("--grasps", type=positive(int), default=5, help="antipodal grasps to sample (default 5)")
+    patches.add_argument("--friction", type=positive(float), default=0.5, help="friction coefficient (0.5)")
     patches.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
     patches.add_argument("--out", help="also write the results as JSON to this file")
 
     demo = commands.add_parser("demo", help="score grasps on the built-in cup for both tasks (the main job)")
-    demo.add_argument("--grasps", type=_positive(int), default=200, help="antipodal grasps to sample (200)")
-    demo.add_argument("--perturbations", type=_non_negative_int, default=20, help="pose perturbations K (20)")
+    demo.add_argument("--grasps", type=positive(int), default=200, help="antipodal grasps to sample (200)")
+    demo.add_argument("--perturbations", type=non_negative_int, default=20, help="pose perturbations K (20)")
     demo.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
     demo.add_argument("--figure", default="jaxwork-demo.png", help="figure file (default jaxwork-demo.png)")
 
     score = commands.add_parser("score", help="score grasps on a mesh for a task")
     _add_object_and_grasps(score, default_grasps=100)
-    score.add_argument("--friction", type=_positive(float), default=0.5, help="friction coefficient (0.5)")
-    score.add_argument("--perturbations", type=_non_negative_int, default=20, help="pose perturbations K (20)")
+    score.add_argument("--friction", type=positive(float), default=0.5, help="friction coefficient (0.5)")
+    score.add_argument("--perturbations", type=non_negative_int, default=20, help="pose perturbations K (20)")
     score.add_argument("--seed", type=int, default=0, help="sampling and perturbation seed (default 0)")
     score.add_argument("--out", help="write the per-grasp table (.json, .csv or .npz)")
     score.add_argument("--figure", help="write the figure (.png)")
 
     refine = commands.add_parser("refine", help="refine grasps on a mesh by gradient steps on the robust quality")
     _add_object_and_grasps(refine, default_grasps=64)
-    refine.add_argument("--steps", type=_non_negative_int, default=50, help="optimiser steps (default 50)")
-    refine.add_argument("--learning-rate", type=_positive(float), default=2.0,
+    refine.add_argument("--steps", type=non_negative_int, default=50, help="optimiser steps (default 50)")
+    refine.add_argument("--learning-rate", type=positive(float), default=2.0,
                         help="step length in units of 1 mm and 0.02 rad (default 2)")
-    refine.add_argument("--exploration", type=_positive(float, zero_allowed=True), default=1.0,
+    refine.add_argument("--exploration", type=positive(float, zero_allowed=True), default=1.0,
                         help="exploration noise added to each step, in units of refine.EXPLORATION_STD (6 mm and "
                              "0.1 rad per axis; default 1; 0: plain gradient steps)")
     refine.add_argument("--objective", choices=("work", "force", "exact_work"), default="work",
                         help="what to minimise under the slack penalty (default work)")
-    refine.add_argument("--friction", type=_positive(float), default=0.5, help="friction coefficient (0.5)")
-    refine.add_argument("--perturbations", type=_positive(int), default=20, help="pose perturbations K (20)")
+    refine.add_argument("--friction", type=positive(float), default=0.5, help="friction coefficient (0.5)")
+    refine.add_argument("--perturbations", type=positive(int), default=20, help="pose perturbations K (20)")
     refine.add_argument("--seed", type=int, default=0, help="sampling and perturbation seed (default 0)")
     refine.add_argument("--out", help="write the refined grasps' re-scored table (.json, .csv or .npz); it "
                                       "reads back with --grasps-file")
@@ -103,40 +82,17 @@ def _add_object_and_grasps(parser, default_grasps: int) -> None:
     parser.add_argument("mesh", help="mesh file (OBJ, STL, PLY, GLB)")
     parser.add_argument("--stiffness", help="stiffness map (.json as in the paper's data, or measurement .csv); "
                                             "default: uniform 2000 N/m")
-    parser.add_argument("--mass", type=_positive(float), default=0.2, help="object mass in kg (default 0.2)")
+    parser.add_argument("--mass", type=positive(float), default=0.2, help="object mass in kg (default 0.2)")
     parser.add_argument("--task", choices=("lift", "lift-rotate"), default="lift", help="task (default lift)")
     which = parser.add_mutually_exclusive_group()
-    which.add_argument("--grasps", type=_positive(int), default=default_grasps,
+    which.add_argument("--grasps", type=positive(int), default=default_grasps,
                        help=f"antipodal grasps to sample ({default_grasps})")
     which.add_argument("--grasps-file", help="grasps instead of sampling: a table written by --out (.json, .csv), "
                                              "or .npz with poses (n, 4, 4) and widths (n,)")
 
 
-def _int_at_least(minimum: int, complaint: str | None = None):
-    """An argparse type: a whole number >= ``minimum`` (``complaint`` words the error, default "must be at
-    least ...")."""
-    complaint = complaint or f"must be at least {minimum}"
-
-    def parse(text):
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"{complaint}, got {text}")
-        return value
-
-    return parse
-
-
-_non_negative_int = _int_at_least(0, "must not be negative")
-
-
 def _write_atomically(path: str, text: str) -> None:
-    directory = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(directory):
-        raise JaxworkError(f"Cannot write {path}: the folder {directory} does not exist.")
-    with atomic_open(path, what="output file") as f:
+    with atomic_open(output_path(path), what="output file") as f:
         f.write(text)
 
 
@@ -205,16 +161,6 @@ def patches_command(args) -> int:
 
 # ---------------------------------------------------------------------------------------------------------
 # demo and score
-
-
-def _check_output(path, suffixes) -> None:
-    if path is None:
-        return
-    if os.path.splitext(path)[1].lower() not in suffixes:
-        raise JaxworkError(f"Output file {path} must end in {' or '.join(suffixes)}.")
-    directory = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(directory):
-        raise JaxworkError(f"Cannot write {path}: the folder {directory} does not exist.")
 
 
 def _sampled(obj, num, friction, seed):
@@ -314,7 +260,8 @@ def demo_command(args) -> int:
     from .scoring import score_tasks
     from .tasks import Task
 
-    _check_output(args.figure, (".png",))
+    if args.figure is not None:
+        output_path(args.figure, (".png",), "figure")
     start = time.perf_counter()
     cup = objects.cup()
     grasps = _sampled(cup, args.grasps, 0.5, args.seed)
@@ -334,8 +281,10 @@ def _object_grasps_task(args):
     from . import objects
     from .tasks import Task
 
-    _check_output(args.out, (".json", ".csv", ".npz"))
-    _check_output(args.figure, (".png",))
+    for path, suffixes, what in ((args.out, (".json", ".csv", ".npz"), "output file"),
+                                 (args.figure, (".png",), "figure")):
+        if path is not None:
+            output_path(path, suffixes, what)
     grasps = read_grasps(args.grasps_file) if args.grasps_file else None
     obj = objects.load_object(args.mesh, mass=args.mass, stiffness=args.stiffness)
     if grasps is None:
@@ -359,12 +308,7 @@ def score_command(args) -> int:
 
 
 def refine_command(args) -> int:
-    import jax
-
-    # jaxlib 0.10 on CPU can hang waiting on a differentiated contact batch under asynchronous dispatch (see
-    # tests/conftest.py); the command is an application, so it may set this for its own process.
-    jax.config.update("jax_cpu_enable_async_dispatch", False)
-    from .refine import refine
+    from .refinement import refine
 
     obj, grasps, task = _object_grasps_task(args)
     n = grasps.width.shape[0]
@@ -393,6 +337,7 @@ def refine_command(args) -> int:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
+    synchronous_cpu_dispatch()  # an application may set process-wide options (`runtime`)
     try:
         commands = {"patches": patches_command, "demo": demo_command, "score": score_command,
                     "refine": refine_command}

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import dataclasses
 import weakref
-from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -40,14 +39,11 @@ INSIDE_REACH = 0.01  # m looked behind each pad: flags objects up to 2 cm wider 
 HITS_PER_SAMPLE = 8
 """Slots per pad sample for the ray–triangle pairs that hit (ahead within the travel, or within `INSIDE_REACH`
 behind): a patch whose pairs that hit number more than ``HITS_PER_SAMPLE · P`` sets ``culling_overflow``.
-Measured on 2,560 perturbed pads each of the cup and of `plastic_cup`: a few patches exceed ``2 P``, none ``4 P``
-(a hollow wall is crossed twice; a ray through an edge hits both triangles)."""
+A hollow wall is crossed twice and a ray through an edge hits both triangles, so a few patches need more than
+``2 P`` slots; ``8 P`` leaves a wide margin."""
 
 
-@partial(jax.tree_util.register_dataclass,
-         data_fields=("triangles", "valid", "cluster_centers", "cluster_radii", "group_centers",
-                      "group_radii"),
-         meta_fields=("max_groups", "max_clusters", "candidates"))
+@jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class MeshGeometry:
     """A triangle mesh baked for batched pad ray casts: ``N_g`` groups of ``G`` clusters of ``C`` triangles.
@@ -71,9 +67,9 @@ class MeshGeometry:
     cluster_radii: jax.Array
     group_centers: jax.Array
     group_radii: jax.Array
-    max_groups: int
-    max_clusters: int
-    candidates: int = 1
+    max_groups: int = dataclasses.field(metadata=dict(static=True))
+    max_clusters: int = dataclasses.field(metadata=dict(static=True))
+    candidates: int = dataclasses.field(default=1, metadata=dict(static=True))
 
     @property
     def group_size(self) -> int:
@@ -332,8 +328,8 @@ def _sortable_keys(depth: jax.Array, index: jax.Array, index_bits: int) -> jax.A
 def _compact(mask: jax.Array, size: int) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Positions of the first ``size`` True entries of ``mask: (N,)``, in order, ``(size,)`` int32 (slots past
     the last True entry hold ``N − 1``), which slots are filled ``(size,)``, and whether ``mask`` had more than
-    ``size`` ``()``. A prefix sum and a binary search: no scatter (``jnp.nonzero(size=…)`` counts with one;
-    measured on 2,560 masks of 22,016 entries, 768 slots: 0.28 s against 0.66 s)."""
+    ``size`` ``()``. A prefix sum and a binary search: no scatter (``jnp.nonzero(size=…)`` counts with one,
+    which is slower)."""
     slots = jnp.arange(1, size + 1, dtype=jnp.int32)
     count = jnp.cumsum(mask.astype(jnp.int32))
     position = jnp.minimum(jnp.searchsorted(count, slots, method="scan_unrolled"), mask.shape[0] - 1)
@@ -411,7 +407,7 @@ def contact_patch(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Gr
     num_tri = facing.shape[0]
     index_bits = max(1, int(np.ceil(np.log2(num_tri + 1))))
     # Only the (triangle, sample) pairs that hit go into the scatter-mins, compacted to a fixed number of slots:
-    # XLA's CPU scatter costs ~8 ns an entry, and of the K·C·n² pairs a few per sample hit (`HITS_PER_SAMPLE`).
+    # XLA's CPU scatter is costly per entry, and of the K·C·n² pairs a few per sample hit (`HITS_PER_SAMPLE`).
     # The compaction is a prefix sum and a binary search (no scatter); a min is order-free, so the result is
     # exactly that of scattering every pair.
     hit = (sample < num_samples) | (behind < num_samples)

@@ -1,6 +1,6 @@
 """How well do q_r, q_f and q_w predict grasp outcomes? The paper's Table I, on a dataset of grasp trials.
 
-Xu et al. (ICRA 2020), §VI-B and Table I: each quality metric predicts success when it is at least a
+Xu et al. (ICRA 2020), "Physical experiments" and Table I: each quality metric predicts success when it is at least a
 threshold, and the prediction is scored by **balanced accuracy** against the observed outcomes, the mean of
 the true positive and true negative rates ("the raw accuracy normalized by the number of successful and
 failed grasps"), so that a metric cannot look good by predicting the majority outcome. On 460 real grasps
@@ -46,6 +46,7 @@ from typing import TYPE_CHECKING
 import jax.numpy as jnp
 import numpy as np
 
+from .arguments import OneLineParser, checked_int, int_at_least, non_negative_int, output_path
 from .errors import JaxworkError
 
 if TYPE_CHECKING:  # matplotlib is imported lazily at run time
@@ -488,12 +489,10 @@ def plot_roc(dataset: Dataset, scores: dict, path=None, *, dpi: int = 120) -> ma
     Axes carry labels ``"roc:all"`` and ``"roc:<task>"`` (`ax.get_label()`). The figure is on an Agg canvas
     (`pyplot` and the global backend are not touched); with ``path`` the PNG is written atomically.
     """
-    from matplotlib.figure import Figure
+    from .viz import METRIC_LABELS, new_figure, save_png
 
-    from .viz import METRIC_LABELS, _attach_agg_canvas, _checked_int, _checked_path, _save_atomically
-
-    dpi = _checked_int(dpi, "dpi", minimum=1)
-    path = None if path is None else _checked_path(path)
+    dpi = checked_int(dpi, "dpi", minimum=1)
+    path = None if path is None else output_path(path, what="figure")
     checked = {metric: _as_scores(scores[metric], len(dataset.rows)) for metric in METRICS if metric in scores}
     if len(checked) != len(METRICS):
         raise JaxworkError(f"The scores must hold {', '.join(METRICS)}.")
@@ -504,8 +503,7 @@ def plot_roc(dataset: Dataset, scores: dict, path=None, *, dpi: int = 120) -> ma
     if len(tasks) > 1:
         panels += [(task, of_task == task) for task in tasks]
 
-    fig = Figure(figsize=(4.0 * len(panels), 4.0), dpi=dpi)
-    _attach_agg_canvas(fig)
+    fig = new_figure(figsize=(4.0 * len(panels), 4.0), dpi=dpi)
     colors = {"q_r": "tab:gray", "q_f": "tab:blue", "q_w": "tab:red"}
     for k, (name, mask) in enumerate(panels):
         ax = fig.add_subplot(1, len(panels), k + 1)
@@ -529,32 +527,23 @@ def plot_roc(dataset: Dataset, scores: dict, path=None, *, dpi: int = 120) -> ma
         ax.legend(loc="lower right", fontsize=7)
     fig.tight_layout()
     if path is not None:
-        _save_atomically(fig, path, dpi)
+        save_png(fig, path, dpi)
     return fig
 
 
 # ---------------------------------------------------------------------------------------------- command line
 
 
-class _Parser(argparse.ArgumentParser):
-    """Bad arguments end in one line and exit status 2, without the usage block (as `jaxwork.cli`)."""
-
-    def error(self, message):
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help).\n")
-
-
 def _parser() -> argparse.ArgumentParser:
-    from .cli import _int_at_least, _non_negative_int
+    at_least_two = int_at_least(2)
 
-    at_least_two = _int_at_least(2)
-
-    parser = _Parser(prog="python -m jaxwork.evaluate",
+    parser = OneLineParser(prog="python -m jaxwork.evaluate",
                      description="Balanced accuracy of q_r, q_f, q_w against grasp outcomes (the paper's Table I).")
     parser.add_argument("dataset", nargs="?", help=f"dataset folder (default: {DEFAULT_DATASET})")
     parser.add_argument("--json", action="store_true", help="also print the results as one JSON object, last")
     parser.add_argument("--folds", type=at_least_two, default=5, help="cross-validation folds (default 5)")
     parser.add_argument("--seed", type=int, default=0, help="fold and perturbation seed (default 0)")
-    parser.add_argument("--perturbations", type=_non_negative_int, default=20, help="pose perturbations K (20)")
+    parser.add_argument("--perturbations", type=non_negative_int, default=20, help="pose perturbations K (20)")
     parser.add_argument("--max-force", type=float, default=None,
                         help="the scoring gripper's force limit per jaw (N); default each trial's squeeze force")
     parser.add_argument("--roc", help="write the ROC curves to this .png")
@@ -569,10 +558,8 @@ def _json_safe(record: dict) -> dict:
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
-        if args.roc is not None and Path(args.roc).suffix.lower() != ".png":
-            raise JaxworkError(f"The ROC figure {args.roc} must end in .png.")
-        if args.roc is not None and not Path(args.roc).absolute().parent.is_dir():
-            raise JaxworkError(f"Cannot write {args.roc}: its folder does not exist.")
+        if args.roc is not None:
+            output_path(args.roc, (".png",), "ROC figure")
         start = time.perf_counter()
         dataset = load_dataset(args.dataset)
         labels = dataset.labels()

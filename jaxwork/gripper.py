@@ -1,6 +1,6 @@
 """Parallel-jaw gripper parameters, grasp poses and SE(3) perturbations.
 
-Gripper frame (DESIGN.md): origin midway between the pads, ``x`` the closing axis, ``z`` the approach
+Gripper frame: origin midway between the pads, ``x`` the closing axis, ``z`` the approach
 direction, ``y = z × x`` along the pad width. Jaw 0 sits at ``-x · width/2`` and closes along ``+x``; jaw 1
 sits at ``+x · width/2`` and closes along ``-x``. So ``Grasp.from_contacts(p1, p2)`` puts jaw 0 on ``p1``.
 """

@@ -5,9 +5,9 @@ fitted to the sampled wrenches of unit normal force (`friction.friction_wrenches
 ``fᵀ A f = 1`` over the 21 entries of a symmetric matrix, in scaled coordinates ``(force, torque / L)``
 so that float32 works. Directions the samples do not span (a flat patch has no out-of-plane torque or
 normal friction) get a stiff finite value, semi-axis `NULL_SEMI_AXIS` times the largest (0.1 %), so almost
-no friction leaks there and nothing is infinite. The same 0.1 % in both dtypes: at 1 % in float32 the leaked
-tipping friction moved the float32 friction sets of the paper's shampoo bottle by a median 6 % (p95 80 %)
-from float64's and flipped 4 % of lift verdicts; at 0.1 % they agree to 2e-4 (p95 3e-3), same verdicts.
+no friction leaks there and nothing is infinite. The same 0.1 % in both dtypes: at 1 % the tipping friction
+that leaked in float32 moved the float32 friction sets of the paper's shampoo bottle far enough from float64's
+to flip lift verdicts; at 0.1 % the two dtypes agree.
 """
 
 from __future__ import annotations
@@ -206,8 +206,7 @@ def _floor_eigenvalues_jvp(primals, tangents):
     (``φ'(λ_i)`` on ties), plus ``dfloor`` along the raised eigenvectors. Every ``M_ij`` lies in [0, 1], so
     repeated eigenvalues (symmetric patches) need no eigenvector derivatives. Holding the raise constant
     instead passes the indefinite fit's own eigenvalue derivative through a raised direction, which the
-    solver then amplified into pose gradients of the wrong sign (seen on 3 of 20 perturbations of a cup
-    grasp)."""
+    solver then amplified into pose gradients of the wrong sign (seen on perturbations of a cup grasp)."""
     A, reach_floor = primals
     dA, dreach_floor = tangents
     out, (lam, V, floor) = _raised(A, reach_floor)

@@ -1,4 +1,4 @@
-"""Work and grasp quality (DESIGN §7; Xu et al. 2020, §IV "Metrics" and Eq. 2–3).
+"""Work and grasp quality (Xu et al. 2020, "Metrics", Eq. 2–3).
 
 For one grasp, ``K`` pose perturbations ``k`` and ``T`` task poses ``t``, the minimal-force solver gives the
 jaw forces ``F_{k,t,j}`` and whether the disturbance is resisted, ``r_{k,t}``. With the object stiffness
@@ -17,7 +17,7 @@ jaw forces ``F_{k,t,j}`` and whether the disturbance is resisted, ``r_{k,t}``. W
   the paper's regime, where ``W ≪ W_max``).
 
 A perturbation that cannot resist the disturbance contributes 0 to all three. A task with several poses takes
-the lowest quality over its poses (the paper, §VI-A). Everything here is per grasp, batched with ``vmap``.
+the lowest quality over its poses (the paper, "Simulation results"). Everything here is per grasp, batched with ``vmap``.
 """
 
 from __future__ import annotations

@@ -24,7 +24,7 @@ import numpy as np
 import trimesh
 
 from .errors import JaxworkError
-from .stiffness import StiffnessMap
+from .stiffness import StiffnessMap, read_measurements_csv, read_stiffness_json
 
 DEFAULT_STIFFNESS = 2000.0
 """Stiffness (N/m) of the uniform map `load_object` uses when no stiffness is given."""
@@ -223,9 +223,9 @@ def _stiffness_map(stiffness, mesh: trimesh.Trimesh) -> StiffnessMap:
     if isinstance(stiffness, str | os.PathLike):
         path = Path(stiffness)
         if path.suffix.lower() == ".json":
-            return StiffnessMap.from_json(path)
+            return read_stiffness_json(path)
         if path.suffix.lower() == ".csv":
-            return StiffnessMap.from_measurements_csv(path)
+            return read_measurements_csv(path)
         raise JaxworkError(f"Stiffness file {path} must be a .json map or a .csv of measurements.")
     raise JaxworkError(f"Stiffness must be a StiffnessMap, a .json/.csv path or None, got {type(stiffness)}.")
 

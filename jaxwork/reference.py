@@ -328,7 +328,7 @@ def reference_grasp(mesh: trimesh.Trimesh, gripper: ParallelJawGripper, T_object
 
 
 # ---------------------------------------------------------------------------------------------------------
-# Minimal force (DESIGN §6), the paper's linearised LP, by scipy HiGHS
+# Minimal force (Xu et al. 2020, Eq. 1), the paper's linearised LP, by scipy HiGHS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -417,7 +417,7 @@ def reference_min_force_lp(problem, directions) -> ReferenceMinForce:
 def reference_disk_limit_surface(friction: float, radius: float) -> tuple[np.ndarray, float]:
     """Analytic limit surface of a flat disk of ``radius`` (m) under uniform pressure, normal ``+z``.
 
-    DESIGN §Testing: such a disk carries at most ``μN`` of force and ``(2/3)μNR`` of torsion. In scaled
+    Such a disk carries at most ``μN`` of force and ``(2/3)μNR`` of torsion (Coulomb friction). In scaled
     coordinates ``(force, torque / L)`` with ``L = R / √2`` (`friction.patch_length` of a uniform disk),
     ``A_scaled`` is diagonal: ``1/μ²`` for the tangential forces, ``1 / ((2/3) μ R / L)²`` for torsion about
     ``z``, and ``10⁶`` times the largest of those for what friction cannot produce (normal force, tipping
@@ -431,7 +431,7 @@ def reference_disk_limit_surface(friction: float, radius: float) -> tuple[np.nda
 
 
 # ---------------------------------------------------------------------------------------------------------
-# Stiffness and the whole scoring pipeline (DESIGN §7), one grasp perturbation and one task pose at a time
+# Stiffness and the whole scoring pipeline (Xu et al. 2020, Eq. 2–3), one perturbation and one task pose at a time
 
 
 def reference_stiffness_at(stiffness_map, points) -> np.ndarray:
@@ -502,7 +502,7 @@ def reference_score(obj, poses, widths, tangents, disturbances, gripper: Paralle
     both jaws' patches and limit surfaces; the minimal-force problem is that of `solver.grasp_problem`
     (contacts valid where the jaw touches, centres and normal wrenches from the patches' centres of
     pressure, ``F_max = gripper.max_force``), solved for each disturbance ``t`` by `reference_min_force_lp`
-    (HiGHS, the paper's linearised friction with ``directions``). Then (paper §Metrics, DESIGN §7), with
+    (HiGHS, the paper's linearised friction with ``directions``). Then (paper §Metrics, Eq. 2–3), with
     ``s_j`` the map's stiffness at jaw ``j``'s centre of pressure and ``r`` the LP's feasibility:
     ``W = Σ_j F_j (F_j / s_j + ε)``, ``q_f = r (1 − F / F_total_max)``, ``q_w = r max(0, 1 − W / W_max)``;
     each quality is averaged over ``k`` and minimised over ``t``.

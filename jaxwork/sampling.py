@@ -20,12 +20,13 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from .batching import map_in_chunks, problem_batch
 from .contact import INSIDE_REACH, baked_geometry
 from .errors import JaxworkError
 from .friction import sample_screw_twists
 from .gripper import JAW_SIDES, Grasp, ParallelJawGripper
 from .limit_surface import grasp_limit_surfaces
-from .solver import GraspProblem, grasp_problem
+from .solver import GraspProblem
 
 _INSET = 1e-5  # m; the exit ray starts this far inside the first contact
 _OUTSIDE_TOLERANCE = 5e-4  # m; a contact counts as the first surface from outside within this distance
@@ -425,19 +426,10 @@ def sample_grasp_problems(obj, num_grasps: int, perturbations: int = 4, gravity_
     # Geometry and twists are arguments, not closed over, so they are not baked into the program as constants.
     chain = jax.jit(jax.vmap(lambda geo, tw, g: grasp_limit_surfaces(geo, gripper, g, tw, friction),
                              in_axes=(None, None, 0)))
-    n = len(poses)
-    outs = []
-    for start in range(0, n, chunk):
-        part = jax.tree.map(lambda x, s=start: x[s:s + chunk], grasps)
-        short = chunk - part.width.shape[0]
-        if short:  # repeat the last pose to the chunk size; the padding is sliced off below
-            part = jax.tree.map(lambda x, k=short: jnp.concatenate([x, jnp.repeat(x[-1:], k, axis=0)]), part)
-        outs.append(jax.tree.map(lambda x, k=chunk - short: x[:k], chain(geometry, twists, part)))
-    patches, surfaces = jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
+    patches, surfaces = map_in_chunks(lambda part: chain(geometry, twists, part), grasps, len(poses), chunk,
+                                      pad_single=True)
 
     weights = obj.mass * 9.81 * gravity / norms[:, None]  # (G, 3)
     disturbances = jnp.asarray(np.concatenate([weights, np.zeros_like(weights)], axis=1), dtype)  # (G, 6)
-    com = jnp.asarray(obj.center_of_mass, dtype)
-    per_pose = jax.vmap(lambda p, s: jax.vmap(lambda t: grasp_problem(p, s, com, t, gripper.max_force))(disturbances))
-    problems = jax.jit(per_pose)(patches, surfaces)  # leaves (n, G, ...)
-    return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), problems)
+    return problem_batch(patches, surfaces, disturbances, jnp.asarray(obj.center_of_mass, dtype),
+                         jnp.asarray(gripper.max_force, dtype))

@@ -1,4 +1,4 @@
-"""Batched scoring: N grasps × K pose perturbations × T task poses → q_r, q_f, q_w (DESIGN §7–8).
+"""Batched scoring: N grasps × K pose perturbations × T task poses → q_r, q_f, q_w (the paper's "Simulation results").
 
 One compiled step takes a chunk of grasps, perturbs each by the same ``K`` gripper-frame twists (fair
 rankings: every grasp meets the same noise), computes both jaws' contact patches and limit surfaces once per
@@ -14,26 +14,26 @@ import dataclasses
 import json
 from collections.abc import Sequence
 from functools import partial
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import jaxlie
 import numpy as np
 from tqdm import tqdm
 
 from ._io import atomic_open
+from .arguments import output_path
+from .batching import as_grasp_batch, pad_rows, problem_batch, solve_batch
 from .contact import baked_geometry, grasp_patches
 from .errors import JaxworkError
 from .friction import sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper, sample_perturbations
 from .limit_surface import grasp_limit_surfaces
 from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, Qualities, grasp_qualities, work
-from .solver import CONVERGED, MAX_ITERATIONS, SolverOptions, grasp_problem, solve_min_force, solve_min_work
+from .solver import CONVERGED, MAX_ITERATIONS, SolverOptions
 from .tasks import Task
 
 DEFAULT_PERTURBATIONS = 20
-"""``K``, as in the paper (§VI-A: "20 perturbations of grasp poses for each object pose of the task")."""
+"""``K``, as in the paper ("Simulation results": "20 perturbations of grasp poses for each object pose of the task")."""
 
 TRANSLATION_STD = 0.002
 """Perturbation spread (m per gripper axis, Gaussian): 2 mm, about the repeatability of arm and camera."""
@@ -43,18 +43,14 @@ ROTATION_STD = 0.05
 
 FIRST_PASS_ITERATIONS = 20
 """Newton steps every problem of a chunk gets before the unconverged few are solved again with the full
-`SolverOptions.max_iterations` (median 14, 90th percentile 19 on the paper's cup in float32)."""
+`SolverOptions.max_iterations` (most lanes converge well within it)."""
 
 TRUSTED_BIAS = 0.01
 """A float32 lane that ends without converging can report "resisted" with a loose duality gap; the verdict is
 trusted only when the bias bound is below this fraction of the force (plus disturbance scale)."""
 
 
-@partial(jax.tree_util.register_dataclass,
-         data_fields=["grasps", "q_r", "q_f", "q_w", "pose_q_r", "pose_q_f", "pose_q_w", "resisted_fraction",
-                      "expected_force", "expected_work", "contact_points", "contact_stiffness", "forces",
-                      "total_force", "work", "resisted", "solver_result"],
-         meta_fields=["task_name", "normalization"])
+@jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class Scores:
     """Scores of ``n`` grasps for one task, ``K`` perturbations, ``T`` task poses (a pytree of arrays).
@@ -93,8 +89,8 @@ class Scores:
     work: jax.Array
     resisted: jax.Array
     solver_result: jax.Array
-    task_name: str = ""
-    normalization: Normalization | None = None
+    task_name: str = dataclasses.field(default="", metadata=dict(static=True))
+    normalization: Normalization | None = dataclasses.field(default=None, metadata=dict(static=True))
 
     def __len__(self) -> int:
         return int(self.q_w.shape[0])
@@ -128,12 +124,8 @@ class Scores:
         """Write the table to ``path``: ``.json`` (records plus the task and normalisation), ``.csv`` or
         ``.npz`` (also the per-perturbation arrays). Written to a temporary file first and moved into place,
         so a failure never leaves a half-written file."""
-        path = Path(path)
+        path = output_path(path, (".json", ".csv", ".npz"))
         suffix = path.suffix.lower()
-        if suffix not in (".json", ".csv", ".npz"):
-            raise JaxworkError(f"Output file {path} must end in .json, .csv or .npz.")
-        if not path.parent.is_dir():
-            raise JaxworkError(f"The folder of output file {path} does not exist.")
         table = self.table()
         with atomic_open(path, binary=suffix == ".npz", what="output file") as f:
             if suffix == ".json":
@@ -184,34 +176,16 @@ def _contacts(geometry, twists, stiffness_map, grasps: Grasp, tangents, friction
                 contact_points=nominal, contact_stiffness=jax.vmap(jax.vmap(stiffness_map.stiffness_at))(nominal))
 
 
-@jax.jit
-def _problems(patches, surfaces, disturbances, center_of_mass, max_force):
-    """One minimal-force problem per contact pair ``(G·K,)`` and disturbance ``(T, 6)``, flat: ``(G·K·T,)``."""
-    def one(patch, surface, t):
-        return grasp_problem(patch, surface, center_of_mass, t, max_force)
-
-    problems = jax.vmap(lambda p, s: jax.vmap(lambda t: one(p, s, t))(disturbances))(patches, surfaces)
-    return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), problems)
-
-
-@partial(jax.jit, static_argnames=("options",))
-def _solve(problems, compliance, epsilon, options: SolverOptions):
-    """`solve_min_force` per problem, or `solve_min_work` where a compliance ``(B, N)`` is given."""
-    if compliance is None:
-        return jax.vmap(lambda p: solve_min_force(p, options))(problems)
-    return jax.vmap(lambda p, c: solve_min_work(p, c, epsilon, options))(problems, compliance)
-
-
 def _solve_in_two_passes(problems, options: SolverOptions, compliance=None, epsilon=None):
     """`solve_min_force` over a flat batch, as one call with ``options`` would give it, but faster.
 
     Under ``vmap`` a batch iterates as long as its slowest lane; most lanes converge in 10–20 Newton steps and a
     few take 50. So all lanes run to `FIRST_PASS_ITERATIONS`, and only those that stopped there unconverged are
     solved again from the start with the full budget, gathered into smaller batches. Every lane follows the same
-    steps as in a single call (measured end to end: +21 % on lifting, +28 % on lifting and rotating).
+    steps as in a single call, and the batch no longer waits on its slowest lanes.
     """
     first = dataclasses.replace(options, max_iterations=min(FIRST_PASS_ITERATIONS, options.max_iterations))
-    result = _solve(problems, compliance, epsilon, first)
+    result = solve_batch(problems, compliance, epsilon, first)
     if first.max_iterations == options.max_iterations:
         return result
     redo = np.flatnonzero(np.asarray(result.result) == MAX_ITERATIONS)
@@ -224,7 +198,7 @@ def _solve_in_two_passes(problems, options: SolverOptions, compliance=None, epsi
     for start in range(0, redo.size, size):
         part = redo[start:start + size]
         index = np.concatenate([part, np.full(size - part.size, part[-1])])
-        again = _solve(jax.tree.map(lambda x, i=index: x[i], problems),
+        again = solve_batch(jax.tree.map(lambda x, i=index: x[i], problems),
                        None if compliance is None else compliance[index], epsilon, options)
         result = jax.tree.map(lambda a, b, i=index: a.at[i].set(b), result, again)
     return result
@@ -254,21 +228,6 @@ def _outcomes(result, compliance, epsilon, work_result=None):
 # Host side: validation, chunking, progress
 
 
-def _as_grasps(grasps, dtype) -> Grasp:
-    if not isinstance(grasps, Grasp):
-        raise JaxworkError(f"grasps must be a jaxwork Grasp (batched), got {type(grasps).__name__}.")
-    width = jnp.asarray(grasps.width)
-    params = jnp.asarray(grasps.T_object_gripper.wxyz_xyz)
-    if width.ndim != 1 or params.shape != width.shape + (7,):
-        raise JaxworkError(f"grasps must be a batch (n,) of grasps; got poses {params.shape} and widths {width.shape}.")
-    if width.shape[0] == 0:
-        raise JaxworkError("There are no grasps to score.")
-    if not (bool(jnp.all(jnp.isfinite(params))) and bool(jnp.all(jnp.isfinite(width)))):
-        raise JaxworkError("The grasps hold NaN or inf in their poses or widths.")
-    dtype = dtype or (params.dtype if jnp.issubdtype(params.dtype, jnp.floating) else jnp.float32)
-    return Grasp(jaxlie.SE3(params.astype(dtype)), width.astype(dtype))
-
-
 def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJawGripper | None = None,
                 friction: float = 0.5, num_perturbations: int = DEFAULT_PERTURBATIONS,
                 translation_std: float = TRANSLATION_STD, rotation_std: float = ROTATION_STD, seed: int = 0,
@@ -292,7 +251,7 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
         raise JaxworkError(f"chunk_size must be positive, got {chunk_size}.")
     gripper = gripper or ParallelJawGripper()
     options = solver_options or SolverOptions()
-    grasps = _as_grasps(grasps, dtype)
+    grasps = as_grasp_batch(grasps, dtype)
     dtype = grasps.width.dtype
     n = grasps.width.shape[0]
 
@@ -327,12 +286,11 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
                disable=(progress is False) or (progress is None and len(starts) == 1 and n * K < 4096),
                leave=False)
     for start in bar:
-        part = jax.tree.map(lambda x, s=start: x[s:s + per_chunk], grasps)
-        short = per_chunk - part.width.shape[0]
-        if short:  # pad with copies of the last grasp so every chunk has one compiled shape
-            part = jax.tree.map(lambda x, k=short: jnp.concatenate([x, jnp.repeat(x[-1:], k, axis=0)]), part)
+        # Padded with copies of the last grasp, so that every chunk has one compiled shape.
+        part = pad_rows(jax.tree.map(lambda x, s=start: x[s:s + per_chunk], grasps), per_chunk)
+        short = per_chunk - min(per_chunk, n - start)
         contacts = _contacts(geometry, twists, stiffness_map, part, tangents, mu, gripper=gripper)
-        problems = _problems(contacts["patches"], contacts["surfaces"], disturbances, com, max_force)
+        problems = problem_batch(contacts["patches"], contacts["surfaces"], disturbances, com, max_force)
         work_result = None
         if exact_work:  # the convex minimal-work problem itself, per contact pair and task pose
             flat_compliance = jnp.repeat(contacts["compliance"], disturbances.shape[0], axis=0)

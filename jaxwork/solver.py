@@ -1,4 +1,4 @@
-"""Minimal grasp force and work (DESIGN §6–7): smoothed cone programs solved by a batched barrier method.
+"""Minimal grasp force and work (Xu et al. 2020, Eq. 1–2): smoothed cone programs, batched barrier method.
 
 For contacts ``i`` with fitted limit surfaces ``A_i``, unit-pressure wrenches ``ŵ⊥_i`` about their pressure
 centres ``c_i``, and a disturbance ``t`` about the centre of mass::
@@ -28,11 +28,10 @@ slack), in units of the disturbance scale; `SolverOptions.smoothing` sets that b
 **Conditioning.** Forces are divided by the disturbance scale ``d = |(force, torque / L)|`` and torques by
 a grasp length ``L``, so the numbers are O(1) in float32 too. Near the solution every interior point method
 meets condition numbers ~1/μ²; the Lorentz scalings are kept in spectral form and the KKT solves refined,
-which is what makes float32 usable. Measured on 1,280 real problems (four objects, lift and tilted gravity,
-``tests/test_solver_reference.py``): float64 matches HiGHS on the linearised LP to 7e-8 relative, same
-verdict on all; float32 (pipeline and solver) median 1e-5, 99th percentile 1e-4, worst ~1e-2 on grasps that
-need ~50× the disturbance in grip. The float32 exact-ellipsoid model is noisier (median ~3e-4 against
-float64: the Lorentz cones' centring is at the limit of the dtype).
+which is what makes float32 usable. ``tests/test_solver_reference.py`` checks both dtypes against HiGHS on
+the linearised LP over real problems (several objects, lift and tilted gravity); float32 is least accurate on
+grasps that need a grip many times the disturbance. The float32 exact-ellipsoid model is noisier than the
+linearised one: the Lorentz cones' centring is at the limit of the dtype.
 
 **Minimal work** (`solve_min_work`): the same constraints and slack with the objective ``W = Σ_i F_i (c_i F_i
 + ε)`` (J; Xu et al. 2020, Eq. 2, ``c_i`` the compliance ``1/s_i``) minimised directly, where the paper takes
@@ -44,10 +43,10 @@ d (ε + c̄ d)`` (``c̄``: root mean square compliance), so that ``a ≤ 1`` and
 dominates; with ``c = 0`` it is the min-force program (``a = 1``, ``q = 0``). Its slack price is the largest
 ``Σ_i m_i F_i`` at ``F_max`` with the marginal costs ``m_i = a + q_i F̂_i``, ~``F_max / d`` times that of min
 force for soft contacts; for wrenches the grasp cannot hold the duals reach that price, and float64 then
-stops some solves as `STALLED` (a valid gap, the same verdict; gradients there to ~1e-3). A QP's solution is
+stops some solves as `STALLED` (a valid gap, the same verdict; gradients there less accurate). A QP's solution is
 set by the dual residual through ``q`` as well (an LP's only by its active constraints), so it takes one
-more Newton step once the tests pass. Against scipy SLSQP on real cup grasps (``tests/test_solver_work.py``)
-``W`` agrees to 1e-7 relative in float64 for both friction models; float32 to ~3e-5 (median) of float64.
+more Newton step once the tests pass. ``tests/test_solver_work.py`` checks ``W`` against scipy SLSQP on real
+cup grasps, for both friction models and both dtypes.
 
 **Gradients** come from implicit differentiation of the smoothed optimality conditions (`jax.custom_vjp`):
 the backward pass solves one KKT system at the solution, never unrolls Newton. Forward-mode (``jvp``) is not
@@ -143,8 +142,9 @@ class SolverOptions:
             cost ``m_i = ∂W/∂F_i`` (in the units of `solve_min_work`'s objective).
         resisted_tolerance: the wrench counts as resisted when the slack is at most this fraction of ``d``
             (default ``1e-5`` in float64, ``1e-3`` in float32).
-        max_iterations: Newton steps before giving up (`MAX_ITERATIONS`); default 50 (float64 needs 13–30,
-            float32 up to ~50 where rounding stalls it). Under ``vmap`` the batch runs as long as its slowest lane.
+        max_iterations: Newton steps before giving up (`MAX_ITERATIONS`); default 50 (float64 needs fewer,
+            float32 can use them all where rounding stalls it). Under ``vmap`` the batch runs as long as its
+            slowest lane.
     """
 
     model: str = "ellipsoid"
@@ -261,7 +261,7 @@ def _cholesky(A: jax.Array) -> jax.Array:
     """Cholesky factors of limit surfaces ``(N, 6, 6)``. A fitted surface is positive definite; a matrix that
     is not (user input, an absent contact) is factored as ``A + 10⁻³ tr(A) I`` instead of yielding NaN. The
     test runs on the values only, so the factor that is differentiated is always of a definite matrix. (A
-    jitter on every matrix would shrink float32 friction sets by ~0.5 %: the trace is dominated by the stiff
+    jitter on every matrix would shrink the float32 friction sets: the trace is dominated by the stiff
     directions friction cannot reach.)"""
     definite = jnp.all(jnp.isfinite(jnp.linalg.cholesky(jax.lax.stop_gradient(A))), axis=(-2, -1))
     shift = 1e-3 * jnp.trace(A, axis1=-2, axis2=-1) + jnp.finfo(A.dtype).tiny ** 0.5
@@ -529,7 +529,7 @@ def _curvature(conic: _Conic) -> jax.Array | None:
 
 def _small_cholesky(a: jax.Array) -> jax.Array:
     """Cholesky factor of a small SPD matrix ``(n, n)``, unrolled: under ``vmap`` XLA's CPU Cholesky of
-    tiny matrices is ~4× slower than this elementwise form."""
+    tiny matrices is slower than this elementwise form."""
     n = a.shape[-1]
     L = [[None] * n for _ in range(n)]
     for j in range(n):
@@ -752,7 +752,7 @@ def _converged(state: _State, conic: _Conic, options: SolverOptions, directions)
     sz = _jordan(lam, lam)
     centre = jax.tree.map(lambda a, e: a - mu_final * e, sz, _identity(sz))
     rounding = 64 * eps(dtype) * safe_norm(lam.soc) ** 2
-    spread = (0.01 if dtype == jnp.float64 else 0.1) * mu_final  # float32 Newton steps stall near 3 %
+    spread = (0.01 if dtype == jnp.float64 else 0.1) * mu_final  # float32 Newton steps stall short of 1 %
     central = jnp.all(jnp.abs(centre.soc) <= spread + rounding[:, None]) & jnp.all(jnp.abs(centre.lin) <= spread)
     cone_ok = jnp.maximum(jnp.max(jnp.abs(cone.soc)), jnp.max(jnp.abs(cone.lin))) <= tol * (1.0 + conic.f_max)
     return linear_ok & central & cone_ok
@@ -930,11 +930,10 @@ def solve_min_work(problem: GraspProblem, compliance: jax.Array, epsilon=1e-4,
     The slack price is ``ρ = penalty · (1 + max Σ_i m_i F̂_i)``, the largest total of force times marginal
     cost ``m_i = a + q_i F̂_i`` (every contact at ``F_max``), so that a holdable wrench is held;
     `solve_min_force`'s is the same with ``m = 1``. On soft contacts it is ``1 + (F_max / d) Σ q / N`` times
-    larger (~400 on the cup), and for a wrench the grasp cannot hold the duals reach it: float64 then ends
-    many of those solves as `STALLED` or `MAX_ITERATIONS` (a valid gap, the same verdict; 3.5–6 % of 1,000
-    cup problems, all among the 6–10 % that the grasps cannot hold), and their gradients hold to ~1e-3.
-    (``penalty=0.1`` still held every holdable wrench of those 1,000 problems, which needed at most 1/500 of
-    the default price, and converged on all; min force needed up to 1/20 of its own.)
+    larger, and for a wrench the grasp cannot hold the duals reach it: float64 then ends many of those solves
+    as `STALLED` or `MAX_ITERATIONS` (a valid gap, the same verdict; only wrenches the grasp cannot hold), and
+    their gradients are less accurate. (Holdable wrenches need a small fraction of the default price, a smaller
+    one than min force needs of its own, so a much smaller ``penalty`` still holds them.)
     """
     _check_single(problem, "solve_min_work")
     n = problem.num_contacts

@@ -13,7 +13,8 @@ in stiffness:
 - rigid locations (8e10 N/m) have compliance 0, a harmless value, whereas averaging raw stiffness next to
   an 8e10 value gives >= 1e9 N/m almost everywhere around it and makes every nearby point rigid.
 
-Host side (numpy, validated): the constructors and `to_json`. Device side (JAX): `compliance_at`,
+Host side (numpy, validated): `StiffnessMap.from_points` and the file readers `read_stiffness_json` and
+`read_measurements_csv`, and the writer `write_stiffness_json`. Device side (JAX): `compliance_at`,
 `stiffness_at`, `is_rigid_at`, which jit, vmap and differentiate in the query point in float32 and float64.
 """
 
@@ -68,6 +69,7 @@ def stiffness_from_measurement(F_c, L_s, L_e) -> np.ndarray:
     return F_c / (L_s - L_e)
 
 
+@jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True, eq=False)
 class StiffnessMap:
     """Measured stiffness on an object surface, interpolated by inverse-distance weighting of compliance.
@@ -82,100 +84,14 @@ class StiffnessMap:
 
     locations: jax.Array
     stiffness: jax.Array
-    power: float = 3.0
+    power: float = dataclasses.field(default=3.0, metadata=dict(static=True))
 
-    # ------------------------------------------------------------------ host side: construction and I/O
+    # ------------------------------------------------------------------ host side: construction and checks
 
     @classmethod
     def from_points(cls, locations, values, power: float = 3.0) -> StiffnessMap:
         """Validated map from `locations: (S, 3)` (m) and `values: (S,)` or `(S, 1)` (N/m)."""
         return _validated(locations, values, power, "the stiffness map")
-
-    @classmethod
-    def from_json(cls, path, power: float = 3.0) -> StiffnessMap:
-        """Load the published format: `{"stiffness_locations": S x 3, "stiffness_map": S x 1 (or S)}`."""
-        path = Path(path)
-        try:
-            text = path.read_text()
-        except FileNotFoundError:
-            raise JaxworkError(f"Stiffness file {path} does not exist.") from None
-        except (OSError, UnicodeDecodeError) as e:
-            raise JaxworkError(f"Stiffness file {path} could not be read ({type(e).__name__}).") from None
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as e:
-            raise JaxworkError(f"Stiffness file {path} is not valid JSON (line {e.lineno}).") from None
-        keys = ("stiffness_locations", "stiffness_map")
-        missing = [k for k in keys if not isinstance(data, dict) or k not in data]
-        if missing:
-            raise JaxworkError(f"Stiffness file {path} lacks the key(s) {', '.join(missing)}.")
-        return _validated(data["stiffness_locations"], data["stiffness_map"], power, f"Stiffness file {path}")
-
-    @classmethod
-    def from_measurements_csv(cls, path, power: float = 3.0) -> StiffnessMap:
-        """Stiffness from raw gripper measurements, one value per location.
-
-        The CSV has the header columns `x,y,z,F_c,L_s,L_e` (m, m, m, N, m, m; other columns are ignored) and
-        one row per repeat. Rows whose locations agree to 1e-6 m are repeats of one location. As in the paper,
-        the median over repeats of the opening `L_e` is used (and, should they vary, the medians of `F_c` and
-        `L_s`): `s = median(F_c) / (median(L_s) - median(L_e))`. Locations keep their first-seen order.
-        """
-        path = Path(path)
-        try:
-            with path.open(newline="") as f:
-                rows = list(csv.reader(f))
-        except FileNotFoundError:
-            raise JaxworkError(f"Measurement file {path} does not exist.") from None
-        except (OSError, UnicodeDecodeError, csv.Error) as e:
-            raise JaxworkError(f"Measurement file {path} is unreadable ({type(e).__name__}).") from None
-        rows = [r for r in rows if any(cell.strip() for cell in r)]
-        if not rows:
-            raise JaxworkError(f"Measurement file {path} is empty.")
-        header = [h.strip() for h in rows[0]]
-        missing = [c for c in _CSV_COLUMNS if c not in header]
-        if missing:
-            raise JaxworkError(f"Measurement file {path} lacks the header column(s) {', '.join(missing)}.")
-        columns = [header.index(c) for c in _CSV_COLUMNS]
-        if len(rows) == 1:
-            raise JaxworkError(f"Measurement file {path} has a header but no measurements.")
-        table = np.empty((len(rows) - 1, len(columns)))
-        for i, row in enumerate(rows[1:]):
-            try:
-                table[i] = [float(row[c]) for c in columns]
-            except (IndexError, ValueError):
-                raise JaxworkError(f"Measurement file {path} has a malformed row {i + 2}.") from None
-        if not np.all(np.isfinite(table)):
-            raise JaxworkError(f"Measurement file {path} contains NaN or inf values.")
-        if np.any(table[:, 3] <= 0):
-            raise JaxworkError(f"Measurement file {path} has a closing force F_c <= 0.")
-
-        keys = np.round(table[:, :3] / _LOCATION_ROUNDING).astype(np.int64)
-        _, first, group = np.unique(keys, axis=0, return_index=True, return_inverse=True)
-        group = group.reshape(-1)
-        order = np.argsort(first)  # groups in the order their locations first appear
-        locations, values = [], []
-        for g in order:
-            rep = table[group == g]
-            F_c, L_s, L_e = np.median(rep[:, 3]), np.median(rep[:, 4]), np.median(rep[:, 5])
-            if L_s <= L_e:
-                where = rep[0, :3].tolist()
-                raise JaxworkError(f"Measurement file {path} has L_s <= L_e (no deformation) at {where}.")
-            locations.append(rep[0, :3])
-            values.append(stiffness_from_measurement(F_c, L_s, L_e))
-        return _validated(np.stack(locations), np.array(values), power, f"Measurement file {path}")
-
-    def to_json(self, path) -> None:
-        """Write the published JSON format atomically (temp file in the same folder, then `os.replace`).
-
-        `power` is not part of the format and is not stored.
-        """
-        path = Path(path)
-        data = {
-            "stiffness_locations": np.asarray(self.locations, dtype=np.float64).tolist(),
-            "stiffness_map": np.asarray(self.stiffness, dtype=np.float64).reshape(-1, 1).tolist(),
-        }
-        with atomic_open(path, what="stiffness file") as f:
-            json.dump(data, f)
 
     def validate_on_mesh(self, mesh, tolerance: float = 0.003) -> None:
         """Raise `JaxworkError` unless every location lies within `tolerance` (m) of `mesh`'s surface."""
@@ -238,7 +154,96 @@ class StiffnessMap:
         return f"StiffnessMap(S={len(s)}, soft={soft}, rigid={int(rigid.sum())}, power={self.power:g})"
 
 
-jax.tree_util.register_dataclass(StiffnessMap, data_fields=["locations", "stiffness"], meta_fields=["power"])
+# ---------------------------------------------------------------------------------------------------------
+# Files
+
+
+def read_stiffness_json(path, power: float = 3.0) -> StiffnessMap:
+    """Read the published format: `{"stiffness_locations": S x 3, "stiffness_map": S x 1 (or S)}`."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise JaxworkError(f"Stiffness file {path} does not exist.") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise JaxworkError(f"Stiffness file {path} could not be read ({type(e).__name__}).") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise JaxworkError(f"Stiffness file {path} is not valid JSON (line {e.lineno}).") from None
+    keys = ("stiffness_locations", "stiffness_map")
+    missing = [k for k in keys if not isinstance(data, dict) or k not in data]
+    if missing:
+        raise JaxworkError(f"Stiffness file {path} lacks the key(s) {', '.join(missing)}.")
+    return _validated(data["stiffness_locations"], data["stiffness_map"], power, f"Stiffness file {path}")
+
+
+def read_measurements_csv(path, power: float = 3.0) -> StiffnessMap:
+    """Read raw gripper measurements from a CSV file: one stiffness per location.
+
+    The CSV has the header columns `x,y,z,F_c,L_s,L_e` (m, m, m, N, m, m; other columns are ignored) and
+    one row per repeat. Rows whose locations agree to 1e-6 m are repeats of one location. As in the paper,
+    the median over repeats of the opening `L_e` is used (and, should they vary, the medians of `F_c` and
+    `L_s`): `s = median(F_c) / (median(L_s) - median(L_e))`. Locations keep their first-seen order.
+    """
+    path = Path(path)
+    try:
+        with path.open(newline="") as f:
+            rows = list(csv.reader(f))
+    except FileNotFoundError:
+        raise JaxworkError(f"Measurement file {path} does not exist.") from None
+    except (OSError, UnicodeDecodeError, csv.Error) as e:
+        raise JaxworkError(f"Measurement file {path} is unreadable ({type(e).__name__}).") from None
+    rows = [r for r in rows if any(cell.strip() for cell in r)]
+    if not rows:
+        raise JaxworkError(f"Measurement file {path} is empty.")
+    header = [h.strip() for h in rows[0]]
+    missing = [c for c in _CSV_COLUMNS if c not in header]
+    if missing:
+        raise JaxworkError(f"Measurement file {path} lacks the header column(s) {', '.join(missing)}.")
+    columns = [header.index(c) for c in _CSV_COLUMNS]
+    if len(rows) == 1:
+        raise JaxworkError(f"Measurement file {path} has a header but no measurements.")
+    table = np.empty((len(rows) - 1, len(columns)))
+    for i, row in enumerate(rows[1:]):
+        try:
+            table[i] = [float(row[c]) for c in columns]
+        except (IndexError, ValueError):
+            raise JaxworkError(f"Measurement file {path} has a malformed row {i + 2}.") from None
+    if not np.all(np.isfinite(table)):
+        raise JaxworkError(f"Measurement file {path} contains NaN or inf values.")
+    if np.any(table[:, 3] <= 0):
+        raise JaxworkError(f"Measurement file {path} has a closing force F_c <= 0.")
+
+    keys = np.round(table[:, :3] / _LOCATION_ROUNDING).astype(np.int64)
+    _, first, group = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    group = group.reshape(-1)
+    order = np.argsort(first)  # groups in the order their locations first appear
+    locations, values = [], []
+    for g in order:
+        rep = table[group == g]
+        F_c, L_s, L_e = np.median(rep[:, 3]), np.median(rep[:, 4]), np.median(rep[:, 5])
+        if L_s <= L_e:
+            where = rep[0, :3].tolist()
+            raise JaxworkError(f"Measurement file {path} has L_s <= L_e (no deformation) at {where}.")
+        locations.append(rep[0, :3])
+        values.append(stiffness_from_measurement(F_c, L_s, L_e))
+    return _validated(np.stack(locations), np.array(values), power, f"Measurement file {path}")
+
+
+def write_stiffness_json(stiffness_map: StiffnessMap, path) -> None:
+    """Write `stiffness_map` in the published JSON format, atomically (a temp file in the same folder, then
+    `os.replace`).
+
+    `power` is not part of the format and is not stored.
+    """
+    path = Path(path)
+    data = {
+        "stiffness_locations": np.asarray(stiffness_map.locations, dtype=np.float64).tolist(),
+        "stiffness_map": np.asarray(stiffness_map.stiffness, dtype=np.float64).reshape(-1, 1).tolist(),
+    }
+    with atomic_open(path, what="stiffness file") as f:
+        json.dump(data, f)
 
 
 def _validated(locations, values, power, source: str) -> StiffnessMap:

@@ -1,4 +1,4 @@
-"""Tasks (DESIGN §8): the disturbance wrenches a grasp must resist, one per object pose along the task.
+"""Tasks (Xu et al. 2020, "Task modeling"): the disturbance wrenches a grasp must resist, one per task pose.
 
 The paper models a task as gravity at a few object poses along its trajectory: one pose for vertical lifting
 (gravity is the same all the way up), three along the rotation for "lifting and 90° rotation". A pose is the

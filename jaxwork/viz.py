@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ._io import atomic_open
+from .arguments import checked_int, output_path
 from .errors import JaxworkError
 from .stiffness import RIGID_THRESHOLD
 
@@ -97,14 +98,13 @@ def plot_grasp_qualities(
             or a `path` whose folder does not exist; nothing is written then.
     """
     contacts, tasks = _checked_grasps(contacts, qualities)
-    top = _checked_int(top, "top", minimum=0)
-    max_faces = _checked_int(max_faces, "max_faces", minimum=1)
-    dpi = _checked_int(dpi, "dpi", minimum=1)
+    top = checked_int(top, "top", minimum=0)
+    max_faces = checked_int(max_faces, "max_faces", minimum=1)
+    dpi = checked_int(dpi, "dpi", minimum=1)
     if scale not in ("rank", "linear"):
         raise JaxworkError(f"The quality colour scale must be 'rank' or 'linear', got {scale!r}.")
-    path = None if path is None else _checked_path(path)
+    path = None if path is None else output_path(path, what="figure")
 
-    from matplotlib.figure import Figure
     from matplotlib.gridspec import GridSpec
 
     metrics = [m for m in METRIC_LABELS if any(m in task for task in tasks.values())]
@@ -112,8 +112,7 @@ def plot_grasp_qualities(
     lead_cols = 1 if n_tasks >= 2 else 2  # (a) and (b) stacked in column 0, or side by side
     n_cols, n_rows = lead_cols + len(metrics), n_tasks
     width, height = _PANEL_SIZE[0] * n_cols, _PANEL_SIZE[1] * n_rows
-    fig = Figure(figsize=(width, height), dpi=dpi)
-    _attach_agg_canvas(fig)
+    fig = new_figure(figsize=(width, height), dpi=dpi)
     fig.suptitle(title if title is not None else getattr(obj, "name", "object"), fontsize=12, y=1 - 0.08 / height)
     # Fixed margins in inches: room for the title above the row headings, whatever the number of rows.
     fig.subplots_adjust(left=0.01, right=1 - 0.45 / width, bottom=0.02, top=1 - 0.75 / height, wspace=0.12,
@@ -146,7 +145,7 @@ def plot_grasp_qualities(
         fig.text(first.x0, first.y1 + 0.3 / height, f"({letter}) {task}", fontsize=11, weight="bold")
 
     if path is not None:
-        _save_atomically(fig, path, dpi)
+        save_png(fig, path, dpi)
     return fig
 
 
@@ -164,12 +163,9 @@ def plot_stiffness_map(obj, ax=None, *, max_faces: int = 4000) -> matplotlib.axe
     Returns:
         The axes (its figure is `ax.figure`).
     """
-    max_faces = _checked_int(max_faces, "max_faces", minimum=1)
+    max_faces = checked_int(max_faces, "max_faces", minimum=1)
     if ax is None:
-        from matplotlib.figure import Figure
-
-        fig = Figure(figsize=(4.0, 4.0))
-        _attach_agg_canvas(fig)
+        fig = new_figure(figsize=(4.0, 4.0))
         ax = fig.add_subplot(1, 1, 1, projection="3d")
     elif getattr(ax, "name", None) != "3d":
         raise JaxworkError("plot_stiffness_map needs a 3D axes (projection='3d').")
@@ -224,35 +220,22 @@ def _checked_grasps(contacts, qualities) -> tuple[np.ndarray, dict[str, dict[str
     return contacts, tasks
 
 
-def _checked_int(value, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
-        raise JaxworkError(f"{name} must be an integer >= {minimum}, got {value!r}.")
-    return int(value)
-
-
-def _checked_path(path) -> Path:
-    try:
-        path = Path(path)
-    except TypeError:
-        raise JaxworkError(f"The figure path must be a file path, got {type(path).__name__}.") from None
-    if not path.parent.is_dir():
-        raise JaxworkError(f"Cannot write figure {path}: the folder {path.parent} does not exist.")
-    if path.is_dir():
-        raise JaxworkError(f"Cannot write figure {path}: it is a folder.")
-    return path
-
-
 # ---------------------------------------------------------------------------------------------- drawing
 
 
-def _attach_agg_canvas(fig) -> None:
-    """Give ``fig`` an Agg canvas, so that it renders without any pyplot backend."""
+def new_figure(**kwargs) -> matplotlib.figure.Figure:
+    """A matplotlib `Figure` (``kwargs`` as for it) on an Agg canvas, so that it renders without touching
+    `pyplot` or the global backend."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
+    fig = Figure(**kwargs)
     FigureCanvasAgg(fig)
+    return fig
 
 
-def _save_atomically(fig, path: Path, dpi: int) -> None:
+def save_png(fig, path: Path, dpi: int) -> None:
+    """Write ``fig`` to ``path`` as PNG, whole or not at all."""
     with atomic_open(path, binary=True, what="figure") as f:
         fig.savefig(f, format="png", dpi=dpi)
 
@@ -529,13 +512,12 @@ def plot_refinement(obj, result, path=None, *, max_faces: int = 4000, title: str
     before, after = getattr(result, "before", None), getattr(result, "after", None)
     if before is None or after is None:
         raise JaxworkError("plot_refinement needs a re-scored RefineResult (refine(..., rescore=True)).")
-    max_faces = _checked_int(max_faces, "max_faces", minimum=1)
-    dpi = _checked_int(dpi, "dpi", minimum=1)
-    path = None if path is None else _checked_path(path)
+    max_faces = checked_int(max_faces, "max_faces", minimum=1)
+    dpi = checked_int(dpi, "dpi", minimum=1)
+    path = None if path is None else output_path(path, what="figure")
 
     from matplotlib import colormaps
     from matplotlib.colors import TwoSlopeNorm
-    from matplotlib.figure import Figure
     from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
     q0, q1 = np.asarray(before.q_w, np.float64), np.asarray(after.q_w, np.float64)
@@ -545,8 +527,7 @@ def plot_refinement(obj, result, path=None, *, max_faces: int = 4000, title: str
     chosen = np.asarray(result.chosen_step)
     n = q0.size
 
-    fig = Figure(figsize=(11.0, 3.6), dpi=dpi)
-    _attach_agg_canvas(fig)
+    fig = new_figure(figsize=(11.0, 3.6), dpi=dpi)
     fig.suptitle(title if title is not None else f"{getattr(obj, 'name', 'object')}: refinement, "
                  f"{getattr(result, 'task_name', '')}", fontsize=12)
     fig.subplots_adjust(left=0.02, right=0.98, bottom=0.14, top=0.84, wspace=0.35)
@@ -596,5 +577,5 @@ def plot_refinement(obj, result, path=None, *, max_faces: int = 4000, title: str
     ax.set_label("objective")
 
     if path is not None:
-        _save_atomically(fig, path, dpi)
+        save_png(fig, path, dpi)
     return fig

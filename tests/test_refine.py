@@ -1,5 +1,6 @@
-"""Grasp refinement (`jaxwork.refine`): gradients of the whole chain, no NaN on bad grasps, re-scored gains,
-the command line.
+"""Grasp refinement (`jaxwork.refinement`): gradients of the whole chain, the likelihood-ratio term against its
+analytic value, bad arguments; in the slow tier, no NaN on bad grasps, re-scored gains, the flat batch of
+solves against single solves, and the command line.
 
 The runs share one batch shape and step count (8 grasps, 8 perturbations, 3 steps), so the step compiles once
 per worker, the command line included (run in process). The full study (64 grasps × 50 steps, four objects,
@@ -17,8 +18,9 @@ from jax.test_util import check_grads
 
 import jaxwork as jw
 from jaxwork.cli import main, read_grasps
-from jaxwork.refine import _jump_gradient_term
+from jaxwork.refinement import RefineResult, jump_gradient_term
 from jaxwork.sampling import check_grasps
+from jaxwork.stiffness import write_stiffness_json
 
 N, K, STEPS = 8, 8, 3
 
@@ -76,7 +78,7 @@ def test_jump_gradient_is_the_smoothed_step_derivative():
     resisted = shortfall < 0.5
 
     def term(delta, resisted=resisted):
-        return _jump_gradient_term(delta, shortfall, jnp.mean(shortfall, axis=0), resisted, setup, config)
+        return jump_gradient_term(delta, shortfall, jnp.mean(shortfall, axis=0), resisted, setup, config)
 
     delta = jnp.zeros(6, jnp.float64)
     assert float(jax.jit(term)(delta)) == 0.0
@@ -88,6 +90,7 @@ def test_jump_gradient_is_the_smoothed_step_derivative():
     np.testing.assert_array_equal(np.asarray(jax.grad(lambda d: term(d, held))(delta)), np.zeros(6))
 
 
+@pytest.mark.slow
 def test_refinement_improves_sampled_grasps_and_gives_no_nan_for_grasps_that_miss_or_start_inside(cup, sampled):
     grasps = _with_bad_grasps(sampled)
     result = jw.refine(cup, grasps, "lift", steps=STEPS, num_perturbations=K, progress=False)
@@ -121,8 +124,13 @@ def test_refinement_improves_sampled_grasps_and_gives_no_nan_for_grasps_that_mis
 
 
 def test_bad_arguments_raise_one_clear_error(cup, sampled):
+    """Checked before anything compiles."""
     with pytest.raises(jw.JaxworkError, match="objective"):
         jw.refine(cup, sampled, objective="energy")
+    with pytest.raises(jw.JaxworkError, match="objective"):
+        jw.refinement_objective(cup, sampled, objective="energy")
+    with pytest.raises(jw.JaxworkError, match="num_perturbations"):
+        jw.refinement_problem(cup, "lift", num_perturbations=0)
     with pytest.raises(jw.JaxworkError, match="steps"):
         jw.refine(cup, sampled, steps=-1)
     with pytest.raises(jw.JaxworkError, match="pose_reduction"):
@@ -131,10 +139,11 @@ def test_bad_arguments_raise_one_clear_error(cup, sampled):
         jw.refine(cup, sampled, exploration=-1.0)
 
 
+@pytest.mark.slow
 def test_command_line_refines_and_writes_a_table_that_reads_back(cup, tmp_path, capsys):
     mesh, stiffness = tmp_path / "cup.obj", tmp_path / "cup.json"
     cup.mesh.export(mesh)
-    cup.stiffness.to_json(stiffness)
+    write_stiffness_json(cup.stiffness, stiffness)
     out, figure = tmp_path / "refined.csv", tmp_path / "refined.png"
     code = main(["refine", str(mesh), "--stiffness", str(stiffness), "--grasps", str(N), "--steps", str(STEPS),
                  "--perturbations", str(K), "--out", str(out), "--figure", str(figure)])
@@ -150,22 +159,22 @@ def test_command_line_refines_and_writes_a_table_that_reads_back(cup, tmp_path, 
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
 
 
-def test_chunks_of_a_batch_join_back_to_the_whole():
-    """`refine` runs batches larger than chunk_size as padded chunks of one compiled shape."""
-    tree = {"x": jnp.arange(10.0), "y": jnp.arange(30.0).reshape(10, 3), "step": jnp.asarray(7)}
-    shapes = []
+def test_results_with_different_timings_combine_as_pytrees():
+    """Wall-clock timings are leaves, not static metadata: two results of the same shape map together."""
+    grasps = jw.Grasp(jaxlie.SE3.identity((2,)), jnp.ones(2))
 
-    def fn(part):
-        shapes.append(part["x"].shape)
-        return {"x": 2 * part["x"], "y": part["y"] + 1, "step": part["step"] + 1}
+    def result(step_s):
+        arrays = dict(objective=np.zeros((2, 2)), trajectory=np.zeros((2, 2, 7)), widths=np.zeros((2, 2)),
+                      accepted=np.zeros((1, 2), bool), resisted=np.zeros((2, 2)), collision_free=np.ones((2, 2), bool),
+                      chosen_step=np.zeros(2, int))
+        return RefineResult(grasps=grasps, initial=grasps, before=None, after=None, step_s=np.float64(step_s),
+                            compile_s=np.float64(10 * step_s), task_name="lift", **arrays)
 
-    out = jw.refinement._in_chunks(fn, tree, 10, 4)
-    assert shapes == [(4,), (4,), (4,)]
-    np.testing.assert_array_equal(out["x"], 2 * tree["x"])
-    np.testing.assert_array_equal(out["y"], tree["y"] + 1)
-    assert int(out["step"]) == 8
+    mean = jax.tree.map(lambda a, b: (a + b) / 2, result(1.0), result(3.0))
+    assert float(mean.step_s) == 2.0 and float(mean.compile_s) == 20.0 and mean.task_name == "lift"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("objective", ["work", "exact_work"])
 def test_flat_solve_keeps_each_grasp_perturbation_and_task_pose_apart(cup, sampled, objective):
     """The objective solves (grasps × perturbations × task poses) as one flat batch: each result must be the
@@ -174,17 +183,14 @@ def test_flat_solve_keeps_each_grasp_perturbation_and_task_pose_apart(cup, sampl
 
     grasps = jax.tree.map(lambda x: jnp.asarray(x[:2], jnp.float64), sampled)
     refinement = jw.refinement
-    task = jw.Task.named("lift-rotate")
-    gripper = jw.ParallelJawGripper()
-    config = refinement._Config(gripper=gripper, solver_options=jw.SolverOptions(), objective=objective,
-                                pose_reduction="min", temperature=0.01, slack_weight=1.0,
-                                clearance=refinement.CLEARANCE, min_approach_cos=-1.0)
-    setup = refinement._make_setup(cup, task, gripper, 0.5, 2, 4e-3, 0.1, 0, 64, 1e-3, 5.0, jnp.float64)
+    problem = jw.refinement_problem(cup, "lift-rotate", dtype=jnp.float64, num_perturbations=2, objective=objective,
+                                    translation_std=4e-3, rotation_std=0.1, epsilon=1e-3, acquisition_force=5.0)
+    setup, config = problem.setup, problem.config
     assert setup.disturbances.shape[0] == 3  # distinct poses, so a mixed-up axis shows
     deltas = jnp.zeros((2, 6), jnp.float64)
     patches, surfaces, compliance = jax.vmap(
-        lambda d, g: refinement._perturbed_contacts(d, g, setup, config))(deltas, grasps)
-    result = jax.jit(lambda p, s, c: refinement._solve_all(p, s, c, setup, config))(patches, surfaces, compliance)
+        lambda d, g: refinement.perturbed_contacts(d, g, setup, config))(deltas, grasps)
+    result = jax.jit(lambda p, s, c: refinement.solve_all(p, s, c, setup, config))(patches, surfaces, compliance)
     assert result.total_force.shape == (2, 2, 3)
 
     @jax.jit

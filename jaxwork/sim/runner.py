@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import JaxworkError
+from ..stiffness import write_stiffness_json
 from .shell import CupShell
 
 TABLE_CLEARANCE = 0.003  # m: a planned grasp's pads stay this far above the table
@@ -75,7 +76,7 @@ def build_objects(folder, shells: dict[str, CupShell], *, repeats: int = 5, proc
         for shell, smap, measurements, seconds in tqdm(pool.imap_unordered(_acquire, jobs), total=len(jobs),
                                                         desc="stiffness acquisition", disable=not progress):
             shell.mesh().export(out / f"{shell.name}.obj")
-            smap.to_json(out / f"{shell.name}.stiffness.json")
+            write_stiffness_json(smap, out / f"{shell.name}.stiffness.json")
             _write_json(out / f"{shell.name}.measurements.json",
                         {"seconds": seconds, "measurements": [dataclasses.asdict(m) for m in measurements]})
             vertices, _ = shell.mid_surface()

@@ -5,7 +5,7 @@ Modelling choices (facts from the feasibility trial quoted in issue 6, and ours)
 - The wall is a 2-D flex with membrane *and* bending elasticity (``elastic2d="both"``; bending alone blew
   up), the discrete integrator and the Newton solver at a 1 ms step (`TIMESTEP`).
 - Every vertex moves freely (``dof="full"``, 261 vertices, 783 degrees of freedom for the default mesh).
-  The interpolated alternatives (``dof="quadratic"``/``"trilinear"``, 4-16x faster) cannot represent a
+  The interpolated alternatives (``dof="quadratic"``/``"trilinear"``, faster) cannot represent a
   ring ovalising (a cubic field) and gave erratic stiffness, snapping flat or barely moving.
 - Contacts are stiff (``solref="0.001 1"``, ``solimp="0.95 0.99 0.0001"`` on pads and flex): with the
   default softness the jaws sank into the light wall without deforming it. `Scene.penetration` reports the
@@ -27,7 +27,7 @@ from ..errors import JaxworkError
 from ..gripper import ParallelJawGripper
 from .shell import CupShell
 
-TIMESTEP = 1e-3  # s; 0.5 ms (the feasibility trial's) gave the same settled openings to 0.1 % at half the speed
+TIMESTEP = 1e-3  # s; 0.5 ms (the feasibility trial's) gave the same settled openings at twice the steps
 SOLREF = "0.001 1"
 SOLIMP = "0.95 0.99 0.0001"
 PAD_THICKNESS = 0.004  # m; the pads' extent along the closing axis

@@ -24,7 +24,7 @@ import time
 import numpy as np
 
 from ..errors import JaxworkError
-from . import scene as _scene
+from . import scene as scene_module
 from .acquisition import squeeze
 from .scene import Scene
 
@@ -64,7 +64,7 @@ def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: st
     if task not in TASKS:
         raise JaxworkError(f"Unknown task {task!r}; choose one of {', '.join(TASKS)}.")
     started = time.perf_counter()
-    warnings_before = len(_scene.WARNINGS)
+    warnings_before = len(scene_module.WARNINGS)
     T0 = np.asarray(T_object_gripper, dtype=float)
     scene.reset(T0, width)
     start_overlap = scene.penetration() > 1e-4
@@ -126,5 +126,5 @@ def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: st
         "slip": slip, "turn": turn, "lifted": lifted, "max_volume_loss": max_loss,
         "penetration": float(penetration), "start_overlap": bool(start_overlap), "healthy": bool(healthy),
         "sim_time": float(scene.data.time), "wall_s": time.perf_counter() - started,
-        "solver_warnings": len(_scene.WARNINGS) - warnings_before,
+        "solver_warnings": len(scene_module.WARNINGS) - warnings_before,
     }

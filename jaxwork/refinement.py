@@ -9,16 +9,13 @@ that keeps the grasp physical (below). The next step evaluates the proposals: on
 so far becomes the new best, where the gradient is taken next; one that does not is dropped and the next
 proposal starts from the best again with fresh noise (elitist, a (1+1) evolution strategy whose mean step is
 the optimiser's). The objective is rough at the scale of the perturbations (contact windows change, and draws
-start or stop holding), so a gradient step alone seldom beats the start on the run's own draws: measured on the
-study's 64 `shampoo` grasps × 50 steps (lift), plain gradient steps left 19 grasps never above their start, and
-exploration (3 mm and 0.05 rad per axis) raised the share of grasps that improve on fresh perturbations from 52
-to 92 % (mean q_w 0.513 → 0.748); the default `EXPLORATION_STD` is twice that. ``exploration=0`` gives plain
-optimiser steps, every one taken (the pose returned is still chosen from the whole trajectory);
-``backtracking=True`` with it drops a proposal that does not beat the best and halves the update from the best (a
-trust region per grasp, which on this landscape shrinks most grasps' steps within a few rejections: a median move
-of 1.4 mm on 64 cup grasps × 50 steps). The opening is not
-optimised: it follows from the contacts, the object's extent between the pads plus the room each grasp started
-with.
+start or stop holding), so a gradient step alone seldom beats the start on the run's own draws; exploration
+lets grasps reach other measured stiffness points (`benchmarks/refine_study.py --ablate` measures what it adds).
+``exploration=0`` gives plain optimiser steps, every one taken (the pose returned is still chosen from the whole
+trajectory); ``backtracking=True`` with it drops a proposal that does not beat the best and halves the update
+from the best (a trust region per grasp, which on this landscape shrinks most grasps' steps within a few
+rejections). The opening is not optimised: it follows from the contacts, the object's extent between the pads
+plus the room each grasp started with.
 
 The objective (to maximise) is the smoothed robust quality of a grasp: for perturbation ``k`` (``K``
 reparameterised twists ``exp(τ_k)``, drawn once per run) and task pose ``t``,
@@ -71,6 +68,7 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
+from .batching import as_grasp_batch, map_in_chunks, problem_batch, solve_batch
 from .contact import baked_geometry, grasp_patches
 from .errors import JaxworkError
 from .friction import sample_screw_twists
@@ -78,7 +76,7 @@ from .gripper import Grasp, ParallelJawGripper, sample_perturbations
 from .limit_surface import grasp_limit_surfaces
 from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, work
 from .sampling import check_grasps
-from .scoring import DEFAULT_PERTURBATIONS, ROTATION_STD, TRANSLATION_STD, Scores, _as_grasps, _problems, _solve, score
+from .scoring import DEFAULT_PERTURBATIONS, ROTATION_STD, TRANSLATION_STD, Scores, score
 from .solver import SolverOptions
 from .tasks import Task
 
@@ -106,10 +104,8 @@ _VALIDATION_STREAM = 2  # the validation draws that pick the returned pose
 _EXPLORE_STREAM = 3  # exploration noise of the proposals
 
 EXPLORATION_STD = (0.006, 0.1)
-"""m and rad per axis of the exploration noise at ``exploration=1``. Larger steps than the gradient's reach other
-measured stiffness points (the maps' points lie centimetres apart); measured on the study's 64 grasps × 50 steps
-(lift) against half of it, (3 mm, 0.05 rad): the cup's best refined q_w 0.999955 → 0.999964 (improved 91 → 95 %,
-mean after 0.981 → 0.984), `plastic_cup`'s 0.999932 → 0.999937 (improved 88 → 88 %, mean 0.919 → 0.917)."""
+"""m and rad per axis of the exploration noise at ``exploration=1``: steps larger than the gradient's, so that
+proposals reach other measured stiffness points (the maps' points lie centimetres apart)."""
 
 
 @functools.lru_cache(maxsize=16)  # one object per setting, so repeated runs reuse the compiled step
@@ -119,9 +115,8 @@ def default_optimizer(steps: int, learning_rate: float = 2.0) -> optax.GradientT
     accepted steps count; the exploration noise decays with every step).
 
     Not Adam: Adam's per-coordinate scaling moves every axis by about the learning rate whatever its share of
-    the gradient, which on this rough landscape (contact windows change) throws good grasps off (measured
-    with ``backtracking=True`` on 16 cup grasps × 20 steps: Adam kept 31 % of the grasps at their start, this
-    6 %).
+    the gradient, which on this rough landscape (contact windows change) throws good grasps off: far more of
+    them stay at their start.
     """
     schedule = optax.cosine_decay_schedule(learning_rate, max(steps, 1), alpha=0.1)
     # eps far below any gradient here (holding grasps: ~1e-6 per unit), so that a step is the full length.
@@ -129,8 +124,8 @@ def default_optimizer(steps: int, learning_rate: float = 2.0) -> optax.GradientT
 
 
 @dataclasses.dataclass(frozen=True)
-class _Config:
-    """Static settings of the compiled step (hashable)."""
+class RefineConfig:
+    """Static settings of the objective and the compiled step (hashable; see `refinement_problem`)."""
 
     gripper: ParallelJawGripper
     solver_options: SolverOptions
@@ -145,7 +140,7 @@ class _Config:
     likelihood_ratio: bool = True
 
 
-class _Setup(NamedTuple):
+class RefineSetup(NamedTuple):
     """Arrays the step needs besides the grasps (a pytree; shapes for ``K`` perturbations, ``T`` poses)."""
 
     geometry: object  # contact.MeshGeometry
@@ -162,6 +157,39 @@ class _Setup(NamedTuple):
     twist_unit: jax.Array  # (6,) m and rad per unit of the optimised twist
     perturbation_std: jax.Array  # (6,) m and rad, of the perturbation twists' Gaussian
     mesh_index: jax.Array  # () int32: the object's mesh for the host checks (`_mesh_index`)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class RefinementProblem:
+    """What a refinement climbs, built once by `refinement_problem` (a host-side container).
+
+    Attributes:
+        obj: the `objects.ObjectModel`.
+        task: the `tasks.Task`.
+        config: the static `RefineConfig` of the compiled step.
+        setup: the `RefineSetup` arrays (the run's ``K`` perturbations among them).
+        exploration: scale of the exploration noise, in units of `EXPLORATION_STD`.
+        score_options: the keyword arguments of `scoring.score` that score grasps as this problem does (for
+            validation and re-scoring).
+    """
+
+    obj: object
+    task: Task
+    config: RefineConfig
+    setup: RefineSetup
+    exploration: float
+    score_options: dict
+
+    @property
+    def dtype(self):
+        return self.setup.tangents.dtype
+
+    def resampled(self, key) -> RefinementProblem:
+        """The same problem with fresh perturbations drawn from ``key``."""
+        options = self.score_options
+        tangents = sample_perturbations(key, options["num_perturbations"], options["translation_std"],
+                                        options["rotation_std"], jnp.float32).astype(self.dtype)
+        return dataclasses.replace(self, setup=self.setup._replace(tangents=tangents))
 
 
 class RefineState(NamedTuple):
@@ -184,7 +212,7 @@ class RefineState(NamedTuple):
 # The objective
 
 
-def _reduce_poses(per_pose: jax.Array, config: _Config) -> jax.Array:
+def _reduce_poses(per_pose: jax.Array, config: RefineConfig) -> jax.Array:
     """Shortfalls ``(T,)`` of the task poses → the grasp's: the worst (the quality's minimum), a soft maximum
     ``τ log Σ exp(s/τ)`` (within ``τ log T`` above the worst) or the mean."""
     if config.pose_reduction == "min":
@@ -195,7 +223,7 @@ def _reduce_poses(per_pose: jax.Array, config: _Config) -> jax.Array:
     return tau * jax.nn.logsumexp(per_pose / tau, axis=-1)
 
 
-def _perturbed_contacts(delta, grasp: Grasp, setup: _Setup, config: _Config):
+def perturbed_contacts(delta, grasp: Grasp, setup: RefineSetup, config: RefineConfig):
     """Patches, limit surfaces and compliance ``(K, 2)`` of one grasp moved by the scaled twist ``delta: (6,)``
     under the run's ``K`` perturbations."""
     moved = grasp.perturbed(delta * setup.twist_unit)
@@ -206,25 +234,23 @@ def _perturbed_contacts(delta, grasp: Grasp, setup: _Setup, config: _Config):
     return patches, surfaces, compliance
 
 
-def _solve_all(patches, surfaces, compliance, setup: _Setup, config: _Config):
+def solve_all(patches, surfaces, compliance, setup: RefineSetup, config: RefineConfig):
     """The solver over every grasp, perturbation and task pose, ``(n, K)`` contacts → ``(n, K, T)`` results.
 
-    The problems are built and solved as one flat batch by `scoring`'s own pieces: the solver's batched
-    while loop nested in three ``vmap`` (grasps, perturbations, poses) ran 2.3× slower than the same problems
-    flat when there is one pose (1,280 cup lifting problems, float32: 3.2 s against 1.4 s), and no faster with
-    three (3,840 plastic_cup lifting and rotating problems: 3.1 s against 3.3 s).
+    The problems are built and solved as one flat batch (`batching`), as `scoring` does: the solver's batched
+    while loop nested in three ``vmap`` (grasps, perturbations, poses) runs slower than the same problems flat.
     """
     batch = compliance.shape[:2] + setup.disturbances.shape[:1]  # (n, K, T)
     patches, surfaces, compliance = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]),
                                                  (patches, surfaces, compliance))  # (n·K, …)
-    problems = _problems(patches, surfaces, setup.disturbances, setup.center_of_mass, setup.max_force)  # (n·K·T,)
-    # Poses vary fastest in `_problems`' flat order, so each contact pair's compliance repeats T times.
+    problems = problem_batch(patches, surfaces, setup.disturbances, setup.center_of_mass, setup.max_force)  # (n·K·T,)
+    # Poses vary fastest in `problem_batch`'s flat order, so each contact pair's compliance repeats T times.
     per_problem = jnp.repeat(compliance, batch[2], axis=0) if config.objective == "exact_work" else None
-    result = _solve(problems, per_problem, setup.epsilon, config.solver_options)
+    result = solve_batch(problems, per_problem, setup.epsilon, config.solver_options)
     return jax.tree.map(lambda x: x.reshape(batch + x.shape[1:]), result)
 
 
-def _grasp_shortfall(delta, result, compliance, setup: _Setup, config: _Config):
+def grasp_shortfall(delta, result, compliance, setup: RefineSetup, config: RefineConfig):
     """``1 − objective`` of one grasp moved by ``delta: (6,)`` from its solver results ``(K, T)`` and
     compliance ``(K, 2)``, and diagnostics.
 
@@ -243,12 +269,12 @@ def _grasp_shortfall(delta, result, compliance, setup: _Setup, config: _Config):
     per_pose = jnp.mean(shortfall, axis=0)
     value = _reduce_poses(per_pose, config)
     if config.likelihood_ratio:
-        value = value + _jump_gradient_term(delta, shortfall, per_pose, result.resisted, setup, config)
+        value = value + jump_gradient_term(delta, shortfall, per_pose, result.resisted, setup, config)
     return value, dict(resisted=jnp.mean(result.resisted.astype(cost.dtype)), cost=jnp.mean(cost),
                        slack=jnp.mean(result.slack_fraction))
 
 
-def _jump_gradient_term(delta, shortfall, per_pose, resisted, setup: _Setup, config: _Config):
+def jump_gradient_term(delta, shortfall, per_pose, resisted, setup: RefineSetup, config: RefineConfig):
     """A term whose value is 0 and whose gradient is the likelihood-ratio (Stein) estimate of the Gaussian-smoothed
     shortfall's: ``∇_δ E_τ f(T·exp(δ)·exp(τ)) ≈ mean_k (f_k − f̄) Σ⁻¹ τ_k`` (to first order in the twists).
 
@@ -265,10 +291,10 @@ def _jump_gradient_term(delta, shortfall, per_pose, resisted, setup: _Setup, con
     return linear - jax.lax.stop_gradient(linear)
 
 
-def _batch_shortfall(deltas, grasps: Grasp, setup: _Setup, config: _Config):
-    patches, surfaces, compliance = jax.vmap(lambda d, g: _perturbed_contacts(d, g, setup, config))(deltas, grasps)
-    result = _solve_all(patches, surfaces, compliance, setup, config)
-    values, aux = jax.vmap(lambda d, r, c: _grasp_shortfall(d, r, c, setup, config))(deltas, result, compliance)
+def batch_shortfall(deltas, grasps: Grasp, setup: RefineSetup, config: RefineConfig):
+    patches, surfaces, compliance = jax.vmap(lambda d, g: perturbed_contacts(d, g, setup, config))(deltas, grasps)
+    result = solve_all(patches, surfaces, compliance, setup, config)
+    values, aux = jax.vmap(lambda d, r, c: grasp_shortfall(d, r, c, setup, config))(deltas, result, compliance)
     return jnp.sum(values), (values, aux)
 
 
@@ -276,7 +302,7 @@ def _batch_shortfall(deltas, grasps: Grasp, setup: _Setup, config: _Config):
 # Constraints: feasibility of a nominal pose, and the opening it needs
 
 
-def _physical(grasp: Grasp, approach0, setup: _Setup, config: _Config):
+def _physical(grasp: Grasp, approach0, setup: RefineSetup, config: RefineConfig):
     """Whether one grasp is physical (see the module docstring), and the object's extent between its pads'
     first touches (m), from which the opening follows.
 
@@ -320,7 +346,7 @@ def _host_check(index, poses, widths, *, gripper):
     return check_grasps(mesh, gripper, flat, widths.reshape(-1)).passed.reshape(widths.shape)
 
 
-def _project(grasp: Grasp, update, approach0, margin, setup: _Setup, config: _Config):
+def _project(grasp: Grasp, update, approach0, margin, setup: RefineSetup, config: RefineConfig):
     """The longest fraction of ``update`` (scaled twist ``(6,)``) that keeps ``grasp`` physical, with the
     opening its contacts ask for (extent plus the grasp's own ``margin``), and that fraction (0: none)."""
     fractions = jnp.asarray(STEP_FRACTIONS, update.dtype)  # longest first
@@ -339,7 +365,7 @@ def _project(grasp: Grasp, update, approach0, margin, setup: _Setup, config: _Co
 
 
 @functools.partial(jax.jit, static_argnames=("optimizer", "config"))
-def _step(state: RefineState, setup: _Setup, *, optimizer, config: _Config):
+def _step(state: RefineState, setup: RefineSetup, *, optimizer, config: RefineConfig):
     """One refinement step of every grasp: evaluate the proposed poses, which become the base where the
     optimiser takes its gradient (with exploration or ``backtracking``: only where one beats the best so far;
     elsewhere the base stays, and the next proposal adds fresh noise or, backtracking, is half as long as the
@@ -347,7 +373,7 @@ def _step(state: RefineState, setup: _Setup, *, optimizer, config: _Config):
     Returns (new state, diagnostics: ``shortfall``, ``improved``, ``resisted``, ``cost``, ``slack``,
     ``grad_norm`` at the evaluated poses)."""
     deltas = jnp.zeros(state.grasps.width.shape + (6,), state.grasps.width.dtype)
-    grads, (shortfall, aux) = jax.grad(_batch_shortfall, has_aux=True)(deltas, state.grasps, setup, config)
+    grads, (shortfall, aux) = jax.grad(batch_shortfall, has_aux=True)(deltas, state.grasps, setup, config)
     shortfall = shortfall.astype(state.base_shortfall.dtype)
     # No NaN reaches a pose: a non-finite gradient (never seen) would stop that grasp instead.
     grads = jnp.where(jnp.all(jnp.isfinite(grads), axis=-1, keepdims=True), grads, 0.0)
@@ -378,7 +404,7 @@ def _step(state: RefineState, setup: _Setup, *, optimizer, config: _Config):
 
 
 @functools.partial(jax.jit, static_argnames=("config",))
-def _physical_batch(grasps: Grasp, approach0, setup: _Setup, *, config: _Config):
+def _physical_batch(grasps: Grasp, approach0, setup: RefineSetup, *, config: RefineConfig):
     return jax.vmap(lambda g, a: _physical(g, a, setup, config))(grasps, approach0)
 
 
@@ -386,13 +412,10 @@ def _physical_batch(grasps: Grasp, approach0, setup: _Setup, *, config: _Config)
 # Public API
 
 
-@functools.partial(jax.tree_util.register_dataclass,
-         data_fields=["grasps", "initial", "objective", "trajectory", "widths", "accepted", "resisted",
-                      "collision_free", "chosen_step", "before", "after"],
-         meta_fields=["task_name", "step_s", "compile_s"])
+@jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class RefineResult:
-    """Outcome of `refine` for ``n`` grasps and ``S`` steps.
+    """Outcome of `refine` for ``n`` grasps and ``S`` steps (a pytree; only the task's name is static).
 
     Attributes:
         grasps: the refined grasps, ``(n,)``: per grasp the pose of its trajectory that `refine` returns (the
@@ -410,8 +433,9 @@ class RefineResult:
         chosen_step: which trajectory pose each returned grasp is, ``(n,)``.
         before, after: `scoring.Scores` of ``initial`` and ``grasps`` by `scoring.score` with fresh
             perturbations (never seen by the optimiser), or ``None`` with ``rescore=False``.
+        step_s: median wall time of a step (s), compile excluded, ``()``; NaN with fewer than two steps.
+        compile_s: the first step's wall time (s), compilation included, ``()``.
         task_name: the task's name.
-        step_s: median wall time of a step (s), compile excluded; compile_s: the first step's time.
     """
 
     grasps: Grasp
@@ -425,9 +449,9 @@ class RefineResult:
     chosen_step: jax.Array
     before: Scores | None
     after: Scores | None
-    task_name: str = ""
-    step_s: float = float("nan")
-    compile_s: float = float("nan")
+    step_s: np.ndarray = dataclasses.field(default_factory=lambda: np.float64("nan"))
+    compile_s: np.ndarray = dataclasses.field(default_factory=lambda: np.float64("nan"))
+    task_name: str = dataclasses.field(default="", metadata=dict(static=True))
 
     @property
     def improved(self) -> jax.Array:
@@ -437,23 +461,110 @@ class RefineResult:
         return self.after.q_w > self.before.q_w
 
 
+class Trajectory(NamedTuple):
+    """Every pose a refinement of ``n`` grasps evaluated over ``S`` steps, host side (numpy)."""
+
+    poses: np.ndarray  # (S + 1, n, 7) wxyz_xyz, row 0 the start
+    widths: np.ndarray  # (S + 1, n)
+    shortfall: np.ndarray  # (S + 1, n) 1 − objective on the run's perturbations
+    resisted: np.ndarray  # (S + 1, n) fraction of perturbation–pose pairs held
+    accepted: np.ndarray  # (S, n) the proposal of step s beat its grasp's base
+
+
 def _check_choice(name, value, allowed):
     if value not in allowed:
         raise JaxworkError(f"Unknown {name} {value!r}; choose one of {', '.join(allowed)}.")
 
 
+def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
+                       num_perturbations: int = DEFAULT_PERTURBATIONS, seed: int = 0, objective: str = "work",
+                       pose_reduction: str = "min", temperature: float = 0.01, slack_weight: float = 1.0,
+                       max_approach_change: float = math.pi / 2, gripper: ParallelJawGripper | None = None,
+                       friction: float = 0.5, translation_std: float = TRANSLATION_STD,
+                       rotation_std: float = ROTATION_STD, num_twists: int = 64,
+                       solver_options: SolverOptions | None = None, epsilon: float = DEFAULT_EPSILON,
+                       acquisition_force: float = ACQUISITION_FORCE, exploration: float = 1.0,
+                       backtracking: bool = False, likelihood_ratio: bool = True) -> RefinementProblem:
+    """Check the settings of a refinement of grasps on ``obj`` for ``task`` and set up what its compiled step
+    needs, once (shared by `refine`, `refinement_objective`, the tests and the benchmark).
+
+    Args:
+        obj: an `objects.ObjectModel`.
+        task: a `tasks.Task` or its name (``"lift"``, ``"lift-rotate"``).
+        dtype: computation dtype (default float32, the fast choice; float64 needs ``jax_enable_x64``).
+        num_perturbations: ``K``, the perturbations averaged over (default 20), drawn once from ``seed`` (with
+            ``translation_std``, ``rotation_std``) and fixed for the run.
+        objective: ``"work"`` (default, the paper's work of the minimal forces), ``"force"`` (minimal total
+            force) or ``"exact_work"`` (`solver.solve_min_work`, minimal work itself).
+        pose_reduction: ``"min"`` (default, as ``q_w``), ``"softmin"`` (with ``temperature``) or ``"mean"``
+            over the task poses.
+        slack_weight: price of the unbalanced fraction of the disturbance (default 1: a perturbation that
+            holds nothing costs as much as its whole quality).
+        max_approach_change: how far (rad) the approach axis may turn from where it started (default π/2).
+        num_twists: screw twists per limit-surface fit in the objective (default 64, half of `scoring.score`'s:
+            the objective is a smoothed estimate anyway; re-scoring uses `scoring.score`'s 128).
+        gripper, friction, solver_options, epsilon, acquisition_force: as for `scoring.score`.
+        exploration: scale of the exploration noise added to every proposal, in units of `EXPLORATION_STD`
+            (default 1: 6 mm and 0.1 rad per axis at the first step, cosine-decayed to a tenth); proposals that
+            do not beat the grasp's best are dropped. 0: plain optimiser steps (module docstring).
+        backtracking: with ``exploration=0`` only: drop proposals that do not beat the grasp's best so far and
+            halve the step (default False: every step is taken).
+        likelihood_ratio: for grasps that fail on some of the run's draws, add the likelihood-ratio estimate of
+            the Gaussian-smoothed objective's gradient to the pathwise one (default True; `jump_gradient_term`):
+            it sees the hold/no-hold jumps, which have no pathwise derivative.
+    """
+    task = Task.named(task) if isinstance(task, str) else task
+    if not isinstance(task, Task):
+        raise JaxworkError(f"task must be a jaxwork Task or a task name, got {type(task).__name__}.")
+    if num_perturbations < 1:
+        raise JaxworkError(f"num_perturbations must be at least 1, got {num_perturbations}.")
+    _check_choice("objective", objective, OBJECTIVES)
+    _check_choice("pose_reduction", pose_reduction, POSE_REDUCTIONS)
+    if not (temperature > 0 and slack_weight >= 0 and 0 <= max_approach_change <= math.pi):
+        raise JaxworkError("temperature must be positive, slack_weight non-negative and max_approach_change in "
+                           f"[0, π]; got {temperature}, {slack_weight}, {max_approach_change}.")
+    if not (np.isfinite(friction) and friction > 0):
+        raise JaxworkError(f"The friction coefficient must be positive, got {friction}.")
+    if not (np.isfinite(exploration) and exploration >= 0):
+        raise JaxworkError(f"exploration must be non-negative, got {exploration}.")
+    gripper = gripper or ParallelJawGripper()
+    options = solver_options or SolverOptions()
+    config = RefineConfig(gripper=gripper, solver_options=options, objective=objective,
+                          pose_reduction=pose_reduction, temperature=float(temperature),
+                          slack_weight=float(slack_weight), clearance=CLEARANCE,
+                          min_approach_cos=float(np.cos(max_approach_change)), backtracking=bool(backtracking),
+                          explore=exploration > 0, likelihood_ratio=bool(likelihood_ratio))
+    norm = Normalization.for_object(np.asarray(obj.stiffness.stiffness), gripper.max_force, 2, epsilon,
+                                    acquisition_force)
+    key = jax.random.fold_in(jax.random.key(seed), _NOISE_STREAM)
+    tangents = sample_perturbations(key, num_perturbations, translation_std, rotation_std, jnp.float32)
+    setup = RefineSetup(
+        geometry=baked_geometry(obj, gripper).astype(dtype),
+        twists=sample_screw_twists(num_twists, dtype=dtype),
+        stiffness_map=jax.tree.map(lambda x: jnp.asarray(x, dtype), obj.stiffness),
+        tangents=tangents.astype(dtype),
+        disturbances=jnp.asarray(task.disturbances(obj.mass), dtype),
+        center_of_mass=jnp.asarray(obj.center_of_mass, dtype),
+        friction=jnp.asarray(friction, dtype),
+        max_force=jnp.asarray(gripper.max_force, dtype),
+        epsilon=jnp.asarray(epsilon, dtype),
+        max_work=jnp.asarray(norm.max_work, dtype),
+        max_total_force=jnp.asarray(norm.max_total_force, dtype),
+        twist_unit=jnp.asarray([TRANSLATION_UNIT] * 3 + [ROTATION_UNIT] * 3, dtype),
+        perturbation_std=jnp.asarray([translation_std] * 3 + [rotation_std] * 3, dtype),
+        mesh_index=jnp.asarray(_mesh_index(obj.mesh), jnp.int32),
+    )
+    score_options = dict(gripper=gripper, friction=friction, num_perturbations=num_perturbations,
+                         translation_std=translation_std, rotation_std=rotation_std, solver_options=options,
+                         epsilon=epsilon, acquisition_force=acquisition_force, progress=False)
+    return RefinementProblem(obj=obj, task=task, config=config, setup=setup, exploration=float(exploration),
+                             score_options=score_options)
+
+
 def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
-           optimizer: optax.GradientTransformation | None = None, learning_rate: float = 2.0,
-           num_perturbations: int = DEFAULT_PERTURBATIONS, seed: int = 0, objective: str = "work",
-           pose_reduction: str = "min", temperature: float = 0.01, slack_weight: float = 1.0,
-           max_approach_change: float = math.pi / 2, gripper: ParallelJawGripper | None = None,
-           friction: float = 0.5, translation_std: float = TRANSLATION_STD, rotation_std: float = ROTATION_STD,
-           num_twists: int = 64, solver_options: SolverOptions | None = None, epsilon: float = DEFAULT_EPSILON,
-           acquisition_force: float = ACQUISITION_FORCE, dtype=None, candidates: int = 4,
-           exploration: float = 1.0, backtracking: bool = False, likelihood_ratio: bool = True,
-           resample_every: int = 0, chunk_size: int = 64,
-           rescore: bool = True,
-           progress: bool | None = None) -> RefineResult:
+           optimizer: optax.GradientTransformation | None = None, learning_rate: float = 2.0, seed: int = 0,
+           dtype=None, candidates: int = 4, resample_every: int = 0, chunk_size: int = 64, rescore: bool = True,
+           progress: bool | None = None, **options) -> RefineResult:
     """Refine ``grasps`` (a batched `Grasp`, ``(n,)``) on ``obj`` for ``task`` by gradient ascent on the
     smoothed robust quality (module docstring), all grasps in one compiled step.
 
@@ -466,109 +577,96 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
             `ROTATION_UNIT`) as a minimiser of the shortfall ``1 − q̃``; default `default_optimizer` (normalised
             gradient steps of length ``learning_rate``, default 2, cosine-decayed). The optimiser is a static
             argument of the compiled step: build yours once and reuse it, or every call compiles anew.
-        num_perturbations: ``K``, the perturbations averaged over (default 20), drawn once from ``seed`` (with
-            ``translation_std``, ``rotation_std``) and fixed for the run; run again with another ``seed``
-            (e.g. from ``result.grasps``) to resample them.
-        objective: ``"work"`` (default, the paper's work of the minimal forces), ``"force"`` (minimal total
-            force) or ``"exact_work"`` (`solver.solve_min_work`, minimal work itself).
-        pose_reduction: ``"min"`` (default, as ``q_w``), ``"softmin"`` (with ``temperature``) or ``"mean"``
-            over the task poses.
-        slack_weight: price of the unbalanced fraction of the disturbance (default 1: a perturbation that
-            holds nothing costs as much as its whole quality).
-        max_approach_change: how far (rad) the approach axis may turn from where it started (default π/2).
-        num_twists: screw twists per limit-surface fit in the objective (default 64, half of `scoring.score`'s:
-            the objective is a smoothed estimate anyway, and this saves ~10 % of a step; re-scoring uses 128).
-        gripper, friction, solver_options, epsilon, acquisition_force: as for `scoring.score`.
+        seed: draws the run's perturbations, the exploration noise, the validation and the re-scoring
+            perturbations (separate streams); run again with another ``seed`` (e.g. from ``result.grasps``) to
+            resample them.
         dtype: computation dtype (default the grasps'; float32 is the fast choice).
         candidates: trajectory poses (the start among them) scored on validation perturbations to pick the
             one returned (default 4; 1 returns the best by the run's own objective, with no extra scoring).
-        exploration: scale of the exploration noise added to every proposal, in units of `EXPLORATION_STD`
-            (default 1: 6 mm and 0.1 rad per axis at the first step, cosine-decayed to a tenth); proposals that
-            do not beat the grasp's best are dropped. 0: plain optimiser steps (module docstring). Measured on
-            the study's 64 grasps × 50 steps, lift, 0 → 0.5 (half the default): improved 86 → 91 % on the cup,
-            52 → 92 % on `shampoo`.
-        backtracking: with ``exploration=0`` only: drop proposals that do not beat the grasp's best so far and
-            halve the step (default False: every step is taken; measured, lift, True → False: improved 80 → 86 %
-            on the cup, 39 → 52 % on `shampoo`, 36 → 64 % on `box`).
-        likelihood_ratio: for grasps that fail on some of the run's draws, add the likelihood-ratio estimate of
-            the Gaussian-smoothed objective's gradient to the pathwise one (default True; `_jump_gradient_term`):
-            it sees the hold/no-hold jumps, which have no pathwise derivative.
         resample_every: draw fresh perturbations every this many steps (default 0: fixed for the run, as the
             objective's smoothing assumes; at a resampling step the evaluated pose becomes the base, as
             shortfalls on different draws do not compare).
         chunk_size: grasps per compiled step (default 64); larger batches run as several chunks a step, since
-            the gradient of 64 grasps × 20 perturbations holds ~4 GB in float32 (1,024 at once asked for 66 GB).
+            the gradient of many grasps × perturbations at once needs many GB.
         rescore: score the starting and refined grasps with `scoring.score` on fresh perturbations (``seed``'s
             scoring stream, which the optimiser never sees) and return them as ``before`` and ``after``.
         progress: show a progress bar (default: when there is more than one step).
+        **options: the objective's settings, as for `refinement_problem` (``num_perturbations``,
+            ``objective``, ``exploration``, ``friction``, ``solver_options``, …).
 
     Returns:
         `RefineResult`: refined grasps, the objective's trajectory per grasp, and the re-scored qualities.
     """
-    task = Task.named(task) if isinstance(task, str) else task
-    if not isinstance(task, Task):
-        raise JaxworkError(f"task must be a jaxwork Task or a task name, got {type(task).__name__}.")
     if steps < 0:
         raise JaxworkError(f"steps must be non-negative, got {steps}.")
-    if num_perturbations < 1:
-        raise JaxworkError(f"num_perturbations must be at least 1, got {num_perturbations}.")
-    _check_choice("objective", objective, OBJECTIVES)
-    _check_choice("pose_reduction", pose_reduction, POSE_REDUCTIONS)
-    if not (temperature > 0 and slack_weight >= 0 and 0 <= max_approach_change <= math.pi):
-        raise JaxworkError("temperature must be positive, slack_weight non-negative and max_approach_change in "
-                           f"[0, π]; got {temperature}, {slack_weight}, {max_approach_change}.")
-    if not (np.isfinite(friction) and friction > 0):
-        raise JaxworkError(f"The friction coefficient must be positive, got {friction}.")
-    if not (np.isfinite(exploration) and exploration >= 0):
-        raise JaxworkError(f"exploration must be non-negative, got {exploration}.")
     if candidates < 1 or resample_every < 0 or chunk_size < 1:
         raise JaxworkError(f"candidates and chunk_size must be at least 1 and resample_every non-negative, got "
                            f"{candidates}, {chunk_size} and {resample_every}.")
-    gripper = gripper or ParallelJawGripper()
-    options = solver_options or SolverOptions()
+    grasps = as_grasp_batch(grasps, dtype)
+    problem = refinement_problem(obj, task, dtype=grasps.width.dtype, seed=seed, **options)
     optimizer = optimizer or default_optimizer(steps, learning_rate)
-    grasps = _as_grasps(grasps, dtype)
-    dtype = grasps.width.dtype
+
+    path, times = _run(problem, grasps, optimizer, steps, seed, resample_every, chunk_size, progress)
+    passed = _host_checks(problem, path)
+    chosen = _select(problem, path, passed, candidates, seed)
     n = grasps.width.shape[0]
+    pick = lambda x: x[chosen, np.arange(n)]  # noqa: E731
+    refined = Grasp(jaxlie.SE3(jnp.asarray(pick(path.poses), problem.dtype)),
+                    jnp.asarray(pick(path.widths), problem.dtype))
+    before = after = None
+    if rescore:
+        before, after = (score(obj, g, problem.task, seed=seed, **problem.score_options) for g in (grasps, refined))
+    return RefineResult(
+        grasps=refined, initial=grasps, objective=1.0 - path.shortfall.astype(np.float64),
+        trajectory=jnp.asarray(path.poses), widths=jnp.asarray(path.widths), accepted=jnp.asarray(path.accepted),
+        resisted=jnp.asarray(path.resisted), collision_free=jnp.asarray(passed), chosen_step=jnp.asarray(chosen),
+        before=before, after=after, step_s=np.float64(np.median(times[1:]) if len(times) > 1 else np.nan),
+        compile_s=np.float64(times[0] if times else np.nan), task_name=problem.task.name)
 
-    config = _Config(gripper=gripper, solver_options=options, objective=objective, pose_reduction=pose_reduction,
-                     temperature=float(temperature), slack_weight=float(slack_weight), clearance=CLEARANCE,
-                     min_approach_cos=float(np.cos(max_approach_change)), backtracking=bool(backtracking),
-                     explore=exploration > 0, likelihood_ratio=bool(likelihood_ratio))
-    setup = _make_setup(obj, task, gripper, friction, num_perturbations, translation_std, rotation_std, seed,
-                        num_twists, epsilon, acquisition_force, dtype)
 
+def initial_state(problem: RefinementProblem, grasps: Grasp, optimizer) -> RefineState:
+    """The state before the first step: every grasp its own base, the room between its pads and the object
+    measured at the start."""
+    n, dtype = grasps.width.shape[0], problem.dtype
     approach0 = grasps.axes[:, :, 2]
     deltas = jnp.zeros((n, 6), dtype)
     # Each grasp keeps the room it started with between its pads and the object (the sampler measures it on
     # the grasp axis, the pads touch first where the object bulges): the opening changes only with the object.
-    physical, extent = _physical_batch(grasps, approach0, setup, config=config)
+    physical, extent = _physical_batch(grasps, approach0, problem.setup, config=problem.config)
     margin = jnp.where(physical, jnp.maximum(grasps.width - extent, 2 * MIN_CLEARANCE), 2 * CLEARANCE)
-    state = RefineState(grasps=grasps, base=grasps, base_shortfall=jnp.full((n,), jnp.inf, dtype),
-                        base_update=deltas, trust=jnp.ones((n,), dtype), taken=jnp.ones((n,), dtype),
-                        opt_state=jax.vmap(optimizer.init)(deltas), approach0=approach0,
-                        margin=margin.astype(dtype), noise=deltas, step=jnp.zeros((), jnp.int32))
+    return RefineState(grasps=grasps, base=grasps, base_shortfall=jnp.full((n,), jnp.inf, dtype),
+                       base_update=deltas, trust=jnp.ones((n,), dtype), taken=jnp.ones((n,), dtype),
+                       opt_state=jax.vmap(optimizer.init)(deltas), approach0=approach0,
+                       margin=margin.astype(dtype), noise=deltas, step=jnp.zeros((), jnp.int32))
+
+
+def _run(problem: RefinementProblem, grasps: Grasp, optimizer, steps, seed, resample_every, chunk_size, progress):
+    """The step loop: every evaluated pose and its diagnostics as a `Trajectory`, and each step's wall time."""
+    n, dtype = grasps.width.shape[0], problem.dtype
+    state = initial_state(problem, grasps, optimizer)
     explore_key = jax.random.fold_in(jax.random.key(seed), _EXPLORE_STREAM)
-    explore_std = exploration * jnp.asarray([EXPLORATION_STD[0] / TRANSLATION_UNIT] * 3
-                                            + [EXPLORATION_STD[1] / ROTATION_UNIT] * 3, dtype)
+    explore_std = problem.exploration * jnp.asarray([EXPLORATION_STD[0] / TRANSLATION_UNIT] * 3
+                                                    + [EXPLORATION_STD[1] / ROTATION_UNIT] * 3, dtype)
     noise_schedule = optax.cosine_decay_schedule(1.0, max(steps, 1), alpha=0.1)
+    resample_key = jax.random.fold_in(jax.random.key(seed), _NOISE_STREAM)
+
+    def step(state, problem):
+        return map_in_chunks(lambda part: _step(part, problem.setup, optimizer=optimizer, config=problem.config),
+                             state, n, chunk_size)
+
     history, times = [], []
     bar = tqdm(range(steps), desc=f"refining {n} grasps", unit="step", leave=False,
                disable=(progress is False) or (progress is None and steps <= 1))
-    key = jax.random.fold_in(jax.random.key(seed), _NOISE_STREAM)
-    for step in bar:
-        if resample_every and step and step % resample_every == 0:  # fresh draws: a stochastic gradient
-            tangents = sample_perturbations(jax.random.fold_in(key, step), num_perturbations, translation_std,
-                                            rotation_std, jnp.float32).astype(dtype)
-            setup = setup._replace(tangents=tangents)
+    for k in bar:
+        if resample_every and k and k % resample_every == 0:  # fresh draws: a stochastic gradient
+            problem = problem.resampled(jax.random.fold_in(resample_key, k))
             # Shortfalls on other draws do not compare: every evaluated pose becomes the base.
             state = state._replace(base_shortfall=jnp.full((n,), jnp.inf, dtype))
-        if exploration > 0:
-            noise = jax.random.normal(jax.random.fold_in(explore_key, step), (n, 6), dtype) * explore_std
-            state = state._replace(noise=(noise * noise_schedule(step)).astype(dtype))
+        if problem.config.explore:
+            noise = jax.random.normal(jax.random.fold_in(explore_key, k), (n, 6), dtype) * explore_std
+            state = state._replace(noise=(noise * noise_schedule(k)).astype(dtype))
         start = time.perf_counter()
-        new_state, info = _in_chunks(lambda part, setup=setup: _step(part, setup, optimizer=optimizer,
-                                                                     config=config), state, n, chunk_size)
+        new_state, info = step(state, problem)
         jax.block_until_ready(info)
         times.append(time.perf_counter() - start)
         history.append((state.grasps, info))
@@ -577,64 +675,35 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
                         improved=f"{float(jnp.mean(info['improved'])):.2f}")
     bar.close()
     # The last proposals are evaluated by the step itself (its new state is dropped): one compiled program
-    # for the whole run instead of a second, forward-only one (~8 s of compiling for a gradient's ~1.3x).
-    _, final = _in_chunks(lambda part: _step(part, setup, optimizer=optimizer, config=config), state, n,
-                          chunk_size)
+    # for the whole run instead of a second, forward-only one.
+    _, final = step(state, problem)
 
-    poses = np.stack([np.asarray(g.T_object_gripper.wxyz_xyz) for g, _ in history]
-                     + [np.asarray(state.grasps.T_object_gripper.wxyz_xyz)])  # (S+1, n, 7)
-    widths = np.stack([np.asarray(g.width) for g, _ in history] + [np.asarray(state.grasps.width)])
-    shortfall = np.stack([np.asarray(i["shortfall"]) for _, i in history] + [np.asarray(final["shortfall"])])
-    values = 1.0 - shortfall.astype(np.float64)
-    resisted = np.stack([np.asarray(i["resisted"]) for _, i in history] + [np.asarray(final["resisted"])])
-    accepted = (np.stack([np.asarray(i["improved"]) for _, i in history[1:]] + [np.asarray(
-        final["shortfall"]) < np.asarray(state.base_shortfall)]) if history else np.zeros((0, n), bool))
+    def rows(field, last):
+        return np.stack([np.asarray(i[field]) for _, i in history] + [np.asarray(last)])
 
-    # The host checks over the whole trajectory: proposals passed them when proposed; the start passes if it was
-    # sampled (a given start may not, and is then returned only if nothing else qualifies).
-    flat_poses = np.asarray(jaxlie.SE3(jnp.asarray(poses.reshape(-1, 7), jnp.float64 if dtype == jnp.float64
-                                                   else jnp.float32)).as_matrix(), np.float64)
-    passed = check_grasps(obj.mesh, gripper, flat_poses, widths.reshape(-1)).passed.reshape(widths.shape)
-    score_kwargs = dict(gripper=gripper, friction=friction, num_perturbations=num_perturbations,
-                        translation_std=translation_std, rotation_std=rotation_std, solver_options=options,
-                        epsilon=epsilon, acquisition_force=acquisition_force, progress=False)
-    chosen = _select(obj, task, poses, widths, shortfall, passed, candidates, seed, dtype, score_kwargs)
-    pick = lambda x: x[chosen, np.arange(n)]  # noqa: E731
-    refined = Grasp(jaxlie.SE3(jnp.asarray(pick(poses), dtype)), jnp.asarray(pick(widths), dtype))
-
-    before = after = None
-    if rescore:
-        before, after = (score(obj, g, task, seed=seed, **score_kwargs) for g in (grasps, refined))
-    return RefineResult(
-        grasps=refined, initial=grasps, objective=values, trajectory=jnp.asarray(poses),
-        widths=jnp.asarray(widths), accepted=jnp.asarray(accepted), resisted=jnp.asarray(resisted),
-        collision_free=jnp.asarray(passed), chosen_step=jnp.asarray(chosen), before=before, after=after,
-        task_name=task.name, step_s=float(np.median(times[1:])) if len(times) > 1 else float("nan"),
-        compile_s=float(times[0]) if times else float("nan"))
+    accepted = (np.stack([np.asarray(i["improved"]) for _, i in history[1:]]
+                         + [np.asarray(final["shortfall"]) < np.asarray(state.base_shortfall)])
+                if history else np.zeros((0, n), bool))
+    path = Trajectory(
+        poses=np.stack([np.asarray(g.T_object_gripper.wxyz_xyz) for g, _ in history]
+                       + [np.asarray(state.grasps.T_object_gripper.wxyz_xyz)]),
+        widths=np.stack([np.asarray(g.width) for g, _ in history] + [np.asarray(state.grasps.width)]),
+        shortfall=rows("shortfall", final["shortfall"]), resisted=rows("resisted", final["resisted"]),
+        accepted=accepted)
+    return path, times
 
 
-def _in_chunks(fn, tree, n: int, size: int):
-    """``fn`` over chunks of ``size`` along the leading axis of ``tree``'s ``(n, …)`` leaves (the last chunk padded
-    with copies of its last row, so every chunk has one compiled shape), outputs joined back to ``n``; leaves
-    without that axis (the step count) pass through. Memory is that of one chunk."""
-    if n <= size:
-        return fn(tree)
-
-    def batched(x):
-        return jnp.ndim(x) >= 1 and x.shape[0] == n
-
-    def part(x, start):
-        if not batched(x):
-            return x
-        piece = x[start:start + size]
-        short = size - piece.shape[0]
-        return jnp.concatenate([piece, jnp.repeat(piece[-1:], short, axis=0)]) if short else piece
-
-    outs = [fn(jax.tree.map(lambda x, s=start: part(x, s), tree)) for start in range(0, n, size)]
-    return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:n] if jnp.ndim(xs[0]) >= 1 else xs[0], *outs)
+def _host_checks(problem: RefinementProblem, path: Trajectory) -> np.ndarray:
+    """`sampling.check_grasps` at every pose of the trajectory, ``(S + 1, n)``: proposals passed them when
+    proposed; the start passes if it was sampled (a given start may not, and is then returned only if nothing
+    else qualifies)."""
+    dtype = jnp.float64 if problem.dtype == jnp.float64 else jnp.float32
+    matrices = np.asarray(jaxlie.SE3(jnp.asarray(path.poses.reshape(-1, 7), dtype)).as_matrix(), np.float64)
+    return check_grasps(problem.obj.mesh, problem.config.gripper, matrices,
+                        path.widths.reshape(-1)).passed.reshape(path.widths.shape)
 
 
-def _select(obj, task, poses, widths, shortfall, passed, candidates, seed, dtype, score_kwargs) -> np.ndarray:
+def _select(problem: RefinementProblem, path: Trajectory, passed, candidates: int, seed: int) -> np.ndarray:
     """Which trajectory pose each grasp returns, ``(n,)``.
 
     Candidates: the start (returned if nothing else qualifies, even if it fails the host checks) and the
@@ -644,6 +713,7 @@ def _select(obj, task, poses, widths, shortfall, passed, candidates, seed, dtype
     suits the run's fixed draws is not returned. ``candidates = 1``: the best passing pose by the run's
     shortfall, or the start.
     """
+    poses, shortfall = path.poses, path.shortfall
     n = shortfall.shape[1]
     picks = np.zeros((max(candidates, 1), n), np.int64)  # unfilled slots repeat the start
     for i in range(n):
@@ -662,62 +732,32 @@ def _select(obj, task, poses, widths, shortfall, passed, candidates, seed, dtype
         return picks[0]
     validation = int(jax.random.randint(jax.random.fold_in(jax.random.key(seed), _VALIDATION_STREAM), (), 0,
                                         2**31 - 1))
+
+    def quality(slot):
+        columns = np.arange(n)
+        grasps = Grasp(jaxlie.SE3(jnp.asarray(poses[slot, columns], problem.dtype)),
+                       jnp.asarray(path.widths[slot, columns], problem.dtype))
+        return np.asarray(score(problem.obj, grasps, problem.task, seed=validation, **problem.score_options).q_w,
+                          np.float64)
+
     # One candidate slot at a time: n grasps, the batch shape of the before/after re-scoring, so all of
     # refine's scoring shares one compiled program.
-    q = np.stack([np.asarray(score(obj, Grasp(jaxlie.SE3(jnp.asarray(poses[slot, np.arange(n)], dtype)),
-                                              jnp.asarray(widths[slot, np.arange(n)], dtype)),
-                                   task, seed=validation, **score_kwargs).q_w, np.float64) for slot in picks])
-    q = np.nan_to_num(q, nan=-np.inf)
+    q = np.nan_to_num(np.stack([quality(slot) for slot in picks]), nan=-np.inf)
     return picks[np.argmax(q, axis=0), np.arange(n)]  # the first maximum: the start on ties
 
 
-def _make_setup(obj, task: Task, gripper, friction, num_perturbations, translation_std, rotation_std, seed,
-                num_twists, epsilon, acquisition_force, dtype) -> _Setup:
-    norm = Normalization.for_object(np.asarray(obj.stiffness.stiffness), gripper.max_force, 2, epsilon,
-                                    acquisition_force)
-    key = jax.random.fold_in(jax.random.key(seed), _NOISE_STREAM)
-    tangents = sample_perturbations(key, num_perturbations, translation_std, rotation_std, jnp.float32)
-    return _Setup(
-        geometry=baked_geometry(obj, gripper).astype(dtype),
-        twists=sample_screw_twists(num_twists, dtype=dtype),
-        stiffness_map=jax.tree.map(lambda x: jnp.asarray(x, dtype), obj.stiffness),
-        tangents=tangents.astype(dtype),
-        disturbances=jnp.asarray(task.disturbances(obj.mass), dtype),
-        center_of_mass=jnp.asarray(obj.center_of_mass, dtype),
-        friction=jnp.asarray(friction, dtype),
-        max_force=jnp.asarray(gripper.max_force, dtype),
-        epsilon=jnp.asarray(epsilon, dtype),
-        max_work=jnp.asarray(norm.max_work, dtype),
-        max_total_force=jnp.asarray(norm.max_total_force, dtype),
-        twist_unit=jnp.asarray([TRANSLATION_UNIT] * 3 + [ROTATION_UNIT] * 3, dtype),
-        perturbation_std=jnp.asarray([translation_std] * 3 + [rotation_std] * 3, dtype),
-        mesh_index=jnp.asarray(_mesh_index(obj.mesh), jnp.int32),
-    )
-
-
 def refinement_objective(obj, grasps: Grasp, task: Task | str = "lift", *, num_perturbations: int = 4,
-                         seed: int = 0, objective: str = "work", pose_reduction: str = "min",
-                         temperature: float = 0.01, slack_weight: float = 1.0,
-                         gripper: ParallelJawGripper | None = None, friction: float = 0.5, num_twists: int = 64,
-                         solver_options: SolverOptions | None = None, epsilon: float = DEFAULT_EPSILON,
-                         acquisition_force: float = ACQUISITION_FORCE, dtype=None):
+                         dtype=None, **options):
     """The objective `refine` climbs, as a function ``f(deltas: (n, 6)) -> (n,)`` of the scaled twists at
     ``grasps`` (units `TRANSLATION_UNIT`, `ROTATION_UNIT`): for inspection, plotting and gradient checks.
-    Arguments as for `refine`, except ``num_perturbations`` (default 4 here, for cheap checks)."""
-    task = Task.named(task) if isinstance(task, str) else task
-    _check_choice("objective", objective, OBJECTIVES)
-    _check_choice("pose_reduction", pose_reduction, POSE_REDUCTIONS)
-    gripper = gripper or ParallelJawGripper()
-    grasps = _as_grasps(grasps, dtype)
-    dtype = grasps.width.dtype
-    config = _Config(gripper=gripper, solver_options=solver_options or SolverOptions(), objective=objective,
-                     pose_reduction=pose_reduction, temperature=float(temperature),
-                     slack_weight=float(slack_weight), clearance=CLEARANCE, min_approach_cos=-1.0,
-                     likelihood_ratio=False)
-    setup = _make_setup(obj, task, gripper, friction, num_perturbations, TRANSLATION_STD, ROTATION_STD, seed,
-                        num_twists, epsilon, acquisition_force, dtype)
+    ``options`` as for `refinement_problem`, except ``num_perturbations`` (default 4 here, for cheap checks);
+    the likelihood-ratio term is left out (its value is 0; it only shapes `refine`'s gradient)."""
+    grasps = as_grasp_batch(grasps, dtype)
+    options = {"max_approach_change": math.pi, **options, "likelihood_ratio": False}
+    problem = refinement_problem(obj, task, dtype=grasps.width.dtype, num_perturbations=num_perturbations,
+                                 **options)
 
     def f(deltas):
-        return 1.0 - _batch_shortfall(jnp.asarray(deltas, dtype), grasps, setup, config)[1][0]
+        return 1.0 - batch_shortfall(jnp.asarray(deltas, problem.dtype), grasps, problem.setup, problem.config)[1][0]
 
     return f

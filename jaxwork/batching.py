@@ -1,0 +1,85 @@
+"""Batches of grasps and of minimal-force problems, shared by scoring, sampling and refinement.
+
+A compiled program has one shape, so work on ``n`` rows runs in chunks of one size: the last chunk is padded
+with copies of its last row (a valid input, so no NaN) and the padding is dropped from the results. The
+minimal-force problems of many contact pairs and task poses are built and solved as one flat batch.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import jaxlie
+
+from .errors import JaxworkError
+from .gripper import Grasp
+from .solver import SolverOptions, grasp_problem, solve_min_force, solve_min_work
+
+
+def as_grasp_batch(grasps, dtype=None) -> Grasp:
+    """``grasps`` checked to be a batched `Grasp` ``(n,)`` with ``n ≥ 1`` and finite poses and widths, in
+    ``dtype`` (default the grasps' own floating dtype, else float32)."""
+    if not isinstance(grasps, Grasp):
+        raise JaxworkError(f"grasps must be a jaxwork Grasp (batched), got {type(grasps).__name__}.")
+    width = jnp.asarray(grasps.width)
+    params = jnp.asarray(grasps.T_object_gripper.wxyz_xyz)
+    if width.ndim != 1 or params.shape != width.shape + (7,):
+        raise JaxworkError(f"grasps must be a batch (n,) of grasps; got poses {params.shape} and widths {width.shape}.")
+    if width.shape[0] == 0:
+        raise JaxworkError("There are no grasps to score.")
+    if not (bool(jnp.all(jnp.isfinite(params))) and bool(jnp.all(jnp.isfinite(width)))):
+        raise JaxworkError("The grasps hold NaN or inf in their poses or widths.")
+    dtype = dtype or (params.dtype if jnp.issubdtype(params.dtype, jnp.floating) else jnp.float32)
+    return Grasp(jaxlie.SE3(params.astype(dtype)), width.astype(dtype))
+
+
+def pad_rows(tree, size: int):
+    """``tree`` with every leaf's leading axis (all of the same length ``≤ size``) padded to ``size`` with
+    copies of its last row."""
+    def pad(x):
+        short = size - x.shape[0]
+        return jnp.concatenate([x, jnp.repeat(x[-1:], short, axis=0)]) if short else x
+
+    return jax.tree.map(pad, tree)
+
+
+def map_in_chunks(fn, tree, n: int, size: int, *, pad_single: bool = False):
+    """``fn`` over chunks of ``size`` rows of ``tree``'s ``(n, …)`` leaves, each chunk padded to ``size``
+    (`pad_rows`), outputs joined back to ``n`` rows; leaves without that leading axis (a step count) go to
+    every chunk whole, and outputs without it are taken from the first chunk. Memory is that of one chunk.
+    With ``n ≤ size``, ``fn(tree)`` runs on the rows as they are, unless ``pad_single`` (then the one chunk
+    is padded too, so that every call compiles one shape)."""
+    if n <= size and not pad_single:
+        return fn(tree)
+
+    def batched(x):
+        return jnp.ndim(x) >= 1 and x.shape[0] == n
+
+    def chunk(start):
+        rows = jax.tree.map(lambda x: pad_rows(x[start:start + size], size) if batched(x) else x, tree)
+        return fn(rows)
+
+    outs = [chunk(start) for start in range(0, n, size)]
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:n] if jnp.ndim(xs[0]) >= 1 else xs[0], *outs)
+
+
+@jax.jit
+def problem_batch(patches, surfaces, disturbances, center_of_mass, max_force):
+    """One `solver.grasp_problem` per contact pair ``(B,)`` (patches and limit surfaces ``(B, 2)``) and
+    disturbance ``(T, 6)``, flat: ``(B·T,)``, the poses varying fastest."""
+    def one(patch, surface, t):
+        return grasp_problem(patch, surface, center_of_mass, t, max_force)
+
+    problems = jax.vmap(lambda p, s: jax.vmap(lambda t: one(p, s, t))(disturbances))(patches, surfaces)
+    return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), problems)
+
+
+@partial(jax.jit, static_argnames=("options",))
+def solve_batch(problems, compliance, epsilon, options: SolverOptions):
+    """`solver.solve_min_force` per problem of a flat batch, or `solver.solve_min_work` where a compliance
+    ``(B, N)`` (one row per problem) is given."""
+    if compliance is None:
+        return jax.vmap(lambda p: solve_min_force(p, options))(problems)
+    return jax.vmap(lambda p, c: solve_min_work(p, c, epsilon, options))(problems, compliance)
