@@ -14,7 +14,9 @@ writes the paper's Fig. 3 for them. ``score`` does the same for any mesh and wri
 climbs the smoothed robust quality from sampled (or given) grasps by gradient steps and re-scores the result
 on fresh perturbations. ``patches``
 prints both jaws' REACH contact patches and fitted limit surfaces. Bad input ends in one sentence on stderr
-and exit status 2; an output file is written whole or not at all.
+and exit status 2; an output file is written whole or not at all. Compiled programs are kept in JAX's
+persistent compilation cache (`runtime.use_compilation_cache`: ``~/.cache/jaxwork/xla``; ``JAXWORK_CACHE``
+names another folder, or ``off``), so a second run with the same shapes compiles nothing.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ import numpy as np
 from ._io import atomic_open
 from .arguments import OneLineParser, non_negative_int, output_path, positive
 from .errors import JaxworkError
-from .runtime import synchronous_cpu_dispatch
+from .runtime import synchronous_cpu_dispatch, use_compilation_cache
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -337,7 +339,10 @@ def refine_command(args) -> int:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    synchronous_cpu_dispatch()  # an application may set process-wide options (`runtime`)
+    # An application may set process-wide options (`runtime`): the CPU-dispatch workaround, and the persistent
+    # compilation cache, so that a second run with the same shapes does not compile again.
+    synchronous_cpu_dispatch()
+    use_compilation_cache()
     try:
         commands = {"patches": patches_command, "demo": demo_command, "score": score_command,
                     "refine": refine_command}

@@ -1,15 +1,54 @@
 """Process-wide JAX settings that an application may opt into; the library itself sets none.
 
-jaxlib 0.10.2 on CPU: a batched LAPACK kernel (eigh, LU, Cholesky) splits its batch over the intra-op thread
-pool that runs it and waits, so two such kernels at once on a 2-thread pool can deadlock (gdb: both
-``tf_XLAEigen`` threads in ``ParallelBatchMap``). The library keeps one ``eigh`` per limit-surface fit; running
-with synchronous CPU dispatch makes the hang rarer still. The command line, the benchmarks, the tests and the
-notebooks call `synchronous_cpu_dispatch` once at start; a user's long CPU runs may too.
+`synchronous_cpu_dispatch`: jaxlib 0.10.2 on CPU runs a batched LAPACK kernel (eigh, LU, Cholesky) by
+splitting its batch over the intra-op thread pool that runs it and waiting, so two such kernels at once on a
+2-thread pool can deadlock (gdb: both ``tf_XLAEigen`` threads in ``ParallelBatchMap``). The library keeps one
+``eigh`` per limit-surface fit; synchronous CPU dispatch makes the hang rarer still. The command line, the
+benchmarks, the tests and the notebooks call it once at start; a user's long CPU runs may too.
+
+`use_compilation_cache`: JAX's persistent compilation cache, so that a second run with the same shapes loads
+its programs from disk instead of compiling them again (tracing still happens). The command line turns it on;
+``JAXWORK_CACHE`` moves it (a folder) or turns it off (``off``).
 """
 
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
 import jax
+
+CACHE_ENV = "JAXWORK_CACHE"
+"""Environment variable: the compilation cache's folder, or ``off`` (also ``0``, ``false``, ``no``, empty) for none."""
 
 
 def synchronous_cpu_dispatch() -> None:
     """Turn off JAX's asynchronous dispatch on CPU for this process (``jax_cpu_enable_async_dispatch``)."""
     jax.config.update("jax_cpu_enable_async_dispatch", False)
+
+
+def default_cache_dir() -> Path | None:
+    """Where `use_compilation_cache` keeps programs: ``$JAXWORK_CACHE`` if set (``None`` when it says off), else
+    ``$XDG_CACHE_HOME/jaxwork/xla`` (``~/.cache/jaxwork/xla``)."""
+    chosen = os.environ.get(CACHE_ENV)
+    if chosen is not None:
+        return None if chosen.strip().lower() in ("", "0", "off", "false", "no") else Path(chosen).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base).expanduser() / "jaxwork" / "xla"
+
+
+def use_compilation_cache(path=None) -> Path | None:
+    """Turn on JAX's persistent compilation cache for this process, in ``path`` (default `default_cache_dir`),
+    for every program however quick to compile. Returns the folder, or ``None`` when the cache is turned off
+    or the folder cannot be made (the run then compiles as usual)."""
+    folder = Path(path).expanduser() if path is not None else default_cache_dir()
+    if folder is None:
+        return None
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return folder
