@@ -328,7 +328,7 @@ def reference_grasp(mesh: trimesh.Trimesh, gripper: ParallelJawGripper, T_object
 
 
 # ---------------------------------------------------------------------------------------------------------
-# Minimal force (Xu et al. 2020, Eq. 1), the paper's linearised LP, by scipy HiGHS
+# Minimal force (Xu et al. 2020, Eq. 1): the paper's linearised LP by scipy HiGHS, the exact cone by Clarabel
 
 
 @dataclasses.dataclass(frozen=True)
@@ -412,6 +412,73 @@ def reference_min_force_lp(problem, directions) -> ReferenceMinForce:
     forces[contacts] = x[:, 6]
     friction[contacts] = x[:, :6] * np.concatenate([np.ones((k, 3)), np.repeat(lengths[contacts, None], 3, 1)], 1)
     return ReferenceMinForce(float(forces.sum()), forces, friction, True, 0, str(res.message))
+
+
+def reference_min_force_cone(problem) -> ReferenceMinForce:
+    """The exact-ellipsoid minimal-force problem of one `solver.GraspProblem` (Xu et al. 2020, Eq. 1 with the
+    6D ellipsoidal limit surface), by Clarabel, a conic interior-point solver, written out plainly.
+
+    Per valid contact ``i``, with ``A_i = R Rᵀ`` (numpy Cholesky), the variables are the normal force ``F_i``
+    and ``g_i = Rᵀ f_i (6,)``, so that ``f_iᵀ A_i f_i ≤ F_i²`` is the second-order cone ``|g_i| ≤ F_i``; also
+    ``F_i ≤ F_max``. Equilibrium ``Σ_i G_i (S_i R⁻ᵀ g_i + F_i ŵ⊥_i) + t = 0`` as in `reference_min_force_lp`.
+    Minimises ``Σ F_i``; no elastic slack, so a wrench the grasp cannot hold is infeasible (``feasible`` false,
+    ``total_force`` inf). Invalid contacts are left out. ``status`` is 0 when Clarabel solved it, 2 when it
+    proved it infeasible, 1 otherwise.
+    """
+    import clarabel
+    from scipy import sparse
+
+    A_all = np.asarray(problem.A_scaled, np.float64)
+    lengths = np.asarray(problem.length_scale, np.float64)
+    centers = np.asarray(problem.centers, np.float64)
+    normal_wrenches = np.asarray(problem.normal_wrenches, np.float64)
+    valid = np.asarray(problem.valid, bool)
+    com = np.asarray(problem.center_of_mass, np.float64)
+    t = np.asarray(problem.disturbance, np.float64)
+    max_force = float(np.asarray(problem.max_force, np.float64))
+    n = len(A_all)
+    contacts = np.flatnonzero(valid)
+    forces, friction = np.zeros(n), np.zeros((n, 6))
+    if len(contacts) == 0:
+        held = not np.any(t)
+        return ReferenceMinForce(0.0 if held else np.inf, forces, friction, held, 0 if held else 2,
+                                 "no valid contacts")
+
+    k = len(contacts)
+    c = np.zeros(7 * k)  # per contact: F_i, then g_i (6)
+    equilibrium = np.zeros((6, 7 * k))
+    to_friction = []  # f_i = R⁻ᵀ g_i (scaled)
+    for j, i in enumerate(contacts):
+        R = np.linalg.cholesky(A_all[i])
+        R_inv_T = np.linalg.inv(R.T)
+        S = np.diag([1.0, 1.0, 1.0, lengths[i], lengths[i], lengths[i]])
+        G = np.eye(6)
+        G[3:, :3] = _skew3(centers[i] - com)
+        equilibrium[:, 7 * j] = G @ normal_wrenches[i]
+        equilibrium[:, 7 * j + 1:7 * j + 7] = G @ S @ R_inv_T
+        c[7 * j] = 1.0
+        to_friction.append(R_inv_T)
+    # Clarabel's form: A x + s = b with s in the cones: zero (equilibrium), non-negative (F_max − F_i), and
+    # one second-order cone s = (F_i, g_i) per contact.
+    upper = np.zeros((k, 7 * k))
+    upper[np.arange(k), 7 * np.arange(k)] = 1.0
+    A = sparse.csc_matrix(np.vstack([equilibrium, upper, -np.eye(7 * k)]))
+    b = np.concatenate([-t, np.full(k, max_force), np.zeros(7 * k)])
+    cones = [clarabel.ZeroConeT(6), clarabel.NonnegativeConeT(k)] + [clarabel.SecondOrderConeT(7)] * k
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-10
+    solution = clarabel.DefaultSolver(sparse.csc_matrix((7 * k, 7 * k)), c, A, b, cones, settings).solve()
+    status = str(solution.status)
+    if status not in ("Solved", "AlmostSolved"):
+        code = 2 if "Infeasible" in status else 1
+        return ReferenceMinForce(np.inf, forces, friction, False, code, status)
+    x = np.asarray(solution.x).reshape(k, 7)
+    forces[contacts] = x[:, 0]
+    for j, i in enumerate(contacts):
+        scaled = to_friction[j] @ x[j, 1:]
+        friction[i] = scaled * np.array([1.0, 1.0, 1.0, lengths[i], lengths[i], lengths[i]])
+    return ReferenceMinForce(float(forces.sum()), forces, friction, True, 0, status)
 
 
 def reference_disk_limit_surface(friction: float, radius: float) -> tuple[np.ndarray, float]:
