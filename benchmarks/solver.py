@@ -29,6 +29,8 @@ Agreement (``compared_with`` names the reference of each record):
   - ellipsoid float64: against the JAX linearized float64 result on all instances: a model gap, not an error
     (the polytope of M planes contains the ellipsoid, so the ellipsoid needs at least as much force).
   - ellipsoid float32: against the JAX ellipsoid float64 result on all instances.
+  - ellipsoid, both dtypes: ``clarabel_*`` fields against Clarabel (`reference.reference_min_force_cone`, the
+    exact cone, one problem at a time) on the HiGHS subset's float64 problems, over those it decided.
   - qpax (optional, ``pip install qpax``): the same linearised LP in SI units through ``qpax.solve_qp``, batched
     like the JAX solver, against HiGHS.
 
@@ -58,7 +60,7 @@ from _common import code_version, emit, environment, time_compiled  # noqa: E402
 
 from jaxwork import objects  # noqa: E402
 from jaxwork.limit_surface import ellipsoid_directions  # noqa: E402
-from jaxwork.reference import reference_min_force_lp  # noqa: E402
+from jaxwork.reference import reference_min_force_cone, reference_min_force_lp  # noqa: E402
 from jaxwork.runtime import synchronous_cpu_dispatch  # noqa: E402
 from jaxwork.sampling import sample_grasp_problems  # noqa: E402
 from jaxwork.solver import CONVERGED, MAX_ITERATIONS, STALLED, SolverOptions, solve_min_force  # noqa: E402
@@ -180,6 +182,26 @@ def highs_loop(problems64, count: int, directions) -> dict:
     seconds = time.perf_counter() - start
     return {"total": total, "feasible": feasible, "error": error, "seconds": seconds, "per_s": count / seconds,
             "cpu_s": time.process_time() - cpu, "load_average": [load, os.getloadavg()[0]]}
+
+
+def clarabel_loop(problems64, count: int) -> dict:
+    """`reference.reference_min_force_cone` (Clarabel, the exact ellipsoid) one problem at a time; ``decided``
+    marks the problems it solved or proved infeasible."""
+    host = jax.tree.map(np.asarray, problems64)
+    items = [jax.tree.map(lambda x, i=i: x[i], host) for i in range(count)]
+    start = time.perf_counter()
+    refs = [reference_min_force_cone(problem) for problem in items]
+    seconds = time.perf_counter() - start
+    return {"total": np.array([r.total_force for r in refs]), "feasible": np.array([r.feasible for r in refs]),
+            "decided": np.array([r.status in (0, 2) for r in refs]), "seconds": seconds, "per_s": count / seconds}
+
+
+def vs_clarabel(clarabel: dict, total, verdict, prefix: str = "clarabel_") -> dict:
+    """`compare` against Clarabel over the problems it decided."""
+    n = len(clarabel["total"])
+    mask = clarabel["decided"]
+    return {**compare(np.asarray(total)[:n][mask], np.asarray(verdict)[:n][mask], clarabel["total"][mask],
+                      clarabel["feasible"][mask], prefix), f"{prefix}instances": int(mask.sum())}
 
 
 def vs_highs(highs: dict, total, verdict, prefix: str = "") -> dict:
@@ -310,6 +332,11 @@ def main(argv=None) -> dict:
                                    highs_cpu_s=highs["cpu_s"], highs_load_average=highs["load_average"],
                                    highs_feasible_fraction=float(highs["feasible"][~highs["error"]].mean()))
 
+        clarabel = clarabel_loop(problems64, n_highs)
+        log(f"{name}: Clarabel {n_highs} problems in {clarabel['seconds']:.1f} s")
+        instance_info[name].update(clarabel_s=clarabel["seconds"], clarabel_per_s=clarabel["per_s"],
+                                   clarabel_undecided=int((~clarabel["decided"]).sum()))
+
         base = {"object": name, "task": "lift+rotated", "batch_size": chunk, "instances": count}
         results, fns = {}, {}
         for model in ("ellipsoid", "linearized"):
@@ -356,6 +383,8 @@ def main(argv=None) -> dict:
                 record["compared_with"] = "jaxwork ellipsoid float64, all instances"
             record.update(compare(res.total_force, res.resisted, ref.total_force, ref.resisted))
             record["agreement_instances"] = count
+            # The independent reference for the exact cone: Clarabel on the float64 problems of the HiGHS subset.
+            record.update(vs_clarabel(clarabel, res.total_force, res.resisted))
             if record["dtype"] == "float32":  # the solver's share: float64 problems cast to float32
                 cast_res = jax.tree.map(np.asarray, fns["ellipsoid", "float32"](cast(problems64, jnp.float32)))
                 record.update(compare(cast_res.total_force, cast_res.resisted, ref.total_force, ref.resisted,
