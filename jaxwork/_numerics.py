@@ -39,3 +39,28 @@ def safe_div(num: jax.Array, den: jax.Array, fallback: float = 0.0) -> jax.Array
     """num / den, with `fallback` (and zero gradient) where |den| is tiny."""
     ok = jnp.abs(den) > jnp.finfo(jnp.result_type(den)).tiny * 1e4
     return jnp.where(ok, num / jnp.where(ok, den, 1.0), fallback)
+
+
+def small_cholesky(a: jax.Array) -> jax.Array:
+    """Cholesky factor of a small SPD matrix ``(n, n)``, unrolled: under ``vmap`` XLA's CPU Cholesky of
+    tiny matrices is slower than this elementwise form."""
+    n = a.shape[-1]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        L[j][j] = jnp.sqrt(a[j, j] - sum(L[j][k] ** 2 for k in range(j)))
+        for i in range(j + 1, n):
+            L[i][j] = (a[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
+    zero = jnp.zeros_like(a[0, 0])
+    return jnp.stack([jnp.stack([L[i][j] if j <= i else zero for j in range(n)]) for i in range(n)])
+
+
+def small_cho_solve(L: jax.Array, b: jax.Array) -> jax.Array:
+    """``(L Lᵀ)⁻¹ b`` for a small factor ``L`` ``(n, n)`` and ``b`` ``(n,)``, by unrolled substitution."""
+    n = L.shape[-1]
+    y = []
+    for i in range(n):
+        y.append((b[i] - sum(L[i, k] * y[k] for k in range(i))) / L[i, i])
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - sum(L[k, i] * x[k] for k in range(i + 1, n))) / L[i, i]
+    return jnp.stack(x)

@@ -17,7 +17,8 @@ jaw forces ``F_{k,t,j}`` and whether the disturbance is resisted, ``r_{k,t}``. W
   the paper's regime, where ``W ≪ W_max``).
 
 A perturbation that cannot resist the disturbance contributes 0 to all three. A task with several poses takes
-the lowest quality over its poses (the paper, "Simulation results"). Everything here is per grasp, batched with ``vmap``.
+the lowest quality over its poses (the paper, "Simulation results"). Everything here is per grasp, batched
+with ``vmap``.
 """
 
 from __future__ import annotations

@@ -63,7 +63,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._numerics import eps, safe_div, safe_norm, safe_normalize
+from ._numerics import eps, safe_div, safe_norm, safe_normalize, small_cho_solve, small_cholesky
 from .errors import JaxworkError
 from .limit_surface import ellipsoid_directions
 
@@ -527,31 +527,6 @@ def _curvature(conic: _Conic) -> jax.Array | None:
     return None if conic.objective is None else conic.objective.quadratic
 
 
-def _small_cholesky(a: jax.Array) -> jax.Array:
-    """Cholesky factor of a small SPD matrix ``(n, n)``, unrolled: under ``vmap`` XLA's CPU Cholesky of
-    tiny matrices is slower than this elementwise form."""
-    n = a.shape[-1]
-    L = [[None] * n for _ in range(n)]
-    for j in range(n):
-        L[j][j] = jnp.sqrt(a[j, j] - sum(L[j][k] ** 2 for k in range(j)))
-        for i in range(j + 1, n):
-            L[i][j] = (a[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
-    zero = jnp.zeros_like(a[0, 0])
-    return jnp.stack([jnp.stack([L[i][j] if j <= i else zero for j in range(n)]) for i in range(n)])
-
-
-def _small_cho_solve(L: jax.Array, b: jax.Array) -> jax.Array:
-    """``(L Lᵀ)⁻¹ b`` for a small factor ``L`` ``(n, n)`` and ``b`` ``(n,)``, by unrolled substitution."""
-    n = L.shape[-1]
-    y = []
-    for i in range(n):
-        y.append((b[i] - sum(L[i, k] * y[k] for k in range(i))) / L[i, i])
-    x = [None] * n
-    for i in reversed(range(n)):
-        x[i] = (y[i] - sum(L[k, i] * x[k] for k in range(i + 1, n))) / L[i, i]
-    return jnp.stack(x)
-
-
 class _Factor(NamedTuple):
     hessian: _Hessian
     h_inv_mapsT: jax.Array  # (K, 7, 6)
@@ -579,12 +554,12 @@ def _kkt_factor(hessian: _Hessian, maps: jax.Array) -> _Factor:
     schur = jnp.einsum("kij,kjl->il", maps, h_inv_mapsT)
     schur = 0.5 * (schur + schur.T)
     schur = schur + 10 * eps(schur.dtype) * jnp.max(jnp.diag(schur)) * jnp.eye(6, dtype=schur.dtype)
-    return _Factor(hessian, h_inv_mapsT, _small_cholesky(schur))
+    return _Factor(hessian, h_inv_mapsT, small_cholesky(schur))
 
 
 def _schur_solve(factor: _Factor, maps: jax.Array, top: jax.Array, bottom: jax.Array):
     h_inv_top = _hessian_apply(factor.hessian, top, inverse=True)
-    w = _small_cho_solve(factor.schur_chol, jnp.einsum("kij,kj->i", maps, h_inv_top) - bottom)
+    w = small_cho_solve(factor.schur_chol, jnp.einsum("kij,kj->i", maps, h_inv_top) - bottom)
     return h_inv_top - jnp.einsum("kij,j->ki", factor.h_inv_mapsT, w), w
 
 
