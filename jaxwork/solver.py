@@ -63,11 +63,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import dual
 from ._numerics import eps, safe_div, safe_norm, safe_normalize, small_cho_solve, small_cholesky
 from .errors import JaxworkError
 from .limit_surface import ellipsoid_directions
 
 FRICTION_MODELS = ("ellipsoid", "linearized")
+METHODS = ("primal-dual", "dual")
 
 # Result codes (`SolverResult.result`).
 CONVERGED = 0  # residuals at tolerance and at the central point of the fixed barrier weight
@@ -145,6 +147,10 @@ class SolverOptions:
         max_iterations: Newton steps before giving up (`MAX_ITERATIONS`); default 50 (float64 needs fewer,
             float32 can use them all where rounding stalls it). Under ``vmap`` the batch runs as long as its
             slowest lane.
+        method: ``"primal-dual"`` (default: the primal–dual interior point method below) or ``"dual"`` (exact
+            ellipsoid only, `solve_min_force` only, float64 only: damped Newton on the Lagrange dual,
+            `jaxwork.dual`, a fixed ``dual_steps`` Newton steps of one 6×6 solve each; the same central point).
+        dual_steps: Newton steps of the ``"dual"`` method (default 50).
     """
 
     model: str = "ellipsoid"
@@ -153,12 +159,18 @@ class SolverOptions:
     penalty: float = 10.0
     resisted_tolerance: float | None = None
     max_iterations: int = 50
+    method: str = "primal-dual"
+    dual_steps: int = 50
 
     def __post_init__(self):
         if self.model not in FRICTION_MODELS:
             raise JaxworkError(f"Unknown friction model {self.model!r}; use one of {FRICTION_MODELS}.")
         if self.num_directions < 12:
             raise JaxworkError(f"The linearised model needs at least 12 directions, got {self.num_directions}.")
+        if self.method not in METHODS:
+            raise JaxworkError(f"Unknown solver method {self.method!r}; use one of {METHODS}.")
+        if self.method == "dual" and self.model != "ellipsoid":
+            raise JaxworkError("The dual method solves the exact ellipsoid model only (model='ellipsoid').")
         if self.smoothing is not None and not 0 < self.smoothing < 1:
             raise JaxworkError(f"smoothing must lie in (0, 1), got {self.smoothing}.")
 
@@ -834,7 +846,38 @@ def solve_min_force(problem: GraspProblem, options: SolverOptions = SolverOption
     static). Differentiable in every field of ``problem`` by implicit differentiation."""
     _check_single(problem, "solve_min_force")
     conic, length, scale, friction_map = _conic_form(problem, options)
+    if options.method == "dual":
+        return _solve_dual(problem, options, conic, length, scale, friction_map)
     return _solve(problem, options, conic, length, scale, friction_map)
+
+
+def _solve_dual(problem: GraspProblem, options: SolverOptions, conic: _Conic, length, scale,
+                friction_map) -> SolverResult:
+    """`solve_min_force` by the dual method (`jaxwork.dual`), reported as `_solve` reports the primal–dual one."""
+    dtype = conic.B.dtype
+    if jnp.dtype(dtype) != jnp.float64:
+        raise JaxworkError("The dual solver method needs float64 problems (jax_enable_x64); float32 recovers the "
+                           "forces too coarsely from the dual.")
+    sol = dual.solve(dual.DualProblem(conic.B, conic.b, conic.f_max, conic.rho), options.smoothing_for(dtype),
+                     options.dual_steps)
+    valid = problem.valid
+    row_scale = jnp.concatenate([jnp.ones(3, dtype), jnp.full(3, 1.0, dtype) / length])
+    forces = jnp.where(valid, scale * sol.x[:, 0], 0.0)
+    slack_fraction = safe_norm(sol.slack)
+    return SolverResult(
+        forces=forces,
+        total_force=jnp.sum(forces),
+        friction_wrenches=jnp.where(valid[:, None], scale * jnp.einsum("kij,kj->ki", friction_map, sol.x[:, 1:]), 0.0),
+        contact_wrenches=scale * jnp.einsum("kij,kj->ki", conic.B, sol.x) / row_scale,
+        slack=scale * sol.slack / row_scale,
+        slack_fraction=slack_fraction,
+        resisted=slack_fraction <= options.resisted_tolerance_for(dtype),
+        sensitivity=-row_scale * sol.sensitivity,  # the dual's u prices b = −t̂
+        bias_bound=scale * sol.gap,
+        disturbance_scale=scale,
+        iterations=jnp.asarray(options.dual_steps, jnp.int32),
+        result=jnp.where(sol.converged, CONVERGED, MAX_ITERATIONS).astype(jnp.int32),
+    )
 
 
 def _concrete(value):

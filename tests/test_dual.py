@@ -1,0 +1,104 @@
+"""The dual minimal-force method (`jaxwork.dual`, ``SolverOptions(method="dual")``) against Clarabel and the
+analytic two-disk lift, its implicit gradients (`check_grads`, and against the primal–dual method's), the
+degenerate cases, and its refusals."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import disk_problem, lift_total
+from jax.test_util import check_grads
+
+from jaxwork.errors import JaxworkError
+from jaxwork.objects import cup
+from jaxwork.reference import reference_min_force_cone
+from jaxwork.sampling import sample_grasp_problems
+from jaxwork.solver import CONVERGED, GraspProblem, SolverOptions, solve_min_force
+
+DUAL = SolverOptions(method="dual")
+PRIMAL_DUAL = SolverOptions()
+GRAVITY = ((0.0, 0.0, -1.0), (0.0, -0.7071, -0.7071))
+
+
+def _solve(problems, options=DUAL):
+    return jax.tree.map(np.asarray, jax.jit(jax.vmap(lambda p: solve_min_force(p, options)))(problems))
+
+
+@pytest.fixture(scope="module")
+def problems():
+    """64 float64 cup problems: 4 grasps × 4 perturbations × 2 gravity directions, at their weight and at 200
+    times it (a grip near F_max: both verdicts occur)."""
+    lifts = sample_grasp_problems(cup(), 4, 4, GRAVITY, seed=3, chunk=16, dtype=jnp.float64)
+    heavy = GraspProblem(**{**vars(lifts), "disturbance": 200 * lifts.disturbance})
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs), lifts, heavy)
+
+
+def test_dual_matches_clarabel_and_the_primal_dual_method(problems):
+    res, other = _solve(problems), _solve(problems, PRIMAL_DUAL)
+    host = jax.tree.map(np.asarray, problems)
+    refs = [reference_min_force_cone(jax.tree.map(lambda x, i=i: x[i], host)) for i in range(len(res.total_force))]
+    decided = np.array([r.status in (0, 2) for r in refs])
+    feasible = np.array([r.feasible for r in refs])
+    assert 0 < feasible.sum() < len(refs)
+    assert np.all(res.resisted[decided] == feasible[decided]) and decided.sum() >= 60
+    both = decided & feasible
+    total = np.array([r.total_force for r in refs])
+    excess = np.maximum(np.abs(res.total_force[both] - total[both]) - res.bias_bound[both], 0.0) / total[both]
+    assert np.all(excess <= 1e-6), np.max(excess)
+    assert np.all(res.result[res.resisted] == CONVERGED)
+    # The same central point as the primal–dual method: same verdicts, forces and prices.
+    np.testing.assert_array_equal(res.resisted, other.resisted)
+    held = res.resisted
+    np.testing.assert_allclose(res.forces[held], other.forces[held], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(res.sensitivity[held], other.sensitivity[held], rtol=1e-4, atol=1e-4)
+    for name in ("forces", "friction_wrenches", "contact_wrenches", "slack", "sensitivity", "bias_bound"):
+        assert np.all(np.isfinite(getattr(res, name))), name
+
+
+def test_dual_lifts_the_two_disk_box_with_the_analytic_force():
+    for offset in (0.0, 0.02):
+        res = solve_min_force(disk_problem(offset), DUAL)
+        assert bool(res.resisted)
+        np.testing.assert_allclose(float(res.total_force), lift_total(offset), rtol=1e-5)
+
+
+def test_gradients_pass_check_grads_and_match_the_primal_dual_method(problems):
+    held = np.flatnonzero(_solve(problems).resisted)[:2]
+
+    def total(options, i):
+        one = jax.tree.map(lambda x: x[i], problems)
+        return lambda t, c: solve_min_force(
+            GraspProblem(**{**vars(one), "disturbance": t, "center_of_mass": c}), options).total_force
+
+    for i in held:
+        one = jax.tree.map(lambda x, i=i: x[i], problems)
+        args = (one.disturbance, one.center_of_mass)
+        f = jax.jit(total(DUAL, i))
+        check_grads(f, args, order=1, modes=("rev",), eps=1e-6, rtol=1e-4, atol=1e-6)
+        ours = jax.grad(f, argnums=(0, 1))(*args)
+        theirs = jax.grad(jax.jit(total(PRIMAL_DUAL, i)), argnums=(0, 1))(*args)
+        for a, b in zip(ours, theirs, strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+
+
+def test_a_missing_contact_and_an_unholdable_wrench_give_no_nan():
+    missing = disk_problem(valid=(True, False))
+    heavy = disk_problem(disturbance=(0.0, 0.0, -200 * 0.3 * 9.81, 0.0, 0.0, 0.0))
+    for problem in (missing, heavy):
+        res = solve_min_force(problem, DUAL)
+        assert not bool(res.resisted)
+        assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(res) if jnp.issubdtype(x.dtype, jnp.inexact))
+        grad = jax.grad(lambda t, p=problem: solve_min_force(
+            GraspProblem(**{**vars(p), "disturbance": t}), DUAL).total_force)(problem.disturbance)
+        assert bool(jnp.all(jnp.isfinite(grad)))
+    assert float(solve_min_force(missing, DUAL).forces[1]) == 0.0
+
+
+def test_dual_refuses_float32_and_the_linearised_model():
+    problem32 = jax.tree.map(lambda x: x.astype(jnp.float32) if x.dtype == jnp.float64 else x, disk_problem())
+    with pytest.raises(JaxworkError, match="float64"):
+        solve_min_force(problem32, DUAL)
+    with pytest.raises(JaxworkError, match="ellipsoid"):
+        SolverOptions(method="dual", model="linearized")
+    with pytest.raises(JaxworkError, match="method"):
+        SolverOptions(method="newton")
