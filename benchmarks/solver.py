@@ -29,6 +29,8 @@ Agreement (``compared_with`` names the reference of each record):
   - ellipsoid float64: against the JAX linearized float64 result on all instances: a model gap, not an error
     (the polytope of M planes contains the ellipsoid, so the ellipsoid needs at least as much force).
   - ellipsoid float32: against the JAX ellipsoid float64 result on all instances.
+  - ellipsoid ``method: dual`` (float64; `jaxwork.dual`, fixed Newton steps on the Lagrange dual): against the
+    primal–dual ellipsoid float64 result on all instances, and against Clarabel.
   - ellipsoid, both dtypes: ``clarabel_*`` fields against Clarabel (`reference.reference_min_force_cone`, the
     exact cone, one problem at a time) on the HiGHS subset's float64 problems, over those it decided.
   - qpax (optional, ``pip install qpax``): the same linearised LP in SI units through ``qpax.solve_qp``, batched
@@ -366,9 +368,27 @@ def main(argv=None) -> dict:
                         record.update(vs_highs(highs, cast_res.total_force, cast_res.resisted, "cast_"))
                 records.append(record)
 
+        # The dual method (float64 only): the exact ellipsoid through its Lagrange dual, fixed Newton steps.
+        options = SolverOptions(method="dual")
+        fn = chunked(lambda p, o=options: solve_min_force(p, o), chunk)
+        compile_s, run_s, res, usage = timed(fn, problems64, repeats=args.repeats)
+        res = jax.tree.map(np.asarray, res)
+        log(f"{name}: jaxwork ellipsoid dual float64: compile {compile_s:.1f} s, run {run_s:.2f} s")
+        ref = results["ellipsoid", "float64"]
+        records.append({**base, "solver": "jaxwork", "model": "ellipsoid", "method": "dual", "num_directions": None,
+                        "dtype": "float64", "jax_per_s": count / run_s, "highs_per_s": highs["per_s"],
+                        "speedup": count / run_s / highs["per_s"], "compile_s": compile_s, "run_s": run_s,
+                        "highs_instances": n_highs, "highs_s": highs["seconds"], **usage,
+                        "reference_model": "linearized LP (HiGHS)", "resisted_fraction": float(res.resisted.mean()),
+                        "converged_fraction": float(np.mean(res.result == CONVERGED)), "dual_steps": options.dual_steps,
+                        "compared_with": "jaxwork ellipsoid primal-dual float64, all instances",
+                        **compare(res.total_force, res.resisted, ref.total_force, ref.resisted),
+                        "agreement_instances": count, **vs_clarabel(clarabel, res.total_force, res.resisted),
+                        "device": env["device"]})
+
         # Ellipsoid agreement, once every JAX result is in.
         for record in records:
-            if record["object"] != name or record["model"] != "ellipsoid":
+            if record["object"] != name or record["model"] != "ellipsoid" or record.get("method") == "dual":
                 continue
             res = results["ellipsoid", record["dtype"]]
             if record["dtype"] == "float64":

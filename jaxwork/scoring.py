@@ -184,6 +184,8 @@ def _solve_in_two_passes(problems, options: SolverOptions, compliance=None, epsi
     solved again from the start with the full budget, gathered into smaller batches. Every lane follows the same
     steps as in a single call, and the batch no longer waits on its slowest lanes.
     """
+    if options.method == "dual" and compliance is None:  # a fixed number of steps: nothing to solve again
+        return solve_batch(problems, compliance, epsilon, options)
     first = dataclasses.replace(options, max_iterations=min(FIRST_PASS_ITERATIONS, options.max_iterations))
     result = solve_batch(problems, compliance, epsilon, first)
     if first.max_iterations == options.max_iterations:

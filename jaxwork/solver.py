@@ -148,8 +148,9 @@ class SolverOptions:
             float32 can use them all where rounding stalls it). Under ``vmap`` the batch runs as long as its
             slowest lane.
         method: ``"primal-dual"`` (default: the primal–dual interior point method below) or ``"dual"`` (exact
-            ellipsoid only, `solve_min_force` only, float64 only: damped Newton on the Lagrange dual,
-            `jaxwork.dual`, a fixed ``dual_steps`` Newton steps of one 6×6 solve each; the same central point).
+            ellipsoid only, float64 only: damped Newton on the Lagrange dual, `jaxwork.dual`, a fixed
+            ``dual_steps`` Newton steps of one 6×6 solve each; the same central point; `solve_min_work` keeps
+            the primal–dual method).
         dual_steps: Newton steps of the ``"dual"`` method (default 50).
     """
 
