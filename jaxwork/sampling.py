@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -393,6 +394,13 @@ def perturbed_poses(poses: np.ndarray, num: int, translation_std: float = 0.002,
     return out, np.repeat(widths, num)
 
 
+@partial(jax.jit, static_argnames=("gripper",))
+def _limit_surfaces(geometry, twists, grasps: Grasp, friction, *, gripper: ParallelJawGripper):
+    """Both jaws' patches and limit surfaces of a batch of grasps; one compiled program per shape and gripper
+    (geometry, twists and friction are arguments, not constants baked into it)."""
+    return jax.vmap(lambda g: grasp_limit_surfaces(geometry, gripper, g, twists, friction))(grasps)
+
+
 def sample_grasp_problems(obj, num_grasps: int, perturbations: int = 4, gravity_directions=((0.0, 0.0, -1.0),),
                           gripper: ParallelJawGripper | None = None, friction: float = 0.5, num_twists: int = 128,
                           seed: int = 0, dtype=jnp.float64, chunk: int = 1000) -> GraspProblem:
@@ -423,11 +431,9 @@ def sample_grasp_problems(obj, num_grasps: int, perturbations: int = 4, gravity_
     grasps = Grasp(jaxlie.SE3.from_matrix(jnp.asarray(poses, dtype)), jnp.asarray(widths, dtype))
     geometry = baked_geometry(obj, gripper).astype(dtype)
     twists = sample_screw_twists(num_twists, dtype=dtype)
-    # Geometry and twists are arguments, not closed over, so they are not baked into the program as constants.
-    chain = jax.jit(jax.vmap(lambda geo, tw, g: grasp_limit_surfaces(geo, gripper, g, tw, friction),
-                             in_axes=(None, None, 0)))
-    patches, surfaces = map_in_chunks(lambda part: chain(geometry, twists, part), grasps, len(poses), chunk,
-                                      pad_single=True)
+    mu = jnp.asarray(friction, dtype)
+    patches, surfaces = map_in_chunks(lambda part: _limit_surfaces(geometry, twists, part, mu, gripper=gripper),
+                                      grasps, len(poses), chunk, pad_single=True)
 
     weights = obj.mass * 9.81 * gravity / norms[:, None]  # (G, 3)
     disturbances = jnp.asarray(np.concatenate([weights, np.zeros_like(weights)], axis=1), dtype)  # (G, 6)

@@ -1,4 +1,7 @@
-"""The `jaxwork` command: its main job runs, and bad input ends in one sentence and exit status 2."""
+"""The `jaxwork` command: its main job runs, and bad input ends in one sentence and exit status 2.
+
+The fast tier calls `jaxwork.cli.main` in process; the slow tier runs the same cases through the entry point
+(``python -m jaxwork.cli`` in a subprocess: a fresh interpreter, jax import and compile each)."""
 
 import json
 import os
@@ -13,17 +16,34 @@ from jaxwork.cli import main
 CACHE = tempfile.mkdtemp(prefix="jaxwork-test-cache-")  # compiled programs shared by the runs below
 
 
-def run(*args, cwd=None):
-    env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": CACHE}
-    return subprocess.run([sys.executable, "-m", "jaxwork.cli", *args], capture_output=True, text=True, cwd=cwd,
-                          timeout=600, env=env)
+@pytest.fixture(params=["in_process", pytest.param("subprocess", marks=pytest.mark.slow)])
+def run(request, capsys, monkeypatch):
+    """``run(*args, cwd=None) -> (exit status, stdout, stderr)`` of the `jaxwork` command: `main` in this process
+    (fast), or ``python -m jaxwork.cli`` in a subprocess (slow tier)."""
+    def call(*args, cwd=None):
+        if request.param == "subprocess":
+            env = {**os.environ, "JAX_COMPILATION_CACHE_DIR": CACHE}
+            result = subprocess.run([sys.executable, "-m", "jaxwork.cli", *args], capture_output=True, text=True,
+                                    cwd=cwd, timeout=600, env=env)
+            return result.returncode, result.stdout, result.stderr
+        if cwd is not None:
+            monkeypatch.chdir(cwd)
+        capsys.readouterr()
+        try:
+            code = main(list(args))
+        except SystemExit as exit_:  # argparse
+            code = exit_.code
+        captured = capsys.readouterr()
+        return code, captured.out, captured.err
+
+    return call
 
 
-def test_patches_on_the_built_in_cup_writes_json(tmp_path):
+def test_patches_on_the_built_in_cup_writes_json(tmp_path, run):
     out = tmp_path / "patches.json"
-    result = run("patches", "--grasps", "2", "--out", str(out))
-    assert result.returncode == 0, result.stderr
-    assert "cup" in result.stdout and "centre of pressure" in result.stdout
+    code, stdout, stderr = run("patches", "--grasps", "2", "--out", str(out))
+    assert code == 0, stderr
+    assert "cup" in stdout and "centre of pressure" in stdout
     jaws = json.loads(out.read_text())["jaws"]
     assert len(jaws) == 4 and any(j["touches"] for j in jaws)
 
@@ -33,35 +53,35 @@ def test_patches_on_the_built_in_cup_writes_json(tmp_path):
     (lambda d: (d / "not_a_mesh.obj").write_text("this is not a mesh\n") and str(d / "not_a_mesh.obj"),
      "no triangle mesh"),
 ])
-def test_bad_mesh_is_one_sentence_no_traceback_no_output(tmp_path, make, needle):
+def test_bad_mesh_is_one_sentence_no_traceback_no_output(tmp_path, run, make, needle):
     out = tmp_path / "out.json"
-    result = run("patches", make(tmp_path), "--out", str(out))
-    assert result.returncode == 2
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in result.stderr
+    code, _, stderr = run("patches", make(tmp_path), "--out", str(out))
+    assert code == 2
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in stderr
     assert not out.exists()
 
 
-def test_bad_stiffness_file_is_one_sentence(tmp_path):
+def test_bad_stiffness_file_is_one_sentence(tmp_path, run):
     bad = tmp_path / "stiffness.json"
     bad.write_text(json.dumps({"stiffness_locations": [[0, 0, 0]], "stiffness_map": [[-5.0]]}))
     mesh = tmp_path / "box.stl"
     import trimesh
 
     trimesh.creation.box(extents=(0.05, 0.05, 0.05)).export(mesh)
-    result = run("patches", str(mesh), "--stiffness", str(bad))
-    assert result.returncode == 2
-    assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr
+    code, _, stderr = run("patches", str(mesh), "--stiffness", str(bad))
+    assert code == 2
+    assert len(stderr.strip().splitlines()) == 1 and "Traceback" not in stderr
 
 
-def test_non_positive_mass_is_rejected():
-    result = run("patches", "--mass", "0")
-    assert result.returncode == 2 and "must be positive" in result.stderr
+def test_non_positive_mass_is_rejected(run):
+    code, _, stderr = run("patches", "--mass", "0")
+    assert code == 2 and "must be positive" in stderr
 
 
 def test_demo_prints_the_best_grasps_and_writes_the_figure(tmp_path, capsys):
-    # In process (the entry point itself is exercised by the subprocess runs above and below): the demo and
-    # the score run share their solver programs (24 grasps × 2 perturbations, both tasks).
+    # In process (the entry point itself is exercised by the slow tier's subprocess runs above and below): the
+    # demo and the score run share their solver programs (24 grasps × 2 perturbations, both tasks).
     figure = tmp_path / "demo.png"
     assert main(["demo", "--grasps", "24", "--perturbations", "2", "--figure", str(figure)]) == 0
     out = capsys.readouterr().out
@@ -93,7 +113,7 @@ def test_score_writes_a_table_that_reads_back(tmp_path, capsys):
     (["score", "MESH", "--out", "scores.txt"], "must end in"),
     (["score", "MESH", "--stiffness", "BADMAP"], "Stiffness file"),
 ])
-def test_score_bad_input_is_one_sentence_and_writes_nothing(tmp_path, args, needle):
+def test_score_bad_input_is_one_sentence_and_writes_nothing(tmp_path, run, args, needle):
     import trimesh
 
     trimesh.creation.box(extents=(0.05, 0.04, 0.08)).export(tmp_path / "box.stl")
@@ -101,9 +121,9 @@ def test_score_bad_input_is_one_sentence_and_writes_nothing(tmp_path, args, need
     (tmp_path / "bad.json").write_text("{not json")
     names = {"MESH": "box.stl", "EMPTY": "empty.csv", "BADMAP": "bad.json"}
     before = sorted(p.name for p in tmp_path.iterdir())
-    result = run(*[names.get(a, a) for a in args], "--out", "scores.json", cwd=tmp_path) if "--out" not in args \
-        else run(*[names.get(a, a) for a in args], cwd=tmp_path)
-    assert result.returncode == 2, result.stdout
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and needle in lines[-1] and "Traceback" not in result.stderr, result.stderr
+    extra = () if "--out" in args else ("--out", "scores.json")
+    code, stdout, stderr = run(*[names.get(a, a) for a in args], *extra, cwd=tmp_path)
+    assert code == 2, stdout
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[-1] and "Traceback" not in stderr, stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == before

@@ -32,8 +32,12 @@ def baked(name):
     return mesh, bake_mesh(mesh, GRIPPER)
 
 
+# One compiled program per mesh shape and gripper, shared by the tests (the geometry is an argument, not a constant).
+_patches = jax.jit(grasp_patches, static_argnums=1)
+
+
 def patches_of(geometry, grasp, gripper=GRIPPER):
-    return jax.jit(lambda g: grasp_patches(geometry, gripper, g))(grasp)
+    return _patches(geometry, gripper, grasp)
 
 
 def x_grasp(center=(0.0, 0.0, 0.0), width=0.085, dtype=jnp.float64):
@@ -91,6 +95,7 @@ def test_compact_finds_the_first_true_entries_in_order(density, size):
     assert bool(overflow) == (mask.sum() > size)
 
 
+@pytest.mark.slow  # three compiles of the raster; the patches themselves are checked fast against Embree
 def test_compacted_raster_equals_scattering_every_pair(monkeypatch):
     """Only hitting (triangle, sample) pairs enter the scatter-mins: with room for every pair (the uncompacted
     raster) the patches are bit for bit the same; with room for one hit a sample, a thin wall's two faces
@@ -161,21 +166,34 @@ def _pose_features(geometry, grasp, tangent):
     return p.center_of_pressure, p.normal_wrench(), surfaces.A_scaled
 
 
-@pytest.mark.parametrize("which", [0, 1, 2])
-def test_check_grads_wrt_grasp_pose(which):
+def test_check_grads_wrt_grasp_pose():
+    """Centres of pressure, normal wrenches and fitted limit surfaces of both jaws (one program, both modes)."""
     _, geometry = baked("cup")
     grasp = Grasp.from_axis(jnp.asarray([0.0, 0.0, 0.005]), jnp.asarray([1.0, 0.2, 0.0]), 0.3, 0.085)
-    f = jax.jit(lambda t: _pose_features(geometry, grasp, t)[which])
+    f = jax.jit(lambda t: _pose_features(geometry, grasp, t))
     check_grads(f, (jnp.zeros(6),), order=1, modes=("fwd", "rev"), eps=1e-7, atol=1e-4, rtol=1e-4)
 
 
+def test_random_poses_give_no_nan():
+    """Fast: 128 random poses in float32 (misses, grazing contacts, too-narrow openings), values and gradients
+    finite (one compiled program); the slow tier sweeps 10,000 in both dtypes."""
+    _random_poses_give_no_nan(jnp.float32, 128, grad_every=1, compiler_options=None)
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
 def test_ten_thousand_random_poses_give_no_nan(dtype):
     """Misses, grazing contacts, too-narrow openings: values and gradients stay finite."""
+    n = int(os.environ.get("JAXWORK_NAN_POSES", 10_000))
+    # Run time, not compile time, dominates here: compiled with XLA's defaults (conftest.py compiles the rest of
+    # the suite for compile speed).
+    _random_poses_give_no_nan(dtype, n, grad_every=40, compiler_options=RUN_TIME_COMPILER_OPTIONS)
+
+
+def _random_poses_give_no_nan(dtype, n, grad_every, compiler_options):
     _, geometry = baked("cup")
     geometry = geometry.astype(dtype)
     rng = np.random.default_rng(0)
-    n = int(os.environ.get("JAXWORK_NAN_POSES", 10_000))
     centers = jnp.asarray(rng.uniform(-0.07, 0.07, size=(n, 3)), dtype)
     rotations = jax.vmap(jaxlie.SO3.exp)(jnp.asarray(rng.normal(size=(n, 3)) * 2, dtype))
     widths = jnp.asarray(rng.uniform(0.0, 0.085, size=n), dtype)
@@ -188,15 +206,21 @@ def test_ten_thousand_random_poses_give_no_nan(dtype):
         return (jnp.sum(p.center_of_pressure) + jnp.sum(p.normal_wrench()) + jnp.sum(s.A_scaled) * 1e-3
                 + jnp.sum(p.area))
 
-    # Values for all poses in vmapped chunks; gradients of every 40th pose (250 per dtype keep the suite within
-    # budget) as one vmapped batch (the limit-surface fit's single eigh keeps the batched chain clear of the
-    # jaxlib 0.10.2 LAPACK deadlock; see tests/conftest.py).
-    # Run time, not compile time, dominates here: compiled with XLA's defaults (conftest.py compiles the rest of
-    # the suite for compile speed).
+    # Values for all poses in vmapped chunks; gradients of every `grad_every`-th pose (at 10,000 poses, 250 per
+    # dtype keep the slow tier within budget) as one vmapped batch (the limit-surface fit's single eigh keeps the
+    # batched chain clear of the jaxlib 0.10.2 LAPACK deadlock; see tests/conftest.py).
     def compiled(fn, *args):
-        return jax.jit(fn).lower(*args).compile(compiler_options=RUN_TIME_COMPILER_OPTIONS)
+        return jax.jit(fn).lower(*args).compile(compiler_options=compiler_options)
 
     zero = jnp.zeros(6, dtype)
+    if grad_every == 1:  # values and gradients of every pose, in one program
+        both = compiled(jax.vmap(jax.value_and_grad(scalar), in_axes=(None, 0, 0, 0)), zero, centers, rotations,
+                        widths)
+        v, g = both(zero, centers, rotations, widths)
+        assert v.dtype == g.dtype == dtype and g.shape == (n, 6)
+        assert bool(jnp.all(jnp.isfinite(v))) and bool(jnp.all(jnp.isfinite(g))), np.flatnonzero(
+            ~np.all(np.isfinite(np.asarray(g)), axis=1))
+        return
     size = min(n, 1000)
     pad = -n % size  # rows repeated from the start so that every chunk is whole: one compiled program
     poses = jax.tree.map(lambda x: jnp.concatenate([x, x[:pad]]), (centers, rotations, widths))
@@ -204,10 +228,10 @@ def test_ten_thousand_random_poses_give_no_nan(dtype):
     for start in range(0, n, size):
         v = values(zero, *jax.tree.map(lambda x, s=start: x[s:s + size], poses))
         assert v.dtype == dtype and bool(jnp.all(jnp.isfinite(v)))
-    sparse = jax.tree.map(lambda x: x[::40], (centers, rotations, widths))
+    sparse = jax.tree.map(lambda x: x[::grad_every], (centers, rotations, widths))
     g = compiled(jax.vmap(jax.grad(scalar), in_axes=(None, 0, 0, 0)), zero, *sparse)(zero, *sparse)
-    assert g.dtype == dtype and g.shape == (len(range(0, n, 40)), 6)
-    assert bool(jnp.all(jnp.isfinite(g))), np.flatnonzero(~np.all(np.isfinite(np.asarray(g)), axis=1)) * 40
+    assert g.dtype == dtype and g.shape == (len(range(0, n, grad_every)), 6)
+    assert bool(jnp.all(jnp.isfinite(g))), np.flatnonzero(~np.all(np.isfinite(np.asarray(g)), axis=1)) * grad_every
 
 
 def test_float32_patches_match_float64():

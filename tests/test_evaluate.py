@@ -12,6 +12,7 @@ import pytest
 import jaxwork
 from jaxwork import evaluate
 from jaxwork.errors import JaxworkError
+from jaxwork.stiffness import write_stiffness_json
 
 # ---------------------------------------------------------------------------------------------- statistics
 
@@ -163,22 +164,16 @@ def test_roc_auc_is_the_pairwise_win_rate_with_ties_counting_half():
 
 
 @pytest.fixture(scope="module")
-def cup():
-    return jaxwork.cup()
-
-
-@pytest.fixture(scope="module")
-def grasps(cup):
-    """8 antipodal grasps on the cup: parameters (8, 7) and widths (8,), float64 numpy."""
-    g = jaxwork.sample_grasps(cup, 8, seed=0)
-    return np.asarray(g.T_object_gripper.wxyz_xyz, np.float64), np.asarray(g.width, np.float64)
+def grasps(cup_grasps):
+    """The suite's 8 antipodal cup grasps (tests/conftest.py): parameters (8, 7) and widths (8,), float64 numpy."""
+    return np.asarray(cup_grasps.T_object_gripper.wxyz_xyz, np.float64), np.asarray(cup_grasps.width, np.float64)
 
 
 def write_dataset(folder, cup, rows, objects=(("cup", 0.1, 0.5),), extra_lines=()):
     """A dataset folder with the cup's mesh and stiffness under each (name, mass, friction) of ``objects``."""
     (folder / "objects").mkdir(parents=True)
     cup.mesh.export(folder / "objects" / "cup.obj")
-    cup.stiffness.to_json(folder / "objects" / "cup.stiffness.json")
+    write_stiffness_json(cup.stiffness, folder / "objects" / "cup.stiffness.json")
     for name, mass, friction in objects:
         spec = {"mesh": "cup.obj", "stiffness": "cup.stiffness.json", "mass": mass,
                 "center_of_mass": cup.center_of_mass.tolist(), "friction": friction}
@@ -347,7 +342,9 @@ def test_score_dataset_scatters_each_object_groups_scores_back_to_its_rows(score
         direct = jaxwork.score(dataset.objects[name], g, "lift", friction=friction, num_perturbations=2, seed=0,
                                gripper=gripper, progress=False)
         for metric in evaluate.METRICS:
+            assert getattr(direct, metric).dtype == jnp.float32  # float32 grasps in, float32 scores out
             np.testing.assert_allclose(scores[metric][k::2], np.asarray(getattr(direct, metric)), atol=1e-6)
+        assert direct.forces.dtype == direct.total_force.dtype == jnp.float32
     # The heavier, more slippery object needs more force: never a higher q_f.
     assert np.all(scores["q_f"][1::2] <= scores["q_f"][0::2] + 1e-6) and np.any(scores["q_f"][1::2] < 1)
 
@@ -366,6 +363,15 @@ def test_evaluate_command_prints_the_table_and_json_last_and_writes_the_roc(scor
     assert roc.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_evaluate_command_missing_dataset_is_one_sentence_and_exit_2_in_process(tmp_path, capsys):
+    assert evaluate.main([str(tmp_path / "missing"), "--json"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and "does not exist" in lines[0] and "Traceback" not in captured.err
+
+
+@pytest.mark.slow  # a subprocess: the entry point
 def test_evaluate_command_missing_dataset_is_one_sentence_and_exit_2(tmp_path):
     result = subprocess.run([sys.executable, "-m", "jaxwork.evaluate", str(tmp_path / "missing"), "--json"],
                             capture_output=True, text=True, timeout=300)

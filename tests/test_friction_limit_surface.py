@@ -121,7 +121,7 @@ def test_friction_gradients_check():
             **{**patch.__dict__, "points": points})), twists, MU)
 
     bumpy = patch.points.at[:, 2].add(0.001 * jnp.sin(300 * patch.points[:, 0]))
-    check_grads(f, (bumpy,), order=1, modes=("fwd", "rev"), eps=1e-7)
+    check_grads(jax.jit(f), (bumpy,), order=1, modes=("fwd", "rev"), eps=1e-7)
 
 
 def test_empty_patch_gives_finite_surface_and_gradients():
@@ -134,7 +134,7 @@ def test_empty_patch_gives_finite_surface_and_gradients():
         s = patch_limit_surface(empty.__class__(**{**empty.__dict__, "points": points}), twists, MU)
         return jnp.sum(s.A_scaled) + s.residual
 
-    value, grad = jax.value_and_grad(f)(empty.points)
+    value, grad = jax.jit(jax.value_and_grad(f))(empty.points)
     assert np.isfinite(value) and np.all(np.isfinite(grad))
     assert not bool(patch_limit_surface(empty, twists, MU).valid)
 

@@ -1,28 +1,17 @@
 """Object loading and validation, built-in objects (geometry facts checked by ray casts), paper objects."""
 
 import json
-import re
 import warnings
-from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
+from helpers import PAPER_DATA, assert_one_sentence
 
 from jaxwork.errors import JaxworkError
 from jaxwork.objects import DEFAULT_STIFFNESS, ObjectModel, bottle, box, cup, load_object, paper_object
-from jaxwork.stiffness import RIGID_THRESHOLD, StiffnessMap
-
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "paper-objects"
-
-
-def assert_one_sentence(error: pytest.ExceptionInfo, *words: str) -> None:
-    msg = str(error.value)
-    assert "\n" not in msg and msg.endswith("."), msg
-    assert re.search(r"[.!?]\s+[A-Z]", msg) is None, f"more than one sentence: {msg}"
-    for w in words:
-        assert w.lower() in msg.lower(), f"{w!r} not in {msg!r}"
+from jaxwork.stiffness import RIGID_THRESHOLD, StiffnessMap, write_stiffness_json
 
 
 def hits(mesh, origin, direction):
@@ -38,14 +27,9 @@ def unit_box_mesh():
 # ---------------------------------------------------------------------------------------------- built-ins
 
 
-@pytest.fixture(scope="module")
-def the_cup():
-    return cup()
-
-
-def test_cup_is_a_watertight_shell_of_the_paper_cup_size(the_cup):
-    mesh = the_cup.mesh
-    assert isinstance(the_cup, ObjectModel) and the_cup.mass == 0.1
+def test_cup_is_a_watertight_shell_of_the_paper_cup_size(cup):
+    mesh = cup.mesh
+    assert isinstance(cup, ObjectModel) and cup.mass == 0.1
     assert mesh.is_watertight and mesh.volume > 0
     np.testing.assert_allclose(mesh.extents, [0.075, 0.075, 0.11], rtol=0.05)
     np.testing.assert_allclose(mesh.bounds[:, 2], [-0.055, 0.055], atol=1e-4)
@@ -54,23 +38,23 @@ def test_cup_is_a_watertight_shell_of_the_paper_cup_size(the_cup):
     assert 0.8e-5 < mesh.volume < 1.6e-5
 
 
-def test_cup_wall_is_half_a_millimetre(the_cup):
+def test_cup_wall_is_half_a_millimetre(cup):
     # From the axis at mid-height the ray leaves the cavity through the inner then the outer wall.
-    d = hits(the_cup.mesh, [0.0, 0.0, 0.0], [1.0, 0.0, 0.0])
+    d = hits(cup.mesh, [0.0, 0.0, 0.0], [1.0, 0.0, 0.0])
     assert len(d) == 2
     assert d[1] - d[0] == pytest.approx(0.0005, abs=0.05e-3)
     assert d[1] == pytest.approx((0.026 + 0.0375) / 2, abs=5e-4)  # the wall tapers linearly
 
 
-def test_cup_is_open_at_the_top(the_cup):
+def test_cup_is_open_at_the_top(cup):
     # Straight down (just off the axis): the first surface is the inside of the bottom, not a lid.
-    d = hits(the_cup.mesh, [0.001, 0.0007, 0.2], [0.0, 0.0, -1.0])
+    d = hits(cup.mesh, [0.001, 0.0007, 0.2], [0.0, 0.0, -1.0])
     assert 0.2 - d[0] == pytest.approx(-0.0545, abs=0.05e-3)
     assert d[1] - d[0] == pytest.approx(0.0005, abs=0.05e-3)
 
 
-def test_cup_stiffness_softer_at_rim_than_base(the_cup):
-    smap = the_cup.stiffness
+def test_cup_stiffness_softer_at_rim_than_base(cup):
+    smap = cup.stiffness
     z, s = smap.locations[:, 2], smap.stiffness
     assert len(smap) == 80 and len(np.unique(np.round(z, 6))) == 10
     assert s[z == z.max()].max() < s[z == z.min()].min()
@@ -78,9 +62,9 @@ def test_cup_stiffness_softer_at_rim_than_base(the_cup):
     rim = float(smap.stiffness_at(jnp.array([0.0375, 0.0, 0.054])))
     base = float(smap.stiffness_at(jnp.array([0.0265, 0.0, -0.05])))
     assert rim < 600 < 2000 < base
-    _, dist, _ = trimesh.proximity.closest_point(the_cup.mesh, smap.locations)
+    _, dist, _ = trimesh.proximity.closest_point(cup.mesh, smap.locations)
     assert dist.max() < 1e-4  # measured on the outer surface
-    assert -0.02 < the_cup.center_of_mass[2] < 0.0  # towels in the lower part of the cup
+    assert -0.02 < cup.center_of_mass[2] < 0.0  # towels in the lower part of the cup
 
 
 def test_bottle_cap_rigid_body_soft():
@@ -179,7 +163,7 @@ def test_stiffness_from_json_and_csv_paths(tmp_path):
     mesh = unit_box_mesh()
     on_surface = np.array([[0.02, 0.0, 0.0], [-0.02, 0.0, 0.0]])
     json_path = tmp_path / "s.json"
-    StiffnessMap.from_points(on_surface, [1500.0, 2500.0]).to_json(json_path)
+    write_stiffness_json(StiffnessMap.from_points(on_surface, [1500.0, 2500.0]), json_path)
     np.testing.assert_array_equal(
         load_object(mesh, mass=0.1, stiffness=json_path).stiffness.stiffness, [1500, 2500]
     )
@@ -349,15 +333,15 @@ PAPER = {  # README of the shared data: faces, extents (m), stiffness points
 
 @pytest.fixture(scope="module")
 def data_dir():
-    if not DATA.is_dir():
-        pytest.skip(f"shared paper data not found at {DATA} (absent in a fresh clone)")
-    return DATA
+    if not PAPER_DATA.is_dir():
+        pytest.skip(f"shared paper data not found at {PAPER_DATA} (absent in a fresh clone)")
+    return PAPER_DATA
 
 
 @pytest.mark.parametrize("name", list(PAPER))
 def test_paper_objects_load(data_dir, name):
     faces, extents, points = PAPER[name]
-    o = paper_object(name)
+    o = paper_object(name, data_dir=data_dir)
     assert o.name == name and o.mass > 0 and o.mesh.is_watertight
     assert len(o.mesh.faces) == faces
     np.testing.assert_allclose(o.mesh.extents, extents, atol=1e-3)
@@ -370,7 +354,7 @@ def test_paper_objects_load(data_dir, name):
 
 
 def test_paper_cup_stiffness_range(data_dir):
-    s = paper_object("plastic_cup").stiffness
+    s = paper_object("plastic_cup", data_dir=data_dir).stiffness
     values = [float(s.stiffness_at(jnp.asarray(p))) for p in s.locations[::7]]
     np.testing.assert_allclose(values, s.stiffness[::7], rtol=1e-3)  # neighbours ~1 cm apart
     assert 436 < min(values) and max(values) < 2527

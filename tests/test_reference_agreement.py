@@ -1,23 +1,21 @@
 """The JAX contact / friction / limit-surface path against the independent numpy references in `reference.py`,
-on antipodal grasps sampled by `sampling.py` (built-in cup, and the paper's objects from ../shared/data).
+on antipodal grasps sampled by `sampling.py`: the fast tier on a few cup grasps, the slow tier (``reference``)
+on 200 grasps of the built-in cup and of each of the paper's objects (../shared/data).
 
 Run with ``pytest -s`` to see the measured agreement.
 """
-
-import os
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import jaxlie
 import numpy as np
 import pytest
+from helpers import object_named
 
 from jaxwork.contact import bake_mesh, grasp_patches
 from jaxwork.friction import friction_wrenches, patch_length, sample_screw_twists
 from jaxwork.gripper import Grasp, ParallelJawGripper
 from jaxwork.limit_surface import fit_limit_surface
-from jaxwork.objects import cup, paper_object
 from jaxwork.reference import (
     reference_fit_residual,
     reference_friction_wrenches,
@@ -27,9 +25,8 @@ from jaxwork.reference import (
 )
 from jaxwork.sampling import perturbed_poses, poses_from_contacts, sample_antipodal_grasps, se3_exp
 
-NUM_GRASPS = 200
-PAPER_DATA = Path(os.environ.get("JAXWORK_DATA")
-                  or Path(__file__).resolve().parents[2] / "shared" / "data" / "paper-objects")
+NUM_GRASPS = 200  # per object, slow tier
+NUM_FAST = 12  # the cup, fast tier
 
 
 @pytest.fixture(scope="module")
@@ -44,12 +41,7 @@ def baked(gripper):
 
     def get(name):
         if name not in cache:
-            if name == "cup":
-                obj = cup()
-            else:
-                if not PAPER_DATA.is_dir():
-                    pytest.skip(f"paper-objects data folder {PAPER_DATA} is absent (shared test data)")
-                obj = paper_object(name, data_dir=PAPER_DATA)
+            obj = object_named(name)  # skips without the shared data
             cache[name] = (obj, bake_mesh(obj.mesh, gripper))
         return cache[name]
 
@@ -64,11 +56,20 @@ def _angle_deg(a, b):
     return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1)))
 
 
+def test_patches_of_a_few_cup_grasps_agree_with_embree_reference(baked, gripper):
+    _compare_patches(*baked("cup"), gripper, "cup", NUM_FAST)
+
+
+@pytest.mark.reference
 @pytest.mark.parametrize("name", ["cup", "plastic_cup", "shampoo", "box"])
 def test_patches_agree_with_embree_reference(baked, gripper, name):
-    obj, geometry = baked(name)
-    poses, widths, _ = sample_antipodal_grasps(obj.mesh, NUM_GRASPS, gripper, seed=0)
-    assert len(poses) == NUM_GRASPS
+    _compare_patches(*baked(name), gripper, name, NUM_GRASPS)
+
+
+def _compare_patches(obj, geometry, gripper, name, num):
+    """``num`` antipodal grasps and half of them perturbed twice: JAX patches against Embree's, jaw by jaw."""
+    poses, widths, _ = sample_antipodal_grasps(obj.mesh, num, gripper, seed=0)
+    assert len(poses) == num
     # Plus the kind of pose the scorer sees: two perturbations each of half of them.
     shaken, shaken_widths = perturbed_poses(poses[::2], 2, widths=widths[::2], seed=1)
     poses, widths = np.concatenate([poses, shaken]), np.concatenate([widths, shaken_widths])
@@ -94,17 +95,19 @@ def test_patches_agree_with_embree_reference(baked, gripper, name):
     overflow = np.mean(np.asarray(patches.culling_overflow))
     p95 = {k: float(np.percentile(v, 95)) for k, v in
            (("area", area_err), ("cop", cop_err), ("normal", normal_err), ("travel", travel_err))}
-    print(f"\n[{name}] {len(poses)} grasps ({NUM_GRASPS} antipodal + perturbed), {both.sum()} jaws touching "
+    print(f"\n[{name}] {len(poses)} grasps ({num} antipodal + perturbed), {both.sum()} jaws touching "
           f"in both; p95: area rel "
           f"{p95['area']:.2e}, CoP {p95['cop'] * 1e3:.2e} mm, mean normal {p95['normal']:.2e} deg, travel "
           f"{p95['travel'] * 1e3:.2e} mm; touch agreement {touch_agree:.4f}, too_wide agreement "
           f"{wide_agree:.4f}, sample mask agreement {mask_agree:.5f}, culling_overflow rate {overflow:.4f}, "
           f"too_wide rate {np.mean(np.asarray(patches.too_wide)):.3f}")
 
-    assert both.sum() >= NUM_GRASPS  # most jaws touch: the comparison is not vacuous
-    assert touch_agree >= 0.99
-    assert wide_agree >= 0.99
-    assert overflow <= 0.01
+    assert both.sum() >= num  # most jaws touch: the comparison is not vacuous
+    jaws = touch_jax.size
+    allowed = max(0.01, 1.5 / jaws)  # 1 % (of 600 jaws), or one jaw of a few
+    assert touch_agree >= 1 - allowed
+    assert wide_agree >= 1 - allowed
+    assert overflow <= allowed
     assert p95["area"] <= 0.05
     assert p95["cop"] <= 0.5e-3
     assert p95["normal"] <= 2.0

@@ -1,18 +1,16 @@
 """The slow reference scoring pipeline (`reference.reference_score`) and its numpy stiffness interpolation.
 
-The scores are checked against the analytic two-pad lift of the built-in box (DESIGN §Testing: a grip of
-``m g / μ``) with work and qualities worked out by hand from the metric definitions (DESIGN §7), and the
+The scores are checked against the analytic two-pad lift of the built-in box (a grip of
+``m g / μ``) with work and qualities worked out by hand from the metric definitions (Xu et al. 2020, Eq. 2–3), and the
 stiffness against the JAX `StiffnessMap.stiffness_at` in float64.
 """
-
-import os
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
+from helpers import NO_PAPER_DATA, PAPER_DATA
 
 from jaxwork.friction import sample_screw_twists
 from jaxwork.gripper import ParallelJawGripper
@@ -27,8 +25,6 @@ from jaxwork.reference import (
 from jaxwork.sampling import poses_from_contacts
 from jaxwork.stiffness import RIGID_STIFFNESS_VALUE, RIGID_THRESHOLD, StiffnessMap
 
-PAPER_DATA = Path(os.environ.get("JAXWORK_DATA")
-                  or Path(__file__).resolve().parents[2] / "shared" / "data" / "paper-objects")
 MU, G = 0.5, 9.81
 BOX_EXTENTS = (0.066, 0.041, 0.08)  # the built-in box's default
 FACE_STIFFNESS = 3000.0  # the built-in box's measured value at the centre of a wide (±y) face; its smallest
@@ -151,7 +147,7 @@ def test_stiffness_matches_jax_on_the_cup():
 
 def test_stiffness_at_rigid_points_of_the_paper_box():
     if not PAPER_DATA.is_dir():
-        pytest.skip(f"paper-objects data folder {PAPER_DATA} is absent (shared test data)")
+        pytest.skip(NO_PAPER_DATA)
     smap = paper_object("box", data_dir=PAPER_DATA).stiffness
     values = np.asarray(smap.stiffness)
     rigid = np.asarray(smap.locations)[values >= RIGID_THRESHOLD]

@@ -5,9 +5,9 @@ import json
 
 import jax
 import jax.numpy as jnp
-import jaxlie
 import numpy as np
 import pytest
+from helpers import stack, take
 
 import jaxwork as jw
 from jaxwork.errors import JaxworkError
@@ -18,26 +18,16 @@ from jaxwork.tasks import GRAVITY, Task
 SMALL = dict(num_perturbations=2, chunk_size=8, progress=False)  # one compiled shape: 4 grasps × 2 perturbations
 
 
-def stack(*grasps):
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *grasps)
-
-
 def box_grasps(box, dtype):
     """Pads on the two 66 × 80 mm faces of the built-in box, centred on its centre of mass (closing along y)."""
     c = jnp.asarray(box.center_of_mass, dtype)
-    return stack(*(jw.Grasp.from_axis(c, jnp.array([0.0, 1.0, 0.0], dtype), a, 0.041 + 0.01) for a in (0.0, 0.7)))
+    return stack([jw.Grasp.from_axis(c, jnp.array([0.0, 1.0, 0.0], dtype), a, 0.041 + 0.01) for a in (0.0, 0.7)])
 
 
-@pytest.fixture(scope="module")
-def cup_grasps():
-    cup = jw.cup()
-    poses, widths, _ = jw.sample_antipodal_grasps(cup.mesh, 8, seed=5)
-    return cup, jw.Grasp(jaxlie.SE3.from_matrix(jnp.asarray(poses)), jnp.asarray(widths))
-
-
-@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+@pytest.mark.parametrize("dtype", [jnp.float64, pytest.param(jnp.float32, marks=pytest.mark.slow)])
 def test_box_held_at_its_centre_needs_mg_over_mu(dtype):
-    """DESIGN §Testing: two flat pads lifting a box at its centre of mass need a total grip of m g / μ."""
+    # float32 in, float32 out is checked fast by tests/test_evaluate.py (`score` on float32 grasps).
+    """Analytic: two flat pads lifting a box at its centre of mass need a total grip of m g / μ."""
     box = jw.box()
     s = jw.score(box, box_grasps(box, dtype), "lift", num_perturbations=0, friction=0.5, chunk_size=8,
                  progress=False)
@@ -57,11 +47,11 @@ def test_box_held_at_its_centre_needs_mg_over_mu(dtype):
     np.testing.assert_allclose(s.q_w, 1 - W / norm.max_work, rtol=1e-5)
 
 
-def test_a_grasp_that_misses_scores_zero_without_nan(cup_grasps):
-    cup, grasps = cup_grasps
+def test_a_grasp_that_misses_scores_zero_without_nan(cup, cup_grasps):
+    grasps = cup_grasps
     far = jw.Grasp.from_axis(jnp.array([1.0, 1.0, 1.0]), jnp.array([1.0, 0.0, 0.0]))
     closed = jw.Grasp.from_axis(jnp.zeros(3), jnp.array([1.0, 0.0, 0.0]), width=0.0001)  # jaws inside the cup
-    g = stack(far, closed, jax.tree.map(lambda x: x[0], grasps))
+    g = stack([far, closed, take(grasps, 0)])
     s = jw.score(cup, g, "lift-rotate", **SMALL)
     for leaf in jax.tree.leaves(s):
         assert np.all(np.isfinite(np.asarray(leaf, np.float64)))
@@ -69,9 +59,9 @@ def test_a_grasp_that_misses_scores_zero_without_nan(cup_grasps):
     assert not np.any(np.asarray(s.resisted)[0])
 
 
-def test_chunking_and_grasp_order_change_nothing(cup_grasps):
+def test_chunking_and_grasp_order_change_nothing(cup, cup_grasps):
     """Every grasp meets the same perturbation draws, whatever batch or chunk it lands in."""
-    cup, grasps = cup_grasps
+    grasps = cup_grasps
     whole = jw.score(cup, grasps, "lift", **SMALL)
     # Six grasps, reversed: other chunk boundaries, other neighbours, a padded last chunk; same compiled shape.
     reversed_ = jw.score(cup, jax.tree.map(lambda x: x[5::-1], grasps), "lift", **SMALL)
@@ -80,8 +70,8 @@ def test_chunking_and_grasp_order_change_nothing(cup_grasps):
                                    rtol=1e-7, atol=1e-9, err_msg=name)
 
 
-def test_tasks_share_contacts_and_match_separate_calls(cup_grasps):
-    cup, grasps = cup_grasps
+def test_tasks_share_contacts_and_match_separate_calls(cup, cup_grasps):
+    grasps = cup_grasps
     both = score_tasks(cup, grasps, [Task.lift(), Task.lift_and_rotate()], **SMALL)
     alone = jw.score(cup, grasps, Task.lift_and_rotate(), **SMALL)
     np.testing.assert_allclose(both["lift-rotate"].q_w, alone.q_w, rtol=1e-7)
@@ -91,10 +81,10 @@ def test_tasks_share_contacts_and_match_separate_calls(cup_grasps):
     assert alone.forces.shape == (8, 2, 3, 2) and alone.pose_q_w.shape == (8, 3)
 
 
-def test_physical_properties(cup_grasps):
+def test_physical_properties(cup, cup_grasps):
     """Doubling the mass doubles the force (within bounds); more friction never needs more force; a stiffer
     object never needs more work."""
-    cup, grasps = cup_grasps
+    grasps = cup_grasps
     base = jw.score(cup, grasps, "lift", **SMALL)
     heavy = jw.score(dataclasses.replace(cup, mass=2 * cup.mass), grasps, "lift", **SMALL)
     grippy = jw.score(cup, grasps, "lift", friction=0.8, **SMALL)
@@ -110,8 +100,8 @@ def test_physical_properties(cup_grasps):
     assert np.all(np.asarray(stiff.work)[held] < np.asarray(base.work)[held])
 
 
-def test_nominal_only_and_bad_input(cup_grasps):
-    cup, grasps = cup_grasps
+def test_nominal_only_and_bad_input(cup, cup_grasps):
+    grasps = cup_grasps
     s = jw.score(cup, grasps, "lift", num_perturbations=0, chunk_size=8, progress=False)  # the box's shape
     assert s.total_force.shape == (8, 1, 1) and set(np.unique(np.asarray(s.q_r))) <= {0.0, 1.0}
     with pytest.raises(JaxworkError, match="positive"):
@@ -125,10 +115,10 @@ def test_nominal_only_and_bad_input(cup_grasps):
 
 
 @pytest.mark.parametrize("suffix", [".json", ".csv", ".npz"])
-def test_saved_tables_read_back_as_grasps(cup_grasps, tmp_path, suffix):
+def test_saved_tables_read_back_as_grasps(cup, cup_grasps, tmp_path, suffix):
     from jaxwork.cli import read_grasps
 
-    cup, grasps = cup_grasps
+    grasps = cup_grasps
     s = jw.score(cup, grasps, "lift", **SMALL)
     path = tmp_path / f"scores{suffix}"
     s.save(path)
@@ -146,11 +136,11 @@ def test_saved_tables_read_back_as_grasps(cup_grasps, tmp_path, suffix):
     assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]  # nothing half-written left behind
 
 
-def test_two_pass_solve_equals_one_pass(cup_grasps, monkeypatch):
+def test_two_pass_solve_equals_one_pass(cup, cup_grasps, monkeypatch):
     """The first pass stops every lane at FIRST_PASS_ITERATIONS; the unconverged are solved again in full."""
     from jaxwork import scoring
 
-    cup, grasps = cup_grasps
+    grasps = cup_grasps
     one = jw.score(cup, grasps, "lift-rotate", **SMALL)
     monkeypatch.setattr(scoring, "FIRST_PASS_ITERATIONS", 6)  # forces a second pass on most lanes
     two = jw.score(cup, grasps, "lift-rotate", **SMALL)

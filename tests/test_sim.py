@@ -1,4 +1,7 @@
-"""The MuJoCo oracle obeys Coulomb friction, and its stiffness acquisition finds the rim softer than the wall."""
+"""The MuJoCo oracle obeys Coulomb friction, and its stiffness acquisition finds the rim softer than the wall.
+
+Trials, the dataset runner and the rim/wall acquisitions are the slow tier (``sim``); one squeeze, the shell's
+geometry and the argument checks are fast."""
 
 import math
 
@@ -31,6 +34,7 @@ def _lift(scene, force):
                      hold_time=0.2)
 
 
+@pytest.mark.sim
 def test_lift_starts_to_hold_at_the_coulomb_force(tumbler):
     """Two pads of friction μ hold a cup of mass m from slipping once each presses with mg / (2μ): a trial
     25 % below slips, one 25 % above does not (bracketing the threshold within 25 %)."""
@@ -44,7 +48,7 @@ def test_lift_starts_to_hold_at_the_coulomb_force(tumbler):
     assert above["lifted"] > 0.045
 
 
-def test_pads_do_not_sink_into_the_wall(tumbler):
+def test_pads_do_not_sink_into_the_wall(tumbler):  # fast: one 20 N squeeze, no trial
     """With the stiff contact parameters, the pads' overlap with the wall is a small fraction of how far
     the wall deflects (with MuJoCo's default softness the jaws sank 2 mm without deforming the wall)."""
     m = measure(tumbler, 0.06, 0.0, force=20.0)
@@ -53,6 +57,7 @@ def test_pads_do_not_sink_into_the_wall(tumbler):
     assert m.penetration < 0.05 * (m.L_s - m.L_e)
 
 
+@pytest.mark.sim
 def test_open_rim_is_softer_than_mid_wall():
     shell = CupShell("cup", 0.027, 0.038, 0.111, 0.0006, mass=0.1)
     scene = Scene(shell)
@@ -88,6 +93,7 @@ def test_bad_inputs_are_named():
         run_trial(Scene(CupShell(sections=8, rings=3)), np.eye(4), 0.05, task="throw")
 
 
+@pytest.mark.sim
 def test_runner_plans_runs_and_resumes(tmp_path):
     """plan → run writes one row per planned trial (with the outcome and the executed pose); a rerun skips
     what is done, and the rows are what `jaxwork.evaluate.load_dataset` reads."""
@@ -95,14 +101,15 @@ def test_runner_plans_runs_and_resumes(tmp_path):
 
     from jaxwork import evaluate
     from jaxwork.sim import runner
-    from jaxwork.stiffness import StiffnessMap
+    from jaxwork.stiffness import StiffnessMap, write_stiffness_json
 
     shell = CupShell("coarse_cup", 0.03, 0.034, 0.08, 0.0008, mass=0.1, sections=12, rings=5)
     objects = tmp_path / "objects"
     objects.mkdir()
     shell.mesh().export(objects / "coarse_cup.obj")
     r = float(shell.outer_radius(0.04))
-    StiffnessMap.from_points([[r, 0, 0.04], [-r, 0, 0.04]], [3000.0, 3000.0]).to_json(objects / "coarse.json")
+    smap = StiffnessMap.from_points([[r, 0, 0.04], [-r, 0, 0.04]], [3000.0, 3000.0])
+    write_stiffness_json(smap, objects / "coarse.json")
     (objects / "coarse_cup.json").write_text(json.dumps({
         "mesh": "coarse_cup.obj", "stiffness": "coarse.json", "mass": shell.mass, "center_of_mass": None,
         "friction": shell.friction, "shell": shell.to_dict()}))
@@ -119,6 +126,7 @@ def test_runner_plans_runs_and_resumes(tmp_path):
     assert len(evaluate.load_dataset(tmp_path)) == 2
 
 
+@pytest.mark.slow  # subprocesses
 def test_command_line_help_documents_the_runner():
     import subprocess
     import sys

@@ -1,4 +1,4 @@
-"""The minimal-force solver (DESIGN §6) against analytic cases and properties (DESIGN §Testing).
+"""The minimal-force solver (Xu et al. 2020, Eq. 1) against analytic cases and properties.
 
 * Two flat disk pads lifting a box: the exact ellipsoid of a uniform disk (force ``μN``, torsion ``(2/3)μNR``)
   needs ``mg/μ`` with the centre of mass between the pads and ``2 sqrt((mg/2μ)² + (3mgd/4μR)²)`` with it
@@ -19,6 +19,24 @@ import jax.numpy as jnp
 import jaxlie
 import numpy as np
 import pytest
+from helpers import (
+    F_MAX,
+    LENGTH,
+    MU,
+    RADIUS,
+    WEIGHT,
+    WIDTH,
+    all_finite,
+    assert_result_dtypes,
+    disk_A_scaled,
+    disk_problem,
+    host,
+    lift_total,
+    nonfinite,
+    solve_one,
+    stack,
+    take,
+)
 from jax.test_util import check_grads
 from scipy.spatial.transform import Rotation
 
@@ -36,11 +54,7 @@ F64 = jnp.float64
 ELLIPSOID = SolverOptions()
 LINEARIZED = SolverOptions(model="linearized", num_directions=64)
 
-# Two-disk lift.
-MASS, G, MU, RADIUS, WIDTH, F_MAX = 0.3, 9.81, 0.5, 0.01, 0.06, 235.0
-WEIGHT = MASS * G
-LENGTH = RADIUS / np.sqrt(2.0)
-STIFF = 1e12
+# Two-disk lift (tests/helpers.py).
 PUSH, PULL = 2.0, 2.0  # single-contact case: normal push (N) and tangential pull (N), PULL = 2 μ PUSH
 OFFSETS = (0.0, 0.005, 0.01, 0.03)
 
@@ -55,7 +69,7 @@ DIFF_FIELDS = ("A_scaled", "normal_wrenches", "centers", "center_of_mass", "dist
 # Shared compiled functions
 
 
-_solve = jax.jit(solve_min_force, static_argnums=1)  # one problem
+_solve = solve_one  # one problem (tests/helpers.py: compiled once per worker for the solver tests)
 
 
 @functools.cache
@@ -100,49 +114,8 @@ def _batched_value_and_grad(options):
     return jax.jit(jax.value_and_grad(total, has_aux=True))
 
 
-def _take(tree, i):
-    return jax.tree.map(lambda x: x[i], tree)
-
-
-def _stack(trees):
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
-
-
-def _host(tree):
-    return jax.tree.map(np.asarray, tree)
-
-
-def _all_finite(tree) -> bool:
-    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree.leaves(tree)
-               if jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact))
-
-
 # ---------------------------------------------------------------------------------------------------------
 # Two-disk lift
-
-
-def disk_A_scaled(mu=MU, radius=RADIUS, length=LENGTH):
-    """Exact ellipsoid of a uniform disk with normal ``y``, scaled coordinates ``(force, torque / L)``."""
-    torsion = 1.0 / ((2.0 / 3.0) * mu * radius / length) ** 2
-    return np.diag([1.0 / mu**2, STIFF, 1.0 / mu**2, STIFF, torsion, STIFF])
-
-
-def disk_problem(offset=0.0, A=None, length_scale=(LENGTH, LENGTH), valid=(True, True), max_force=F_MAX,
-                 disturbance=(0.0, 0.0, -WEIGHT, 0.0, 0.0, 0.0), center_of_mass=None) -> GraspProblem:
-    """Pads at ``±y`` (centres ``(0, ±w/2, 0)``), the box's centre of mass at ``(offset, 0, 0)`` unless given."""
-    center_of_mass = (offset, 0.0, 0.0) if center_of_mass is None else center_of_mass
-    A = np.stack([disk_A_scaled()] * 2) if A is None else np.asarray(A)
-    return GraspProblem(
-        A_scaled=jnp.asarray(A, F64), length_scale=jnp.asarray(length_scale, F64),
-        centers=jnp.asarray([[0.0, WIDTH / 2, 0.0], [0.0, -WIDTH / 2, 0.0]], F64),
-        normal_wrenches=jnp.asarray([[0.0, -1.0, 0.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0, 0.0, 0.0]], F64),
-        valid=jnp.asarray(valid), center_of_mass=jnp.asarray(center_of_mass, F64),
-        disturbance=jnp.asarray(disturbance, F64), max_force=jnp.asarray(max_force, F64))
-
-
-def lift_total(offset):
-    """Analytic minimal total force: each pad lifts ``mg/2`` and twists ``mgd/2`` about its normal."""
-    return 2 * np.hypot(WEIGHT / (2 * MU), 3 * WEIGHT * offset / (4 * MU * RADIUS))
 
 
 def disk_patch(side, n=48):
@@ -175,7 +148,7 @@ def _fit_pads(patches):
 
 @pytest.fixture(scope="module")
 def fitted_pads():
-    patches = _stack([disk_patch(+1), disk_patch(-1)])
+    patches = stack([disk_patch(+1), disk_patch(-1)])
     return patches, _fit_pads(patches)
 
 
@@ -211,12 +184,12 @@ def disk_batch(fitted_pads):
                                                 jnp.asarray([0.0, 0.0, -WEIGHT, 0.0, 0.0, 0.0], F64), F_MAX)
     problems.update({name: disk_problem(**kw) for name, kw in DEGENERATE.items()})
     names = list(problems)
-    batch = _stack([problems[k] for k in names])
+    batch = stack([problems[k] for k in names])
     args, rest = _split(batch)
-    weights = _stack([_random_weights(2, seed=i) for i in range(len(names))])
+    weights = stack([_random_weights(2, seed=i) for i in range(len(names))])
     (_, results), grads = _batched_value_and_grad(ELLIPSOID)(args, rest, weights)
-    results, grads = _host(results), _host(grads)
-    return {k: (problems[k], _take(results, i), _take(grads, i)) for i, k in enumerate(names)}
+    results, grads = host(results), host(grads)
+    return {k: (problems[k], take(results, i), take(grads, i)) for i, k in enumerate(names)}
 
 
 def test_disk_surface_matches_reference():
@@ -253,42 +226,39 @@ def test_fitted_disk_surface_lift(disk_batch, offset):
     np.testing.assert_allclose(res.forces[0], res.forces[1], rtol=1e-3)
 
 
-def test_linearized_disk_below_ellipsoid_and_increasing(disk_batch):
+@pytest.mark.parametrize("directions", [(64, 256), pytest.param((64, 256, 1024), marks=pytest.mark.slow)],
+                         ids=["M64-256", "M64-1024"])
+def test_linearized_disk_below_ellipsoid_and_increasing(disk_batch, directions):
     """The M-hyperplane polytope contains the ellipsoid: it needs no more force, and more as M grows."""
     exact = disk_batch["exact_0.0"][1]
     problem = disk_problem(0.0)
     totals = []
-    for m in (64, 256, 1024):
+    for m in directions:
         res = _solve(problem, SolverOptions(model="linearized", num_directions=m))
         assert bool(res.resisted)
         assert float(res.total_force) <= WEIGHT / MU + float(res.bias_bound)
         assert float(res.total_force) <= float(exact.total_force) + float(res.bias_bound)
         totals.append(float(res.total_force))
     ratios = np.round(np.array(totals) * MU / WEIGHT, 4)
-    print(f"\nlinearised two-disk lift, Σ F / (mg/μ) for M = 64, 256, 1024: {ratios}")
-    assert totals[0] < totals[1] < totals[2]
-    assert totals[2] >= 0.9 * WEIGHT / MU
+    print(f"\nlinearised two-disk lift, Σ F / (mg/μ) for M = {directions}: {ratios}")
+    assert np.all(np.diff(totals) > 0)
+    assert totals[-1] >= (0.9 if directions[-1] >= 1024 else 0.85) * WEIGHT / MU
 
 
 # ---------------------------------------------------------------------------------------------------------
 # Degenerate problems: finite values and gradients
 
 
-def _nonfinite(tree):
-    return [k for k, v in vars(tree).items() if not _all_finite(v)] if hasattr(tree, "__dict__") else \
-        [i for i, v in enumerate(tree) if not _all_finite(v)]
-
-
 def _check_finite(entry):
     _, res, grads = entry
-    assert _all_finite(res), f"non-finite results: {_nonfinite(res)}"
-    assert _all_finite(grads), f"non-finite gradients w.r.t. {[DIFF_FIELDS[i] for i in _nonfinite(grads)]}"
+    assert all_finite(res), f"non-finite results: {nonfinite(res)}"
+    assert all_finite(grads), f"non-finite gradients w.r.t. {[DIFF_FIELDS[i] for i in nonfinite(grads)]}"
 
 
 @pytest.mark.parametrize("kind", ["missing_push", "missing_zero_A_push"])
 def test_missing_patch_holdable(disk_batch, kind):
     _, res, _ = disk_batch[kind]
-    assert _all_finite(res), res
+    assert all_finite(res), res
     assert bool(res.resisted)
     assert res.forces[1] == 0.0 and np.all(res.friction_wrenches[1] == 0.0)
     assert res.total_force == pytest.approx(2.0, rel=1e-5, abs=res.bias_bound)
@@ -297,7 +267,7 @@ def test_missing_patch_holdable(disk_batch, kind):
 @pytest.mark.parametrize("kind", ["missing_lift", "missing_zero_A_lift"])
 def test_missing_patch_cannot_lift(disk_batch, kind):
     _, res, _ = disk_batch[kind]
-    assert _all_finite(res), res
+    assert all_finite(res), res
     assert not bool(res.resisted)
     assert res.slack_fraction > 1e-3
     assert res.forces[1] == 0.0 and np.all(res.friction_wrenches[1] == 0.0)
@@ -434,8 +404,8 @@ def cup_results(cup_data):
                     **{"friction_0.3": cup_data["problems"][0.3], "friction_0.6": cup_data["problems"][0.6]})
     count = base.disturbance.shape[0]
     batch = jax.tree.map(lambda *xs: jnp.concatenate(xs), *(variants[k] for k in VARIANTS))
-    results = _host(_batched(ELLIPSOID)(batch))
-    out = {k: _take(results, slice(i * count, (i + 1) * count)) for i, k in enumerate(VARIANTS)}
+    results = host(_batched(ELLIPSOID)(batch))
+    out = {k: take(results, slice(i * count, (i + 1) * count)) for i, k in enumerate(VARIANTS)}
     resisted = out["base"].resisted
     print(f"\n{count} cup problems, {resisted.sum()} resisted; friction 0.3: {out['friction_0.3'].resisted.sum()}, "
           f"0.6: {out['friction_0.6'].resisted.sum()}")
@@ -446,7 +416,7 @@ def cup_results(cup_data):
 
 def test_results_finite(cup_results):
     for name in VARIANTS:
-        assert _all_finite(cup_results[name]), name
+        assert all_finite(cup_results[name]), name
 
 
 def test_doubling_disturbance_doubles_force(cup_results):
@@ -514,7 +484,7 @@ def _instances(cup_results, count, roomy=True):
 
 
 def _check_grads_on(cup_data, row, options, eps):
-    args, rest = _split(_take(cup_data["problems"][0.5], row))
+    args, rest = _split(take(cup_data["problems"][0.5], row))
     weights = _random_weights(2, seed=int(row))
 
     def f(*a):
@@ -568,27 +538,16 @@ def test_gradient_through_whole_chain(cup_data, cup_results):
 # dtypes, batching, bad input
 
 
-def assert_result_dtypes(res, dtype):
-    """Every float field of a `SolverResult` has ``dtype``; the verdict is bool, the counts integers."""
-    for name, value in vars(res).items():
-        if name == "resisted":
-            assert value.dtype == np.bool_, name
-        elif name in ("iterations", "result"):
-            assert np.issubdtype(value.dtype, np.integer), name
-        else:
-            assert value.dtype == dtype, name
-
-
 def test_float32_in_float32_out(cup_data, cup_results):
     row = _instances(cup_results, 1)[0]
-    problem = _take(cup_data["problems"][0.5], row)
+    problem = take(cup_data["problems"][0.5], row)
     problem32 = jax.tree.map(lambda x: x.astype(jnp.float32) if jnp.issubdtype(x.dtype, jnp.floating) else x, problem)
     res = _solve(problem32, ELLIPSOID)
     assert_result_dtypes(res, jnp.float32)
-    assert _all_finite(res)
+    assert all_finite(res)
     assert bool(res.resisted)
     # float32 may leave slack up to its resisted tolerance (1e-3 d), worth up to |∂ΣF/∂t| |slack| of force.
-    ref = _take(cup_results["base"], row)
+    ref = take(cup_results["base"], row)
     allowed = (1e-3 * ref.total_force + np.linalg.norm(ref.sensitivity) * np.linalg.norm(res.slack)
                + float(res.bias_bound) + ref.bias_bound)
     assert abs(float(res.total_force) - ref.total_force) <= allowed
@@ -613,16 +572,16 @@ def test_vmap_matches_single_calls(cup_results):
     """The flat batch of every cup variant (``(384,)``) and a nested ``(2, 3)`` vmap against one-problem calls."""
     batch, results = cup_results["batch"], cup_results["batch_results"]
     rows = np.array([16, 17, 40, 41, 10, 11])  # resisted and not
-    problems = _take(batch, rows)
-    singles = _host(_stack([_solve(_take(problems, i), ELLIPSOID) for i in range(len(rows))]))
-    _assert_same(_take(results, rows), singles)
-    nested = _host(_batched(ELLIPSOID, depth=2)(jax.tree.map(lambda x: x.reshape((2, 3) + x.shape[1:]), problems)))
+    problems = take(batch, rows)
+    singles = host(stack([_solve(take(problems, i), ELLIPSOID) for i in range(len(rows))]))
+    _assert_same(take(results, rows), singles)
+    nested = host(_batched(ELLIPSOID, depth=2)(jax.tree.map(lambda x: x.reshape((2, 3) + x.shape[1:]), problems)))
     assert nested.total_force.shape == (2, 3) and nested.friction_wrenches.shape == (2, 3, 2, 6)
     _assert_same(jax.tree.map(lambda x: x.reshape((6,) + x.shape[2:]), nested), singles)
 
 
 def test_stray_batch_dimension_raises(cup_data):
-    problems = _take(cup_data["problems"][0.5], slice(0, 3))
+    problems = take(cup_data["problems"][0.5], slice(0, 3))
     with pytest.raises(ValueError):
         _solve(problems, ELLIPSOID)
 

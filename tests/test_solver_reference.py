@@ -1,19 +1,19 @@
 """The JAX minimal-force solver (``"linearized"`` model) against scipy HiGHS (`reference.reference_min_force_lp`)
-on real grasp problems, and the HiGHS reference itself against the analytic two-disk lift (DESIGN §Testing).
+on real grasp problems, and the HiGHS reference itself against the analytic two-disk lift.
 
-Problems come from `sampling.sample_grasp_problems` on the built-in cup and the paper's plastic cup, shampoo
-bottle and box (../shared/data; without it the cup alone, with more grasps). Run with ``pytest -s`` to see the
-measured agreement.
+Problems come from `sampling.sample_grasp_problems`: the slow tier (``reference``) solves ≥ 1,000 on the
+built-in cup and the paper's plastic cup, shampoo bottle and box (../shared/data; without it the cup alone,
+with more grasps) in float64 and float32; the fast tier a few dozen on the cup. Run with ``pytest -s`` to see
+the measured agreement.
 """
 
-import os
-from pathlib import Path
 from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import PAPER_DATA, solve_one
 from scipy.optimize import linprog
 
 from jaxwork.errors import JaxworkError
@@ -23,10 +23,9 @@ from jaxwork.reference import reference_disk_limit_surface, reference_min_force_
 from jaxwork.sampling import sample_grasp_problems
 from jaxwork.solver import CONVERGED, GraspProblem, SolverOptions, solve_min_force
 
-PAPER_DATA = Path(os.environ.get("JAXWORK_DATA")
-                  or Path(__file__).resolve().parents[2] / "shared" / "data" / "paper-objects")
 NUM_DIRECTIONS = 64  # hyperplanes per contact: few, so that ~1,000 HiGHS solves stay fast (the default is 256)
-GRASPS, PERTURBATIONS = 40, 4  # 1,280 problems
+GRASPS, PERTURBATIONS = 40, 4  # 1,280 problems (slow tier)
+FAST_GRASPS = 4  # 32 cup problems (fast tier)
 MAX_CONDITION = 1e8  # of a valid contact's A_scaled (the fits stay near 2e6 at most)
 GRAVITY = ((0.0, 0.0, -1.0), (0.0, -0.7071, -0.7071))  # a lift, and gravity with the object tilted 45°
 OPTIONS = SolverOptions(model="linearized", num_directions=NUM_DIRECTIONS)
@@ -78,6 +77,32 @@ def instances():
                            total32=np.array([r.total_force for r in refs32]))
 
 
+def test_a_few_cup_problems_match_highs():
+    """Fast: 64 float64 cup problems (4 grasps × 4 perturbations × 2 gravity directions, at their weight and at
+    200 times it): the same verdict as HiGHS on all but one, Σ F within 1e-4 plus the bias bound where both hold,
+    every fit well conditioned."""
+    lifts, names = _build([cup()], FAST_GRASPS, jnp.float64)
+    assert lifts.disturbance.shape[0] == 32
+    # The same grasps against 200 times their weight as well (a grip near F_max): both verdicts occur.
+    heavy = GraspProblem(**{**vars(lifts), "disturbance": 200 * lifts.disturbance})
+    problems = jax.tree.map(lambda *xs: jnp.concatenate(xs), lifts, heavy)
+    names = np.concatenate([names, names])
+    refs = _highs(problems)
+    inst = SimpleNamespace(names=names, refs=refs, feasible=np.array([r.feasible for r in refs]),
+                           total=np.array([r.total_force for r in refs]))
+    res = _solve(problems)
+    assert np.all(np.isfinite(res.total_force)) and np.all(np.isfinite(res.forces))
+    assert 0 < inst.feasible.sum() < len(refs)  # both verdicts occur
+    agree = res.resisted == inst.feasible
+    assert np.sum(~agree) <= 1, "verdicts differ:\n" + _describe(inst, res, np.flatnonzero(~agree))
+    both = np.flatnonzero(inst.feasible & res.resisted)
+    rel = np.abs(res.total_force[both] - inst.total[both]) / inst.total[both]
+    bad = both[rel > 1e-4 + res.bias_bound[both] / inst.total[both]]
+    assert len(bad) == 0, f"{len(bad)} totals off:\n" + _describe(inst, res, bad)
+    evals = np.linalg.eigvalsh(np.asarray(problems.A_scaled, np.float64))
+    assert np.all((evals[..., -1] / evals[..., 0] <= MAX_CONDITION) | ~np.asarray(problems.valid))
+
+
 def _describe(inst, res, rows) -> str:
     return "\n".join(
         f"  #{i} {inst.names[i]}: HiGHS status {inst.refs[i].status} total {inst.total[i]:.6g} forces "
@@ -86,6 +111,7 @@ def _describe(inst, res, rows) -> str:
         for i in rows[:20])
 
 
+@pytest.mark.reference
 def test_feasibility_verdicts_agree(instances):
     res = instances.jax
     agree = res.resisted == instances.feasible
@@ -96,6 +122,7 @@ def test_feasibility_verdicts_agree(instances):
     assert agree.mean() >= 0.999, "verdicts differ:\n" + _describe(instances, res, np.flatnonzero(~agree))
 
 
+@pytest.mark.reference
 def test_fitted_limit_surfaces_are_well_conditioned(instances):
     """The fit's eigenvalue floor (no semi-axis beyond twice the longest sampled wrench) keeps every valid
     contact's ``A_scaled`` within a condition number of 1e8; without it ~15 % of real fits reached 1e15."""
@@ -106,6 +133,7 @@ def test_fitted_limit_surfaces_are_well_conditioned(instances):
         assert np.all((cond <= MAX_CONDITION) | ~np.asarray(problems.valid)), f"condition up to {cond.max():.3g}"
 
 
+@pytest.mark.reference
 def test_total_force_matches_highs_float64(instances):
     res = instances.jax
     both = np.flatnonzero(instances.feasible & res.resisted)
@@ -118,6 +146,7 @@ def test_total_force_matches_highs_float64(instances):
     assert len(bad) == 0, f"{len(bad)} totals off:\n" + _describe(instances, res, bad)
 
 
+@pytest.mark.reference
 def test_float32_matches_highs(instances):
     """The float32 pipeline end to end (patches, fits and solver in float32) against HiGHS on the same
     float32 problems: verdicts agree on ≥ 99.5 %, Σ F within 1e-3 on ≥ 99 % of the feasible ones (the rest
@@ -176,8 +205,8 @@ def test_highs_reference_on_two_disk_lift():
 def test_jax_linearized_matches_highs_on_two_disk_lift():
     problem, directions, _ = _two_disk_lift(256)
     ref = reference_min_force_lp(problem, directions)
-    res = solve_min_force(GraspProblem(**{k: jnp.asarray(v) for k, v in vars(problem).items()}),
-                          SolverOptions(model="linearized", num_directions=256))
+    res = solve_one(GraspProblem(**{k: jnp.asarray(v) for k, v in vars(problem).items()}),
+                    SolverOptions(model="linearized", num_directions=256))
     assert bool(res.resisted)
     assert abs(float(res.total_force) - ref.total_force) <= 1e-4 * ref.total_force + float(res.bias_bound)
 

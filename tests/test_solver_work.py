@@ -18,9 +18,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import WIDTH, all_finite, assert_result_dtypes, concat, disk_problem, host, lift_total, stack, take
 from jax.test_util import check_grads
 from scipy.optimize import minimize
-from test_solver import WIDTH, assert_result_dtypes, disk_problem, lift_total  # noqa: E402  (tests/ is on sys.path)
 
 from jaxwork.errors import JaxworkError
 from jaxwork.limit_surface import ellipsoid_directions
@@ -91,31 +91,10 @@ def _checkable(problem, weights):
     return f
 
 
-def _host(tree):
-    return jax.tree.map(np.asarray, tree)
-
-
-def _take(tree, i):
-    return jax.tree.map(lambda x: x[i], tree)
-
-
-def _stack(trees):
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
-
-
-def _concat(trees):
-    return jax.tree.map(lambda *xs: jnp.concatenate(xs), *trees)
-
-
 def _work(forces, compliance):
     """``W = Σ F (c F + ε)`` (J), in numpy."""
     forces = np.asarray(forces, np.float64)
     return np.sum(forces * (np.asarray(compliance, np.float64) * forces + EPSILON), axis=-1)
-
-
-def _all_finite(tree) -> bool:
-    return all(bool(np.all(np.isfinite(np.asarray(x)))) for x in jax.tree.leaves(tree)
-               if jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact))
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -225,22 +204,22 @@ def batch(cup_problems):
     models, min force for the ellipsoid (the hyperplanes' is HiGHS's)."""
     problems, compliance = cup_problems
     missing = GraspProblem(**{**vars(problems), "valid": problems.valid & jnp.asarray([True, False])})
-    disks = _stack([disk_problem(d) for d in OFFSETS]
+    disks = stack([disk_problem(d) for d in OFFSETS]
                    + [disk_problem(**SINGLE)])
     disk_compliance = jnp.asarray(np.tile(DISK_COMPLIANCE, (len(OFFSETS) + 1, 1)), F64)
     parts = dict(real=(problems, compliance), contrast=(problems, compliance * CONTRAST),
                  rigid=(problems, jnp.zeros_like(compliance)), missing=(missing, compliance),
                  disks=(disks, disk_compliance))
-    all_problems = _concat([p for p, _ in parts.values()])
+    all_problems = concat([p for p, _ in parts.values()])
     all_compliance = jnp.concatenate([c for _, c in parts.values()])
     slices, start = {}, 0
     for name, (p, _) in parts.items():
         slices[name] = slice(start, start + p.disturbance.shape[0])
         start = slices[name].stop
-    work, force = _host(_batched_work_and_force(ELLIPSOID)(all_problems, all_compliance))
-    return dict(problems=_host(all_problems), compliance=np.asarray(all_compliance), slices=slices,
+    work, force = host(_batched_work_and_force(ELLIPSOID)(all_problems, all_compliance))
+    return dict(problems=host(all_problems), compliance=np.asarray(all_compliance), slices=slices,
                 ellipsoid=dict(work=work, force=force),
-                linearized=dict(work=_host(_batched_work(LINEARIZED)(all_problems, all_compliance))),
+                linearized=dict(work=host(_batched_work(LINEARIZED)(all_problems, all_compliance))),
                 device_problems=all_problems, device_compliance=all_compliance)
 
 
@@ -249,7 +228,7 @@ def highs(batch):
     """HiGHS min-force LPs (`reference.reference_min_force_lp`) of the cup rows with both jaws, by row."""
     directions = np.asarray(ellipsoid_directions(NUM_DIRECTIONS, dtype=F64))
     s = batch["slices"]["real"]
-    refs = [reference_min_force_lp(_take(batch["problems"], i), directions) for i in range(s.start, s.stop)]
+    refs = [reference_min_force_lp(take(batch["problems"], i), directions) for i in range(s.start, s.stop)]
     return dict(directions=directions, refs=refs, feasible=np.array([r.feasible for r in refs]),
                 total=np.array([r.total_force for r in refs]), forces=np.stack([r.forces for r in refs]))
 
@@ -257,8 +236,8 @@ def highs(batch):
 def _part(batch, model, name):
     s = batch["slices"][name]
     force = batch[model].get("force")
-    return (_take(batch["problems"], s), batch["compliance"][s], _take(batch[model]["work"], s),
-            None if force is None else _take(force, s))
+    return (take(batch["problems"], s), batch["compliance"][s], take(batch[model]["work"], s),
+            None if force is None else take(force, s))
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -273,7 +252,7 @@ def test_linearized_matches_scipy(batch, highs, name):
     problems, compliance, work, _ = _part(batch, "linearized", name)
     rel, gain = [], []
     for i in np.flatnonzero(highs["feasible"])[::1 if name == "real" else 2]:
-        problem, lp = _take(problems, i), highs["refs"][i]
+        problem, lp = take(problems, i), highs["refs"][i]
         start = _start_point(problem, lp.forces, lp.friction_wrenches)
         W, res, violation = scipy_min_work(problem, compliance[i], start, "linearized", highs["directions"])
         assert violation < 1e-9, (i, res.message, violation)
@@ -297,7 +276,7 @@ def test_ellipsoid_matches_scipy(batch, name):
     rel, gain = [], []
     rows = np.flatnonzero(work.resisted)
     for i in rows:
-        problem = _take(problems, i)
+        problem = take(problems, i)
         start = _start_point(problem, force.forces[i], force.friction_wrenches[i])
         W, res, violation = scipy_min_work(problem, compliance[i], start, "ellipsoid")
         assert violation < 1e-7, (i, res.message, violation)
@@ -341,7 +320,7 @@ def test_never_more_work_never_less_force(batch, name):
     """On every problem: the same verdict, ``W(min work) ≤ W(min-force forces)`` and ``Σ F(min force) ≤
     Σ F(min work)``, up to the bias bounds."""
     _, compliance, work, force = _part(batch, "ellipsoid", name)
-    assert _all_finite(work)
+    assert all_finite(work)
     np.testing.assert_array_equal(work.resisted, force.resisted)
     held = work.resisted
     W_work, W_force = _work(work.forces, compliance), _work(force.forces, compliance)
@@ -385,7 +364,7 @@ def test_two_disk_lift_unequal_compliance(batch, index):
     balance (``F_1 = F_2``) however unequal the pads' compliances, and the least work is the least force:
     ``F_i = Σ F / 2`` of the analytic min-force lift, ``W = (c_1 + c_2) F² + 2 ε F``."""
     _, compliance, work, force = _part(batch, "ellipsoid", "disks")
-    res = _take(work, index)
+    res = take(work, index)
     F = lift_total(OFFSETS[index]) / 2
     assert bool(res.resisted)
     np.testing.assert_allclose(res.forces, [F, F], rtol=5e-3)  # as tests/test_solver.py's exact disks
@@ -399,7 +378,7 @@ def test_two_disk_lift_unequal_compliance(batch, index):
 def test_single_pad(batch):
     """`SINGLE`: friction cannot push along the normal, so ``F = 2`` N (the push), ``W = 4 c + 2 ε``."""
     _, compliance, work, _ = _part(batch, "ellipsoid", "disks")
-    res = _take(work, len(OFFSETS))
+    res = take(work, len(OFFSETS))
     assert bool(res.resisted)
     assert res.forces[1] == 0.0
     assert res.forces[0] == pytest.approx(2.0, rel=1e-5)
@@ -429,10 +408,10 @@ def test_gradients(batch):
     rng = np.random.default_rng(0)
     weights = (jnp.asarray(rng.normal(size=2)), jnp.asarray(rng.normal(size=(2, 6))))
     for kind, row in _gradient_rows(batch):
-        problem = _take(batch["device_problems"], row)
+        problem = take(batch["device_problems"], row)
         c = batch["device_compliance"][row]
         (value, res), grads = _value_and_grad(problem, problem.disturbance, c, weights)
-        assert _all_finite((value, res, grads)), (kind, row)
+        assert all_finite((value, res, grads)), (kind, row)
         held = not kind.endswith("not_held")
         assert bool(res.resisted) == held, (kind, row)
         tol = 1e-4 if held else 2e-3
@@ -456,7 +435,7 @@ def test_envelope_theorem(batch):
     rows = np.arange(real.start, real.stop)[batch["ellipsoid"]["work"].resisted[real]][:3]
     zero = (jnp.zeros(2, F64), jnp.zeros((2, 6), F64))
     for row in rows:
-        problem = _take(batch["device_problems"], row)
+        problem = take(batch["device_problems"], row)
         (_, res), (dt, dc) = _value_and_grad(problem, problem.disturbance, batch["device_compliance"][row], zero)
         np.testing.assert_allclose(dc, np.asarray(res.forces) ** 2, rtol=1e-4)
         np.testing.assert_allclose(dt, res.sensitivity, rtol=1e-4, atol=1e-6 * np.abs(res.sensitivity).max())
@@ -470,12 +449,12 @@ def test_float32_batch(batch):
     """The real cup problems in float32: float32 out, finite, verdicts and W close to float64."""
     s = batch["slices"]["real"]
     problems = jax.tree.map(lambda x: x.astype(jnp.float32) if jnp.issubdtype(x.dtype, jnp.floating) else x,
-                            _take(batch["device_problems"], s))
+                            take(batch["device_problems"], s))
     compliance = batch["device_compliance"][s].astype(jnp.float32)
-    res = _host(_batched_work(ELLIPSOID)(problems, compliance))
+    res = host(_batched_work(ELLIPSOID)(problems, compliance))
     assert_result_dtypes(res, np.float32)
-    assert _all_finite(res)
-    ref = _take(batch["ellipsoid"]["work"], s)
+    assert all_finite(res)
+    ref = take(batch["ellipsoid"]["work"], s)
     assert np.mean(res.resisted == ref.resisted) >= 0.9
     both = res.resisted & ref.resisted
     W32, W64 = _work(res.forces, compliance), _work(ref.forces, batch["compliance"][s])
@@ -488,9 +467,9 @@ def test_vmap_matches_single_calls(batch):
     """Batched lanes against one-problem calls (`_value_and_grad`'s results)."""
     zero = (jnp.zeros(2, F64), jnp.zeros((2, 6), F64))
     for _, row in _gradient_rows(batch):
-        problem = _take(batch["device_problems"], row)
+        problem = take(batch["device_problems"], row)
         (_, single), _ = _value_and_grad(problem, problem.disturbance, batch["device_compliance"][row], zero)
-        single, lane = _host(single), _take(batch["ellipsoid"]["work"], row)
+        single, lane = host(single), take(batch["ellipsoid"]["work"], row)
         np.testing.assert_allclose(single.forces, lane.forces, rtol=1e-6, atol=1e-9)
         np.testing.assert_allclose(single.sensitivity, lane.sensitivity, rtol=1e-5, atol=1e-9)
         assert bool(single.resisted) == bool(lane.resisted)
@@ -498,7 +477,7 @@ def test_vmap_matches_single_calls(batch):
 
 def test_bad_input_raises(cup_problems):
     problems, compliance = cup_problems
-    problem = _take(problems, 0)
+    problem = take(problems, 0)
     with pytest.raises(ValueError):
         solve_min_work(problem, compliance[0, :1])
     with pytest.raises(ValueError):

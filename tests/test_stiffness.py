@@ -1,13 +1,13 @@
 """Stiffness maps: measurement formula, interpolation (values, gradients, dtypes, jit/vmap), file formats."""
 
 import json
-import re
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
+from helpers import assert_one_sentence
 from jax.test_util import check_grads
 
 from jaxwork.errors import JaxworkError
@@ -15,20 +15,15 @@ from jaxwork.stiffness import (
     RIGID_STIFFNESS_VALUE,
     RIGID_THRESHOLD,
     StiffnessMap,
+    read_measurements_csv,
+    read_stiffness_json,
     stiffness_from_measurement,
+    write_stiffness_json,
 )
 
 # Four locations 4-6 cm apart, so the regularising distance changes values at a location by < 1e-8.
 LOCATIONS = np.array([[0.0, 0.0, 0.0], [0.05, 0.0, 0.0], [0.0, 0.04, 0.0], [0.0, 0.0, 0.06]])
 VALUES = np.array([500.0, 1000.0, 2000.0, 4000.0])
-
-
-def assert_one_sentence(error: pytest.ExceptionInfo, *words: str) -> None:
-    msg = str(error.value)
-    assert "\n" not in msg and msg.endswith("."), msg
-    assert re.search(r"[.!?]\s+[A-Z]", msg) is None, f"more than one sentence: {msg}"
-    for w in words:
-        assert w.lower() in msg.lower(), f"{w!r} not in {msg!r}"
 
 
 @pytest.fixture
@@ -141,21 +136,21 @@ def test_len_and_repr(smap):
 
 def test_json_round_trip(tmp_path, smap):
     path = tmp_path / "map.json"
-    smap.to_json(path)
+    write_stiffness_json(smap, path)
     data = json.loads(path.read_text())
     assert np.shape(data["stiffness_locations"]) == (4, 3) and np.shape(data["stiffness_map"]) == (4, 1)
-    back = StiffnessMap.from_json(path)
+    back = read_stiffness_json(path)
     np.testing.assert_array_equal(back.locations, LOCATIONS)
     np.testing.assert_array_equal(back.stiffness, VALUES)
-    StiffnessMap.from_points(LOCATIONS[:2], [1.0, 2.0]).to_json(path)  # overwrite in place
-    assert len(StiffnessMap.from_json(path)) == 2
+    write_stiffness_json(StiffnessMap.from_points(LOCATIONS[:2], [1.0, 2.0]), path)  # overwrite in place
+    assert len(read_stiffness_json(path)) == 2
     assert [p.name for p in tmp_path.iterdir()] == ["map.json"]  # no temp file left behind
 
 
 def test_json_accepts_flat_values(tmp_path):
     path = tmp_path / "flat.json"
     path.write_text(json.dumps({"stiffness_locations": LOCATIONS.tolist(), "stiffness_map": VALUES.tolist()}))
-    np.testing.assert_array_equal(StiffnessMap.from_json(path).stiffness, VALUES)
+    np.testing.assert_array_equal(read_stiffness_json(path).stiffness, VALUES)
 
 
 def write_csv(path, rows, header="x,y,z,F_c,L_s,L_e"):
@@ -169,7 +164,7 @@ def test_measurements_csv_median_over_five_repeats(tmp_path):
     rows += [[b[0] + 1e-8, b[1], b[2], 20.0, 0.060, L_e] for L_e in (0.050, 0.051, 0.049, 0.050, 0.059)]
     path = tmp_path / "m.csv"
     write_csv(path, rows)
-    m = StiffnessMap.from_measurements_csv(path)
+    m = read_measurements_csv(path)
     np.testing.assert_allclose(m.locations, [a, b], atol=1e-7)
     # medians: L_e = 0.0400 -> 20 / 0.010; L_e = 0.050 -> 20 / 0.010
     np.testing.assert_allclose(m.stiffness, [2000.0, 2000.0], rtol=1e-9)
@@ -178,7 +173,7 @@ def test_measurements_csv_median_over_five_repeats(tmp_path):
 def test_measurements_csv_ignores_extra_columns_and_order(tmp_path):
     path = tmp_path / "m.csv"
     path.write_text("L_e,note,x,y,z,L_s,F_c\n0.045,ok,0,0,0,0.05,10\n")
-    np.testing.assert_allclose(StiffnessMap.from_measurements_csv(path).stiffness, [2000.0])
+    np.testing.assert_allclose(read_measurements_csv(path).stiffness, [2000.0])
 
 
 @pytest.mark.parametrize(
@@ -198,7 +193,7 @@ def test_measurements_csv_rejects_bad_files(tmp_path, content, words):
     path = tmp_path / "bad.csv"
     path.write_text(content)
     with pytest.raises(JaxworkError) as e:
-        StiffnessMap.from_measurements_csv(path)
+        read_measurements_csv(path)
     assert_one_sentence(e, str(path), *words)
 
 
@@ -236,11 +231,11 @@ def test_from_json_rejects_bad_files(tmp_path, content, word):
     path = tmp_path / "bad.json"
     path.write_text(content)
     with pytest.raises(JaxworkError) as e:
-        StiffnessMap.from_json(path)
+        read_stiffness_json(path)
     assert_one_sentence(e, str(path), word)
 
 
-@pytest.mark.parametrize("loader", [StiffnessMap.from_json, StiffnessMap.from_measurements_csv])
+@pytest.mark.parametrize("loader", [read_stiffness_json, read_measurements_csv])
 def test_missing_files(tmp_path, loader):
     with pytest.raises(JaxworkError) as e:
         loader(tmp_path / "nope.file")

@@ -21,11 +21,6 @@ FAST = {"max_faces": 1200, "dpi": 50}  # enough to check layout and colours, fas
 
 
 @pytest.fixture(scope="module")
-def cup():
-    return objects.cup()
-
-
-@pytest.fixture(scope="module")
 def grasps(cup):
     """(N, 2, 3) contact pairs on the cup's surface and two tasks of distinct random qualities."""
     points, _ = trimesh.sample.sample_surface(cup.mesh, 2 * N, seed=3)
