@@ -356,6 +356,32 @@ def _skew3(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
+def _host_problem(problem) -> SimpleNamespace:
+    """A `solver.GraspProblem`'s fields as float64 numpy arrays (``valid`` as bool, ``max_force`` a float)."""
+    fields = ("A_scaled", "length_scale", "centers", "normal_wrenches", "center_of_mass", "disturbance")
+    host = SimpleNamespace(**{name: np.asarray(getattr(problem, name), np.float64) for name in fields})
+    host.valid = np.asarray(problem.valid, bool)
+    host.max_force = float(np.asarray(problem.max_force, np.float64))
+    return host
+
+
+def _contact_frames(host: SimpleNamespace, i: int) -> tuple[np.ndarray, np.ndarray]:
+    """``S_i = diag(1, 1, 1, L_i, L_i, L_i)`` (scaled friction wrench to SI) and ``G_i = [[I, 0], [skew(c_i −
+    com), I]]`` (wrench about ``c_i`` to about the centre of mass)."""
+    length = host.length_scale[i]
+    S = np.diag([1.0, 1.0, 1.0, length, length, length])
+    G = np.eye(6)
+    G[3:, :3] = _skew3(host.centers[i] - host.center_of_mass)
+    return S, G
+
+
+def _no_contacts(disturbance: np.ndarray, n: int) -> ReferenceMinForce:
+    """Nothing to solve: held only if there is nothing to hold."""
+    held = not np.any(disturbance)
+    return ReferenceMinForce(0.0 if held else np.inf, np.zeros(n), np.zeros((n, 6)), held, 0 if held else 2,
+                             "no valid contacts")
+
+
 def reference_min_force_lp(problem, directions) -> ReferenceMinForce:
     """The paper's linearised minimal-force LP of one `solver.GraspProblem`, by `scipy.optimize.linprog`
     (HiGHS), written out plainly.
@@ -366,22 +392,14 @@ def reference_min_force_lp(problem, directions) -> ReferenceMinForce:
     Equilibrium: ``Σ_i G_i (S_i f_i + F_i ŵ⊥_i) + t = 0``, ``S_i = diag(1, 1, 1, L_i, L_i, L_i)``,
     ``G_i = [[I, 0], [skew(c_i − com), I]]``. Minimises ``Σ F_i``. Invalid contacts are left out.
     """
-    A_all = np.asarray(problem.A_scaled, np.float64)
-    lengths = np.asarray(problem.length_scale, np.float64)
-    centers = np.asarray(problem.centers, np.float64)
-    normal_wrenches = np.asarray(problem.normal_wrenches, np.float64)
-    valid = np.asarray(problem.valid, bool)
-    com = np.asarray(problem.center_of_mass, np.float64)
-    t = np.asarray(problem.disturbance, np.float64)
-    max_force = float(np.asarray(problem.max_force, np.float64))
+    host = _host_problem(problem)
+    A_all, lengths, t, max_force = host.A_scaled, host.length_scale, host.disturbance, host.max_force
     U = np.asarray(directions, np.float64)
     n, m = len(A_all), len(U)
-    contacts = np.flatnonzero(valid)
+    contacts = np.flatnonzero(host.valid)
     forces, friction = np.zeros(n), np.zeros((n, 6))
-    if len(contacts) == 0:  # nothing to solve: held only if there is nothing to hold
-        held = not np.any(t)
-        return ReferenceMinForce(0.0 if held else np.inf, forces, friction, held, 0 if held else 2,
-                                 "no valid contacts")
+    if len(contacts) == 0:
+        return _no_contacts(t, n)
 
     k = len(contacts)
     num_vars = 7 * k  # per contact: f_i (6), then F_i
@@ -396,11 +414,9 @@ def reference_min_force_lp(problem, directions) -> ReferenceMinForce:
         rows = slice(m * j, m * (j + 1))
         A_ub[rows, 7 * j:7 * j + 6] = normals
         A_ub[rows, 7 * j + 6] = -np.sum(normals * points, axis=1)
-        S = np.diag([1.0, 1.0, 1.0, lengths[i], lengths[i], lengths[i]])
-        G = np.eye(6)
-        G[3:, :3] = _skew3(centers[i] - com)
+        S, G = _contact_frames(host, i)
         A_eq[:, 7 * j:7 * j + 6] = G @ S
-        A_eq[:, 7 * j + 6] = G @ normal_wrenches[i]
+        A_eq[:, 7 * j + 6] = G @ host.normal_wrenches[i]
         c[7 * j + 6] = 1.0
         bounds += [(None, None)] * 6 + [(0.0, max_force)]
 
@@ -428,21 +444,13 @@ def reference_min_force_cone(problem) -> ReferenceMinForce:
     import clarabel
     from scipy import sparse
 
-    A_all = np.asarray(problem.A_scaled, np.float64)
-    lengths = np.asarray(problem.length_scale, np.float64)
-    centers = np.asarray(problem.centers, np.float64)
-    normal_wrenches = np.asarray(problem.normal_wrenches, np.float64)
-    valid = np.asarray(problem.valid, bool)
-    com = np.asarray(problem.center_of_mass, np.float64)
-    t = np.asarray(problem.disturbance, np.float64)
-    max_force = float(np.asarray(problem.max_force, np.float64))
+    host = _host_problem(problem)
+    A_all, lengths, t, max_force = host.A_scaled, host.length_scale, host.disturbance, host.max_force
     n = len(A_all)
-    contacts = np.flatnonzero(valid)
+    contacts = np.flatnonzero(host.valid)
     forces, friction = np.zeros(n), np.zeros((n, 6))
     if len(contacts) == 0:
-        held = not np.any(t)
-        return ReferenceMinForce(0.0 if held else np.inf, forces, friction, held, 0 if held else 2,
-                                 "no valid contacts")
+        return _no_contacts(t, n)
 
     k = len(contacts)
     c = np.zeros(7 * k)  # per contact: F_i, then g_i (6)
@@ -451,10 +459,8 @@ def reference_min_force_cone(problem) -> ReferenceMinForce:
     for j, i in enumerate(contacts):
         R = np.linalg.cholesky(A_all[i])
         R_inv_T = np.linalg.inv(R.T)
-        S = np.diag([1.0, 1.0, 1.0, lengths[i], lengths[i], lengths[i]])
-        G = np.eye(6)
-        G[3:, :3] = _skew3(centers[i] - com)
-        equilibrium[:, 7 * j] = G @ normal_wrenches[i]
+        S, G = _contact_frames(host, i)
+        equilibrium[:, 7 * j] = G @ host.normal_wrenches[i]
         equilibrium[:, 7 * j + 1:7 * j + 7] = G @ S @ R_inv_T
         c[7 * j] = 1.0
         to_friction.append(R_inv_T)
