@@ -812,14 +812,22 @@ def _solve(problem: GraspProblem, options: SolverOptions, conic: _Conic, length:
     """Solve ``conic`` (from `_conic_form`) and report it in SI units. ``objective_scale``: the objective's
     unit (J for the work); ``None`` for Σ F, whose unit is the disturbance scale ``d``."""
     x, y, (iterations, code, gap) = _central_point(conic, options)
+    return _report(problem, options, conic, length, scale, friction_map, x[:-1], x[-1, 1:], conic.rho, y,
+                   gap, iterations, jnp.where(code == RUNNING, MAX_ITERATIONS, code), objective_scale)
+
+
+def _report(problem: GraspProblem, options: SolverOptions, conic: _Conic, length, scale, friction_map, x, slack,
+            slack_unit, y, gap, iterations, code, objective_scale=None) -> SolverResult:
+    """A non-dimensional solution in SI units: contact blocks ``x = (F_i, g_i)`` ``(N, 7)``, the slack ``s =
+    slack / slack_unit`` of ``Σ_i B_i x_i − s = b`` ``(6,)``, the equilibrium's multiplier ``y = ∂ΣF̂/∂t̂``
+    ``(6,)`` and the gap."""
     dtype = conic.B.dtype
     valid = problem.valid
-    forces = jnp.where(valid, scale * x[:-1, 0], 0.0)
+    forces = jnp.where(valid, scale * x[:, 0], 0.0)
     row_scale = jnp.concatenate([jnp.ones(3, dtype), jnp.full(3, 1.0, dtype) / length])
-    contact = scale * jnp.einsum("kij,kj->ki", conic.B, x[:-1]) / row_scale
-    friction = jnp.where(valid[:, None], scale * jnp.einsum("kij,kj->ki", friction_map, x[:-1, 1:]), 0.0)
-    slack = scale * x[-1, 1:] / (conic.rho * row_scale)
-    slack_fraction = safe_norm(x[-1, 1:]) / conic.rho
+    contact = scale * jnp.einsum("kij,kj->ki", conic.B, x) / row_scale
+    friction = jnp.where(valid[:, None], scale * jnp.einsum("kij,kj->ki", friction_map, x[:, 1:]), 0.0)
+    slack_fraction = safe_norm(slack) / slack_unit
     # ∂ΣF̂/∂t̂ = y (b = −t̂); in SI through t̂ = D t / d and ΣF = d ΣF̂.
     sensitivity = row_scale * y
     bias_bound = scale * gap
@@ -831,14 +839,14 @@ def _solve(problem: GraspProblem, options: SolverOptions, conic: _Conic, length:
         total_force=jnp.sum(forces),
         friction_wrenches=friction,
         contact_wrenches=contact,
-        slack=slack,
+        slack=scale * slack / (slack_unit * row_scale),
         slack_fraction=slack_fraction,
         resisted=slack_fraction <= options.resisted_tolerance_for(dtype),
         sensitivity=sensitivity,
         bias_bound=bias_bound,
         disturbance_scale=scale,
         iterations=iterations,
-        result=jnp.where(code == RUNNING, MAX_ITERATIONS, code).astype(jnp.int32),
+        result=jnp.asarray(code).astype(jnp.int32),
     )
 
 
@@ -861,24 +869,10 @@ def _solve_dual(problem: GraspProblem, options: SolverOptions, conic: _Conic, le
                            "forces too coarsely from the dual.")
     sol = dual.solve(dual.DualProblem(conic.B, conic.b, conic.f_max, conic.rho), options.smoothing_for(dtype),
                      options.dual_steps)
-    valid = problem.valid
-    row_scale = jnp.concatenate([jnp.ones(3, dtype), jnp.full(3, 1.0, dtype) / length])
-    forces = jnp.where(valid, scale * sol.x[:, 0], 0.0)
-    slack_fraction = safe_norm(sol.slack)
-    return SolverResult(
-        forces=forces,
-        total_force=jnp.sum(forces),
-        friction_wrenches=jnp.where(valid[:, None], scale * jnp.einsum("kij,kj->ki", friction_map, sol.x[:, 1:]), 0.0),
-        contact_wrenches=scale * jnp.einsum("kij,kj->ki", conic.B, sol.x) / row_scale,
-        slack=scale * sol.slack / row_scale,
-        slack_fraction=slack_fraction,
-        resisted=slack_fraction <= options.resisted_tolerance_for(dtype),
-        sensitivity=-row_scale * sol.sensitivity,  # the dual's u prices b = −t̂
-        bias_bound=scale * sol.gap,
-        disturbance_scale=scale,
-        iterations=jnp.asarray(options.dual_steps, jnp.int32),
-        result=jnp.where(sol.converged, CONVERGED, MAX_ITERATIONS).astype(jnp.int32),
-    )
+    # The dual's u prices b = −t̂, so ∂ΣF̂/∂t̂ = −u.
+    return _report(problem, options, conic, length, scale, friction_map, sol.x, sol.slack, 1.0,
+                   -sol.sensitivity, sol.gap, jnp.asarray(options.dual_steps, jnp.int32),
+                   jnp.where(sol.converged, CONVERGED, MAX_ITERATIONS))
 
 
 def _concrete(value):
