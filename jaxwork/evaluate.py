@@ -537,8 +537,9 @@ def plot_roc(dataset: Dataset, scores: dict, path=None, *, dpi: int = 120) -> ma
 def _parser() -> argparse.ArgumentParser:
     at_least_two = int_at_least(2)
 
-    parser = OneLineParser(prog="python -m jaxwork.evaluate",
-                     description="Balanced accuracy of q_r, q_f, q_w against grasp outcomes (the paper's Table I).")
+    parser = OneLineParser(
+        prog="python -m jaxwork.evaluate",
+        description="Balanced accuracy of q_r, q_f, q_w against grasp outcomes (the paper's Table I).")
     parser.add_argument("dataset", nargs="?", help=f"dataset folder (default: {DEFAULT_DATASET})")
     parser.add_argument("--json", action="store_true", help="also print the results as one JSON object, last")
     parser.add_argument("--folds", type=at_least_two, default=5, help="cross-validation folds (default 5)")
