@@ -34,10 +34,26 @@ STAGE_FACTOR = 5.0
 """How much the barrier weight grows when a stage's Newton decrement falls below 1."""
 
 LINE_SEARCH_ITERATIONS = 12
-CONVERGED_DECREMENT = 1e-3
-"""Newton decrement at the final barrier weight below which a lane counts as converged (the barrier's
-minimiser is then within ~decrement² of the central point)."""
 """Safeguarded Newton iterations on the step length along each Newton ray."""
+
+MAX_STEP = 1.5
+"""Cap on the step length along the Newton ray (damped Newton takes ≤ 1; an exact line search on a nearly
+flat ray in float32 can return a huge step out of rounding noise)."""
+
+
+def converged_decrement(dtype) -> float:
+    """Newton decrement below which a lane counts as centred at its last barrier weight: 1e-3 in float64 (the
+    barrier's minimiser within ~decrement² of the central point); 0.1 in float32, whose rounding leaves
+    decrements of a few hundredths at the central point."""
+    return 1e-3 if jnp.dtype(dtype) == jnp.float64 else 0.1
+
+
+def resolvable_gap(dtype) -> float:
+    """Smallest relative cone gap ``q_i / (a_i² + |v_i|²)`` at which the barrier weight may still grow: the
+    gap of ``a² − |v|²`` is computed by cancellation, so below ~100 eps its rounding is of its own size (and
+    a float32 step can leave the cone). Where a lane reaches it, its barrier weight stops there;
+    `jaxwork.polish` then finds the exact optimum from that point."""
+    return 1e-5 if jnp.dtype(dtype) == jnp.float32 else 1e-12
 
 
 class DualProblem(NamedTuple):
@@ -55,6 +71,7 @@ class DualPoint(NamedTuple):
     y: jax.Array  # (6 + N,)
     t: jax.Array  # ()
     decrement: jax.Array  # () Newton decrement of the last step
+    last: jax.Array  # () bool: ``t`` is the lane's last barrier weight (the target, or its gaps' floor)
 
 
 def barrier_parameter(num_contacts: int) -> int:
@@ -102,15 +119,40 @@ def _hessian_blocks(y, problem: DualProblem):
     return H_uu, H_ul, H_ll
 
 
-def newton_direction(y, t, problem: DualProblem):
-    """The Newton step of ``φ`` at ``y`` with ``λ`` eliminated (a 6×6 Schur complement), and its decrement."""
-    g = gradient(y, t, problem)
+def equilibrated_solve(S: jax.Array, r: jax.Array) -> jax.Array:
+    """``S⁻¹ r`` for a small SPD ``S`` ``(n, n)`` by Cholesky of ``D S D`` (``D = diag(S)^-½``): the Schur
+    complement's diagonal spans many decades (weak friction directions), and the unit diagonal keeps the
+    float32 factorisation from losing its pivots; a relative 10 eps ridge keeps it definite."""
+    d = 1.0 / jnp.sqrt(jnp.maximum(jnp.diagonal(S), jnp.finfo(S.dtype).tiny))
+    n = S.shape[-1]
+    scaled = d[:, None] * S * d[None, :] + 10 * jnp.finfo(S.dtype).eps * jnp.eye(n, dtype=S.dtype)
+    return d * small_cho_solve(small_cholesky(scaled), d * r)
+
+
+def _schur_solve(y, problem: DualProblem, r: jax.Array) -> jax.Array:
+    """``∇²φ(y)⁻¹ r`` with ``λ``'s diagonal block eliminated."""
     H_uu, H_ul, H_ll = _hessian_blocks(y, problem)
     schur = H_uu - (H_ul / H_ll) @ H_ul.T
-    du = small_cho_solve(small_cholesky(schur), -g[:6] + H_ul @ (g[6:] / H_ll))
-    dl = (-g[6:] - H_ul.T @ du) / H_ll
-    d = jnp.concatenate([du, dl])
+    du = equilibrated_solve(schur, r[:6] - H_ul @ (r[6:] / H_ll))
+    return jnp.concatenate([du, (r[6:] - H_ul.T @ du) / H_ll])
+
+
+def newton_direction(y, t, problem: DualProblem):
+    """The Newton step of ``φ`` at ``y`` (a 6×6 Schur complement), and its decrement."""
+    g = gradient(y, t, problem)
+    d = _schur_solve(y, problem, -g)
     return d, jnp.sqrt(jnp.maximum(-g @ d, 0.0))
+
+
+def _inside(y, problem: DualProblem) -> jax.Array:
+    """``y`` is finite and strictly inside every constraint (rounding can put a step just outside)."""
+    _, lam, _, _, q, p = _terms(y, problem)
+    return jnp.all(jnp.isfinite(y)) & jnp.all(lam > 0) & jnp.all(q > 0) & (p > 0)
+
+
+def _relative_gap(y, problem: DualProblem) -> jax.Array:
+    _, _, a, v, q, _ = _terms(y, problem)
+    return jnp.min(q / (a**2 + jnp.sum(v**2, axis=-1)))
 
 
 def _first_root(c0, c1, c2, far):
@@ -166,23 +208,31 @@ def _newton_steps(problem: DualProblem, t_final, steps: int) -> DualPoint:
     dtype = problem.b.dtype
     # Far out: the barrier dominates the cost, so the start u = 0, λ = 1 is near its centre.
     t0 = 1.0 / (1.0 + problem.f_max)
+    centred, floor = converged_decrement(dtype), resolvable_gap(dtype)
 
     def step(point: DualPoint, _):
         d, decrement = newton_direction(point.y, point.t, problem)
-        y = point.y + line_search(point.y, d, point.t, problem) * d
-        t = jnp.where(decrement < 1.0, jnp.minimum(STAGE_FACTOR * point.t, t_final), point.t)
-        return DualPoint(y, t.astype(dtype), decrement), None
+        alpha = jnp.minimum(line_search(point.y, d, point.t, problem), MAX_STEP)
+        y = point.y + alpha * d
+        # A lane stays put once centred at its last weight, and refuses a step that rounding put outside.
+        done = point.last & (decrement <= centred)
+        y = jnp.where(done | ~_inside(y, problem) | ~jnp.isfinite(decrement), point.y, y)
+        last = (point.t >= t_final) | (_relative_gap(y, problem) <= STAGE_FACTOR * floor)
+        t = jnp.where((decrement < 1.0) & ~last, jnp.minimum(STAGE_FACTOR * point.t, t_final), point.t)
+        decrement = jnp.where(jnp.isfinite(decrement), decrement, point.decrement)
+        return DualPoint(y, t.astype(dtype), decrement, point.last | last), None
 
     start = DualPoint(jnp.concatenate([jnp.zeros(6, dtype), jnp.ones(N, dtype)]), jnp.asarray(t0, dtype),
-                      jnp.asarray(jnp.inf, dtype))
+                      jnp.asarray(jnp.inf, dtype), jnp.asarray(False))
     point, _ = jax.lax.scan(step, start, None, length=steps)
     return point
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(2,))
 def central_point(problem: DualProblem, t_final, steps: int) -> DualPoint:
-    """The dual barrier's minimiser at weight ``t_final`` after ``steps`` Newton steps (fixed: every lane of a
-    batch runs the same steps). Differentiable in ``problem`` by implicit differentiation."""
+    """The dual barrier's minimiser after ``steps`` Newton steps (fixed: every lane of a batch runs the same
+    steps), at weight ``t_final`` or where the lane's cone gaps stop being resolvable (`resolvable_gap`).
+    Differentiable in ``problem`` by implicit differentiation."""
     return _newton_steps(problem, t_final, steps)
 
 
@@ -193,13 +243,7 @@ def _central_point_fwd(problem, t_final, steps):
 
 def _central_point_bwd(steps, saved, cotangent):
     problem, point = saved
-    y_bar = cotangent.y
-    H_uu, H_ul, H_ll = _hessian_blocks(point.y, problem)
-    # w = H⁻¹ ȳ through the same elimination as the Newton step.
-    schur = H_uu - (H_ul / H_ll) @ H_ul.T
-    wu = small_cho_solve(small_cholesky(schur), y_bar[:6] - H_ul @ (y_bar[6:] / H_ll))
-    wl = (y_bar[6:] - H_ul.T @ wu) / H_ll
-    w = jnp.concatenate([wu, wl])
+    w = _schur_solve(point.y, problem, cotangent.y)  # H⁻¹ ȳ through the same elimination as the Newton step
     _, pullback = jax.vjp(lambda prob: gradient(point.y, point.t, prob), problem)
     (problem_bar,) = pullback(-w)
     return problem_bar, jnp.zeros_like(point.t)
@@ -213,14 +257,14 @@ class DualSolution(NamedTuple):
 
     x: jax.Array  # (N, 7) contact blocks (F_i, g_i)
     slack: jax.Array  # (6,) s with Σ B_i x_i − s = b
-    sensitivity: jax.Array  # (6,) u = ∂(Σ F̂)/∂b̂ … the equilibrium's multiplier
+    u: jax.Array  # (6,) the equilibrium's multiplier, prices b
     gap: jax.Array  # () ϑ / t, the bound on the smoothing's rise of the objective
-    converged: jax.Array  # () the barrier weight reached its target and the last Newton decrement is small
+    centred: jax.Array  # () the lane is centred at its last barrier weight
 
 
 def solve(problem: DualProblem, smoothing, steps: int) -> DualSolution:
-    """Central point of the exact-ellipsoid program at ``ϑ / t = smoothing`` after ``steps`` Newton steps, and
-    the primal it gives (module docstring)."""
+    """Central point of the exact-ellipsoid program at ``ϑ / t = smoothing`` (or where its cone gaps stop
+    being resolvable) after ``steps`` Newton steps, and the primal it gives (module docstring)."""
     N = problem.B.shape[0]
     theta = barrier_parameter(N)
     t_final = jnp.asarray(theta / smoothing, problem.b.dtype)
@@ -228,5 +272,5 @@ def solve(problem: DualProblem, smoothing, steps: int) -> DualSolution:
     u, lam, a, v, q, p = _terms(point.y, problem)
     mu = 1.0 / point.t
     x = 2 * mu * jnp.concatenate([a[:, None], v], axis=1) / q[:, None]
-    converged = (point.t >= t_final) & (point.decrement <= CONVERGED_DECREMENT)
-    return DualSolution(x=x, slack=-2 * mu * u / p, sensitivity=u, gap=theta * mu, converged=converged)
+    centred = point.last & (point.decrement <= converged_decrement(u.dtype))
+    return DualSolution(x=x, slack=-2 * mu * u / p, u=u, gap=theta * mu, centred=centred)

@@ -56,6 +56,7 @@ defined for the core solve.
 from __future__ import annotations
 
 import dataclasses
+import enum
 from functools import partial
 from typing import NamedTuple
 
@@ -63,7 +64,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import dual
+from . import dual, polish
 from ._numerics import eps, safe_div, safe_norm, safe_normalize, small_cho_solve, small_cholesky
 from .errors import JaxworkError
 from .limit_surface import ellipsoid_directions
@@ -71,10 +72,31 @@ from .limit_surface import ellipsoid_directions
 FRICTION_MODELS = ("ellipsoid", "linearized")
 METHODS = ("primal-dual", "dual")
 
-# Result codes (`SolverResult.result`).
-CONVERGED = 0  # residuals at tolerance and at the central point of the fixed barrier weight
-MAX_ITERATIONS = 1  # stopped by `SolverOptions.max_iterations`
-STALLED = 2  # steps down to rounding before the tolerances were met (the gap still bounds the bias)
+
+
+class Result(enum.IntEnum):
+    """Result codes (`SolverResult.result`); ``Result(code).message`` says what a code means."""
+
+    CONVERGED = 0
+    MAX_ITERATIONS = 1
+    STALLED = 2
+    UNCERTIFIED = 3
+
+    @property
+    def message(self) -> str:
+        return _RESULT_MESSAGES[self]
+
+
+_RESULT_MESSAGES = {
+    Result.CONVERGED: "converged: at the central point of the barrier weight (primal-dual), or the exact optimum "
+                      "certified by its duality gap (dual), or a wrench shown unholdable",
+    Result.MAX_ITERATIONS: "stopped by the iteration limit before the tolerances were met",
+    Result.STALLED: "the steps shrank to rounding before the tolerances were met (the gap still bounds the bias)",
+    Result.UNCERTIFIED: "the dual method's polish could not certify the optimum; the forces are the barrier's, "
+                        "coarse in float32",
+}
+
+CONVERGED, MAX_ITERATIONS, STALLED, UNCERTIFIED = Result
 RUNNING = -1  # internal
 
 
@@ -148,9 +170,11 @@ class SolverOptions:
             float32 can use them all where rounding stalls it). Under ``vmap`` the batch runs as long as its
             slowest lane.
         method: ``"primal-dual"`` (default: the primal–dual interior point method below) or ``"dual"`` (exact
-            ellipsoid only, float64 only: damped Newton on the Lagrange dual, `jaxwork.dual`, a fixed
-            ``dual_steps`` Newton steps of one 6×6 solve each; the same central point; `solve_min_work` keeps
-            the primal–dual method).
+            ellipsoid only, both dtypes: a fixed ``dual_steps`` damped Newton steps on the Lagrange dual's
+            barrier, `jaxwork.dual`, one 6×6 solve each, to the central point of ``smoothing`` or as near as
+            float32 resolves; then `jaxwork.polish` solves the exact optimality conditions from there and
+            certifies the answer by its duality gap, so a held wrench gets the exact optimum, not the smoothed
+            one; `solve_min_work` keeps the primal–dual method).
         dual_steps: Newton steps of the ``"dual"`` method (default 50).
     """
 
@@ -212,10 +236,12 @@ class SolverResult:
             `solve_min_work` ``∂W/∂t`` (J per N and J per N·m).
         bias_bound: the duality gap ``sᵀz`` in newtons, a bound on how much the smoothing raises ``Σ F`` above
             the exact optimum (``≈ smoothing · d`` at the central point), ``(*,)``; from `solve_min_work` in
-            joules, the bound on how much it raises ``W`` (``≈ smoothing · d (ε + c̄ d)``).
+            joules, the bound on how much it raises ``W`` (``≈ smoothing · d (ε + c̄ d)``). For the dual
+            method's certified answers, the gap between the polished forces and the dual bound they come with.
         disturbance_scale: ``d`` (N), ``(*,)``.
         iterations: Newton steps taken, ``(*,)``.
-        result: `CONVERGED`, `MAX_ITERATIONS` or `STALLED`, ``(*,)``.
+        result: a `Result` code, ``(*,)``: `CONVERGED`, `MAX_ITERATIONS`, `STALLED` or (dual method: a
+            held wrench whose optimum the polish could not certify) `UNCERTIFIED`.
     """
 
     forces: jax.Array
@@ -862,17 +888,22 @@ def solve_min_force(problem: GraspProblem, options: SolverOptions = SolverOption
 
 def _solve_dual(problem: GraspProblem, options: SolverOptions, conic: _Conic, length, scale,
                 friction_map) -> SolverResult:
-    """`solve_min_force` by the dual method (`jaxwork.dual`), reported as `_solve` reports the primal–dual one."""
+    """`solve_min_force` by the dual method: the dual barrier (`jaxwork.dual`) to near the optimum, then the
+    exact optimum by `jaxwork.polish` where the wrench is held; reported as `_solve` reports its answer."""
     dtype = conic.B.dtype
-    if jnp.dtype(dtype) != jnp.float64:
-        raise JaxworkError("The dual solver method needs float64 problems (jax_enable_x64); float32 recovers the "
-                           "forces too coarsely from the dual.")
-    sol = dual.solve(dual.DualProblem(conic.B, conic.b, conic.f_max, conic.rho), options.smoothing_for(dtype),
-                     options.dual_steps)
+    program = dual.DualProblem(conic.B, conic.b, conic.f_max, conic.rho)
+    sol = dual.solve(program, options.smoothing_for(dtype), options.dual_steps)
+    exact = polish.polish(program, sol.u, sol.x[:, 0], problem.valid)
+    held = safe_norm(sol.slack) <= options.resisted_tolerance_for(dtype)
+    use = held & exact.certified
+    x = jnp.where(use, exact.x, sol.x)
+    slack = jnp.where(use, 0.0, sol.slack)
     # The dual's u prices b = −t̂, so ∂ΣF̂/∂t̂ = −u.
-    return _report(problem, options, conic, length, scale, friction_map, sol.x, sol.slack, 1.0,
-                   -sol.sensitivity, sol.gap, jnp.asarray(options.dual_steps, jnp.int32),
-                   jnp.where(sol.converged, CONVERGED, MAX_ITERATIONS))
+    u = jnp.where(use, exact.u, sol.u)
+    gap = jnp.where(use, jnp.abs(exact.gap), sol.gap)
+    code = jnp.where(use | (~held & sol.centred), CONVERGED, jnp.where(held, UNCERTIFIED, MAX_ITERATIONS))
+    return _report(problem, options, conic, length, scale, friction_map, x, slack, 1.0, -u, gap,
+                   jnp.asarray(options.dual_steps, jnp.int32), code)
 
 
 def _concrete(value):

@@ -1,6 +1,6 @@
-"""The dual minimal-force method (`jaxwork.dual`, ``SolverOptions(method="dual")``) against Clarabel and the
-analytic two-disk lift, its implicit gradients (`check_grads`, and against the primal–dual method's), the
-degenerate cases, and its refusals."""
+"""The dual minimal-force method (`jaxwork.dual` and `jaxwork.polish`, ``SolverOptions(method="dual")``) in
+float64 and float32 against Clarabel and the analytic two-disk lift, its implicit gradients (`check_grads`, and
+against the primal–dual method's), the degenerate cases, and its refusals."""
 
 import jax
 import jax.numpy as jnp
@@ -11,9 +11,10 @@ from jax.test_util import check_grads
 
 from jaxwork.errors import JaxworkError
 from jaxwork.objects import cup
+from jaxwork.polish import AT_LIMIT, IDLE, PRESSING, contact_states
 from jaxwork.reference import reference_min_force_cone
 from jaxwork.sampling import sample_grasp_problems
-from jaxwork.solver import CONVERGED, GraspProblem, SolverOptions, solve_min_force
+from jaxwork.solver import CONVERGED, UNCERTIFIED, GraspProblem, Result, SolverOptions, solve_min_force
 
 DUAL = SolverOptions(method="dual")
 PRIMAL_DUAL = SolverOptions()
@@ -43,9 +44,9 @@ def test_dual_matches_clarabel_and_the_primal_dual_method(problems):
     assert np.all(res.resisted[decided] == feasible[decided]) and decided.sum() >= 60
     both = decided & feasible
     total = np.array([r.total_force for r in refs])
-    excess = np.maximum(np.abs(res.total_force[both] - total[both]) - res.bias_bound[both], 0.0) / total[both]
-    assert np.all(excess <= 1e-6), np.max(excess)
-    assert np.all(res.result[res.resisted] == CONVERGED)
+    # The polished optimum is the exact one, not the smoothed one: no bias to allow for.
+    np.testing.assert_allclose(res.total_force[both], total[both], rtol=1e-6)
+    assert np.all(res.result == CONVERGED)
     # The same central point as the primal–dual method: same verdicts, forces and prices.
     np.testing.assert_array_equal(res.resisted, other.resisted)
     held = res.resisted
@@ -94,10 +95,51 @@ def test_a_missing_contact_and_an_unholdable_wrench_give_no_nan():
     assert float(solve_min_force(missing, DUAL).forces[1]) == 0.0
 
 
-def test_dual_refuses_float32_and_the_linearised_model():
-    problem32 = jax.tree.map(lambda x: x.astype(jnp.float32) if x.dtype == jnp.float64 else x, disk_problem())
-    with pytest.raises(JaxworkError, match="float64"):
-        solve_min_force(problem32, DUAL)
+def test_float32_decides_as_clarabel_and_its_forces_agree_to_1e_3(problems):
+    problems32 = jax.tree.map(lambda x: x.astype(jnp.float32) if x.dtype == jnp.float64 else x, problems)
+    res = _solve(problems32)
+    assert res.forces.dtype == np.float32 and res.sensitivity.dtype == np.float32
+    host = jax.tree.map(np.asarray, problems)
+    refs = [reference_min_force_cone(jax.tree.map(lambda x, i=i: x[i], host)) for i in range(len(res.total_force))]
+    decided = np.array([r.status in (0, 2) for r in refs])
+    feasible = np.array([r.feasible for r in refs])
+    assert np.all(res.resisted[decided] == feasible[decided])
+    certified = decided & feasible & (res.result == CONVERGED)
+    assert certified.sum() >= (decided & feasible).sum() - 1
+    total = np.array([r.total_force for r in refs])
+    np.testing.assert_allclose(res.total_force[certified], total[certified], rtol=1e-3)
+    assert not np.any((res.result == UNCERTIFIED) & ~res.resisted)
+    for leaf in jax.tree.leaves(res):
+        assert np.all(np.isfinite(leaf))
+
+
+def test_float32_gradients_are_finite_and_near_float64(problems):
+    i = int(np.flatnonzero(_solve(problems).resisted)[0])
+    one = jax.tree.map(lambda x: x[i], problems)
+
+    def grad_of(dtype):
+        cast = jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, one)
+        f = jax.jit(jax.grad(lambda t: solve_min_force(GraspProblem(**{**vars(cast), "disturbance": t}),
+                                                       DUAL).total_force))
+        return np.asarray(f(cast.disturbance))
+
+    g32, g64 = grad_of(jnp.float32), grad_of(jnp.float64)
+    assert g32.dtype == np.float32 and np.all(np.isfinite(g32))
+    np.testing.assert_allclose(g32, g64, rtol=1e-2, atol=1e-2 * np.abs(g64).max())
+
+
+def test_contact_states_read_idle_pressing_and_at_limit_contacts():
+    states = contact_states(jnp.array([0.0, 5.0, 99.95, 3.0]), jnp.array([True, True, True, False]),
+                            jnp.asarray(100.0))
+    np.testing.assert_array_equal(states, [IDLE, PRESSING, AT_LIMIT, IDLE])
+
+
+def test_result_codes_carry_messages():
+    assert Result(UNCERTIFIED).message.startswith("the dual method's polish")
+    assert {int(code) for code in Result} == {0, 1, 2, 3}
+
+
+def test_dual_refuses_the_linearised_model_and_unknown_methods():
     with pytest.raises(JaxworkError, match="ellipsoid"):
         SolverOptions(method="dual", model="linearized")
     with pytest.raises(JaxworkError, match="method"):

@@ -1,0 +1,150 @@
+"""The exact optimum of the ellipsoid minimal-force program from a near-central point, and its certificate.
+
+The dual barrier (`jaxwork.dual`) gets close to the optimum; in float32 it cannot get closer than the
+rounding of its cone gaps allows, and its forces, read from the barrier's multipliers, are coarse there. At
+the exact optimum of ``min Σ F_i`` s.t. ``Σ_i B_i (F_i, g_i) = b``, ``|g_i| ≤ F_i ≤ f_max`` with price ``u``
+(the module docstring of `jaxwork.dual` has the units), every contact is in one of three states:
+
+* `PRESSING` (``0 < F_i < f_max``): its friction lies on the cone, ``g_i = F_i ĝ_i`` with ``ĝ_i = M_iᵀu /
+  |M_iᵀu|``, and its dual cone is tight, ``n_iᵀu + |M_iᵀu| = 1``;
+* `IDLE`: ``F_i = 0`` (and a contact that does not touch);
+* `AT_LIMIT`: ``F_i = f_max`` (its price ``λ_i = n_iᵀu + |M_iᵀu| − 1 ≥ 0``).
+
+With the states read off the barrier's point these are ``6 + N`` smooth equations in ``(u, F)``:
+equilibrium ``Σ_i F_i (n_i + M_i ĝ_i) = b`` and one per contact. Newton's method solves them from the
+barrier's point in a few steps, in either dtype, without the barrier's cancellation. The answer is then
+certified, not assumed: the forces must lie in their bounds and balance the wrench, and the duality gap
+``Σ F_i − (bᵀu − f_max Σ λ_i)`` (zero at the optimum; ``u`` is dual feasible by construction of ``λ``)
+must be small. A lane that fails keeps the barrier's answer and is reported uncertified.
+
+Gradients are implicit, through the same Jacobian: ``θ̄ = −(∂_θ R)ᵀ J⁻ᵀ z̄`` at the solution.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ._numerics import safe_norm
+
+PRESSING, IDLE, AT_LIMIT = 0, 1, 2
+"""Contact states at the optimum (see the module docstring)."""
+
+STEPS = 4
+"""Newton steps on the optimality conditions (quadratic convergence from the barrier's point)."""
+
+IDLE_FRACTION = 1e-3
+"""A contact carrying less than this fraction of the largest contact force at the barrier's point is idle."""
+
+LIMIT_FRACTION = 1e-3
+"""A contact within this fraction of ``f_max`` at the barrier's point is at the limit."""
+
+
+def tolerance(dtype) -> float:
+    """Relative equilibrium residual and duality gap a certified answer may have: 1e-3 in float32, whose
+    rounding of a grasp's opposing squeeze forces leaves residuals of a few 1e-4; 1e-8 in float64."""
+    return 1e-8 if jnp.dtype(dtype) == jnp.float64 else 1e-3
+
+
+class Polished(NamedTuple):
+    """The polished optimum of one problem (non-dimensional, `jaxwork.dual` units)."""
+
+    x: jax.Array  # (N, 7) contact blocks (F_i, F_i ĝ_i)
+    u: jax.Array  # (6,) the equilibrium's price
+    gap: jax.Array  # () duality gap Σ F − (bᵀu − f_max Σ λ)
+    certified: jax.Array  # () bool: within bounds, balanced and a small gap (`tolerance`)
+
+
+def contact_states(forces: jax.Array, valid: jax.Array, f_max: jax.Array) -> jax.Array:
+    """States ``(N,)`` int32 of the contacts from approximate forces ``(N,)``."""
+    idle = ~valid | (forces <= IDLE_FRACTION * jnp.max(forces))
+    at_limit = forces >= (1.0 - LIMIT_FRACTION) * f_max
+    return jnp.where(idle, IDLE, jnp.where(at_limit, AT_LIMIT, PRESSING)).astype(jnp.int32)
+
+
+def _friction_directions(u, problem):
+    """``v_i = M_iᵀu`` ``(N, 6)``, ``|v_i|`` ``(N,)`` and the unit ``ĝ_i`` ``(N, 6)`` (0 where ``v_i = 0``)."""
+    v = jnp.einsum("kij,i->kj", problem.B[:, :, 1:], u)
+    norm = safe_norm(v, axis=-1)
+    unit = jnp.where(norm[:, None] > 0, v / jnp.where(norm > 0, norm, 1.0)[:, None], 0.0)
+    return v, norm, unit
+
+
+def residual(z: jax.Array, problem, states: jax.Array) -> jax.Array:
+    """The optimality conditions ``(6 + N,)`` at ``z = (u, F)`` for contact ``states`` (module docstring)."""
+    n = problem.B[:, :, 0]
+    u, forces = z[:6], z[6:]
+    _, norm, unit = _friction_directions(u, problem)
+    wrenches = n + jnp.einsum("kij,kj->ki", problem.B[:, :, 1:], unit)
+    equilibrium = jnp.sum(forces[:, None] * wrenches, axis=0) - problem.b
+    per_contact = jnp.where(states == PRESSING, 1.0 - n @ u - norm,
+                            jnp.where(states == IDLE, forces, forces - problem.f_max))
+    return jnp.concatenate([equilibrium, per_contact])
+
+
+def _newton(problem, z, states):
+    def step(z, _):
+        J = jax.jacfwd(residual)(z, problem, states)
+        r = residual(z, problem, states)
+        row = jnp.max(jnp.abs(J), axis=1, keepdims=True)  # row equilibration for the LU
+        row = jnp.where(row > 0, row, 1.0)
+        dz = jnp.linalg.solve(J / row, -r / row[:, 0])
+        return jnp.where(jnp.all(jnp.isfinite(dz)), z + dz, z), None
+
+    z, _ = jax.lax.scan(step, z, None, length=STEPS)
+    return z
+
+
+@jax.custom_vjp
+def _solve(problem, z0, states):
+    return _newton(problem, z0, states)
+
+
+def _solve_fwd(problem, z0, states):
+    z = _newton(problem, z0, states)
+    return z, (problem, z, states)
+
+
+def _solve_bwd(saved, z_bar):
+    problem, z, states = saved
+    J = jax.jacfwd(residual)(z, problem, states)
+    w = jnp.linalg.solve(J.T, z_bar)
+    w = jnp.where(jnp.all(jnp.isfinite(w)), w, 0.0)  # a singular J (an uncertified lane): no gradient
+    _, pullback = jax.vjp(lambda prob: residual(z, prob, states), problem)
+    (problem_bar,) = pullback(-w)
+    return problem_bar, jnp.zeros_like(z), None  # the start and the states carry no gradient
+
+
+_solve.defvjp(_solve_fwd, _solve_bwd)
+
+
+def polish(problem, u: jax.Array, forces: jax.Array, valid: jax.Array) -> Polished:
+    """The exact optimum from a near-central ``u`` ``(6,)`` and approximate ``forces`` ``(N,)`` (`jaxwork.dual`
+    units; ``problem`` a `jaxwork.dual.DualProblem`), certified (module docstring). Differentiable in
+    ``problem``; ``u`` and ``forces`` only start it."""
+    dtype = problem.b.dtype
+    start = jax.lax.stop_gradient(jnp.concatenate([u, jnp.clip(forces, 0.0, problem.f_max)]))
+    states = contact_states(start[6:], valid, jax.lax.stop_gradient(problem.f_max))
+    z = _solve(problem, start, states)
+    u, forces = z[:6], z[6:]
+    n = problem.B[:, :, 0]
+    v, norm, unit = _friction_directions(u, problem)
+    wrenches = n + jnp.einsum("kij,kj->ki", problem.B[:, :, 1:], unit)
+    r = residual(z, problem, states)
+    tol = tolerance(dtype)
+    # Residuals relative to the size of the terms that cancel in them.
+    balance_scale = safe_norm(problem.b) + jnp.sum(jnp.abs(forces) * safe_norm(wrenches, axis=-1))
+    contact_scale = jnp.where(states == PRESSING, 1.0 + jnp.abs(n @ u) + norm, 1.0 + problem.f_max)
+    balanced = (safe_norm(r[:6]) <= tol * balance_scale) & jnp.all(jnp.abs(r[6:]) <= tol * contact_scale)
+    in_bounds = jnp.all((forces >= -tol * problem.f_max) & (forces <= (1.0 + tol) * problem.f_max))
+    lam = jnp.maximum(n @ u + norm - 1.0, 0.0)
+    dual_objective = problem.b @ u - problem.f_max * jnp.sum(lam)
+    total = jnp.sum(forces)
+    gap = total - dual_objective
+    certified = (balanced & in_bounds & (jnp.abs(gap) <= tol * (1.0 + total)) & (safe_norm(u) < problem.rho)
+                 & jnp.all(jnp.isfinite(z)))
+    forces = jnp.clip(forces, 0.0, problem.f_max)
+    x = jnp.concatenate([forces[:, None], forces[:, None] * unit], axis=1)
+    return Polished(x=x, u=u, gap=gap, certified=certified)
