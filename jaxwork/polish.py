@@ -57,9 +57,10 @@ class Polished(NamedTuple):
     certified: jax.Array  # () bool: within bounds, balanced and a small gap (`tolerance`)
 
 
-def contact_states(forces: jax.Array, valid: jax.Array, f_max: jax.Array) -> jax.Array:
-    """States ``(N,)`` int32 of the contacts from approximate forces ``(N,)``."""
-    idle = ~valid | (forces <= IDLE_FRACTION * jnp.max(forces))
+def contact_states(forces: jax.Array, valid: jax.Array, f_max: jax.Array, floor=0.0) -> jax.Array:
+    """States ``(N,)`` int32 of the contacts from approximate forces ``(N,)``; forces up to ``floor`` (the
+    barrier's own bias) count as idle."""
+    idle = ~valid | (forces <= jnp.maximum(IDLE_FRACTION * jnp.max(forces), floor))
     at_limit = forces >= (1.0 - LIMIT_FRACTION) * f_max
     return jnp.where(idle, IDLE, jnp.where(at_limit, AT_LIMIT, PRESSING)).astype(jnp.int32)
 
@@ -85,15 +86,19 @@ def residual(z: jax.Array, problem, states: jax.Array) -> jax.Array:
 
 
 def _newton(problem, z, states):
-    def step(z, _):
+    def step(carry, _):
+        z, r = carry
         J = jax.jacfwd(residual)(z, problem, states)
-        r = residual(z, problem, states)
         row = jnp.max(jnp.abs(J), axis=1, keepdims=True)  # row equilibration for the LU
         row = jnp.where(row > 0, row, 1.0)
-        dz = jnp.linalg.solve(J / row, -r / row[:, 0])
-        return jnp.where(jnp.all(jnp.isfinite(dz)), z + dz, z), None
+        trial = z + jnp.linalg.solve(J / row, -r / row[:, 0])
+        r_trial = residual(trial, problem, states)
+        # Keep a step only if it lowers the (equilibrated) residual: a singular J gives finite nonsense.
+        better = (jnp.all(jnp.isfinite(trial)) & jnp.all(jnp.isfinite(r_trial))
+                  & (safe_norm(r_trial / row[:, 0]) < safe_norm(r / row[:, 0])))
+        return (jnp.where(better, trial, z), jnp.where(better, r_trial, r)), None
 
-    z, _ = jax.lax.scan(step, z, None, length=STEPS)
+    (z, _), _ = jax.lax.scan(step, (z, residual(z, problem, states)), None, length=STEPS)
     return z
 
 
@@ -120,14 +125,18 @@ def _solve_bwd(saved, z_bar):
 _solve.defvjp(_solve_fwd, _solve_bwd)
 
 
-def polish(problem, u: jax.Array, forces: jax.Array, valid: jax.Array) -> Polished:
-    """The exact optimum from a near-central ``u`` ``(6,)`` and approximate ``forces`` ``(N,)`` (`jaxwork.dual`
-    units; ``problem`` a `jaxwork.dual.DualProblem`), certified (module docstring). Differentiable in
-    ``problem``; ``u`` and ``forces`` only start it."""
+def polish(problem, u: jax.Array, forces: jax.Array, valid: jax.Array, bias: jax.Array) -> Polished:
+    """The exact optimum from a near-central ``u`` ``(6,)`` and approximate ``forces`` ``(N,)`` whose total is
+    within ``bias`` of the optimum (`jaxwork.dual` units; ``problem`` a `jaxwork.dual.DualProblem`), certified
+    (module docstring). Differentiable in ``problem``; ``u``, ``forces`` and ``bias`` only start it."""
     dtype = problem.b.dtype
     start = jax.lax.stop_gradient(jnp.concatenate([u, jnp.clip(forces, 0.0, problem.f_max)]))
-    states = contact_states(start[6:], valid, jax.lax.stop_gradient(problem.f_max))
-    z = _solve(problem, start, states)
+    f_max = jax.lax.stop_gradient(problem.f_max)
+    states = contact_states(start[6:], valid, f_max, jax.lax.stop_gradient(bias))
+    # Idle and limited forces are known exactly; starting there, Newton only moves u and the pressing forces
+    # (and leaves a start that already solves everything, such as no disturbance at all, where it is).
+    fixed = jnp.where(states == IDLE, 0.0, jnp.where(states == AT_LIMIT, f_max, start[6:]))
+    z = _solve(problem, start.at[6:].set(fixed), states)
     u, forces = z[:6], z[6:]
     n = problem.B[:, :, 0]
     v, norm, unit = _friction_directions(u, problem)

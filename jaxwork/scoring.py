@@ -29,7 +29,7 @@ from .friction import sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper, sample_perturbations
 from .limit_surface import grasp_limit_surfaces
 from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, Qualities, grasp_qualities, work
-from .solver import CONVERGED, MAX_ITERATIONS, SolverOptions
+from .solver import CONVERGED, MAX_ITERATIONS, UNCERTIFIED, SolverOptions
 from .tasks import Task
 
 DEFAULT_PERTURBATIONS = 20
@@ -184,7 +184,7 @@ def _solve_in_two_passes(problems, options: SolverOptions, compliance=None, epsi
     solved again from the start with the full budget, gathered into smaller batches. Every lane follows the same
     steps as in a single call, and the batch no longer waits on its slowest lanes.
     """
-    if options.method == "dual" and compliance is None:  # a fixed number of steps: nothing to solve again
+    if options.resolved_method == "dual" and compliance is None:  # a fixed number of steps: nothing to solve again
         return solve_batch(problems, compliance, epsilon, options)
     first = dataclasses.replace(options, max_iterations=min(FIRST_PASS_ITERATIONS, options.max_iterations))
     result = solve_batch(problems, compliance, epsilon, first)
@@ -207,8 +207,9 @@ def _solve_in_two_passes(problems, options: SolverOptions, compliance=None, epsi
 
 
 def _verdict(result):
-    trusted = (result.result == CONVERGED) | (
-        result.bias_bound <= TRUSTED_BIAS * (result.total_force + result.disturbance_scale))
+    # An uncertified dual lane's forces are the float32 barrier's, too coarse to trust whatever its gap.
+    trusted = (result.result == CONVERGED) | ((result.result != UNCERTIFIED) & (
+        result.bias_bound <= TRUSTED_BIAS * (result.total_force + result.disturbance_scale)))
     return result.resisted & trusted
 
 

@@ -70,7 +70,7 @@ from .errors import JaxworkError
 from .limit_surface import ellipsoid_directions
 
 FRICTION_MODELS = ("ellipsoid", "linearized")
-METHODS = ("primal-dual", "dual")
+METHODS = ("auto", "primal-dual", "dual")
 
 
 
@@ -169,13 +169,15 @@ class SolverOptions:
         max_iterations: Newton steps before giving up (`MAX_ITERATIONS`); default 50 (float64 needs fewer,
             float32 can use them all where rounding stalls it). Under ``vmap`` the batch runs as long as its
             slowest lane.
-        method: ``"primal-dual"`` (default: the primal–dual interior point method below) or ``"dual"`` (exact
-            ellipsoid only, both dtypes: a fixed ``dual_steps`` damped Newton steps on the Lagrange dual's
-            barrier, `jaxwork.dual`, one 6×6 solve each, to the central point of ``smoothing`` or as near as
-            float32 resolves; then `jaxwork.polish` solves the exact optimality conditions from there and
-            certifies the answer by its duality gap, so a held wrench gets the exact optimum, not the smoothed
-            one; `solve_min_work` keeps the primal–dual method).
-        dual_steps: Newton steps of the ``"dual"`` method (default 50).
+        method: ``"auto"`` (default: ``"dual"`` for the ellipsoid model, ``"primal-dual"`` for the
+            linearised one), ``"primal-dual"`` (the primal–dual interior point method below) or ``"dual"``
+            (exact ellipsoid only, both dtypes: a fixed ``dual_steps`` damped Newton steps on the Lagrange
+            dual's barrier, `jaxwork.dual`, one 6×6 solve each, to the central point of ``smoothing`` or as
+            near as float32 resolves; then `jaxwork.polish` solves the exact optimality conditions from there
+            and certifies the answer by its duality gap, so a held wrench gets the exact optimum, not the
+            smoothed one). `solve_min_work` always uses the primal–dual method.
+        dual_steps: Newton steps of the ``"dual"`` method; default 50 in float64 and 36 in float32 (whose
+            barrier stops earlier, where its cone gaps stop being resolvable).
     """
 
     model: str = "ellipsoid"
@@ -184,8 +186,8 @@ class SolverOptions:
     penalty: float = 10.0
     resisted_tolerance: float | None = None
     max_iterations: int = 50
-    method: str = "primal-dual"
-    dual_steps: int = 50
+    method: str = "auto"
+    dual_steps: int | None = None
 
     def __post_init__(self):
         if self.model not in FRICTION_MODELS:
@@ -198,6 +200,20 @@ class SolverOptions:
             raise JaxworkError("The dual method solves the exact ellipsoid model only (model='ellipsoid').")
         if self.smoothing is not None and not 0 < self.smoothing < 1:
             raise JaxworkError(f"smoothing must lie in (0, 1), got {self.smoothing}.")
+        if self.dual_steps is not None and self.dual_steps < 1:
+            raise JaxworkError(f"dual_steps must be at least 1, got {self.dual_steps}.")
+
+    @property
+    def resolved_method(self) -> str:
+        """The method `solve_min_force` runs: ``method``, with ``"auto"`` resolved by the model."""
+        if self.method != "auto":
+            return self.method
+        return "dual" if self.model == "ellipsoid" else "primal-dual"
+
+    def dual_steps_for(self, dtype) -> int:
+        if self.dual_steps is not None:
+            return self.dual_steps
+        return 50 if jnp.dtype(dtype) == jnp.float64 else 36
 
     def smoothing_for(self, dtype) -> float:
         if self.smoothing is not None:
@@ -881,7 +897,7 @@ def solve_min_force(problem: GraspProblem, options: SolverOptions = SolverOption
     static). Differentiable in every field of ``problem`` by implicit differentiation."""
     _check_single(problem, "solve_min_force")
     conic, length, scale, friction_map = _conic_form(problem, options)
-    if options.method == "dual":
+    if options.resolved_method == "dual":
         return _solve_dual(problem, options, conic, length, scale, friction_map)
     return _solve(problem, options, conic, length, scale, friction_map)
 
@@ -892,8 +908,9 @@ def _solve_dual(problem: GraspProblem, options: SolverOptions, conic: _Conic, le
     exact optimum by `jaxwork.polish` where the wrench is held; reported as `_solve` reports its answer."""
     dtype = conic.B.dtype
     program = dual.DualProblem(conic.B, conic.b, conic.f_max, conic.rho)
-    sol = dual.solve(program, options.smoothing_for(dtype), options.dual_steps)
-    exact = polish.polish(program, sol.u, sol.x[:, 0], problem.valid)
+    steps = options.dual_steps_for(dtype)
+    sol = dual.solve(program, options.smoothing_for(dtype), steps)
+    exact = polish.polish(program, sol.u, sol.x[:, 0], problem.valid, sol.gap)
     held = safe_norm(sol.slack) <= options.resisted_tolerance_for(dtype)
     use = held & exact.certified
     x = jnp.where(use, exact.x, sol.x)
@@ -903,7 +920,7 @@ def _solve_dual(problem: GraspProblem, options: SolverOptions, conic: _Conic, le
     gap = jnp.where(use, jnp.abs(exact.gap), sol.gap)
     code = jnp.where(use | (~held & sol.centred), CONVERGED, jnp.where(held, UNCERTIFIED, MAX_ITERATIONS))
     return _report(problem, options, conic, length, scale, friction_map, x, slack, 1.0, -u, gap,
-                   jnp.asarray(options.dual_steps, jnp.int32), code)
+                   jnp.asarray(steps, jnp.int32), code)
 
 
 def _concrete(value):

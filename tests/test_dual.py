@@ -17,7 +17,7 @@ from jaxwork.sampling import sample_grasp_problems
 from jaxwork.solver import CONVERGED, UNCERTIFIED, GraspProblem, Result, SolverOptions, solve_min_force
 
 DUAL = SolverOptions(method="dual")
-PRIMAL_DUAL = SolverOptions()
+PRIMAL_DUAL = SolverOptions(method="primal-dual")
 GRAVITY = ((0.0, 0.0, -1.0), (0.0, -0.7071, -0.7071))
 
 
@@ -54,6 +54,22 @@ def test_dual_matches_clarabel_and_the_primal_dual_method(problems):
     np.testing.assert_allclose(res.sensitivity[held], other.sensitivity[held], rtol=1e-4, atol=1e-4)
     for name in ("forces", "friction_wrenches", "contact_wrenches", "slack", "sensitivity", "bias_bound"):
         assert np.all(np.isfinite(getattr(res, name))), name
+
+
+def test_swapping_the_contacts_changes_nothing(problems):
+    per_contact = ("A_scaled", "length_scale", "centers", "normal_wrenches", "valid")
+    swapped = GraspProblem(**{**vars(problems), **{k: jnp.flip(getattr(problems, k), axis=1) for k in per_contact}})
+    res, other = _solve(problems), _solve(swapped)
+    np.testing.assert_array_equal(res.resisted, other.resisted)
+    held = res.resisted  # (an unheld wrench's forces, priced by the slack, are not an optimum worth comparing)
+    np.testing.assert_allclose(other.total_force[held], res.total_force[held], rtol=1e-9)
+    np.testing.assert_allclose(other.forces[held], res.forces[held][:, ::-1], rtol=1e-8, atol=1e-9)
+
+
+def test_zero_disturbance_needs_no_force_and_is_certified():
+    res = solve_min_force(disk_problem(disturbance=(0.0,) * 6), DUAL)
+    assert bool(res.resisted) and int(res.result) == CONVERGED
+    assert float(res.total_force) <= 1e-9
 
 
 def test_dual_lifts_the_two_disk_box_with_the_analytic_force():

@@ -1,4 +1,4 @@
-"""The minimal-force solver (Xu et al. 2020, Eq. 1) against analytic cases and properties.
+"""The minimal-force solver (Xu et al. 2020, Eq. 1), its primal–dual method, against analytic cases and properties.
 
 * Two flat disk pads lifting a box: the exact ellipsoid of a uniform disk (force ``μN``, torsion ``(2/3)μNR``)
   needs ``mg/μ`` with the centre of mass between the pads and ``2 sqrt((mg/2μ)² + (3mgd/4μR)²)`` with it
@@ -51,7 +51,7 @@ from jaxwork.sampling import perturbed_poses, sample_antipodal_grasps
 from jaxwork.solver import CONVERGED, GraspProblem, SolverOptions, grasp_problem, solve_min_force
 
 F64 = jnp.float64
-ELLIPSOID = SolverOptions()
+ELLIPSOID = SolverOptions(method="primal-dual")  # the dual method: test_dual.py
 LINEARIZED = SolverOptions(model="linearized", num_directions=64)
 
 # Two-disk lift (tests/helpers.py).

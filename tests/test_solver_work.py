@@ -32,7 +32,7 @@ from jaxwork.solver import GraspProblem, SolverOptions, solve_min_force, solve_m
 F64 = jnp.float64
 EPSILON = 1e-4  # m
 NUM_DIRECTIONS = 64
-ELLIPSOID = SolverOptions()
+ELLIPSOID = SolverOptions(method="primal-dual")  # the dual method: test_dual.py
 LINEARIZED = SolverOptions(model="linearized", num_directions=NUM_DIRECTIONS)
 GRAVITY = ((0.0, 0.0, -1.0), (0.0, -0.7071, -0.7071))
 CONTRAST = np.array([0.25, 2.0])  # the jaws' compliances times these: one stiff, one soft side
