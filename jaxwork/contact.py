@@ -18,6 +18,10 @@ so casting them is rasterising the mesh into the pad's grid (a z-buffer):
   that hit enter it, compacted first). The winning triangle's depth is then recomputed exactly, so values and
   gradients are those of an exact ray cast.
 * A patch whose contact window may reach past what was gathered sets ``culling_overflow``.
+
+On CPU the discrete part (which triangle each sample hits first) is found on the host instead, by Embree, for a
+whole batch of pads in one `jax.pure_callback` (``backend="host"``, the default there: `MeshGeometry.backend`);
+the exact, differentiable depth and the REACH window are then computed in JAX by the same code as the raster's.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ import numpy as np
 import trimesh
 
 from ._numerics import big, safe_div, safe_normalize
+from .errors import JaxworkError
 from .gripper import JAW_SIDES, Grasp, ParallelJawGripper
 
 _GRAZING_COS = 0.05  # cap on the surface-area stretch 1/|cos θ| of a grazing pad cell
@@ -41,6 +46,11 @@ HITS_PER_SAMPLE = 8
 behind): a patch whose pairs that hit number more than ``HITS_PER_SAMPLE · P`` sets ``culling_overflow``.
 A hollow wall is crossed twice and a ray through an edge hits both triangles, so a few patches need more than
 ``2 P`` slots; ``8 P`` leaves a wide margin."""
+BACKENDS = ("auto", "host", "raster")
+"""How `contact_patch` finds each sample's hit: ``"raster"`` (in JAX, any device), ``"host"`` (Embree on the host
+through `jax.pure_callback`), ``"auto"`` (host on CPU, raster elsewhere)."""
+MAX_CROSSINGS = 8
+"""Back faces a host ray may cross before its first front face; a ray still crossing sets ``culling_overflow``."""
 
 
 @jax.tree_util.register_dataclass
@@ -59,6 +69,9 @@ class MeshGeometry:
         max_groups: groups gathered per pad, ``K_g`` (static).
         max_clusters: clusters gathered per pad, ``K`` (static).
         candidates: pad samples per axis a triangle can hold, ``n`` (static): edges are below ``n · spacing``.
+        backend: one of `BACKENDS` (static); `with_backend` changes it.
+        host_scene: the Embree scene of these triangles for the host backend (static, built on first use;
+            None for a geometry not made by `bake_mesh`).
     """
 
     triangles: jax.Array
@@ -70,6 +83,8 @@ class MeshGeometry:
     max_groups: int = dataclasses.field(metadata=dict(static=True))
     max_clusters: int = dataclasses.field(metadata=dict(static=True))
     candidates: int = dataclasses.field(default=1, metadata=dict(static=True))
+    backend: str = dataclasses.field(default="auto", metadata=dict(static=True))
+    host_scene: HostScene | None = dataclasses.field(default=None, metadata=dict(static=True))
 
     @property
     def group_size(self) -> int:
@@ -84,6 +99,114 @@ class MeshGeometry:
         """The same geometry with floating arrays in ``dtype``."""
         fields = ("triangles", "cluster_centers", "cluster_radii", "group_centers", "group_radii")
         return dataclasses.replace(self, **{f: jnp.asarray(getattr(self, f), dtype) for f in fields})
+
+    def with_backend(self, backend: str) -> MeshGeometry:
+        """The same geometry with patches found by ``backend`` (one of `BACKENDS`)."""
+        _check_backend(backend, has_host_scene=self.host_scene is not None)
+        return dataclasses.replace(self, backend=backend)
+
+    @property
+    def uses_host(self) -> bool:
+        """Whether `contact_patch` finds hits on the host: ``backend`` resolved for `jax.default_backend`."""
+        if self.backend == "auto":
+            return self.host_scene is not None and jax.default_backend() == "cpu"
+        return self.backend == "host"
+
+
+def _check_backend(backend: str, has_host_scene: bool) -> None:
+    if backend not in BACKENDS:
+        raise JaxworkError(f"Contact backend must be one of {BACKENDS}, got {backend!r}.")
+    if backend == "host" and not has_host_scene:
+        raise JaxworkError("The host contact backend needs a geometry made by bake_mesh, which has no host scene.")
+
+
+class HostScene:
+    """Host side: an Embree scene of a baked geometry's valid triangles, and the first hits of pad rays in it.
+
+    Compared (and hashed) by identity, so that it can be a static field of `MeshGeometry`: every copy of one
+    baked geometry (e.g. `MeshGeometry.astype`) shares one scene, built on first use.
+    """
+
+    def __init__(self, triangles: np.ndarray, valid: np.ndarray):
+        """``triangles: (N_c, 9, C)`` and ``valid: (N_c, C)`` as in `MeshGeometry`."""
+        rows = np.asarray(triangles, np.float64).transpose(0, 2, 1).reshape(-1, 9)
+        self.triangle_index = np.flatnonzero(np.asarray(valid).reshape(-1)).astype(np.int32)
+        """Row of each scene triangle in the cluster-major triangle ordering ``(N_c · C)``, ``(T,)``."""
+        v0, e1, e2 = (rows[self.triangle_index, 3 * i:3 * i + 3] for i in range(3))
+        self.outward = np.cross(e1, e2)  # (T, 3), unnormalised: only its sign against a ray matters
+        # Embree works in float32: vertices relative to the centre keep its precision over the object.
+        self.center = 0.5 * (v0.min(axis=0) + v0.max(axis=0))
+        self._vertices = np.stack([v0, v0 + e1, v0 + e2], axis=1) - self.center
+        self._scene = None
+        self._step = 1e-6 * max(1e-3, float(np.ptp(v0, axis=0).max()))  # past a crossed face, above float32 noise
+
+    def __repr__(self) -> str:
+        return f"HostScene({len(self.triangle_index)} triangles)"
+
+    def _cast(self, origins, directions, reach):
+        """Embree first hits of rays ``(R, 3)`` within ``reach: (R,)``: scene triangle ``(R,)`` (−1: none) and
+        distance ``(R,)``."""
+        if self._scene is None:
+            from embreex import mesh_construction, rtcore_scene
+
+            scene = rtcore_scene.EmbreeScene()
+            mesh_construction.TriangleMesh(scene, self._vertices.astype(np.float32))
+            self._scene = scene
+        out = self._scene.run((origins - self.center).astype(np.float32), directions.astype(np.float32),
+                              dists=np.maximum(reach, 0.0).astype(np.float32), output=1)
+        return out["primID"], out["tfar"].astype(np.float64)
+
+    def first_hits(self, origins: np.ndarray, rows: np.ndarray, travel: np.ndarray, samples: np.ndarray):
+        """The raster's discrete decisions for pads ``(*, 3)`` origins, ``(*, 3, 3)`` frame rows (`pad_frame`)
+        and ``(*,)`` travels, with ``P`` samples ``(P, 2)`` each.
+
+        Returns, each ``(*, P)`` unless said: the row of the first front-facing triangle within the travel in
+        the cluster-major ordering of `MeshGeometry.triangles` (int32, 0 if none), whether there is one, whether
+        the sample starts inside the object (the first surface ahead is a back face, or the nearest one behind,
+        within `INSIDE_REACH`, a front face: closed surfaces alternate), and per pad ``(*,)`` whether some ray
+        crossed more than `MAX_CROSSINGS` back faces.
+        """
+        batch, num_samples = travel.shape, samples.shape[0]
+        origins, rows = origins.reshape(-1, 1, 3), rows.reshape(-1, 1, 3, 3)
+        ray_origins = (origins + samples[:, :1] * rows[..., 0, :] + samples[:, 1:] * rows[..., 1, :]).reshape(-1, 3)
+        directions = np.broadcast_to(rows[..., 2, :], (rows.shape[0], num_samples, 3)).reshape(-1, 3)
+        reach = np.repeat(travel.reshape(-1), num_samples)
+        finite = np.isfinite(ray_origins).all(axis=1) & np.isfinite(directions).all(axis=1) & np.isfinite(reach)
+        ray_origins = np.where(finite[:, None], ray_origins, self.center)
+        directions = np.where(finite[:, None], directions, (1.0, 0.0, 0.0))
+        reach = np.where(finite, reach, 0.0)
+
+        def front_facing(triangle, index):
+            return np.einsum("ij,ij->i", self.outward[triangle], directions[index]) < 0
+
+        everywhere = np.arange(len(reach))
+        behind, _ = self._cast(ray_origins, -directions, np.full_like(reach, INSIDE_REACH))
+        inside = (behind >= 0) & front_facing(behind, everywhere) & finite
+        triangle, depth = self._cast(ray_origins, directions, reach)
+        hit = (triangle >= 0) & finite
+        front = hit & front_facing(triangle, everywhere)
+        # The raster keeps the first front face, skipping back faces: continue a ray past each back face.
+        inside |= hit & ~front
+        winner = np.where(front, triangle, 0)
+        crossing = np.flatnonzero(hit & ~front)
+        for _ in range(MAX_CROSSINGS):
+            if crossing.size == 0:
+                break
+            start = depth[crossing] + self._step
+            triangle, to_next = self._cast(ray_origins[crossing] + start[:, None] * directions[crossing],
+                                           directions[crossing], reach[crossing] - start)
+            hit = triangle >= 0
+            now_front = hit & front_facing(triangle, crossing)
+            winner[crossing[now_front]] = triangle[now_front]
+            front[crossing[now_front]] = True
+            depth[crossing] = start + to_next
+            crossing = crossing[hit & ~now_front]
+        still_crossing = np.zeros(len(reach), bool)
+        still_crossing[crossing] = True
+        shape = batch + (num_samples,)
+        winner = np.where(front, self.triangle_index[winner], 0).astype(np.int32)
+        return (winner.reshape(shape), front.reshape(shape), inside.reshape(shape),
+                still_crossing.reshape(shape).any(axis=-1))
 
 
 def _spatial_order(points: np.ndarray, leaf: int) -> np.ndarray:
@@ -183,7 +306,7 @@ def _calibrate_budgets(mesh, cluster_spheres, group_spheres, group_size, gripper
 
 def bake_mesh(mesh: trimesh.Trimesh, gripper: ParallelJawGripper | None = None, cluster_size: int = 16,
               group_size: int = 16, max_groups: int | None = None, max_clusters: int | None = None,
-              calibration_placements: int = 256, seed: int = 0) -> MeshGeometry:
+              calibration_placements: int = 256, seed: int = 0, backend: str = "auto") -> MeshGeometry:
     """Host side, once per object and gripper: subdivide and cluster the mesh for `contact_patch`.
 
     Args:
@@ -194,7 +317,9 @@ def bake_mesh(mesh: trimesh.Trimesh, gripper: ParallelJawGripper | None = None, 
         max_groups, max_clusters: groups (``K_g``) and clusters (``K``) gathered per pad. By default
             1.25 × the most that ``calibration_placements`` random pad placements need, from exact Embree
             ray casts; `ContactPatch.culling_overflow` flags a patch that needed more.
+        backend: how patches find their hits, one of `BACKENDS` (`MeshGeometry.backend`).
     """
+    _check_backend(backend, has_host_scene=True)
     gripper = gripper or ParallelJawGripper()
     spacing = min(gripper.pad_width / gripper.grid[0], gripper.pad_height / gripper.grid[1])
     # A triangle whose edges are shorter than n·spacing holds at most n samples per pad axis and tests n²
@@ -222,8 +347,9 @@ def bake_mesh(mesh: trimesh.Trimesh, gripper: ParallelJawGripper | None = None, 
         max_clusters = max_clusters or int(np.ceil(1.25 * need_clusters))
     max_groups = int(min(max_groups, num_groups))
     rows = np.concatenate([tri[:, :, 0], tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0]], axis=-1)
+    triangles = rows.transpose(0, 2, 1)
     return MeshGeometry(
-        triangles=jnp.asarray(rows.transpose(0, 2, 1)),
+        triangles=jnp.asarray(triangles),
         valid=jnp.asarray(valid),
         cluster_centers=jnp.asarray(cluster_spheres[0]),
         cluster_radii=jnp.asarray(cluster_spheres[1]),
@@ -232,6 +358,8 @@ def bake_mesh(mesh: trimesh.Trimesh, gripper: ParallelJawGripper | None = None, 
         max_groups=max_groups,
         max_clusters=int(min(max_clusters, max_groups * group_size)),
         candidates=candidates,
+        backend=backend,
+        host_scene=HostScene(triangles, valid),
     )
 
 
@@ -340,12 +468,79 @@ def contact_patch(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Gr
     """REACH contact patch of jaw ``jaw`` (0 or 1) for one grasp. Differentiable in the grasp pose.
 
     ``jit``/``vmap`` over grasps at the call site; ``geometry`` must come from `bake_mesh` with the same
-    gripper and share the grasp's dtype (`MeshGeometry.astype`).
+    gripper and share the grasp's dtype (`MeshGeometry.astype`). Its `MeshGeometry.backend` picks how hits are
+    found; both backends give the same patch.
     """
-    dtype = grasp.width.dtype
-    far = big(dtype)
     origin, rows = pad_frame(grasp, jaw)
     travel_max = 0.5 * grasp.width  # jaws close symmetrically and meet at the centre
+    if geometry.uses_host:
+        hits = host_first_hits(geometry, gripper, origin, rows, travel_max)
+        return _host_patch(geometry, gripper, jaw, origin, rows, travel_max, hits)
+    return _raster_patch(geometry, gripper, jaw, origin, rows, travel_max)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class PadHits:
+    """The discrete part of pads' patches, from `host_first_hits` (leading batch axes ``*``, e.g. jaws).
+
+    Attributes:
+        winner: each sample's first front-facing triangle within the travel, as a row of the cluster-major
+            ordering of `MeshGeometry.triangles` (``cluster · C + slot``), ``(*, P)`` int32; 0 if none.
+        has_front: the sample has such a triangle, ``(*, P)``.
+        inside: the sample starts inside the object, ``(*, P)``.
+        overflow: some ray crossed more than `MAX_CROSSINGS` back faces, ``(*,)``.
+    """
+
+    winner: jax.Array
+    has_front: jax.Array
+    inside: jax.Array
+    overflow: jax.Array
+
+
+def host_first_hits(geometry: MeshGeometry, gripper: ParallelJawGripper, origin: jax.Array, rows: jax.Array,
+                    travel_max: jax.Array) -> PadHits:
+    """Embree's first hits for pads with origins ``(*, 3)``, frame rows ``(*, 3, 3)`` (`pad_frame`) and travels
+    ``(*,)``, found on the host by one `jax.pure_callback`: under ``vmap`` it runs once for the whole batch.
+    Not differentiable (indices and flags); the inputs are taken under ``stop_gradient``."""
+    if geometry.host_scene is None:
+        raise JaxworkError("The host contact backend needs a geometry made by bake_mesh, which has no host scene.")
+    scene, samples = geometry.host_scene, np.asarray(gripper.pad_samples)
+    batch, num_samples = travel_max.shape, gripper.num_samples
+    shapes = PadHits(winner=jax.ShapeDtypeStruct(batch + (num_samples,), jnp.int32),
+                     has_front=jax.ShapeDtypeStruct(batch + (num_samples,), jnp.bool_),
+                     inside=jax.ShapeDtypeStruct(batch + (num_samples,), jnp.bool_),
+                     overflow=jax.ShapeDtypeStruct(batch, jnp.bool_))
+
+    def on_host(origin, rows, travel_max):
+        return PadHits(*scene.first_hits(np.asarray(origin), np.asarray(rows), np.asarray(travel_max), samples))
+
+    inputs = jax.lax.stop_gradient((origin, rows, travel_max))
+    return jax.pure_callback(on_host, shapes, *inputs, vmap_method="broadcast_all")
+
+
+def _host_patch(geometry, gripper, jaw, origin, rows, travel_max, hits: PadHits) -> ContactPatch:
+    """One jaw's patch from its host hits ``hits`` (fields ``(P,)``, ``()``): the winning triangles' exact depth."""
+    cluster_size = geometry.triangles.shape[2]
+    block = geometry.triangles[hits.winner // cluster_size, :, hits.winner % cluster_size]  # (P, 9)
+    front = _pad_triangles([block[:, i] for i in range(9)], origin, rows)
+    return _reach_window(front, hits.has_front, hits.inside, origin, rows, travel_max, gripper, jaw,
+                         culling_overflow=hits.overflow)
+
+
+def _pad_triangles(coords, origin, rows) -> _PadTriangles:
+    """Triangles given as the nine coordinate rows of `MeshGeometry.triangles` (``v0``, ``e1``, ``e2``, x/y/z
+    each; every row ``(T,)``), in the pad frame with ``origin`` and ``rows``."""
+    rotate = lambda i, r: coords[i] * rows[r, 0] + coords[i + 1] * rows[r, 1] + coords[i + 2] * rows[r, 2]  # noqa: E731
+    shift = rows @ origin
+    return _PadTriangles(*(rotate(0, r) - shift[r] for r in range(3)), *(rotate(3, r) for r in range(3)),
+                         *(rotate(6, r) for r in range(3)))
+
+
+def _raster_patch(geometry, gripper, jaw, origin, rows, travel_max) -> ContactPatch:
+    """One jaw's patch with hits found by rasterising the gathered clusters into the pad grid."""
+    dtype = travel_max.dtype
+    far = big(dtype)
     half_w, half_h = 0.5 * gripper.pad_width, 0.5 * gripper.pad_height
     n_y, n_z = gripper.grid
     num_samples = n_y * n_z
@@ -379,11 +574,7 @@ def contact_patch(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Gr
     # 3. Rasterise: each triangle tests the one pad sample its footprint can hold. Structure-of-arrays
     #    (every coordinate its own (K·C,) row, in the pad frame) keeps this one elementwise loop on CPU.
     block = geometry.triangles[clusters]  # (K, 9, C)
-    coord = lambda i: block[:, i].reshape(-1)  # noqa: E731
-    rotate = lambda i, r: coord(i) * rows[r, 0] + coord(i + 1) * rows[r, 1] + coord(i + 2) * rows[r, 2]  # noqa: E731
-    shift = rows @ origin
-    tri = _PadTriangles(*(rotate(0, r) - shift[r] for r in range(3)), *(rotate(3, r) for r in range(3)),
-                        *(rotate(6, r) for r in range(3)))
+    tri = _pad_triangles([block[:, i].reshape(-1) for i in range(9)], origin, rows)
     # In the pad frame det = (e1 × e2)·(a × b) and a × b = ±closing direction (rows are left-handed for jaw 1),
     # so its sign tells whether the outward normal faces the pad.
     handedness = -JAW_SIDES[jaw]
@@ -435,9 +626,26 @@ def contact_patch(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Gr
     inside = ((has_any & (first_any < first_front) & (facing[any_winner] >= 0))
               | ((last_behind != none) & (facing[behind_winner] < 0)))
 
-    # 4. Exact, differentiable depth of each sample's first front-facing hit.
+    # Triangles not gathered lie at least as deep as the first entry that was dropped.
     samples = jnp.asarray(gripper.pad_samples, dtype)
-    _, _, t_front = tri.take(winner).barycentric_depth(samples[:, 0], samples[:, 1])
+    _, _, t_any = tri.take(any_winner).barycentric_depth(samples[:, 0], samples[:, 1])
+    window_end = jax.lax.stop_gradient(jnp.min(jnp.where(has_any, t_any, far))) + gripper.contact_depth
+    touches = jnp.any(inside | has_front)
+    overflow = (touches & ((next_group_entry <= window_end) | (dropped_entry <= window_end))) | too_many_hits
+    return _reach_window(tri.take(winner), has_front, inside, origin, rows, travel_max, gripper, jaw,
+                         culling_overflow=overflow)
+
+
+def _reach_window(front: _PadTriangles, has_front, inside, origin, rows, travel_max, gripper, jaw,
+                  culling_overflow) -> ContactPatch:
+    """Steps 4–5, shared by both backends: the exact, differentiable depth of each sample's first front-facing
+    triangle ``front`` (rows ``(P,)``, pad frame), then the REACH window. ``has_front``, ``inside``: ``(P,)``."""
+    dtype = travel_max.dtype
+    far = big(dtype)
+    samples = jnp.asarray(gripper.pad_samples, dtype)
+
+    # 4. Exact, differentiable depth of each sample's first front-facing hit.
+    _, _, t_front = front.barycentric_depth(samples[:, 0], samples[:, 1])
     t = jnp.where(inside, 0.0, jnp.where(has_front, t_front, far))
     has_hit = inside | has_front
 
@@ -448,12 +656,9 @@ def contact_patch(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Gr
     in_contact = has_hit & (t <= t_first + depth)
     deformation = jnp.where(in_contact, t_first + depth - t, 0.0)
     weights = safe_div(deformation, jnp.sum(deformation))
-    # Triangles not gathered lie at least as deep as the first entry that was dropped.
-    _, _, t_any = tri.take(any_winner).barycentric_depth(samples[:, 0], samples[:, 1])
-    window_end = jax.lax.stop_gradient(jnp.min(jnp.where(has_any, t_any, far))) + depth
-    overflow = (touches & ((next_group_entry <= window_end) | (dropped_entry <= window_end))) | too_many_hits
 
-    normals = handedness * tri.take(winner).unit_normals() @ rows  # pad frame -> object frame
+    handedness = -JAW_SIDES[jaw]
+    normals = handedness * front.unit_normals() @ rows  # pad frame -> object frame
     n_in = jnp.where(has_front[:, None], -normals, rows[2])
     areas = jnp.where(in_contact, gripper.cell_area / jnp.maximum(jnp.abs(n_in @ rows[2]), _GRAZING_COS), 0.0)
     t_point = jnp.where(has_hit, t, travel_max)
@@ -468,7 +673,7 @@ def contact_patch(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Gr
         travel=jnp.where(touches, t_first, travel_max),
         touches=touches,
         too_wide=jnp.any(inside),
-        culling_overflow=overflow,
+        culling_overflow=culling_overflow,
     )
 
 
@@ -526,6 +731,15 @@ class _PadTriangles(NamedTuple):
 
 
 def grasp_patches(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Grasp) -> ContactPatch:
-    """Both jaws' patches for one grasp, stacked along a leading jaw axis: fields ``(2, ...)``."""
-    patches = [contact_patch(geometry, gripper, grasp, jaw) for jaw in (0, 1)]
+    """Both jaws' patches for one grasp, stacked along a leading jaw axis: fields ``(2, ...)``. With the host
+    backend both jaws' hits come from one host call."""
+    if geometry.uses_host:
+        frames = [pad_frame(grasp, jaw) for jaw in (0, 1)]
+        origins, rows = (jnp.stack(xs) for xs in zip(*frames, strict=True))
+        travel_max = jnp.broadcast_to(0.5 * grasp.width, (2,))
+        hits = host_first_hits(geometry, gripper, origins, rows, travel_max)
+        patches = [_host_patch(geometry, gripper, jaw, origins[jaw], rows[jaw], travel_max[jaw],
+                               jax.tree.map(lambda x, j=jaw: x[j], hits)) for jaw in (0, 1)]
+    else:
+        patches = [contact_patch(geometry, gripper, grasp, jaw) for jaw in (0, 1)]
     return jax.tree.map(lambda *xs: jnp.stack(xs), *patches)
