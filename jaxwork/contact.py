@@ -132,29 +132,43 @@ class HostScene:
         rows = np.asarray(triangles, np.float64).transpose(0, 2, 1).reshape(-1, 9)
         self.triangle_index = np.flatnonzero(np.asarray(valid).reshape(-1)).astype(np.int32)
         """Row of each scene triangle in the cluster-major triangle ordering ``(N_c · C)``, ``(T,)``."""
-        v0, e1, e2 = (rows[self.triangle_index, 3 * i:3 * i + 3] for i in range(3))
-        self.outward = np.cross(e1, e2)  # (T, 3), unnormalised: only its sign against a ray matters
-        # Embree works in float32: vertices relative to the centre keep its precision over the object.
-        self.center = 0.5 * (v0.min(axis=0) + v0.max(axis=0))
-        self._vertices = np.stack([v0, v0 + e1, v0 + e2], axis=1) - self.center
+        self.v0, e1, e2 = (rows[self.triangle_index, 3 * i:3 * i + 3] for i in range(3))
+        self.outward = np.cross(e1, e2)  # (T, 3), unnormalised
+        # Embree works in float32: coordinates relative to the centre keep its precision over the object.
+        self.center = 0.5 * (self.v0.min(axis=0) + self.v0.max(axis=0))
+        self._corners = np.stack([self.v0, self.v0 + e1, self.v0 + e2], axis=1) - self.center  # (T, 3, 3)
+        # Embree's float32 distances are off by ~1e-9 m: casts start this far early, and step this far past a face.
+        self.step = 1e-6 * max(1e-3, float(np.ptp(self.v0, axis=0).max()))
         self._scene = None
-        self._step = 1e-6 * max(1e-3, float(np.ptp(v0, axis=0).max()))  # past a crossed face, above float32 noise
 
     def __repr__(self) -> str:
         return f"HostScene({len(self.triangle_index)} triangles)"
 
-    def _cast(self, origins, directions, reach):
-        """Embree first hits of rays ``(R, 3)`` within ``reach: (R,)``: scene triangle ``(R,)`` (−1: none) and
-        distance ``(R,)``."""
+    def _embree(self):
         if self._scene is None:
             from embreex import mesh_construction, rtcore_scene
 
+            # Shared corners as shared vertices, so that rays through edges find no cracks.
+            vertices, corner_index = np.unique(self._corners.reshape(-1, 3).astype(np.float32), axis=0,
+                                               return_inverse=True)
             scene = rtcore_scene.EmbreeScene()
-            mesh_construction.TriangleMesh(scene, self._vertices.astype(np.float32))
+            mesh_construction.TriangleMesh(scene, vertices, corner_index.reshape(-1, 3).astype(np.int32))
             self._scene = scene
-        out = self._scene.run((origins - self.center).astype(np.float32), directions.astype(np.float32),
-                              dists=np.maximum(reach, 0.0).astype(np.float32), output=1)
-        return out["primID"], out["tfar"].astype(np.float64)
+        return self._scene
+
+    def _next_hit(self, origins, directions, start, stop):
+        """First hit of rays ``origins + h · directions`` (``(R, 3)`` each) for depths ``h`` from ``start`` towards
+        ``stop`` (``(R,)``, either order): scene triangle ``(R,)`` (−1: none) and its exact depth ``h`` ``(R,)``."""
+        sign = np.where(stop >= start, 1.0, -1.0)[:, None]
+        out = self._embree().run((origins + start[:, None] * directions - self.center).astype(np.float32),
+                                 (sign * directions).astype(np.float32),
+                                 dists=np.abs(stop - start).astype(np.float32), output=1)
+        triangle = out["primID"]
+        hit = np.maximum(triangle, 0)
+        normal = self.outward[hit]
+        along = np.einsum("ij,ij->i", normal, directions)
+        depth = np.einsum("ij,ij->i", normal, self.v0[hit] - origins) / np.where(triangle >= 0, along, 1.0)
+        return triangle, np.where(triangle >= 0, depth, 0.0)
 
     def first_hits(self, origins: np.ndarray, rows: np.ndarray, travel: np.ndarray, samples: np.ndarray):
         """The raster's discrete decisions for pads ``(*, 3)`` origins, ``(*, 3, 3)`` frame rows (`pad_frame`)
@@ -164,49 +178,57 @@ class HostScene:
         the cluster-major ordering of `MeshGeometry.triangles` (int32, 0 if none), whether there is one, whether
         the sample starts inside the object (the first surface ahead is a back face, or the nearest one behind,
         within `INSIDE_REACH`, a front face: closed surfaces alternate), and per pad ``(*,)`` whether some ray
-        crossed more than `MAX_CROSSINGS` back faces.
+        crossed more than `MAX_CROSSINGS` faces on its way.
         """
         batch, num_samples = travel.shape, samples.shape[0]
-        origins, rows = origins.reshape(-1, 1, 3), rows.reshape(-1, 1, 3, 3)
+        origins = np.asarray(origins, np.float64).reshape(-1, 1, 3)
+        rows = np.asarray(rows, np.float64).reshape(-1, 1, 3, 3)
         ray_origins = (origins + samples[:, :1] * rows[..., 0, :] + samples[:, 1:] * rows[..., 1, :]).reshape(-1, 3)
         directions = np.broadcast_to(rows[..., 2, :], (rows.shape[0], num_samples, 3)).reshape(-1, 3)
-        reach = np.repeat(travel.reshape(-1), num_samples)
+        reach = np.repeat(np.asarray(travel, np.float64).reshape(-1), num_samples)
         finite = np.isfinite(ray_origins).all(axis=1) & np.isfinite(directions).all(axis=1) & np.isfinite(reach)
         ray_origins = np.where(finite[:, None], ray_origins, self.center)
         directions = np.where(finite[:, None], directions, (1.0, 0.0, 0.0))
-        reach = np.where(finite, reach, 0.0)
+        reach = np.where(finite, reach, -1.0)
+        num_rays = len(reach)
+        winner, front, inside = np.zeros(num_rays, np.int64), np.zeros(num_rays, bool), np.zeros(num_rays, bool)
+        unfinished = np.zeros(num_rays, bool)
 
-        def front_facing(triangle, index):
-            return np.einsum("ij,ij->i", self.outward[triangle], directions[index]) < 0
+        def march(rays, start, stop, decide):
+            """Hits of ``rays`` one by one from depth ``start`` towards ``stop``; ``decide(rays, triangle, depth)``
+            says which rays go on past their hit."""
+            for _ in range(MAX_CROSSINGS):
+                triangle, depth = self._next_hit(ray_origins[rays], directions[rays], start, stop[rays])
+                going_on = decide(rays, triangle, depth)
+                step = np.where(stop[rays] >= start, self.step, -self.step)
+                rays, start = rays[going_on], (depth + step)[going_on]
+                if rays.size == 0:
+                    return
+            unfinished[rays] = True
 
-        everywhere = np.arange(len(reach))
-        behind, _ = self._cast(ray_origins, -directions, np.full_like(reach, INSIDE_REACH))
-        inside = (behind >= 0) & front_facing(behind, everywhere) & finite
-        triangle, depth = self._cast(ray_origins, directions, reach)
-        hit = (triangle >= 0) & finite
-        front = hit & front_facing(triangle, everywhere)
-        # The raster keeps the first front face, skipping back faces: continue a ray past each back face.
-        inside |= hit & ~front
-        winner = np.where(front, triangle, 0)
-        crossing = np.flatnonzero(hit & ~front)
-        for _ in range(MAX_CROSSINGS):
-            if crossing.size == 0:
-                break
-            start = depth[crossing] + self._step
-            triangle, to_next = self._cast(ray_origins[crossing] + start[:, None] * directions[crossing],
-                                           directions[crossing], reach[crossing] - start)
-            hit = triangle >= 0
-            now_front = hit & front_facing(triangle, crossing)
-            winner[crossing[now_front]] = triangle[now_front]
-            front[crossing[now_front]] = True
-            depth[crossing] = start + to_next
-            crossing = crossing[hit & ~now_front]
-        still_crossing = np.zeros(len(reach), bool)
-        still_crossing[crossing] = True
+        def faces_front(rays, triangle):
+            return np.einsum("ij,ij->i", self.outward[triangle], directions[rays]) < 0
+
+        def behind(rays, triangle, depth):
+            hit = (triangle >= 0) & (depth < 0) & (depth >= -INSIDE_REACH)
+            inside[rays[hit]] |= faces_front(rays[hit], triangle[hit])
+            return (triangle >= 0) & (depth >= 0)  # ahead of the pad after all: look further back
+
+        def ahead(rays, triangle, depth):
+            hit = (triangle >= 0) & (depth >= 0) & (depth <= reach[rays])
+            facing_pad = hit & faces_front(rays, np.maximum(triangle, 0))
+            winner[rays[facing_pad]], front[rays[facing_pad]] = triangle[facing_pad], True
+            # The raster keeps the first front face, skipping back faces; a back face first: the ray starts inside.
+            inside[rays[hit & ~facing_pad]] = True
+            return (hit & ~facing_pad) | ((triangle >= 0) & (depth < 0))
+
+        everywhere = np.flatnonzero(finite)
+        march(everywhere, np.full(everywhere.size, self.step), np.full(num_rays, -INSIDE_REACH), behind)
+        march(everywhere, np.full(everywhere.size, -self.step), reach, ahead)
         shape = batch + (num_samples,)
         winner = np.where(front, self.triangle_index[winner], 0).astype(np.int32)
         return (winner.reshape(shape), front.reshape(shape), inside.reshape(shape),
-                still_crossing.reshape(shape).any(axis=-1))
+                unfinished.reshape(shape).any(axis=-1))
 
 
 def _spatial_order(points: np.ndarray, leaf: int) -> np.ndarray:
