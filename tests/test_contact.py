@@ -10,10 +10,12 @@ import numpy as np
 import pytest
 import trimesh
 from conftest import RUN_TIME_COMPILER_OPTIONS
+from helpers import assert_one_sentence
 from jax.test_util import check_grads
 
 from jaxwork import contact, objects
 from jaxwork.contact import bake_mesh, grasp_patches
+from jaxwork.errors import JaxworkError
 from jaxwork.friction import sample_screw_twists
 from jaxwork.gripper import Grasp, ParallelJawGripper
 from jaxwork.limit_surface import patch_limit_surface
@@ -103,6 +105,8 @@ def test_compacted_raster_equals_scattering_every_pair(monkeypatch):
     _, geometry = baked("cup")
     grasps = jax.vmap(lambda z: x_grasp(center=(0.0, 0.0, 0.0)).perturbed(jnp.array([0, 0, z, 0, 0.2 * z, 0])))(
         jnp.linspace(-0.02, 0.02, 5))
+
+    geometry = geometry.with_backend("raster")  # the compaction is the raster's
 
     def batch():  # traced anew each call, so it reads the current HITS_PER_SAMPLE
         return jax.jit(jax.vmap(lambda g: grasp_patches(geometry, GRIPPER, g)))(grasps)
@@ -253,3 +257,124 @@ def test_float32_patches_match_float64():
     cos = np.sum(np.asarray(out[jnp.float32].mean_normal, np.float64) * np.asarray(out[jnp.float64].mean_normal),
                  axis=-1)[touch]
     assert np.percentile(np.degrees(np.arccos(np.clip(cos, -1, 1))), 95) < 0.1
+
+
+# ---------------------------------------------------------------------------------------------- backends
+
+PATCH_FIELDS = ("points", "normals", "areas", "weights", "deformation", "travel")
+FLAG_FIELDS = ("mask", "touches", "too_wide")
+
+
+def _random_grasps(n, dtype, seed=0):
+    """Random poses about the cup (misses, grazing contacts, pads starting inside the wall: too wide)."""
+    rng = np.random.default_rng(seed)
+    centers = jnp.asarray(rng.uniform(-0.07, 0.07, size=(n, 3)), dtype)
+    rotations = jax.vmap(jaxlie.SO3.exp)(jnp.asarray(rng.normal(size=(n, 3)) * 2, dtype))
+    widths = jnp.asarray(rng.uniform(0.0, 0.085, size=n), dtype)
+    return Grasp(jaxlie.SE3.from_rotation_and_translation(rotations, centers), widths)
+
+
+def _cup_grasps(dtype):
+    """Random poses, the suite's antipodal grasps and axis-aligned grasps through the centre (misses and
+    narrow openings among them), one batch."""
+    from jaxwork.sampling import sample_antipodal_grasps
+
+    mesh, _ = baked("cup")
+    poses, widths, _ = sample_antipodal_grasps(mesh, 48, GRIPPER, seed=3)
+    antipodal = Grasp(jaxlie.SE3.from_matrix(jnp.asarray(poses, dtype)), jnp.asarray(widths, dtype))
+    axes = [x_grasp(center=c, width=w, dtype=dtype) for c in [(0, 0, 0), (0, 0, 0.03), (0, 0.3, 0)]
+            for w in (0.085, 0.03)]
+    aligned = jax.tree.map(lambda *xs: jnp.stack(xs), *axes)
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs), _random_grasps(200, dtype), antipodal, aligned)
+
+
+def _both_backends(geometry, grasps):
+    return {backend: jax.jit(jax.vmap(lambda g, b=backend: grasp_patches(geometry.with_backend(b), GRIPPER, g)))(
+        grasps) for backend in ("host", "raster")}
+
+
+def test_auto_backend_is_the_host_on_cpu_and_names_are_checked():
+    _, geometry = baked("cup")
+    assert geometry.backend == "auto" and geometry.uses_host == (jax.default_backend() == "cpu")
+    assert not geometry.with_backend("raster").uses_host
+    assert geometry.astype(jnp.float32).host_scene is geometry.host_scene  # one scene per baked geometry
+    with pytest.raises(JaxworkError) as error:
+        geometry.with_backend("embree")
+    assert_one_sentence(error, "backend", "embree")
+    bare = contact.MeshGeometry(*(getattr(geometry, f) for f in ("triangles", "valid", "cluster_centers",
+                                                                 "cluster_radii", "group_centers", "group_radii")),
+                                max_groups=geometry.max_groups, max_clusters=geometry.max_clusters)
+    assert not bare.uses_host
+    with pytest.raises(JaxworkError) as error:
+        bare.with_backend("host")
+    assert_one_sentence(error, "host", "bake_mesh")
+
+
+def test_host_and_raster_backends_give_the_same_patches():
+    """Exact to float rounding on the cup: random poses (about half miss, a fifth start inside the wall),
+    antipodal grasps, axis-aligned grasps through the centre."""
+    _, geometry = baked("cup")
+    grasps = _cup_grasps(jnp.float64)
+    out = _both_backends(geometry, grasps)
+    host, raster = out["host"], out["raster"]
+    kept = ~np.asarray(raster.culling_overflow)  # the raster may miss what it did not gather; the host sees all
+    assert kept.mean() > 0.99 and not bool(host.culling_overflow.any())
+    touches, too_wide = np.asarray(raster.touches)[kept], np.asarray(raster.too_wide)[kept]
+    assert 0.2 < touches.mean() < 0.9 and too_wide.any() and (too_wide != touches).any()
+    for name in FLAG_FIELDS:
+        np.testing.assert_array_equal(np.asarray(getattr(host, name))[kept], np.asarray(getattr(raster, name))[kept],
+                                      err_msg=name)
+    for name in PATCH_FIELDS:
+        np.testing.assert_allclose(np.asarray(getattr(host, name))[kept], np.asarray(getattr(raster, name))[kept],
+                                   rtol=0, atol=1e-12, err_msg=name)
+
+
+def test_host_and_raster_backends_give_the_same_pose_gradients():
+    _, geometry = baked("cup")
+    grasps = jax.tree.map(lambda x: x[200:212], _cup_grasps(jnp.float64))  # antipodal: in contact
+
+    def features(geometry, grasp, tangent):
+        p = grasp_patches(geometry, GRIPPER, grasp.perturbed(tangent))
+        return jnp.concatenate([p.center_of_pressure.ravel(), p.normal_wrench().ravel(), p.area])
+
+    jacobians = {b: jax.jit(jax.vmap(jax.jacfwd(lambda g, t, b=b: features(geometry.with_backend(b), g, t),
+                                                argnums=1), in_axes=(0, None)))(grasps, jnp.zeros(6))
+                 for b in ("host", "raster")}
+    assert float(jnp.abs(jacobians["raster"]).max()) > 1e-3
+    np.testing.assert_allclose(jacobians["host"], jacobians["raster"], rtol=0, atol=1e-10)
+    assert bool(jnp.all(jnp.isfinite(jax.jit(jax.grad(lambda t: jnp.sum(features(geometry.with_backend("host"),
+        x_grasp(center=(0.0, 0.3, 0.0)), t))))(jnp.zeros(6)))))  # a miss: finite, zero
+
+
+def test_host_backend_works_in_float32():
+    """Float32: the same patches as the float32 raster up to rounding (a pad origin within float32 noise of the
+    surface may count a sample inside or not), and close to float64."""
+    _, geometry = baked("cup")
+    out = _both_backends(geometry.astype(jnp.float32), _cup_grasps(jnp.float32))
+    host, raster = out["host"], out["raster"]
+    assert all(getattr(host, name).dtype == jnp.float32 for name in PATCH_FIELDS)
+    for leaf in jax.tree.leaves(host):
+        assert np.all(np.isfinite(np.asarray(leaf, dtype=float)))
+    same = np.all(np.asarray(host.mask) == np.asarray(raster.mask), axis=-1) & ~np.asarray(raster.culling_overflow)
+    assert same.mean() > 0.98
+    np.testing.assert_array_equal(np.asarray(host.touches), np.asarray(raster.touches))
+    for name in PATCH_FIELDS:
+        np.testing.assert_allclose(np.asarray(getattr(host, name))[same], np.asarray(getattr(raster, name))[same],
+                                   rtol=0, atol=1e-5, err_msg=name)
+
+
+def test_host_backend_calls_the_host_once_per_batch(monkeypatch):
+    """Under jit(vmap) over 1000 grasps the host runs once, for all 1000 × 2 pads."""
+    _, geometry = baked("cup")
+    calls = []
+    first_hits = contact.HostScene.first_hits
+
+    def counted(self, origins, rows, travel, samples):
+        calls.append(travel.shape)
+        return first_hits(self, origins, rows, travel, samples)
+
+    monkeypatch.setattr(contact.HostScene, "first_hits", counted)
+    grasps = _random_grasps(1000, jnp.float64, seed=1)
+    patches = jax.jit(jax.vmap(lambda g: grasp_patches(geometry.with_backend("host"), GRIPPER, g)))(grasps)
+    jax.block_until_ready(patches)
+    assert calls == [(1000, 2)]
