@@ -1,17 +1,20 @@
 """Contact patches + friction wrenches + ellipsoid fits for both jaws: JAX (batched) against reference.py.
 
-    python benchmarks/contact.py [--json] [--sizes 1000 10000] [--reference-grasps 200]
+    python benchmarks/contact.py [--json] [--sizes 1000 10000] [--reference-grasps 200] [--backend host raster]
 
 For each object (built-in cup, the paper's plastic_cup) and batch size, antipodal grasps are sampled and
 perturbed into the batch; the JAX chain runs on all of them (compile time apart, median of repeats) in
 float32 and float64, and `reference.reference_grasp` (Embree ray casts, numpy friction and least squares)
 runs one grasp at a time on the first ``--reference-grasps`` of the same grasps, in the same process.
-Agreement is measured on those grasps. The last line with --json is one JSON object.
+Agreement is measured on those grasps. ``--backend`` picks how patches find their hits (`MeshGeometry.backend`;
+several run one after the other on the same grasps); each record names its backend and what ``auto`` chose.
+The last line with --json is one JSON object.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 import time
 from pathlib import Path
@@ -25,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import emit, environment, time_compiled  # noqa: E402
 
 from jaxwork import objects  # noqa: E402
-from jaxwork.contact import baked_geometry  # noqa: E402
+from jaxwork.contact import BACKENDS, baked_geometry  # noqa: E402
 from jaxwork.friction import sample_screw_twists  # noqa: E402
 from jaxwork.gripper import Grasp, ParallelJawGripper  # noqa: E402
 from jaxwork.limit_surface import grasp_limit_surfaces  # noqa: E402
@@ -76,6 +79,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--reference-grasps", type=int, default=200)
     parser.add_argument("--objects", nargs="+", default=["cup", "plastic_cup"])
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--backend", nargs="+", choices=BACKENDS, default=["auto"])
+    parser.add_argument("--dtypes", nargs="+", choices=["float32", "float64"], default=["float32", "float64"])
     args = parser.parse_args(argv)
     jax.config.update("jax_enable_x64", True)  # float64 available; each run casts to its own dtype
 
@@ -97,14 +102,17 @@ def main(argv=None) -> dict:
             refs = [reference_grasp(obj.mesh, gripper, poses[i], float(batch_widths[i]), twists_np, FRICTION)
                     for i in range(n_ref)]
             ref_s = time.perf_counter() - start
-            for dtype in (jnp.float32, jnp.float64):
+            for dtype, backend in itertools.product(args.dtypes, args.backend):
                 grasps = Grasp(jaxlie.SE3.from_matrix(jnp.asarray(poses, dtype)), jnp.asarray(batch_widths, dtype))
-                fn = jax_chain(geometry64.astype(dtype), gripper, sample_screw_twists(NUM_TWISTS, dtype=dtype))
+                geometry = geometry64.astype(dtype).with_backend(backend)
+                fn = jax_chain(geometry, gripper, sample_screw_twists(NUM_TWISTS, dtype=dtype))
                 compile_s, run_s, (patches, surfaces) = time_compiled(fn, grasps, repeats=args.repeats)
                 sub = jax.tree.map(lambda x, n=n_ref: np.asarray(x[:n]), patches)
                 record = {
                     "object": name, "task": "patches+friction+fit", "batch_size": size,
-                    "dtype": jnp.dtype(dtype).name, "model": f"reach P={gripper.num_samples} T={NUM_TWISTS}",
+                    "dtype": jnp.dtype(dtype).name, "backend": backend,
+                    "resolved_backend": "host" if geometry.uses_host else "raster",
+                    "model": f"reach P={gripper.num_samples} T={NUM_TWISTS}",
                     "jax_grasps_per_s": size / run_s, "reference_grasps_per_s": n_ref / ref_s,
                     "speedup": (size / run_s) / (n_ref / ref_s), "compile_s": compile_s, "run_s": run_s,
                     **agreement(sub, refs),

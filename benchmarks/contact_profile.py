@@ -1,6 +1,6 @@
 """Where the time of the contact chain goes: patches alone, + friction wrenches, + ellipsoid fits.
 
-    python benchmarks/contact_profile.py [--json] [--object plastic_cup] [--grasps 2000]
+    python benchmarks/contact_profile.py [--json] [--object plastic_cup] [--grasps 2000] [--backend host raster]
 
 Same grasps for every stage, float32, compile time apart, median of repeats. Also prints the work per
 grasp that bounds each stage (triangles tested, friction sample-twist pairs, small dense solves).
@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import emit, environment, time_compiled  # noqa: E402
 
 from jaxwork import objects  # noqa: E402
-from jaxwork.contact import baked_geometry, grasp_patches  # noqa: E402
+from jaxwork.contact import BACKENDS, baked_geometry, grasp_patches  # noqa: E402
 from jaxwork.friction import friction_wrenches, sample_screw_twists  # noqa: E402
 from jaxwork.gripper import Grasp, ParallelJawGripper  # noqa: E402
 from jaxwork.limit_surface import grasp_limit_surfaces  # noqa: E402
@@ -32,30 +32,37 @@ def main(argv=None):
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--object", default="plastic_cup")
     parser.add_argument("--grasps", type=int, default=2000)
+    parser.add_argument("--backend", nargs="+", choices=BACKENDS, default=["auto"],
+                        help="how patches find their hits (MeshGeometry.backend); several run in turn")
     args = parser.parse_args(argv)
     obj = objects.cup() if args.object == "cup" else objects.paper_object(args.object)
     gripper = ParallelJawGripper()
-    geometry = baked_geometry(obj, gripper).astype(jnp.float32)
+    geometry32 = baked_geometry(obj, gripper).astype(jnp.float32)
     nominal, widths, _ = sample_antipodal_grasps(obj.mesh, 100, gripper, seed=1)
     poses, batch_widths = perturbed_poses(nominal, -(-args.grasps // len(nominal)), seed=2, widths=widths)
     n = min(args.grasps, len(poses))
     grasps = Grasp(jaxlie.SE3.from_matrix(jnp.asarray(poses[:n], jnp.float32)),
                    jnp.asarray(batch_widths[:n], jnp.float32))
     twists = sample_screw_twists(128)
-    stages = {
-        "patches": lambda g: grasp_patches(geometry, gripper, g),
-        "patches+friction": lambda g: jax.vmap(lambda p: friction_wrenches(p, twists, 0.5))(
-            grasp_patches(geometry, gripper, g)),
-        "patches+friction+fit": lambda g: grasp_limit_surfaces(geometry, gripper, g, twists, 0.5),
-    }
     records = []
-    for name, fn in stages.items():
-        compile_s, run_s, _ = time_compiled(jax.jit(jax.vmap(fn)), grasps)
-        records.append({"object": args.object, "stage": name, "grasps": n, "dtype": "float32",
-                        "grasps_per_s": n / run_s, "us_per_grasp": 1e6 * run_s / n, "compile_s": compile_s,
-                        "device": environment()["device"]})
-    triangles = geometry.max_clusters * geometry.triangles.shape[2]
-    work = {"triangles_tested_per_pad": triangles, "candidate_pairs_per_pad": triangles * geometry.candidates**2,
+    for backend in args.backend:
+        geometry = geometry32.with_backend(backend)
+        stages = {
+            "patches": lambda g, geometry=geometry: grasp_patches(geometry, gripper, g),
+            "patches+friction": lambda g, geometry=geometry: jax.vmap(lambda p: friction_wrenches(p, twists, 0.5))(
+                grasp_patches(geometry, gripper, g)),
+            "patches+friction+fit": lambda g, geometry=geometry: grasp_limit_surfaces(geometry, gripper, g, twists,
+                                                                                      0.5),
+        }
+        for name, fn in stages.items():
+            compile_s, run_s, _ = time_compiled(jax.jit(jax.vmap(fn)), grasps)
+            records.append({"object": args.object, "stage": name, "grasps": n, "dtype": "float32",
+                            "backend": backend, "resolved_backend": "host" if geometry.uses_host else "raster",
+                            "grasps_per_s": n / run_s, "us_per_grasp": 1e6 * run_s / n, "compile_s": compile_s,
+                            "device": environment()["device"]})
+    triangles = geometry32.max_clusters * geometry32.triangles.shape[2]
+    work = {"triangles_tested_per_pad": triangles,
+            "candidate_pairs_per_pad": triangles * geometry32.candidates**2,
             "friction_pairs_per_pad": gripper.num_samples * twists.directions.shape[0],
             "fit": "21x21 solve + two 6x6 eigh per pad"}
     emit({"benchmark": "contact_profile", "environment": environment(), "work": work, "records": records},
