@@ -160,10 +160,10 @@ class HostScene:
         """First hit of rays ``origins + h · directions`` (``(R, 3)`` each) for depths ``h`` from ``start`` towards
         ``stop`` (``(R,)``, either order): scene triangle ``(R,)`` (−1: none) and its exact depth ``h`` ``(R,)``."""
         sign = np.where(stop >= start, 1.0, -1.0)[:, None]
-        out = self._embree().run((origins + start[:, None] * directions - self.center).astype(np.float32),
-                                 (sign * directions).astype(np.float32),
-                                 dists=np.abs(stop - start).astype(np.float32), output=1)
-        triangle = out["primID"]
+        # Only the triangle: its depth is recomputed exactly, in float64.
+        triangle = self._embree().run((origins + start[:, None] * directions - self.center).astype(np.float32),
+                                      (sign * directions).astype(np.float32),
+                                      dists=np.abs(stop - start).astype(np.float32))
         hit = np.maximum(triangle, 0)
         normal = self.outward[hit]
         along = np.einsum("ij,ij->i", normal, directions)
@@ -216,6 +216,7 @@ class HostScene:
 
         def ahead(rays, triangle, depth):
             hit = (triangle >= 0) & (depth >= 0) & (depth <= reach[rays])
+            hit_ahead[rays[hit]] = True
             facing_pad = hit & faces_front(rays, np.maximum(triangle, 0))
             winner[rays[facing_pad]], front[rays[facing_pad]] = triangle[facing_pad], True
             # The raster keeps the first front face, skipping back faces; a back face first: the ray starts inside.
@@ -223,8 +224,12 @@ class HostScene:
             return (hit & ~facing_pad) | ((triangle >= 0) & (depth < 0))
 
         everywhere = np.flatnonzero(finite)
-        march(everywhere, np.full(everywhere.size, self.step), np.full(num_rays, -INSIDE_REACH), behind)
+        hit_ahead = np.zeros(num_rays, bool)
         march(everywhere, np.full(everywhere.size, -self.step), reach, ahead)
+        # A closed surface met first from outside (a front face) has a back face or nothing just behind: only rays
+        # that meet nothing within the travel look behind.
+        missed = np.flatnonzero(finite & ~hit_ahead)
+        march(missed, np.full(missed.size, self.step), np.full(num_rays, -INSIDE_REACH), behind)
         shape = batch + (num_samples,)
         winner = np.where(front, self.triangle_index[winner], 0).astype(np.int32)
         return (winner.reshape(shape), front.reshape(shape), inside.reshape(shape),
