@@ -197,11 +197,17 @@ class HostScene:
         def march(rays, start, stop, decide):
             """Hits of ``rays`` one by one from depth ``start`` towards ``stop``; ``decide(rays, triangle, depth)``
             says which rays go on past their hit."""
+            jump = np.full(rays.size, self.step)
             for _ in range(MAX_CROSSINGS):
                 triangle, depth = self._next_hit(ray_origins[rays], directions[rays], start, stop[rays])
-                going_on = decide(rays, triangle, depth)
-                step = np.where(stop[rays] >= start, self.step, -self.step)
-                rays, start = rays[going_on], (depth + step)[going_on]
+                going_on = decide(rays, triangle, depth)  # a face met again is decided again, the same way
+                sign = np.where(stop[rays] >= start, 1.0, -1.0)
+                # At grazing angles Embree's float32 distance can be off by more than a step and meet the face
+                # just passed: start further on, twice as far each time.
+                again = (depth - start) * sign < 0
+                jump = np.where(again, 2 * jump, self.step)
+                start = np.where(again, start, depth) + sign * jump
+                rays, start, jump = rays[going_on], start[going_on], jump[going_on]
                 if rays.size == 0:
                     return
             unfinished[rays] = True
