@@ -12,6 +12,26 @@ from pathlib import Path
 import jax
 import numpy as np
 
+DEVICES = {"auto": None, "cpu": "cpu", "gpu": "cuda"}
+
+
+def add_device_argument(parser) -> None:
+    parser.add_argument("--device", choices=tuple(DEVICES), default="auto",
+                        help="where JAX runs: auto (its default backend), cpu, or gpu (needs pip install -e '.[cuda]')")
+
+
+def use_device(name: str) -> None:
+    """Point JAX at ``name`` (`DEVICES`) before anything runs; exit with one sentence if it is not there."""
+    platform_name = DEVICES[name]
+    if platform_name is None:
+        return
+    jax.config.update("jax_platforms", platform_name)
+    try:
+        jax.devices()
+    except (RuntimeError, AssertionError) as exc:  # jaxlib 0.10 asserts when no plugin offers the platform
+        reason = (str(exc).splitlines() or ["no such plugin installed"])[0]
+        raise SystemExit(f"--device {name}: JAX has no {platform_name} backend here ({reason}).") from None
+
 
 def environment() -> dict:
     import jaxlib

@@ -25,7 +25,7 @@ import jaxlie
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import emit, environment, time_compiled  # noqa: E402
+from _common import add_device_argument, emit, environment, time_compiled, use_device  # noqa: E402
 
 from jaxwork import objects  # noqa: E402
 from jaxwork.contact import BACKENDS, baked_geometry  # noqa: E402
@@ -81,7 +81,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--backend", nargs="+", choices=BACKENDS, default=["auto"])
     parser.add_argument("--dtypes", nargs="+", choices=["float32", "float64"], default=["float32", "float64"])
+    add_device_argument(parser)
     args = parser.parse_args(argv)
+    use_device(args.device)
     jax.config.update("jax_enable_x64", True)  # float64 available; each run casts to its own dtype
 
     gripper = ParallelJawGripper()

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import jaxlie
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import emit, environment, time_compiled  # noqa: E402
+from _common import add_device_argument, emit, environment, time_compiled, use_device  # noqa: E402
 
 from jaxwork import objects  # noqa: E402
 from jaxwork.contact import BACKENDS, baked_geometry, grasp_patches  # noqa: E402
@@ -34,7 +34,9 @@ def main(argv=None):
     parser.add_argument("--grasps", type=int, default=2000)
     parser.add_argument("--backend", nargs="+", choices=BACKENDS, default=["auto"],
                         help="how patches find their hits (MeshGeometry.backend); several run in turn")
+    add_device_argument(parser)
     args = parser.parse_args(argv)
+    use_device(args.device)
     obj = objects.cup() if args.object == "cup" else objects.paper_object(args.object)
     gripper = ParallelJawGripper()
     geometry32 = baked_geometry(obj, gripper).astype(jnp.float32)

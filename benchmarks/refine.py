@@ -92,7 +92,9 @@ def main(argv=None):
     parser.add_argument("--skip-linearized", action="store_true", help="leave out the linearised-model run")
     parser.add_argument("--large-only", action="store_true", help="only the 1,024-grasp configuration")
     parser.add_argument("--note", default="", help="a remark stored with the results (e.g. other load)")
+    _common.add_device_argument(parser)
     args = parser.parse_args(argv)
+    _common.use_device(args.device)
     records = [] if args.large_only else [breakdown("cup", "lift", 64)]
     if records:
         print(records[-1], flush=True)

@@ -209,7 +209,9 @@ def main(argv=None):
                              "(default 0: the study)")
     parser.add_argument("--skip-reference", action="store_true", help="no reference check (lift)")
     parser.add_argument("--json", action="store_true")
+    _common.add_device_argument(parser)
     args = parser.parse_args(argv)
+    _common.use_device(args.device)
     STEPS, GRASPS, REPLICATE = args.steps, args.grasps, args.replicate
     records = []
     for name in args.objects:

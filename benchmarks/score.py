@@ -44,7 +44,7 @@ import numpy as np
 from scipy.stats import spearmanr
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import code_version, emit, environment  # noqa: E402
+from _common import add_device_argument, code_version, emit, environment, use_device  # noqa: E402
 
 import jaxwork as jw  # noqa: E402
 from jaxwork import reference  # noqa: E402
@@ -106,7 +106,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--chunk-size", type=int, default=1024)
     parser.add_argument("--memory-check", type=int, default=0)
+    add_device_argument(parser)
     args = parser.parse_args()
+    use_device(args.device)
     jw.runtime.synchronous_cpu_dispatch()  # jaxlib 0.10 CPU: see jaxwork.runtime
     if args.dtype == "float64":
         jax.config.update("jax_enable_x64", True)

@@ -58,7 +58,7 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import code_version, emit, environment, time_compiled  # noqa: E402
+from _common import add_device_argument, code_version, emit, environment, time_compiled, use_device  # noqa: E402
 
 from jaxwork import objects  # noqa: E402
 from jaxwork.limit_surface import ellipsoid_directions  # noqa: E402
@@ -286,7 +286,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--chunk", type=int, default=10000, help="problems per vmapped call")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--no-qpax", action="store_true", help="skip qpax even if installed")
+    add_device_argument(parser)
     args = parser.parse_args(argv)
+    use_device(args.device)
     jax.config.update("jax_enable_x64", True)
     synchronous_cpu_dispatch()  # jaxlib 0.10 CPU: see jaxwork.runtime
     count = args.instances or (1000 if args.quick else 10000)
