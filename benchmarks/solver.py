@@ -26,11 +26,13 @@ Agreement (``compared_with`` names the reference of each record):
     errors include the float32 contact pipeline; ``cast_*`` fields give the same measures for the float64
     problems cast to float32 (the solver's part alone). ``*_well_posed`` fields restrict to the problems whose
     valid limit surfaces have condition number at most 1e8 (as tests/test_solver_reference.py does).
-  - ellipsoid float64: against the JAX linearized float64 result on all instances: a model gap, not an error
-    (the polytope of M planes contains the ellipsoid, so the ellipsoid needs at least as much force).
-  - ellipsoid float32: against the JAX ellipsoid float64 result on all instances.
-  - ellipsoid ``method: dual`` (float64; `jaxwork.dual`, fixed Newton steps on the Lagrange dual): against the
-    primal–dual ellipsoid float64 result on all instances, and against Clarabel.
+  - ellipsoid, each ``method`` (``dual``: the default, `jaxwork.dual` + `jaxwork.polish`; ``primal-dual``):
+    float64 against the JAX linearized float64 result on all instances (a model gap, not an error: the polytope
+    of M planes contains the ellipsoid, so the ellipsoid needs at least as much force); the float64 dual also
+    ``vs_primal_dual_*``. float32 against the float64 dual on all instances (exact and certified) over the
+    lanes both hold, ``every_lane_rel_err_*`` over every lane, ``cast_*`` for the float64 problems cast to
+    float32, and ``clarabel_same_problems_*`` against Clarabel on the float32-built problems themselves (the
+    solver's error without the float32 pipeline's). Dual records give ``fraction_uncertified`` (`UNCERTIFIED`).
   - ellipsoid, both dtypes: ``clarabel_*`` fields against Clarabel (`reference.reference_min_force_cone`, the
     exact cone, one problem at a time) on the HiGHS subset's float64 problems, over those it decided.
   - qpax (optional, ``pip install qpax``): the same linearised LP in SI units through ``qpax.solve_qp``, batched
@@ -65,12 +67,14 @@ from jaxwork.limit_surface import ellipsoid_directions  # noqa: E402
 from jaxwork.reference import reference_min_force_cone, reference_min_force_lp  # noqa: E402
 from jaxwork.runtime import synchronous_cpu_dispatch  # noqa: E402
 from jaxwork.sampling import sample_grasp_problems  # noqa: E402
-from jaxwork.solver import CONVERGED, MAX_ITERATIONS, STALLED, SolverOptions, solve_min_force  # noqa: E402
+from jaxwork.solver import CONVERGED, MAX_ITERATIONS, STALLED, UNCERTIFIED, SolverOptions, solve_min_force  # noqa: E402
 
 GRAVITY = ((0.0, 0.0, -1.0), (0.0, -0.7071, -0.7071))  # lift, and gravity with the object tilted 45°
 SEED = 0
 MAX_CONDITION = 1e8  # a valid contact's A_scaled above this is ill posed (tests/test_solver_reference.py)
-TARGETS = {"ellipsoid_float64_speedup": 100, "ellipsoid_float32_per_s": 20000}
+TARGETS = {"ellipsoid_float64_per_s": 10000, "ellipsoid_float32_per_s": 20000}
+CONFIGS = (("ellipsoid", "dual"), ("ellipsoid", "primal-dual"), ("linearized", "primal-dual"))
+"""(model, method) pairs timed; the dual first, so its float64 result is the reference of the others."""
 QPAX_MAX_ITER = 50  # as SolverOptions.max_iterations
 QPAX_CHUNK = 1000  # qpax builds a (p, p) diagonal per problem (p = N (M + 2) rows): 2 MB each at M = 256
 QPAX_TOL = {"float64": 1e-5, "float32": 1e-3}  # qpax's absolute KKT tolerance (its default is 1e-5)
@@ -341,20 +345,24 @@ def main(argv=None) -> dict:
         instance_info[name].update(clarabel_s=clarabel["seconds"], clarabel_per_s=clarabel["per_s"],
                                    clarabel_undecided=int((~clarabel["decided"]).sum()))
 
+        # The float32-built problems, solved exactly: the float32 records' solver error apart from the pipeline's.
+        clarabel32 = clarabel_loop(cast(problems32, jnp.float64), n_highs)
+        instance_info[name].update(clarabel_float32_problems_undecided=int((~clarabel32["decided"]).sum()))
+
         base = {"object": name, "task": "lift+rotated", "batch_size": chunk, "instances": count}
         results, fns = {}, {}
-        for model in ("ellipsoid", "linearized"):
-            options = SolverOptions(model=model, num_directions=args.directions)
+        for model, method in CONFIGS:
+            options = SolverOptions(model=model, num_directions=args.directions, method=method)
             for dtype in (jnp.float64, jnp.float32):
                 dname = jnp.dtype(dtype).name
-                fn = fns[model, dname] = chunked(lambda p, o=options: solve_min_force(p, o), chunk)
+                fn = fns[model, method, dname] = chunked(lambda p, o=options: solve_min_force(p, o), chunk)
                 compile_s, run_s, res, usage = timed(fn, problems64 if dtype == jnp.float64 else problems32,
                                                      repeats=args.repeats)
                 res = jax.tree.map(np.asarray, res)
-                results[model, dname] = res
-                log(f"{name}: jaxwork {model} {dname}: compile {compile_s:.1f} s, run {run_s:.2f} s")
+                results[model, method, dname] = res
+                log(f"{name}: jaxwork {model} {method} {dname}: compile {compile_s:.1f} s, run {run_s:.2f} s")
                 jax_per_s = count / run_s
-                record = {**base, "solver": "jaxwork", "model": model,
+                record = {**base, "solver": "jaxwork", "model": model, "method": method,
                           "num_directions": args.directions if model == "linearized" else None, "dtype": dname,
                           "jax_per_s": jax_per_s, "highs_per_s": highs["per_s"],
                           "speedup": jax_per_s / highs["per_s"], "compile_s": compile_s, "run_s": run_s,
@@ -362,6 +370,10 @@ def main(argv=None) -> dict:
                           "reference_model": "linearized LP (HiGHS)",
                           "resisted_fraction": float(res.resisted.mean()),
                           **iteration_stats(res.iterations, res.result, chunk, res.resisted), "device": env["device"]}
+                if method == "dual":
+                    record.update(dual_steps=options.dual_steps_for(dtype),
+                                  fraction_uncertified=float(np.mean(res.result == UNCERTIFIED)),
+                                  fraction_uncertified_resisted=float(np.mean(res.result[res.resisted] == UNCERTIFIED)))
                 if model == "linearized":
                     record["compared_with"] = f"HiGHS linearized LP, float64 problems, first {n_highs}"
                     record.update(vs_highs(highs, res.total_force, res.resisted))
@@ -370,47 +382,43 @@ def main(argv=None) -> dict:
                         record.update(vs_highs(highs, cast_res.total_force, cast_res.resisted, "cast_"))
                 records.append(record)
 
-        # The dual method (float64 only): the exact ellipsoid through its Lagrange dual, fixed Newton steps.
-        options = SolverOptions(method="dual")
-        fn = chunked(lambda p, o=options: solve_min_force(p, o), chunk)
-        compile_s, run_s, res, usage = timed(fn, problems64, repeats=args.repeats)
-        res = jax.tree.map(np.asarray, res)
-        log(f"{name}: jaxwork ellipsoid dual float64: compile {compile_s:.1f} s, run {run_s:.2f} s")
-        ref = results["ellipsoid", "float64"]
-        records.append({**base, "solver": "jaxwork", "model": "ellipsoid", "method": "dual", "num_directions": None,
-                        "dtype": "float64", "jax_per_s": count / run_s, "highs_per_s": highs["per_s"],
-                        "speedup": count / run_s / highs["per_s"], "compile_s": compile_s, "run_s": run_s,
-                        "highs_instances": n_highs, "highs_s": highs["seconds"], **usage,
-                        "reference_model": "linearized LP (HiGHS)", "resisted_fraction": float(res.resisted.mean()),
-                        "converged_fraction": float(np.mean(res.result == CONVERGED)), "dual_steps": options.dual_steps,
-                        "compared_with": "jaxwork ellipsoid primal-dual float64, all instances",
-                        **compare(res.total_force, res.resisted, ref.total_force, ref.resisted),
-                        "agreement_instances": count, **vs_clarabel(clarabel, res.total_force, res.resisted),
-                        "device": env["device"]})
-
-        # Ellipsoid agreement, once every JAX result is in.
+        # Ellipsoid agreement, once every JAX result is in. The float64 dual (polished, certified) is the JAX
+        # reference; Clarabel the independent one.
+        exact = results["ellipsoid", "dual", "float64"]
         for record in records:
-            if record["object"] != name or record["model"] != "ellipsoid" or record.get("method") == "dual":
+            if record["object"] != name or record["model"] != "ellipsoid":
                 continue
-            res = results["ellipsoid", record["dtype"]]
-            if record["dtype"] == "float64":
-                ref = results["linearized", "float64"]
+            method, dname = record["method"], record["dtype"]
+            res = results["ellipsoid", method, dname]
+            if dname == "float64":
+                ref = results["linearized", "primal-dual", "float64"]
                 record["compared_with"] = ("jaxwork linearized float64, all instances (model gap, not an error: "
                                            "the polytope contains the ellipsoid)")
                 both = res.resisted & ref.resisted
                 record["ellipsoid_ge_linearized_fraction"] = float(
                     np.mean(res.total_force[both] >= ref.total_force[both] * (1 - 1e-6)))
+                record.update(compare(res.total_force, res.resisted, ref.total_force, ref.resisted))
             else:
-                ref = results["ellipsoid", "float64"]
-                record["compared_with"] = "jaxwork ellipsoid float64, all instances"
-            record.update(compare(res.total_force, res.resisted, ref.total_force, ref.resisted))
+                record["compared_with"] = "jaxwork ellipsoid dual float64 (exact, certified), all instances"
+                record.update(compare(res.total_force, res.resisted, exact.total_force, exact.resisted))
+                # Every lane, held by both or not: how far float32's total force is from float64's.
+                lane = np.abs(res.total_force - exact.total_force) / np.maximum(exact.total_force, 1e-12)
+                record.update(every_lane_rel_err_median=float(np.median(lane)),
+                              every_lane_rel_err_p99=float(np.percentile(lane, 99)),
+                              every_lane_rel_err_max=float(np.max(lane)))
+                # The solver's share: float64 problems cast to float32 against the float64 solution, and the
+                # float32-built problems against Clarabel on the same problems.
+                cast_res = jax.tree.map(np.asarray, fns["ellipsoid", method, "float32"](cast(problems64, jnp.float32)))
+                record.update(compare(cast_res.total_force, cast_res.resisted, exact.total_force, exact.resisted,
+                                      prefix="cast_"))
+                record.update(vs_clarabel(clarabel32, res.total_force, res.resisted, "clarabel_same_problems_"))
             record["agreement_instances"] = count
             # The independent reference for the exact cone: Clarabel on the float64 problems of the HiGHS subset.
             record.update(vs_clarabel(clarabel, res.total_force, res.resisted))
-            if record["dtype"] == "float32":  # the solver's share: float64 problems cast to float32
-                cast_res = jax.tree.map(np.asarray, fns["ellipsoid", "float32"](cast(problems64, jnp.float32)))
-                record.update(compare(cast_res.total_force, cast_res.resisted, ref.total_force, ref.resisted,
-                                      prefix="cast_"))
+            if method == "dual" and dname == "float64":
+                pd = results["ellipsoid", "primal-dual", "float64"]
+                record.update(compare(res.total_force, res.resisted, pd.total_force, pd.resisted,
+                                      prefix="vs_primal_dual_"))
 
         if qpax is not None:
             for dtype, problems in ((jnp.float64, problems64), (jnp.float32, problems32)):
@@ -439,12 +447,12 @@ def main(argv=None) -> dict:
                     "device": env["device"],
                 })
 
-    def ellipsoid(key, dname):
+    def ellipsoid(key, dname):  # the default method's records (SolverOptions(method="auto"))
         values = [r[key] for r in records if r["solver"] == "jaxwork" and r["model"] == "ellipsoid"
-                  and r["dtype"] == dname]
+                  and r["method"] == SolverOptions().resolved_method and r["dtype"] == dname]
         return min(values)
 
-    values = {"ellipsoid_float64_speedup": ellipsoid("speedup", "float64"),
+    values = {"ellipsoid_float64_per_s": ellipsoid("jax_per_s", "float64"),
               "ellipsoid_float32_per_s": ellipsoid("jax_per_s", "float32")}
     result = {"benchmark": "solver", "environment": env, "instances": instance_info, "qpax": qpax_status,
               "records": records, "targets": TARGETS, "target_values": values,

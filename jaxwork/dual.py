@@ -33,7 +33,7 @@ from ._numerics import small_cho_solve, small_cholesky
 STAGE_FACTOR = 5.0
 """How much the barrier weight grows when a stage's Newton decrement falls below 1."""
 
-LINE_SEARCH_ITERATIONS = 12
+LINE_SEARCH_ITERATIONS = 8
 """Safeguarded Newton iterations on the step length along each Newton ray."""
 
 MAX_STEP = 1.5
@@ -72,6 +72,7 @@ class DualPoint(NamedTuple):
     t: jax.Array  # ()
     decrement: jax.Array  # () Newton decrement of the last step
     last: jax.Array  # () bool: ``t`` is the lane's last barrier weight (the target, or its gaps' floor)
+    relative_gap: jax.Array  # () smallest relative cone gap at ``y`` (`resolvable_gap`)
 
 
 def barrier_parameter(num_contacts: int) -> int:
@@ -144,15 +145,12 @@ def newton_direction(y, t, problem: DualProblem):
     return d, jnp.sqrt(jnp.maximum(-g @ d, 0.0))
 
 
-def _inside(y, problem: DualProblem) -> jax.Array:
-    """``y`` is finite and strictly inside every constraint (rounding can put a step just outside)."""
-    _, lam, _, _, q, p = _terms(y, problem)
-    return jnp.all(jnp.isfinite(y)) & jnp.all(lam > 0) & jnp.all(q > 0) & (p > 0)
-
-
-def _relative_gap(y, problem: DualProblem) -> jax.Array:
-    _, _, a, v, q, _ = _terms(y, problem)
-    return jnp.min(q / (a**2 + jnp.sum(v**2, axis=-1)))
+def _inside_and_relative_gap(y, problem: DualProblem) -> tuple[jax.Array, jax.Array]:
+    """Whether ``y`` is finite and strictly inside every constraint (rounding can put a step just outside),
+    and its smallest relative cone gap ``q_i / (a_i² + |v_i|²)``."""
+    _, lam, a, v, q, p = _terms(y, problem)
+    inside = jnp.all(jnp.isfinite(y)) & jnp.all(lam > 0) & jnp.all(q > 0) & (p > 0)
+    return inside, jnp.min(q / (a**2 + jnp.sum(v**2, axis=-1)))
 
 
 def _first_root(c0, c1, c2, far):
@@ -216,14 +214,18 @@ def _newton_steps(problem: DualProblem, t_final, steps: int) -> DualPoint:
         y = point.y + alpha * d
         # A lane stays put once centred at its last weight, and refuses a step that rounding put outside.
         done = point.last & (decrement <= centred)
-        y = jnp.where(done | ~_inside(y, problem) | ~jnp.isfinite(decrement), point.y, y)
-        last = (point.t >= t_final) | (_relative_gap(y, problem) <= STAGE_FACTOR * floor)
+        inside, gap_then = _inside_and_relative_gap(y, problem)
+        keep = done | ~inside | ~jnp.isfinite(decrement)
+        y = jnp.where(keep, point.y, y)
+        gap = jnp.where(keep, point.relative_gap, gap_then)
+        last = (point.t >= t_final) | (gap <= STAGE_FACTOR * floor)
         t = jnp.where((decrement < 1.0) & ~last, jnp.minimum(STAGE_FACTOR * point.t, t_final), point.t)
         decrement = jnp.where(jnp.isfinite(decrement), decrement, point.decrement)
-        return DualPoint(y, t.astype(dtype), decrement, point.last | last), None
+        return DualPoint(y, t.astype(dtype), decrement, point.last | last, gap), None
 
-    start = DualPoint(jnp.concatenate([jnp.zeros(6, dtype), jnp.ones(N, dtype)]), jnp.asarray(t0, dtype),
-                      jnp.asarray(jnp.inf, dtype), jnp.asarray(False))
+    y0 = jnp.concatenate([jnp.zeros(6, dtype), jnp.ones(N, dtype)])
+    start = DualPoint(y0, jnp.asarray(t0, dtype), jnp.asarray(jnp.inf, dtype), jnp.asarray(False),
+                      _inside_and_relative_gap(y0, problem)[1])
     point, _ = jax.lax.scan(step, start, None, length=steps)
     return point
 

@@ -33,7 +33,10 @@ PRESSING, IDLE, AT_LIMIT = 0, 1, 2
 """Contact states at the optimum (see the module docstring)."""
 
 STEPS = 4
-"""Newton steps on the optimality conditions (quadratic convergence from the barrier's point)."""
+"""Newton steps on the optimality conditions (quadratic convergence once near)."""
+
+STEP_LENGTHS = jnp.asarray([1.0, 0.5, 0.25])
+"""Fractions of a Newton step tried, longest first."""
 
 IDLE_FRACTION = 1e-3
 """A contact carrying less than this fraction of the largest contact force at the barrier's point is idle."""
@@ -86,17 +89,29 @@ def residual(z: jax.Array, problem, states: jax.Array) -> jax.Array:
 
 
 def _newton(problem, z, states):
+    def merit(r, row):
+        return safe_norm(r / row)
+
     def step(carry, _):
         z, r = carry
         J = jax.jacfwd(residual)(z, problem, states)
-        row = jnp.max(jnp.abs(J), axis=1, keepdims=True)  # row equilibration for the LU
+        # Row then column equilibration for the LU: u's entries (which can reach the hundreds along weak
+        # friction directions) and the forces differ in scale by decades.
+        row = jnp.max(jnp.abs(J), axis=1)
         row = jnp.where(row > 0, row, 1.0)
-        trial = z + jnp.linalg.solve(J / row, -r / row[:, 0])
-        r_trial = residual(trial, problem, states)
-        # Keep a step only if it lowers the (equilibrated) residual: a singular J gives finite nonsense.
-        better = (jnp.all(jnp.isfinite(trial)) & jnp.all(jnp.isfinite(r_trial))
-                  & (safe_norm(r_trial / row[:, 0]) < safe_norm(r / row[:, 0])))
-        return (jnp.where(better, trial, z), jnp.where(better, r_trial, r)), None
+        col = jnp.max(jnp.abs(J / row[:, None]), axis=0)
+        col = jnp.where(col > 0, col, 1.0)
+        dz = jnp.linalg.solve(J / row[:, None] / col[None, :], -r / row) / col
+        # Backtracking on the equilibrated residual (the barrier's point can be coarse: float32 stops it where
+        # its cone gaps stop being resolvable); the longest of the step lengths that lowers it is kept, none if
+        # none does (a singular J gives finite nonsense).
+        trials = z + STEP_LENGTHS[:, None].astype(z.dtype) * dz
+        r_trials = jax.vmap(lambda t: residual(t, problem, states))(trials)
+        ok = (jnp.all(jnp.isfinite(trials), axis=1) & jnp.all(jnp.isfinite(r_trials), axis=1)
+              & (jax.vmap(merit, in_axes=(0, None))(r_trials, row) < merit(r, row)))
+        pick = jnp.argmax(ok)
+        better = jnp.any(ok)
+        return (jnp.where(better, trials[pick], z), jnp.where(better, r_trials[pick], r)), None
 
     (z, _), _ = jax.lax.scan(step, (z, residual(z, problem, states)), None, length=STEPS)
     return z
