@@ -763,14 +763,34 @@ class _PadTriangles(NamedTuple):
         return lam1, lam2, self.v0_h + lam1 * self.e1_h + lam2 * self.e2_h
 
 
-def grasp_patches(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Grasp) -> ContactPatch:
+def grasp_pad_frames(grasp: Grasp) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Both jaws' pad origins ``(2, 3)``, frame rows ``(2, 3, 3)`` (`pad_frame`) and travels ``(2,)``."""
+    origins, rows = (jnp.stack(xs) for xs in zip(*(pad_frame(grasp, jaw) for jaw in (0, 1)), strict=True))
+    return origins, rows, jnp.broadcast_to(0.5 * grasp.width, (2,))
+
+
+_batched_pad_frames = jax.jit(jax.vmap(grasp_pad_frames))
+
+
+def grasp_hits(geometry: MeshGeometry, gripper: ParallelJawGripper, grasps: Grasp) -> PadHits:
+    """Host side: both jaws' `PadHits` for a batch of grasps ``(n,)`` (fields ``(n, 2, P)``, ``(n, 2)``), one
+    Embree call for the batch. Passing them to `grasp_patches` keeps the host call out of a compiled program
+    (a program with a host callback cannot be kept in JAX's persistent compilation cache)."""
+    if geometry.host_scene is None:
+        raise JaxworkError("The host contact backend needs a geometry made by bake_mesh, which has no host scene.")
+    origins, rows, travel = (np.asarray(x) for x in _batched_pad_frames(grasps))
+    return PadHits(*(jnp.asarray(x) for x in geometry.host_scene.first_hits(
+        origins, rows, travel, np.asarray(gripper.pad_samples))))
+
+
+def grasp_patches(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Grasp,
+                  hits: PadHits | None = None) -> ContactPatch:
     """Both jaws' patches for one grasp, stacked along a leading jaw axis: fields ``(2, ...)``. With the host
-    backend both jaws' hits come from one host call."""
-    if geometry.uses_host:
-        frames = [pad_frame(grasp, jaw) for jaw in (0, 1)]
-        origins, rows = (jnp.stack(xs) for xs in zip(*frames, strict=True))
-        travel_max = jnp.broadcast_to(0.5 * grasp.width, (2,))
-        hits = host_first_hits(geometry, gripper, origins, rows, travel_max)
+    backend both jaws' hits come from one host call, or from ``hits`` (fields ``(2, P)``, `grasp_hits`)."""
+    if geometry.uses_host or hits is not None:
+        origins, rows, travel_max = grasp_pad_frames(grasp)
+        if hits is None:
+            hits = host_first_hits(geometry, gripper, origins, rows, travel_max)
         patches = [_host_patch(geometry, gripper, jaw, origins[jaw], rows[jaw], travel_max[jaw],
                                jax.tree.map(lambda x, j=jaw: x[j], hits)) for jaw in (0, 1)]
     else:

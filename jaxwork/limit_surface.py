@@ -166,12 +166,12 @@ def patch_limit_surface(patch, twists, friction: float | jax.Array = 0.5) -> Lim
     return fit_limit_surface(wrenches, patch_length(patch), patch.center_of_pressure, patch.touches)
 
 
-def grasp_limit_surfaces(geometry, gripper, grasp, twists, friction: float | jax.Array = 0.5):
+def grasp_limit_surfaces(geometry, gripper, grasp, twists, friction: float | jax.Array = 0.5, hits=None):
     """Both jaws' REACH patches and fitted limit surfaces for one grasp: ``(ContactPatch, LimitSurface)``,
-    each with a leading jaw axis of 2. ``vmap`` over grasps."""
+    each with a leading jaw axis of 2; ``hits`` as for `contact.grasp_patches`. ``vmap`` over grasps."""
     from .contact import grasp_patches
 
-    patches = grasp_patches(geometry, gripper, grasp)
+    patches = grasp_patches(geometry, gripper, grasp, hits)
     return patches, jax.vmap(lambda p: patch_limit_surface(p, twists, friction))(patches)
 
 

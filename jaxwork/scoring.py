@@ -23,7 +23,7 @@ from tqdm import tqdm
 from ._io import atomic_open
 from .arguments import output_path
 from .batching import as_grasp_batch, pad_rows, problem_batch, solve_batch
-from .contact import baked_geometry, grasp_patches
+from .contact import baked_geometry, grasp_hits, grasp_patches
 from .errors import JaxworkError
 from .friction import sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper, sample_perturbations
@@ -162,16 +162,25 @@ def _compliance_at(stiffness_map, points: jax.Array) -> jax.Array:
 # recompiles only what depends on them: contacts per perturbed pose, then one solve per pose and task pose.
 
 
-@partial(jax.jit, static_argnames=("gripper",))
-def _contacts(geometry, twists, stiffness_map, grasps: Grasp, tangents, friction, *, gripper: ParallelJawGripper):
-    """Patches and limit surfaces of grasps ``(G,)`` under tangents ``(K, 6)``, flattened to ``(G·K, 2)``, the
-    compliance at their centres of pressure, and the nominal grasps' contacts and stiffness."""
+@jax.jit
+def _perturbed(grasps: Grasp, tangents) -> Grasp:
+    """Grasps ``(G,)`` under tangents ``(K, 6)``, flattened to ``(G·K,)`` (grasp-major)."""
     G, K = grasps.width.shape[0], tangents.shape[0]
     perturbed = jax.vmap(lambda g: jax.vmap(g.perturbed)(tangents))(grasps)  # (G, K)
-    flat = jax.tree.map(lambda x: x.reshape((G * K,) + x.shape[2:]), perturbed)
-    patches, surfaces = jax.vmap(lambda g: grasp_limit_surfaces(geometry, gripper, g, twists, friction))(flat)
+    return jax.tree.map(lambda x: x.reshape((G * K,) + x.shape[2:]), perturbed)
+
+
+@partial(jax.jit, static_argnames=("gripper",))
+def _contacts(geometry, twists, stiffness_map, grasps: Grasp, flat: Grasp, friction, hits=None, nominal_hits=None,
+              *, gripper: ParallelJawGripper):
+    """Patches and limit surfaces of the perturbed grasps ``flat`` ``(G·K,)`` (`_perturbed`), ``(G·K, 2)``, the
+    compliance at their centres of pressure, and the nominal grasps' ``(G,)`` contacts and stiffness; ``hits``
+    and ``nominal_hits`` from `contact.grasp_hits` where the host finds them (else ``None``)."""
+    patches, surfaces = jax.vmap(lambda g, h: grasp_limit_surfaces(geometry, gripper, g, twists, friction, h))(
+        flat, hits)
     # The nominal pose is not among the perturbations: its patches alone (no friction fit) give the contacts.
-    nominal = jax.vmap(lambda g: grasp_patches(geometry, gripper, g).center_of_pressure)(grasps)  # (G, 2, 3)
+    nominal = jax.vmap(lambda g, h: grasp_patches(geometry, gripper, g, h).center_of_pressure)(
+        grasps, nominal_hits)  # (G, 2, 3)
     return dict(patches=patches, surfaces=surfaces, compliance=_compliance_at(stiffness_map, surfaces.center),
                 contact_points=nominal, contact_stiffness=jax.vmap(jax.vmap(stiffness_map.stiffness_at))(nominal))
 
@@ -292,7 +301,12 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
         # Padded with copies of the last grasp, so that every chunk has one compiled shape.
         part = pad_rows(jax.tree.map(lambda x, s=start: x[s:s + per_chunk], grasps), per_chunk)
         short = per_chunk - min(per_chunk, n - start)
-        contacts = _contacts(geometry, twists, stiffness_map, part, tangents, mu, gripper=gripper)
+        flat = _perturbed(part, tangents)
+        # The host's share (which triangles the pads meet) outside the compiled step, which the persistent
+        # compilation cache can then keep.
+        hits, nominal_hits = ((grasp_hits(geometry, gripper, flat), grasp_hits(geometry, gripper, part))
+                              if geometry.uses_host else (None, None))
+        contacts = _contacts(geometry, twists, stiffness_map, part, flat, mu, hits, nominal_hits, gripper=gripper)
         problems = problem_batch(contacts["patches"], contacts["surfaces"], disturbances, com, max_force)
         work_result = None
         if exact_work:  # the convex minimal-work problem itself, per contact pair and task pose

@@ -329,6 +329,19 @@ def test_host_and_raster_backends_give_the_same_patches():
                                    rtol=0, atol=1e-12, err_msg=name)
 
 
+def test_hits_found_before_the_compiled_step_give_the_same_patches():
+    """`contact.grasp_hits` (the host's share outside any compiled program, as scoring does it) against the
+    host call inside the program."""
+    _, geometry = baked("cup")
+    grasps = jax.tree.map(lambda x: x[::4], _cup_grasps(jnp.float64))
+    inside = jax.jit(jax.vmap(lambda g: grasp_patches(geometry, GRIPPER, g)))(grasps)
+    hits = contact.grasp_hits(geometry, GRIPPER, grasps)
+    outside = jax.jit(jax.vmap(lambda g, h: grasp_patches(geometry, GRIPPER, g, h)))(grasps, hits)
+    assert bool(jnp.any(outside.touches))
+    for a, b in zip(jax.tree.leaves(inside), jax.tree.leaves(outside), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_host_and_raster_backends_give_the_same_pose_gradients():
     _, geometry = baked("cup")
     grasps = jax.tree.map(lambda x: x[200:212], _cup_grasps(jnp.float64))  # antipodal: in contact
