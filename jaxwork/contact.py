@@ -27,6 +27,7 @@ the exact, differentiable depth and the REACH window are then computed in JAX by
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import weakref
 from typing import NamedTuple
 
@@ -117,7 +118,14 @@ def _check_backend(backend: str, has_host_scene: bool) -> None:
     if backend not in BACKENDS:
         raise JaxworkError(f"Contact backend must be one of {BACKENDS}, got {backend!r}.")
     if backend == "host" and not has_host_scene:
-        raise JaxworkError("The host contact backend needs a geometry made by bake_mesh, which has no host scene.")
+        raise JaxworkError(_NO_HOST_SCENE)
+
+
+EMBREE_AVAILABLE = importlib.util.find_spec("embreex") is not None
+"""Whether Embree (``embreex``, installed on x86-64) is there for the host backend; without it ``"auto"`` is the
+raster."""
+
+_NO_HOST_SCENE = "The host contact backend needs Embree (the embreex package) and a geometry made by bake_mesh."
 
 
 class HostScene:
@@ -352,7 +360,7 @@ def bake_mesh(mesh: trimesh.Trimesh, gripper: ParallelJawGripper | None = None, 
             ray casts; `ContactPatch.culling_overflow` flags a patch that needed more.
         backend: how patches find their hits, one of `BACKENDS` (`MeshGeometry.backend`).
     """
-    _check_backend(backend, has_host_scene=True)
+    _check_backend(backend, has_host_scene=EMBREE_AVAILABLE)
     gripper = gripper or ParallelJawGripper()
     spacing = min(gripper.pad_width / gripper.grid[0], gripper.pad_height / gripper.grid[1])
     # A triangle whose edges are shorter than n·spacing holds at most n samples per pad axis and tests n²
@@ -392,7 +400,7 @@ def bake_mesh(mesh: trimesh.Trimesh, gripper: ParallelJawGripper | None = None, 
         max_clusters=int(min(max_clusters, max_groups * group_size)),
         candidates=candidates,
         backend=backend,
-        host_scene=HostScene(triangles, valid),
+        host_scene=HostScene(triangles, valid) if EMBREE_AVAILABLE else None,
     )
 
 
@@ -537,7 +545,7 @@ def host_first_hits(geometry: MeshGeometry, gripper: ParallelJawGripper, origin:
     ``(*,)``, found on the host by one `jax.pure_callback`: under ``vmap`` it runs once for the whole batch.
     Not differentiable (indices and flags); the inputs are taken under ``stop_gradient``."""
     if geometry.host_scene is None:
-        raise JaxworkError("The host contact backend needs a geometry made by bake_mesh, which has no host scene.")
+        raise JaxworkError(_NO_HOST_SCENE)
     scene, samples = geometry.host_scene, np.asarray(gripper.pad_samples)
     batch, num_samples = travel_max.shape, gripper.num_samples
     shapes = PadHits(winner=jax.ShapeDtypeStruct(batch + (num_samples,), jnp.int32),
@@ -777,7 +785,7 @@ def grasp_hits(geometry: MeshGeometry, gripper: ParallelJawGripper, grasps: Gras
     Embree call for the batch. Passing them to `grasp_patches` keeps the host call out of a compiled program
     (a program with a host callback cannot be kept in JAX's persistent compilation cache)."""
     if geometry.host_scene is None:
-        raise JaxworkError("The host contact backend needs a geometry made by bake_mesh, which has no host scene.")
+        raise JaxworkError(_NO_HOST_SCENE)
     origins, rows, travel = (np.asarray(x) for x in _batched_pad_frames(grasps))
     return PadHits(*(jnp.asarray(x) for x in geometry.host_scene.first_hits(
         origins, rows, travel, np.asarray(gripper.pad_samples))))
