@@ -205,7 +205,11 @@ def test_flat_solve_keeps_each_grasp_perturbation_and_task_pose_apart(cup, sampl
             for t in range(3):
                 pick = jax.tree.map(lambda x, i=i, k=k: x[i, k], (patches, surfaces, compliance))
                 one = alone(*pick, setup.disturbances[t])
-                np.testing.assert_allclose(result.total_force[i, k, t], one.total_force, rtol=1e-9, atol=1e-9)
-                np.testing.assert_allclose(result.slack_fraction[i, k, t], one.slack_fraction, rtol=1e-9,
+                # A mixed-up axis shows as O(1) differences. A held wrench's answer is exact (the dual method's
+                # polish); an unheld one's is the barrier's, centred to a decrement of 1e-3, where a batch and a
+                # single call round differently.
+                rtol = 1e-9 if bool(one.resisted) else 1e-5
+                np.testing.assert_allclose(result.total_force[i, k, t], one.total_force, rtol=rtol, atol=1e-9)
+                np.testing.assert_allclose(result.slack_fraction[i, k, t], one.slack_fraction, rtol=rtol,
                                            atol=1e-12)
-                np.testing.assert_allclose(result.forces[i, k, t], one.forces, rtol=1e-9, atol=1e-9)
+                np.testing.assert_allclose(result.forces[i, k, t], one.forces, rtol=rtol, atol=1e-9)
