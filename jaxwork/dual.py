@@ -12,8 +12,9 @@ dual (strong duality: both sides are strictly feasible)::
 is minimised by Newton's method: ``λ``'s block of the Hessian is diagonal, so it is eliminated and each step
 solves one 6×6 system; the step length is the exact minimiser along the Newton ray (the barrier terms are
 logs of scalar quadratics in the step). The barrier weight starts far out and grows ``STAGE_FACTOR``-fold
-whenever the Newton decrement falls below 1, up to ``ϑ / smoothing`` (``ϑ = 3N + 2``), so the answer is the
-same central point of the same smoothing as `solver`'s primal–dual method, to within its tolerances.
+whenever the Newton decrement falls below 1, up to ``ϑ / smoothing`` (``ϑ = 3N + 2``): the central point of
+the same smoothing as `solver`'s primal–dual method, or, where a lane's cone gaps stop being resolvable (float32,
+`resolvable_gap`), the central point of its last weight. `jaxwork.polish` takes the exact optimum from there.
 
 The primal comes back from the barrier's multipliers: ``x_i = (2/t) (a_i, v_i) / (a_i² − |v_i|²)`` with
 ``a_i = 1 + λ_i − n_iᵀu``, ``v_i = M_iᵀu``, and the slack ``s = −(2/t) u / (ρ² − |u|²)``. Gradients are

@@ -27,7 +27,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ._numerics import safe_norm
+from ._numerics import safe_norm, safe_normalize
 
 PRESSING, IDLE, AT_LIMIT = 0, 1, 2
 """Contact states at the optimum (see the module docstring)."""
@@ -35,8 +35,9 @@ PRESSING, IDLE, AT_LIMIT = 0, 1, 2
 STEPS = 4
 """Newton steps on the optimality conditions (quadratic convergence once near)."""
 
-STEP_LENGTHS = jnp.asarray([1.0, 0.5, 0.25])
-"""Fractions of a Newton step tried, longest first."""
+STEP_LENGTHS = (1.0, 0.5, 0.25)
+"""Fractions of a Newton step tried, longest first (a tuple: a module-level array would start JAX's backend
+when jaxwork is imported)."""
 
 IDLE_FRACTION = 1e-3
 """A contact carrying less than this fraction of the largest contact force at the barrier's point is idle."""
@@ -68,22 +69,20 @@ def contact_states(forces: jax.Array, valid: jax.Array, f_max: jax.Array, floor=
     return jnp.where(idle, IDLE, jnp.where(at_limit, AT_LIMIT, PRESSING)).astype(jnp.int32)
 
 
-def _friction_directions(u, problem):
-    """``v_i = M_iᵀu`` ``(N, 6)``, ``|v_i|`` ``(N,)`` and the unit ``ĝ_i`` ``(N, 6)`` (0 where ``v_i = 0``)."""
-    v = jnp.einsum("kij,i->kj", problem.B[:, :, 1:], u)
-    norm = safe_norm(v, axis=-1)
-    unit = jnp.where(norm[:, None] > 0, v / jnp.where(norm > 0, norm, 1.0)[:, None], 0.0)
-    return v, norm, unit
+def _contact_wrenches(u, problem):
+    """At price ``u``: ``|v_i|`` with ``v_i = M_iᵀu`` ``(N,)``, and the wrench ``n_i + M_i ĝ_i`` of each contact's
+    unit normal force with its friction on the cone, ``ĝ_i = v_i / |v_i|`` (0 where ``v_i = 0``), ``(N, 6)``."""
+    M = problem.B[:, :, 1:]
+    unit, norm = safe_normalize(jnp.einsum("kij,i->kj", M, u), min_norm=0.0)
+    return norm, unit, problem.B[:, :, 0] + jnp.einsum("kij,kj->ki", M, unit)
 
 
 def residual(z: jax.Array, problem, states: jax.Array) -> jax.Array:
     """The optimality conditions ``(6 + N,)`` at ``z = (u, F)`` for contact ``states`` (module docstring)."""
-    n = problem.B[:, :, 0]
     u, forces = z[:6], z[6:]
-    _, norm, unit = _friction_directions(u, problem)
-    wrenches = n + jnp.einsum("kij,kj->ki", problem.B[:, :, 1:], unit)
+    norm, _, wrenches = _contact_wrenches(u, problem)
     equilibrium = jnp.sum(forces[:, None] * wrenches, axis=0) - problem.b
-    per_contact = jnp.where(states == PRESSING, 1.0 - n @ u - norm,
+    per_contact = jnp.where(states == PRESSING, 1.0 - problem.B[:, :, 0] @ u - norm,
                             jnp.where(states == IDLE, forces, forces - problem.f_max))
     return jnp.concatenate([equilibrium, per_contact])
 
@@ -105,7 +104,7 @@ def _newton(problem, z, states):
         # Backtracking on the equilibrated residual (the barrier's point can be coarse: float32 stops it where
         # its cone gaps stop being resolvable); the longest of the step lengths that lowers it is kept, none if
         # none does (a singular J gives finite nonsense).
-        trials = z + STEP_LENGTHS[:, None].astype(z.dtype) * dz
+        trials = z + jnp.asarray(STEP_LENGTHS, z.dtype)[:, None] * dz
         r_trials = jax.vmap(lambda t: residual(t, problem, states))(trials)
         ok = (jnp.all(jnp.isfinite(trials), axis=1) & jnp.all(jnp.isfinite(r_trials), axis=1)
               & (jax.vmap(merit, in_axes=(0, None))(r_trials, row) < merit(r, row)))
@@ -154,8 +153,7 @@ def polish(problem, u: jax.Array, forces: jax.Array, valid: jax.Array, bias: jax
     z = _solve(problem, start.at[6:].set(fixed), states)
     u, forces = z[:6], z[6:]
     n = problem.B[:, :, 0]
-    v, norm, unit = _friction_directions(u, problem)
-    wrenches = n + jnp.einsum("kij,kj->ki", problem.B[:, :, 1:], unit)
+    norm, unit, wrenches = _contact_wrenches(u, problem)
     r = residual(z, problem, states)
     tol = tolerance(dtype)
     # Residuals relative to the size of the terms that cancel in them.

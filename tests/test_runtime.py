@@ -32,3 +32,14 @@ def test_turning_the_cache_on_sets_jax_and_makes_the_folder(tmp_path):
     blocked = tmp_path / "file"
     blocked.write_text("")
     assert runtime.use_compilation_cache(blocked / "cache") is None  # cannot be made: compile as usual
+
+
+def test_importing_jaxwork_leaves_the_jax_backend_unstarted():
+    """So that an application can still choose the platform (``jax_platforms``, the benchmarks' ``--device``)
+    after ``import jaxwork``: no module may make an array at import."""
+    import subprocess
+    import sys
+
+    code = "import jaxwork\nfrom jax._src import xla_bridge\nprint(bool(xla_bridge._backends))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"
