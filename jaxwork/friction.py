@@ -135,13 +135,13 @@ def friction_wrenches(patch: ContactPatch, twists: ScrewTwists, friction: float 
     nx, ny, nz = (patch.normals[None, :, k] for k in range(3))
     un = ux * nx + uy * ny + uz * nz
     tx, ty, tz = ux - un * nx, uy - un * ny, uz - un * nz  # tangential velocity
-    # f = −μ w û_t, with safe_normalize's semantics written out per component: û_t = 0 (and its gradient 0)
-    # where |u_t| is below 10 eps, at the instantaneous centre, where friction is set-valued.
+    # f = −μ w û_t; û_t = 0 (and its gradient 0) where |u_t| ≤ 10 eps, at the instantaneous centre, where
+    # friction is set-valued. One rsqrt and one select per pair: a sqrt, a division and three selects made
+    # this loop twice as slow on CPU.
     sq = tx * tx + ty * ty + tz * tz
-    positive = sq > jnp.finfo(sq.dtype).tiny
-    speed = jnp.sqrt(jnp.where(positive, sq, 1.0))
-    moving = positive & (speed > 10.0 * eps(sq.dtype))
-    scale = jnp.where(moving, -friction * patch.weights[None, :] / jnp.where(moving, speed, 1.0), 0.0)
+    moving = sq > (10.0 * eps(sq.dtype)) ** 2
+    inverse_speed = jax.lax.rsqrt(jnp.where(moving, sq, 1.0))
+    scale = jnp.where(moving, (-friction * patch.weights)[None, :] * inverse_speed, 0.0)
     fx, fy, fz = scale * tx, scale * ty, scale * tz
     ax, ay, az = (arm[None, :, k] for k in range(3))
     wrench = _sums_over_last_axis((fx, fy, fz, ay * fz - az * fy, az * fx - ax * fz, ax * fy - ay * fx))
