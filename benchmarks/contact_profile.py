@@ -57,7 +57,7 @@ def main(argv=None):
     triangles = geometry.max_clusters * geometry.triangles.shape[2]
     work = {"triangles_tested_per_pad": triangles, "candidate_pairs_per_pad": triangles * geometry.candidates**2,
             "friction_pairs_per_pad": gripper.num_samples * twists.directions.shape[0],
-            "fit": "21x21 solve + two 6x6 eigh per pad"}
+            "fit": "21x21 solve + two 6x6 Jacobi eigendecompositions per pad"}
     emit({"benchmark": "contact_profile", "environment": environment(), "work": work, "records": records},
          args.json)
 

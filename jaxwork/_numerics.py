@@ -6,6 +6,7 @@ gradients ever see NaN or inf.
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def eps(dtype) -> float:
@@ -64,3 +65,58 @@ def small_cho_solve(L: jax.Array, b: jax.Array) -> jax.Array:
     for i in reversed(range(n)):
         x[i] = (y[i] - sum(L[k, i] * x[k] for k in range(i + 1, n))) / L[i, i]
     return jnp.stack(x)
+
+
+def _round_robin(n: int) -> list[np.ndarray]:
+    """Round-robin pairings of ``n`` (even) indices, each as an order whose pairs are its consecutive
+    entries ``(0, 1), (2, 3), …``: all ``n (n − 1) / 2`` pairs, each once, over ``n − 1`` rounds."""
+    others = list(range(1, n))
+    rounds = []
+    for _ in range(n - 1):
+        ring = [0, *others]
+        rounds.append(np.array([x for k in range(n // 2) for x in (ring[k], ring[n - 1 - k])]))
+        others = others[-1:] + others[:-1]
+    return rounds
+
+
+def jacobi_eigh(a: jax.Array, sweeps: int) -> tuple[jax.Array, jax.Array]:
+    """Eigenvalues ``(n,)`` and eigenvectors (columns of ``(n, n)``) of a small symmetric ``a`` ``(n, n)``
+    (``n`` even), in no particular order, by ``sweeps`` Jacobi sweeps in parallel (round-robin) ordering:
+    each round rotates ``n/2`` disjoint pairs at once (Golub & Van Loan, Matrix Computations, 4th ed.,
+    §8.5.5; rotations by Alg. 8.5.1). Elementwise arithmetic that vectorises across a ``vmap`` batch
+    (XLA's CPU ``eigh`` of tiny batched matrices is several times slower). Convergence is quadratic,
+    repeated eigenvalues included. NaN-free for any finite ``a`` (a zero pivot gives the identity rotation).
+    Not meant to be differentiated: callers hold the result constant or differentiate the matrix function
+    they build from it.
+    """
+    n = a.shape[-1]
+    rounds = _round_robin(n)
+    # The matrix and the eigenvector columns are kept in the current round's order (its pairs adjacent) and
+    # permuted to the next round's after each: eigenpairs only need to stay matched.
+    to_next = [np.argsort(now)[after] for now, after in zip(rounds, rounds[1:] + rounds[:1], strict=True)]
+
+    def rotate(m, c, s, axis):
+        """``m`` with index pairs ``(2k, 2k+1)`` along ``axis`` rotated by ``(c_k, s_k)``."""
+        m = jnp.moveaxis(m, axis, 0).reshape(n // 2, 2, -1)
+        first, second = m[:, 0], m[:, 1]
+        rotated = jnp.stack([c[:, None] * first - s[:, None] * second, s[:, None] * first + c[:, None] * second], 1)
+        return jnp.moveaxis(rotated.reshape(n, -1), 0, axis)
+
+    def sweep(_, carry):
+        A, V = carry
+        for perm in to_next:
+            blocks = A.reshape(n // 2, 2, n // 2, 2)[np.arange(n // 2), :, np.arange(n // 2), :]  # (n/2, 2, 2)
+            # tan θ = t, the smaller root of t² + 2τt − 1 = 0 with τ = (a_qq − a_pp) / (2 a_pq), written
+            # without τ so that a_pq = 0 needs no division.
+            d, e = blocks[:, 1, 1] - blocks[:, 0, 0], blocks[:, 0, 1]
+            den = jnp.abs(d) + jnp.sqrt(d * d + 4.0 * e * e)
+            t = jnp.where(den > 0, 2.0 * e * jnp.where(d >= 0, 1.0, -1.0) / jnp.where(den > 0, den, 1.0), 0.0)
+            c = jax.lax.rsqrt(1.0 + t * t)
+            s = t * c
+            A = rotate(rotate(A, c, s, 0), c, s, 1)[perm][:, perm]
+            V = rotate(V, c, s, 1)[:, perm]
+        return A, V
+
+    first = rounds[0]
+    A, V = jax.lax.fori_loop(0, sweeps, sweep, (a[first][:, first], jnp.eye(n, dtype=a.dtype)[:, first]))
+    return jnp.diagonal(A), V

@@ -19,11 +19,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._numerics import eps, safe_div
+from ._numerics import eps, jacobi_eigh, safe_div
 
 NULL_SEMI_AXIS = {"float32": 1e-3, "float64": 1e-3}  # unspanned directions' semi-axis, relative to the largest
 
 _ROWS, _COLS = np.triu_indices(6)  # the 21 free entries of a symmetric 6×6 matrix
+JACOBI_SWEEPS = {"float32": 6, "float64": 7}  # a sweep past rounding on random and clustered 6×6 spectra
 
 
 @jax.tree_util.register_dataclass
@@ -65,9 +66,19 @@ class LimitSurface:
 
 
 def _quadratic_features(w: jax.Array) -> jax.Array:
-    """Rows ``φ(f)`` with ``φ(f) · θ = fᵀ A f`` for ``θ`` the upper-triangle entries: ``(T, 21)``."""
+    """Rows ``φ(f)`` with ``φ(f) · θ = fᵀ A f`` for ``θ`` the upper-triangle entries: ``(T, 21)``.
+
+    Built from static slices, row by row of the triangle (the order of `_ROWS`, `_COLS`): an index gather
+    is a slow XLA gather on CPU."""
     factor = jnp.where(_ROWS == _COLS, 1.0, 2.0).astype(w.dtype)
-    return factor * w[:, _ROWS] * w[:, _COLS]
+    return factor * jnp.concatenate([w[:, i:i + 1] * w[:, i:] for i in range(6)], axis=-1)
+
+
+def _symmetric_from_upper(theta: jax.Array) -> jax.Array:
+    """The symmetric ``(6, 6)`` whose upper triangle is ``theta`` ``(21,)`` (order of `_ROWS`, `_COLS`),
+    assembled from static slices rather than a scatter."""
+    entry = {(int(i), int(j)): theta[k] for k, (i, j) in enumerate(zip(_ROWS, _COLS, strict=True))}
+    return jnp.stack([jnp.stack([entry[min(i, j), max(i, j)] for j in range(6)]) for i in range(6)])
 
 
 def fit_limit_surface(wrenches_scaled: jax.Array, length_scale: jax.Array, center: jax.Array,
@@ -86,8 +97,9 @@ def fit_limit_surface(wrenches_scaled: jax.Array, length_scale: jax.Array, cente
     dtype = wrenches_scaled.dtype
     w = jnp.where(valid, wrenches_scaled, 0.0)
     second_moment = w.T @ w / w.shape[0]
-    evals, basis = jnp.linalg.eigh(jax.lax.stop_gradient(second_moment))
-    top = jnp.where(evals[-1] > 1e3 * jnp.finfo(dtype).tiny, evals[-1], 1.0)  # 1 for an all-zero patch
+    evals, basis = _eigh(jax.lax.stop_gradient(second_moment))
+    largest = jnp.max(evals)
+    top = jnp.where(largest > 1e3 * jnp.finfo(dtype).tiny, largest, 1.0)  # 1 for an all-zero patch
     nu = NULL_SEMI_AXIS[jnp.dtype(dtype).name]
     null = evals <= nu**2 * top  # (6,) directions the samples (nearly) do not span
     whiten = jnp.where(null, 0.0, jax.lax.rsqrt(jnp.where(null, 1.0, evals)))
@@ -103,8 +115,7 @@ def fit_limit_surface(wrenches_scaled: jax.Array, length_scale: jax.Array, cente
     ridge = max(ridge, 100 * eps(dtype))
     lam = jnp.where(pinned, data_scale, ridge * data_scale).astype(dtype)
     theta = jnp.linalg.solve(gram + jnp.diag(lam), X.T @ jnp.ones(w.shape[0], dtype) + lam * prior)
-    A_white = jnp.zeros((6, 6), dtype).at[_ROWS, _COLS].set(theta)
-    A_white = A_white + A_white.T - jnp.diag(jnp.diag(A_white))
+    A_white = _symmetric_from_upper(theta)
     unwhiten = jnp.where(null, 1.0, whiten)  # pinned entries are already in principal coordinates
     A = basis @ (unwhiten[:, None] * A_white * unwhiten[None, :]) @ basis.T
     A = 0.5 * (A + A.T)
@@ -175,9 +186,14 @@ def grasp_limit_surfaces(geometry, gripper, grasp, twists, friction: float | jax
     return patches, jax.vmap(lambda p: patch_limit_surface(p, twists, friction))(patches)
 
 
+def _eigh(a: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Eigenvalues (in no particular order) and eigenvectors of a symmetric ``(6, 6)``, by Jacobi sweeps."""
+    return jacobi_eigh(a, JACOBI_SWEEPS[jnp.dtype(a.dtype).name])
+
+
 def _floor(lam: jax.Array, reach_floor: jax.Array) -> jax.Array:
     """The eigenvalue floor: ``reach_floor`` or 10 eps of the largest eigenvalue, whichever is larger."""
-    return jnp.maximum(10 * eps(lam.dtype) * jnp.maximum(jax.lax.stop_gradient(lam[-1]), 1.0), reach_floor)
+    return jnp.maximum(10 * eps(lam.dtype) * jnp.maximum(jax.lax.stop_gradient(jnp.max(lam)), 1.0), reach_floor)
 
 
 @jax.custom_jvp
@@ -185,15 +201,13 @@ def _floor_eigenvalues(A: jax.Array, reach_floor: jax.Array):
     """``V max(Λ, floor) Vᵀ`` for symmetric ``A = V Λ Vᵀ`` ``(6, 6)`` (floor: `_floor`), and by how much each
     eigenvalue rose. Computed as ``A + V diag(raise) Vᵀ``, so an ``A`` that needs no raise comes back exactly
     (rebuilding it from its eigenvectors would cost float32 the small eigenvalues of a fit with condition
-    number ~1e6). One ``eigh`` per fit, shared by the derivative: jaxlib 0.10.2's batched LAPACK kernels wait
-    on the same 2-thread pool that runs them, and two such calls at once deadlock (seen in the refinement
-    step when the derivative made its own decomposition)."""
+    number ~1e6). One decomposition per fit (`_eigh`), shared by the derivative."""
     return _raised(A, reach_floor)[0]
 
 
 def _raised(A, reach_floor):
     """``((A + V diag(raise) Vᵀ, raise), (λ, V, floor))``: the floored matrix and what its derivative needs."""
-    lam, V = jnp.linalg.eigh(A)
+    lam, V = _eigh(A)
     floor = _floor(lam, reach_floor)
     raise_by = jnp.maximum(floor - lam, 0.0)
     return (A + (V * raise_by) @ V.T, raise_by), (lam, V, floor)

@@ -145,3 +145,123 @@ def test_dtype_in_equals_dtype_out(dtype):
     assert surface.A_scaled.dtype == dtype and surface.residual.dtype == dtype
     semi = 1 / np.sqrt(np.diag(np.asarray(surface.A)))
     assert semi[0] == pytest.approx(MU, rel=3e-2)  # float32 works because torques are scaled by L
+
+
+def symmetric_cases(rng, num=40):
+    """Random symmetric 6×6 matrices: SPD, indefinite, clustered and repeated spectra, rank deficient, zero."""
+    cases = []
+    for k in range(num):
+        Q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+        if k % 2:
+            lam = rng.choice([0.0, 1e-8, 1.0, 1.0, 2.0, 1e6], size=6) * rng.choice([1.0, -1.0], size=6)
+        else:
+            lam = rng.uniform(0.1, 10.0, size=6)
+        cases.append(Q @ np.diag(lam) @ Q.T)
+    cases += [np.zeros((6, 6)), np.eye(6), np.diag([1.0, 1.0, 1.0, 0.0, 0.0, 0.0])]
+    return np.stack(cases)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_jacobi_eigh_matches_numpy(dtype):
+    from jaxwork._numerics import jacobi_eigh
+    from jaxwork.limit_surface import JACOBI_SWEEPS
+
+    a = symmetric_cases(np.random.default_rng(2))
+    sweeps = JACOBI_SWEEPS[jnp.dtype(dtype).name]
+    lam, V = jax.jit(jax.vmap(lambda m: jacobi_eigh(m, sweeps)))(jnp.asarray(a, dtype))
+    assert lam.dtype == dtype and V.dtype == dtype
+    lam, V = np.asarray(lam, np.float64), np.asarray(V, np.float64)
+    assert np.all(np.isfinite(lam)) and np.all(np.isfinite(V))
+    scale = np.maximum(np.linalg.norm(a, axis=(1, 2)), 1.0)[:, None]
+    tol = 50 * float(jnp.finfo(dtype).eps)
+    np.testing.assert_allclose(np.sort(lam, -1) / scale, np.linalg.eigvalsh(a) / scale, atol=tol)
+    np.testing.assert_allclose(np.einsum("bji,bjk->bik", V, V), np.broadcast_to(np.eye(6), a.shape), atol=tol)
+    np.testing.assert_allclose(np.einsum("bij,bj,bkj->bik", V, lam, V) / scale[..., None], a / scale[..., None],
+                               atol=tol)
+
+
+def reference_fit(w, ridge=1e-9, nu=1e-3):
+    """`fit_limit_surface`'s algorithm in numpy float64 with LAPACK's eigh and solve (its A only)."""
+    T = len(w)
+    evals, basis = np.linalg.eigh(w.T @ w / T)
+    top = evals[-1] if evals[-1] > 1e3 * np.finfo(float).tiny else 1.0
+    null = evals <= nu**2 * top
+    whiten = np.where(null, 0.0, 1.0 / np.sqrt(np.where(null, 1.0, evals)))
+    g = (w @ basis) * whiten
+    rows, cols = np.triu_indices(6)
+    X = np.where(rows == cols, 1.0, 2.0) * g[:, rows] * g[:, cols]
+    gram = X.T @ X
+    data_scale = max(np.trace(gram) / 21, np.finfo(float).tiny)
+    pinned = null[rows] | null[cols]
+    prior = np.where((rows == cols) & pinned, 1.0 / (6 * nu**2 * top), 0.0)
+    lam = np.where(pinned, data_scale, max(ridge, 100 * np.finfo(float).eps) * data_scale)
+    theta = np.linalg.solve(gram + np.diag(lam), X.T @ np.ones(T) + lam * prior)
+    A_white = np.zeros((6, 6))
+    A_white[rows, cols] = theta
+    A_white = A_white + A_white.T - np.diag(np.diag(A_white))
+    unwhiten = np.where(null, 1.0, whiten)
+    A = basis @ (unwhiten[:, None] * A_white * unwhiten[None, :]) @ basis.T
+    A = 0.5 * (A + A.T)
+    reach = np.max(np.sum(w**2, axis=-1))
+    floor_reach = 0.25 / reach if reach > np.finfo(float).tiny * 1e4 else 0.0
+    a_evals, a_vecs = np.linalg.eigh(A)
+    floor = max(10 * np.finfo(float).eps * max(a_evals[-1], 1.0), floor_reach)
+    return A + (a_vecs * np.maximum(floor - a_evals, 0.0)) @ a_vecs.T
+
+
+def wrench_cases():
+    """Scaled wrench sets ``(T, 6)``: on an exact ellipsoid, on a hyperboloid (an indefinite fit, floored), a
+    flat disk's (three null directions, repeated eigenvalues), a few samples, a rank-one set, all zero."""
+    rng = np.random.default_rng(3)
+    M = rng.normal(size=(6, 6))
+    u = rng.normal(size=(128, 6))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    ellipsoid = np.linalg.solve(np.linalg.cholesky(M @ M.T + 0.5 * np.eye(6)).T, u.T).T
+    g = rng.normal(size=(600, 6))
+    q = np.einsum("ti,ij,tj->t", g, np.diag([1.0, 2.0, 1.5, 1.0, 3.0, -0.5]), g)
+    hyperboloid = (g[q > 0.2] / np.sqrt(q[q > 0.2])[:, None])[:128]
+    disk = np.asarray(friction_wrenches(disk_patch(n=12), sample_screw_twists(128, dtype=jnp.float64), MU))
+    few = np.zeros((128, 6))
+    few[:5] = ellipsoid[:5]
+    rank_one = np.outer(rng.normal(size=128), rng.normal(size=6))
+    return np.stack([ellipsoid, hyperboloid, disk, few, rank_one, np.zeros((128, 6))])
+
+
+def test_fit_matches_an_eigh_and_solve_reference():
+    cases = wrench_cases()
+    fit = jax.jit(jax.vmap(lambda w: fit_limit_surface(w, jnp.asarray(1.0), jnp.zeros(3), jnp.array(True)).A_scaled))
+    A = np.asarray(fit(jnp.asarray(cases)))
+    for w, got in zip(cases, A, strict=True):
+        want = reference_fit(w)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-9 * np.abs(want).max())
+    # float32 against the float64 reference on the well-conditioned ellipsoid.
+    A32 = fit(jnp.asarray(cases[:1], jnp.float32))
+    assert A32.dtype == jnp.float32
+    np.testing.assert_allclose(A32[0], reference_fit(cases[0]), rtol=0, atol=1e-3 * np.abs(A[0]).max())
+
+
+def test_fit_batch_shapes_agree():
+    cases = jnp.asarray(wrench_cases()[:4])
+    fit = lambda w: fit_limit_surface(w, jnp.asarray(1.0), jnp.zeros(3), jnp.array(True)).A_scaled  # noqa: E731
+    one = jnp.stack([jax.jit(fit)(w) for w in cases])
+    nested = jax.jit(jax.vmap(jax.vmap(fit)))(cases.reshape(2, 2, 128, 6))
+    np.testing.assert_allclose(nested.reshape(4, 6, 6), one, rtol=1e-12, atol=1e-12 * float(jnp.abs(one).max()))
+
+
+def test_fit_gradients_check_on_a_symmetric_patch():
+    """A flat disk has repeated eigenvalues (x/y friction, and the null directions): the fit's gradient must
+    stay finite and exact there, since neither eigendecomposition is differentiated. Checked on the spanned
+    block (x/y force, z torque): the pinned entries depend on the sample extent, which is held constant by
+    design (`fit_limit_surface`)."""
+    patch = disk_patch(n=8)
+    twists = sample_screw_twists(32, dtype=jnp.float64)
+    spanned = np.ix_([0, 1, 5], [0, 1, 5])
+
+    def fitted(points):
+        surface = patch_limit_surface(patch.__class__(**{**patch.__dict__, "points": points}), twists, MU)
+        return surface.A_scaled[spanned]
+
+    bumpy = patch.points.at[:, 2].add(0.0005 * jnp.cos(400 * patch.points[:, 1]))
+    grad = jax.jit(jax.grad(lambda p: jnp.sum(fitted(p) ** 2)))(patch.points)  # exactly symmetric
+    assert np.all(np.isfinite(grad))
+    check_grads(jax.jit(fitted), (bumpy,), order=1, modes=("fwd", "rev"), eps=1e-7, atol=1e-5, rtol=1e-4)
