@@ -114,7 +114,8 @@ def fit_limit_surface(wrenches_scaled: jax.Array, length_scale: jax.Array, cente
     # The ridge keeps rank-deficient features (a two-sample patch) solvable; never below the dtype's eps.
     ridge = max(ridge, 100 * eps(dtype))
     lam = jnp.where(pinned, data_scale, ridge * data_scale).astype(dtype)
-    theta = jnp.linalg.solve(gram + jnp.diag(lam), X.T @ jnp.ones(w.shape[0], dtype) + lam * prior)
+    # Σ_t φ(f_t) as a sum: XLA CPU runs X.T @ ones as a small batched matmul, three times slower.
+    theta = jnp.linalg.solve(gram + jnp.diag(lam), jnp.sum(X, axis=0) + lam * prior)
     A_white = _symmetric_from_upper(theta)
     unwhiten = jnp.where(null, 1.0, whiten)  # pinned entries are already in principal coordinates
     A = basis @ (unwhiten[:, None] * A_white * unwhiten[None, :]) @ basis.T
