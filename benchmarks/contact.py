@@ -4,7 +4,8 @@
 
 For each object (built-in cup, the paper's plastic_cup) and batch size, antipodal grasps are sampled and
 perturbed into the batch; the JAX chain runs on all of them (compile time apart, median of repeats) in
-float32 and float64, and `reference.reference_grasp` (Embree ray casts, numpy friction and least squares)
+float32 and float64, as `jaxwork.score` runs it (host hits per chunk, then `batch_limit_surfaces`), and
+`reference.reference_grasp` (Embree ray casts, numpy friction and least squares)
 runs one grasp at a time on the first ``--reference-grasps`` of the same grasps, in the same process.
 Agreement is measured on those grasps. ``--backend`` picks how patches find their hits (`MeshGeometry.backend`;
 several run one after the other on the same grasps); each record names its backend and what ``auto`` chose.
@@ -28,10 +29,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import add_device_argument, emit, environment, time_compiled, use_device  # noqa: E402
 
 from jaxwork import objects  # noqa: E402
-from jaxwork.contact import BACKENDS, baked_geometry  # noqa: E402
+from jaxwork.contact import BACKENDS, baked_geometry, grasp_hits, grasp_patches  # noqa: E402
 from jaxwork.friction import sample_screw_twists  # noqa: E402
 from jaxwork.gripper import Grasp, ParallelJawGripper  # noqa: E402
-from jaxwork.limit_surface import grasp_limit_surfaces  # noqa: E402
+from jaxwork.limit_surface import batch_limit_surfaces  # noqa: E402
 from jaxwork.reference import reference_grasp  # noqa: E402
 from jaxwork.sampling import perturbed_poses, sample_antipodal_grasps  # noqa: E402
 
@@ -41,14 +42,19 @@ CHUNK = 1000  # grasps per vmapped chunk: bounds memory at 10,000 grasps
 
 
 def jax_chain(geometry, gripper, twists):
-    batched = jax.jit(jax.vmap(lambda g: grasp_limit_surfaces(geometry, gripper, g, twists, FRICTION)))
+    """The chain as `jaxwork.score` runs it: per chunk, the host backend's hits (`grasp_hits`, outside the
+    compiled step), then the patches (vmapped) and the limit surfaces of the whole chunk (`batch_limit_surfaces`)."""
+    @jax.jit
+    def batched(grasps, hits):
+        patches = jax.vmap(lambda g, h: grasp_patches(geometry, gripper, g, h))(grasps, hits)
+        return patches, batch_limit_surfaces(patches, twists, FRICTION)
 
     def run(grasps):  # a host loop over chunks bounds memory (one compiled chunk shape)
         n = grasps.width.shape[0]
         outs = []
         for start in range(0, n, CHUNK):
             part = jax.tree.map(lambda x, s=start: x[s:s + CHUNK], grasps)
-            outs.append(batched(part))
+            outs.append(batched(part, grasp_hits(geometry, gripper, part) if geometry.uses_host else None))
         return jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
 
     return run

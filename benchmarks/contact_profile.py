@@ -1,9 +1,12 @@
-"""Where the time of the contact chain goes: patches alone, + friction wrenches, + ellipsoid fits.
+"""Where the time of the contact chain goes: host hits, patches, + friction wrenches, + ellipsoid fits.
 
-    python benchmarks/contact_profile.py [--json] [--object plastic_cup] [--grasps 2000] [--backend host raster]
+    python benchmarks/contact_profile.py [--json] [--object plastic_cup] [--grasps 2000]
+                                         [--backend host raster]
 
-Same grasps for every stage, float32, compile time apart, median of repeats. Also prints the work per
-grasp that bounds each stage (triangles tested, friction sample-twist pairs, small dense solves).
+Same grasps for every stage, float32, compile time apart, median of repeats; every stage after ``hits``
+includes the host hits (the host backend's), so each stage's own cost is its difference from the one before.
+Also prints the work per grasp that bounds each stage (triangles tested, friction sample-twist pairs, small
+dense solves).
 """
 
 from __future__ import annotations
@@ -20,10 +23,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import add_device_argument, emit, environment, time_compiled, use_device  # noqa: E402
 
 from jaxwork import objects  # noqa: E402
-from jaxwork.contact import BACKENDS, baked_geometry, grasp_patches  # noqa: E402
-from jaxwork.friction import friction_wrenches, sample_screw_twists  # noqa: E402
+from jaxwork.contact import BACKENDS, baked_geometry, grasp_hits, grasp_patches  # noqa: E402
+from jaxwork.friction import batch_friction_wrenches, sample_screw_twists  # noqa: E402
 from jaxwork.gripper import Grasp, ParallelJawGripper  # noqa: E402
-from jaxwork.limit_surface import grasp_limit_surfaces  # noqa: E402
+from jaxwork.limit_surface import batch_limit_surfaces  # noqa: E402
 from jaxwork.sampling import perturbed_poses, sample_antipodal_grasps  # noqa: E402
 
 
@@ -49,17 +52,32 @@ def main(argv=None):
     records = []
     for backend in args.backend:
         geometry = geometry32.with_backend(backend)
-        stages = {
-            "patches": lambda g, geometry=geometry: grasp_patches(geometry, gripper, g),
-            "patches+friction": lambda g, geometry=geometry: jax.vmap(lambda p: friction_wrenches(p, twists, 0.5))(
-                grasp_patches(geometry, gripper, g)),
-            "patches+friction+fit": lambda g, geometry=geometry: grasp_limit_surfaces(geometry, gripper, g, twists,
-                                                                                      0.5),
+
+        def patches_of(g, hits, geometry=geometry):
+            return jax.vmap(lambda one, h: grasp_patches(geometry, gripper, one, h))(g, hits)
+
+        stages = {  # each on the whole batch, as `jaxwork.score` runs them
+            "hits": None,
+            "patches": patches_of,
+            "patches+friction": lambda g, h: batch_friction_wrenches(
+                jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), patches_of(g, h)), twists, 0.5),
+            "patches+friction+fit": lambda g, h: batch_limit_surfaces(patches_of(g, h), twists, 0.5),
         }
+        host = geometry.uses_host
         for name, fn in stages.items():
-            compile_s, run_s, _ = time_compiled(jax.jit(jax.vmap(fn)), grasps)
+            if fn is None:  # the host's share alone: Embree's first hits (none for the raster)
+                if not host:
+                    continue
+                compile_s, run_s, _ = time_compiled(lambda g, geometry=geometry: grasp_hits(geometry, gripper, g),
+                                                       grasps)
+            else:
+                step = jax.jit(fn)
+                def chain(g, step=step, geometry=geometry, host=host):
+                    return step(g, grasp_hits(geometry, gripper, g) if host else None)
+
+                compile_s, run_s, _ = time_compiled(chain, grasps)
             records.append({"object": args.object, "stage": name, "grasps": n, "dtype": "float32",
-                            "backend": backend, "resolved_backend": "host" if geometry.uses_host else "raster",
+                            "backend": backend, "resolved_backend": "host" if host else "raster",
                             "grasps_per_s": n / run_s, "us_per_grasp": 1e6 * run_s / n, "compile_s": compile_s,
                             "device": environment()["device"]})
     triangles = geometry32.max_clusters * geometry32.triangles.shape[2]

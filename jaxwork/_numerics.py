@@ -120,3 +120,14 @@ def jacobi_eigh(a: jax.Array, sweeps: int) -> tuple[jax.Array, jax.Array]:
     first = rounds[0]
     A, V = jax.lax.fori_loop(0, sweeps, sweep, (a[first][:, first], jnp.eye(n, dtype=a.dtype)[:, first]))
     return jnp.diagonal(A), V
+
+
+def compact_positions(mask: jax.Array, size: int) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Positions of the first ``size`` True entries of ``mask: (N,)``, in order, ``(size,)`` int32 (slots past
+    the last True entry hold ``N − 1``), which slots are filled ``(size,)``, and whether ``mask`` had more than
+    ``size`` ``()``. A prefix sum and a binary search: no scatter (``jnp.nonzero(size=…)`` counts with one,
+    which is slower)."""
+    slots = jnp.arange(1, size + 1, dtype=jnp.int32)
+    count = jnp.cumsum(mask.astype(jnp.int32))
+    position = jnp.minimum(jnp.searchsorted(count, slots, method="scan_unrolled"), mask.shape[0] - 1)
+    return position.astype(jnp.int32), slots <= count[-1], count[-1] > size

@@ -28,7 +28,10 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
+import os
 import weakref
+from concurrent.futures import ThreadPoolExecutor
+from functools import lru_cache
 from typing import NamedTuple
 
 import jax
@@ -36,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 import trimesh
 
-from ._numerics import big, safe_div, safe_normalize
+from ._numerics import big, compact_positions, safe_div, safe_normalize
 from .errors import JaxworkError
 from .gripper import JAW_SIDES, Grasp, ParallelJawGripper
 
@@ -128,6 +131,19 @@ raster."""
 _NO_HOST_SCENE = "The host contact backend needs Embree (the embreex package) and a geometry made by bake_mesh."
 
 
+MIN_RAYS_PER_THREAD = 20_000  # below this a second thread costs more than it saves
+
+
+def host_threads() -> int:
+    """Threads for the host backend's ray casts: the CPUs this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+@lru_cache(maxsize=1)
+def _thread_pool() -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(host_threads(), thread_name_prefix="jaxwork-embree")
+
+
 class HostScene:
     """Host side: an Embree scene of a baked geometry's valid triangles, and the first hits of pad rays in it.
 
@@ -164,14 +180,24 @@ class HostScene:
             self._scene = scene
         return self._scene
 
+    def _cast(self, origins, directions, dists):
+        """Embree's first-hit triangle per ray (−1: none), the rays split over `host_threads` threads (Embree
+        runs without the GIL, so two threads nearly halve the time on two cores)."""
+        scene, parts = self._embree(), min(host_threads(), -(-len(dists) // MIN_RAYS_PER_THREAD))
+        if parts <= 1:
+            return scene.run(origins, directions, dists=dists)
+        bounds = np.linspace(0, len(dists), parts + 1).astype(int)
+        pieces = [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+        return np.concatenate(list(_thread_pool().map(
+            lambda part: scene.run(origins[part], directions[part], dists=dists[part]), pieces)))
+
     def _next_hit(self, origins, directions, start, stop):
         """First hit of rays ``origins + h · directions`` (``(R, 3)`` each) for depths ``h`` from ``start`` towards
         ``stop`` (``(R,)``, either order): scene triangle ``(R,)`` (−1: none) and its exact depth ``h`` ``(R,)``."""
         sign = np.where(stop >= start, 1.0, -1.0)[:, None]
         # Only the triangle: its depth is recomputed exactly, in float64.
-        triangle = self._embree().run((origins + start[:, None] * directions - self.center).astype(np.float32),
-                                      (sign * directions).astype(np.float32),
-                                      dists=np.abs(stop - start).astype(np.float32))
+        triangle = self._cast((origins + start[:, None] * directions - self.center).astype(np.float32),
+                              (sign * directions).astype(np.float32), np.abs(stop - start).astype(np.float32))
         hit = np.maximum(triangle, 0)
         normal = self.outward[hit]
         along = np.einsum("ij,ij->i", normal, directions)
@@ -494,17 +520,6 @@ def _sortable_keys(depth: jax.Array, index: jax.Array, index_bits: int) -> jax.A
     return (bits >> index_bits << index_bits) | index.astype(int_dtype)
 
 
-def _compact(mask: jax.Array, size: int) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Positions of the first ``size`` True entries of ``mask: (N,)``, in order, ``(size,)`` int32 (slots past
-    the last True entry hold ``N − 1``), which slots are filled ``(size,)``, and whether ``mask`` had more than
-    ``size`` ``()``. A prefix sum and a binary search: no scatter (``jnp.nonzero(size=…)`` counts with one,
-    which is slower)."""
-    slots = jnp.arange(1, size + 1, dtype=jnp.int32)
-    count = jnp.cumsum(mask.astype(jnp.int32))
-    position = jnp.minimum(jnp.searchsorted(count, slots, method="scan_unrolled"), mask.shape[0] - 1)
-    return position.astype(jnp.int32), slots <= count[-1], count[-1] > size
-
-
 def contact_patch(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Grasp, jaw: int) -> ContactPatch:
     """REACH contact patch of jaw ``jaw`` (0 or 1) for one grasp. Differentiable in the grasp pose.
 
@@ -643,7 +658,7 @@ def _raster_patch(geometry, gripper, jaw, origin, rows, travel_max) -> ContactPa
     # The compaction is a prefix sum and a binary search (no scatter); a min is order-free, so the result is
     # exactly that of scattering every pair.
     hit = (sample < num_samples) | (behind < num_samples)
-    pair, filled, too_many_hits = _compact(hit, min(hit.shape[0], HITS_PER_SAMPLE * num_samples))
+    pair, filled, too_many_hits = compact_positions(hit, min(hit.shape[0], HITS_PER_SAMPLE * num_samples))
     sample = jnp.where(filled, sample[pair], num_samples)
     behind = jnp.where(filled, behind[pair], num_samples)
     triangle = pair // (n_c * n_c)

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._numerics import eps
+from ._numerics import compact_positions, eps
 from .contact import ContactPatch
 
 MIN_PATCH_LENGTH = 1e-4  # m; keeps the torque scale positive for single-point patches
@@ -128,11 +128,16 @@ def friction_wrenches(patch: ContactPatch, twists: ScrewTwists, friction: float 
 
     Torques are about the pressure centre; multiply the last three entries by `patch_length` for N·m.
     """
-    c = patch.center_of_pressure
-    length = patch_length(patch)
-    arm = (patch.points - c) / length  # (P, 3), unit-free
-    ux, uy, uz = _velocity_components(twists, arm)  # (T, P) each
-    nx, ny, nz = (patch.normals[None, :, k] for k in range(3))
+    return _sample_wrenches(patch.points, patch.normals, patch.weights, patch.center_of_pressure,
+                            patch_length(patch), twists, friction)
+
+
+def _sample_wrenches(points, normals, weights, center, length, twists, friction) -> jax.Array:
+    """`friction_wrenches` summed over the samples given, ``(S, 3)``, ``(S, 3)``, ``(S,)``, about ``center``
+    ``(3,)`` with torque scale ``length`` ``()``: any subset that holds every sample in contact gives the same."""
+    arm = (points - center) / length  # (S, 3), unit-free
+    ux, uy, uz = _velocity_components(twists, arm)  # (T, S) each
+    nx, ny, nz = (normals[None, :, k] for k in range(3))
     un = ux * nx + uy * ny + uz * nz
     tx, ty, tz = ux - un * nx, uy - un * ny, uz - un * nz  # tangential velocity
     # f = −μ w û_t; û_t = 0 (and its gradient 0) where |u_t| ≤ 10 eps, at the instantaneous centre, where
@@ -141,8 +146,56 @@ def friction_wrenches(patch: ContactPatch, twists: ScrewTwists, friction: float 
     sq = tx * tx + ty * ty + tz * tz
     moving = sq > (10.0 * eps(sq.dtype)) ** 2
     inverse_speed = jax.lax.rsqrt(jnp.where(moving, sq, 1.0))
-    scale = jnp.where(moving, (-friction * patch.weights)[None, :] * inverse_speed, 0.0)
+    scale = jnp.where(moving, (-friction * weights)[None, :] * inverse_speed, 0.0)
     fx, fy, fz = scale * tx, scale * ty, scale * tz
     ax, ay, az = (arm[None, :, k] for k in range(3))
     wrench = _sums_over_last_axis((fx, fy, fz, ay * fz - az * fy, az * fx - ax * fz, ax * fy - ay * fx))
     return jnp.stack(wrench, axis=-1)
+
+
+SAMPLE_BUDGETS = (16, 32, 48, 64)
+"""In-contact samples per patch that `batch_friction_wrenches` sizes its groups for (beyond the last: all)."""
+GROUP_SIZE = 128  # patches per group in `batch_friction_wrenches`
+
+
+def batch_friction_wrenches(patches: ContactPatch, twists: ScrewTwists, friction: float | jax.Array = 0.5,
+                            group_size: int = GROUP_SIZE) -> jax.Array:
+    """`friction_wrenches` of a flat batch of patches ``(N,)``, ``(N, T, 6)``: the same values and gradients,
+    at the cost of the samples in contact rather than all ``P``.
+
+    Samples out of contact carry no pressure (nor any gradient: their weights are zero by selection), so only
+    those in contact need the ``T × P`` loop, on average a third of a pad. Patches are sorted by how many they
+    have and taken in groups of ``group_size``; each group runs at the smallest of `SAMPLE_BUDGETS` (or ``P``)
+    that holds its largest patch, its in-contact samples moved to the front. Exact for every patch. Meant for
+    a whole batch under ``jit``, not under ``vmap`` (there every group would run every budget).
+    """
+    num, num_samples = patches.weights.shape
+    lengths, centers = patch_length(patches), patches.center_of_pressure
+    counts = jnp.sum(patches.mask, axis=-1)
+    groups = -(-num // group_size)
+    # Padding repeats the patch with the most samples, which is last in the order and needs no budget beyond it.
+    order = jnp.argsort(counts)
+    order = jnp.concatenate([order, jnp.full(groups * group_size - num, order[-1])]).reshape(groups, group_size)
+    # Each patch's in-contact samples first, in order; slots past its count repeat a sample, with no weight.
+    front, filled, _ = jax.vmap(lambda m: compact_positions(m, num_samples))(patches.mask)
+    budgets = tuple(b for b in SAMPLE_BUDGETS if b < num_samples) + (num_samples,)
+
+    def branch(budget):
+        def run(index):
+            samples = front[index, :budget]  # (G, budget)
+            points, normals = (jnp.take_along_axis(x[index], samples[..., None], axis=1)
+                               for x in (patches.points, patches.normals))
+            weights = jnp.where(filled[index, :budget], jnp.take_along_axis(patches.weights[index], samples, 1), 0.0)
+            return jax.vmap(lambda p, n, w, c, s: _sample_wrenches(p, n, w, c, s, twists, friction))(
+                points, normals, weights, centers[index], lengths[index])
+        return run
+
+    branches = [branch(b) for b in budgets]
+
+    def group(index):
+        tier = jnp.searchsorted(jnp.asarray(budgets), jnp.max(counts[index]))
+        return jax.lax.switch(tier, branches, index)
+
+    wrenches = jax.lax.map(group, order).reshape(groups * group_size, *twists.pitch_angles.shape, 6)
+    rank = jnp.zeros(num, jnp.int32).at[order.reshape(-1)[:num]].set(jnp.arange(num, dtype=jnp.int32))
+    return wrenches[rank]

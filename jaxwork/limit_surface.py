@@ -187,6 +187,19 @@ def grasp_limit_surfaces(geometry, gripper, grasp, twists, friction: float | jax
     return patches, jax.vmap(lambda p: patch_limit_surface(p, twists, friction))(patches)
 
 
+def batch_limit_surfaces(patches, twists, friction: float | jax.Array = 0.5) -> LimitSurface:
+    """`patch_limit_surface` of every patch of a batch (``contact.ContactPatch`` with any leading axes, e.g.
+    ``(n, 2)``), with the friction wrenches of `friction.batch_friction_wrenches`: the same surfaces, at the
+    cost of the samples in contact. For a whole batch under ``jit``; under ``vmap`` use `patch_limit_surface`."""
+    from .friction import batch_friction_wrenches, patch_length
+
+    shape = patches.weights.shape[:-1]
+    flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[len(shape):]), patches)
+    wrenches = batch_friction_wrenches(flat, twists, friction)
+    surfaces = jax.vmap(fit_limit_surface)(wrenches, patch_length(flat), flat.center_of_pressure, flat.touches)
+    return jax.tree.map(lambda x: x.reshape(shape + x.shape[1:]), surfaces)
+
+
 def _eigh(a: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Eigenvalues (in no particular order) and eigenvectors of a symmetric ``(6, 6)``, by Jacobi sweeps."""
     return jacobi_eigh(a, JACOBI_SWEEPS[jnp.dtype(a.dtype).name])

@@ -27,7 +27,7 @@ from .contact import baked_geometry, grasp_hits, grasp_patches
 from .errors import JaxworkError
 from .friction import sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper, sample_perturbations
-from .limit_surface import grasp_limit_surfaces
+from .limit_surface import batch_limit_surfaces
 from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, Qualities, grasp_qualities, work
 from .solver import CONVERGED, MAX_ITERATIONS, UNCERTIFIED, SolverOptions
 from .tasks import Task
@@ -176,8 +176,8 @@ def _contacts(geometry, twists, stiffness_map, grasps: Grasp, flat: Grasp, frict
     """Patches and limit surfaces of the perturbed grasps ``flat`` ``(G·K,)`` (`_perturbed`), ``(G·K, 2)``, the
     compliance at their centres of pressure, and the nominal grasps' ``(G,)`` contacts and stiffness; ``hits``
     and ``nominal_hits`` from `contact.grasp_hits` where the host finds them (else ``None``)."""
-    patches, surfaces = jax.vmap(lambda g, h: grasp_limit_surfaces(geometry, gripper, g, twists, friction, h))(
-        flat, hits)
+    patches = jax.vmap(lambda g, h: grasp_patches(geometry, gripper, g, h))(flat, hits)
+    surfaces = batch_limit_surfaces(patches, twists, friction)
     # The nominal pose is not among the perturbations: its patches alone (no friction fit) give the contacts.
     nominal = jax.vmap(lambda g, h: grasp_patches(geometry, gripper, g, h).center_of_pressure)(
         grasps, nominal_hits)  # (G, 2, 3)

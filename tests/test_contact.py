@@ -14,6 +14,7 @@ from helpers import assert_one_sentence
 from jax.test_util import check_grads
 
 from jaxwork import contact, objects
+from jaxwork._numerics import compact_positions
 from jaxwork.contact import bake_mesh, grasp_patches
 from jaxwork.errors import JaxworkError
 from jaxwork.friction import sample_screw_twists
@@ -88,7 +89,7 @@ def test_thin_cup_wall_meets_the_outer_wall_not_the_inner():
 @pytest.mark.parametrize("size", [1, 40, 500])
 def test_compact_finds_the_first_true_entries_in_order(density, size):
     mask = np.random.default_rng(int(density * 100) + size).random(400) < density
-    position, filled, overflow = jax.jit(contact._compact, static_argnums=1)(jnp.asarray(mask), size)
+    position, filled, overflow = jax.jit(compact_positions, static_argnums=1)(jnp.asarray(mask), size)
     expected = np.flatnonzero(mask)[:size]
     assert position.shape == (size,) and position.dtype == jnp.int32
     np.testing.assert_array_equal(np.asarray(filled), np.arange(size) < len(expected))

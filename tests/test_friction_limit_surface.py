@@ -1,5 +1,7 @@
 """Friction wrenches and limit surfaces against analytic results (a uniform flat disk) and exact ellipsoids."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -7,8 +9,14 @@ import pytest
 from jax.test_util import check_grads
 
 from jaxwork.contact import ContactPatch
-from jaxwork.friction import ScrewTwists, friction_wrenches, patch_length, sample_screw_twists
-from jaxwork.limit_surface import ellipsoid_directions, fit_limit_surface, linearize, patch_limit_surface
+from jaxwork.friction import ScrewTwists, batch_friction_wrenches, friction_wrenches, patch_length, sample_screw_twists
+from jaxwork.limit_surface import (
+    batch_limit_surfaces,
+    ellipsoid_directions,
+    fit_limit_surface,
+    linearize,
+    patch_limit_surface,
+)
 
 MU = 0.5
 
@@ -265,3 +273,67 @@ def test_fit_gradients_check_on_a_symmetric_patch():
     grad = jax.jit(jax.grad(lambda p: jnp.sum(fitted(p) ** 2)))(patch.points)  # exactly symmetric
     assert np.all(np.isfinite(grad))
     check_grads(jax.jit(fitted), (bumpy,), order=1, modes=("fwd", "rev"), eps=1e-7, atol=1e-5, rtol=1e-4)
+
+
+def random_patches(num, num_samples=96, seed=0, dtype=jnp.float64):
+    """``num`` patches with random geometry and in-contact counts from none to all ``num_samples``, and the
+    raw pressures their weights are normalised from (zero out of contact by selection, as in `contact`)."""
+    rng = np.random.default_rng(seed)
+    counts = np.concatenate([[0, 1, num_samples], rng.integers(0, num_samples + 1, num - 3)])
+    mask = np.stack([rng.permutation(num_samples) < c for c in counts])
+    normals = rng.normal(size=(num, num_samples, 3))
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    raw = rng.uniform(0.1, 1.0, (num, num_samples))
+    patch = ContactPatch(
+        points=jnp.asarray(0.01 * rng.normal(size=(num, num_samples, 3)), dtype), normals=jnp.asarray(normals, dtype),
+        areas=jnp.zeros((num, num_samples), dtype), weights=jnp.zeros((num, num_samples), dtype),
+        deformation=jnp.zeros((num, num_samples), dtype), mask=jnp.asarray(mask),
+        closing_direction=jnp.zeros((num, 3), dtype), travel=jnp.zeros(num, dtype), touches=jnp.asarray(counts > 0),
+        too_wide=jnp.zeros(num, bool), culling_overflow=jnp.zeros(num, bool))
+    return patch, jnp.asarray(raw, dtype)
+
+
+def with_pressure(patch, raw):
+    pressure = jnp.where(patch.mask, raw, 0.0)
+    total = jnp.sum(pressure, -1, keepdims=True)
+    return dataclasses.replace(patch, weights=pressure / jnp.where(total > 0, total, 1.0))
+
+
+@pytest.mark.parametrize("group_size", [16, 64])
+def test_batch_friction_wrenches_equal_the_per_patch_ones_in_value_and_gradient(group_size):
+    # 150 patches: groups of every budget, and a last group padded (150 is no multiple of either size).
+    patch, raw = random_patches(150)
+    twists = sample_screw_twists(32, dtype=jnp.float64)
+    weights = jnp.asarray(np.random.default_rng(1).normal(size=(150, 32, 6)))
+
+    def per_patch(points, normals, raw):
+        p = with_pressure(dataclasses.replace(patch, points=points, normals=normals), raw)
+        return jax.vmap(lambda q: friction_wrenches(q, twists, MU))(p)
+
+    def batched(points, normals, raw):
+        p = with_pressure(dataclasses.replace(patch, points=points, normals=normals), raw)
+        return batch_friction_wrenches(p, twists, MU, group_size)
+
+    args = (patch.points, patch.normals, raw)
+    expected, got = jax.jit(per_patch)(*args), jax.jit(batched)(*args)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-13)
+    assert float(jnp.max(jnp.abs(expected[0]))) == 0.0  # the patch without contact has no friction
+
+    loss = lambda f: lambda *a: jnp.sum(weights * f(*a))  # noqa: E731
+    expected_grads = jax.jit(jax.grad(loss(per_patch), argnums=(0, 1, 2)))(*args)
+    got_grads = jax.jit(jax.grad(loss(batched), argnums=(0, 1, 2)))(*args)
+    for g, e in zip(got_grads, expected_grads, strict=True):
+        assert bool(jnp.all(jnp.isfinite(g)))
+        np.testing.assert_allclose(g, e, rtol=0, atol=1e-11 * float(jnp.max(jnp.abs(e))))
+
+
+def test_batch_limit_surfaces_equal_the_per_patch_fits():
+    patch, raw = random_patches(40, seed=3)
+    patch = with_pressure(patch, raw)
+    twists = sample_screw_twists(64, dtype=jnp.float64)
+    grid = jax.tree.map(lambda x: x.reshape((20, 2) + x.shape[1:]), patch)  # leading (grasp, jaw) axes
+    got = jax.jit(lambda p: batch_limit_surfaces(p, twists, MU))(grid)
+    expected = jax.jit(jax.vmap(jax.vmap(lambda p: patch_limit_surface(p, twists, MU))))(grid)
+    assert got.A_scaled.shape == (20, 2, 6, 6)
+    np.testing.assert_allclose(got.A_scaled, expected.A_scaled, rtol=1e-8, atol=1e-10)
+    np.testing.assert_array_equal(got.valid, expected.valid)
