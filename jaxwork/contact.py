@@ -158,6 +158,7 @@ class HostScene:
         """Row of each scene triangle in the cluster-major triangle ordering ``(N_c · C)``, ``(T,)``."""
         self.v0, e1, e2 = (rows[self.triangle_index, 3 * i:3 * i + 3] for i in range(3))
         self.outward = np.cross(e1, e2)  # (T, 3), unnormalised
+        self.plane_offset = np.einsum("ij,ij->i", self.outward, self.v0)  # outward · x on each triangle's plane
         # Embree works in float32: coordinates relative to the centre keep its precision over the object.
         self.center = 0.5 * (self.v0.min(axis=0) + self.v0.max(axis=0))
         self._corners = np.stack([self.v0, self.v0 + e1, self.v0 + e2], axis=1) - self.center  # (T, 3, 3)
@@ -193,16 +194,20 @@ class HostScene:
 
     def _next_hit(self, origins, directions, start, stop):
         """First hit of rays ``origins + h · directions`` (``(R, 3)`` each) for depths ``h`` from ``start`` towards
-        ``stop`` (``(R,)``, either order): scene triangle ``(R,)`` (−1: none) and its exact depth ``h`` ``(R,)``."""
-        sign = np.where(stop >= start, 1.0, -1.0)[:, None]
+        ``stop`` (``(R,)``, either order): scene triangle ``(R,)`` (−1: none), its exact depth ``h`` ``(R,)``, and
+        whether it faces the ray (a front face) ``(R,)``."""
+        forward = stop >= start
+        cast_directions = directions if forward.all() else np.where(forward[:, None], directions, -directions)
         # Only the triangle: its depth is recomputed exactly, in float64.
         triangle = self._cast((origins + start[:, None] * directions - self.center).astype(np.float32),
-                              (sign * directions).astype(np.float32), np.abs(stop - start).astype(np.float32))
-        hit = np.maximum(triangle, 0)
+                              cast_directions.astype(np.float32), np.abs(stop - start).astype(np.float32))
+        found = triangle >= 0
+        hit = np.where(found, triangle, 0)
         normal = self.outward[hit]
         along = np.einsum("ij,ij->i", normal, directions)
-        depth = np.einsum("ij,ij->i", normal, self.v0[hit] - origins) / np.where(triangle >= 0, along, 1.0)
-        return triangle, np.where(triangle >= 0, depth, 0.0)
+        offset = self.plane_offset[hit] - np.einsum("ij,ij->i", normal, origins)
+        depth = np.where(found, offset / np.where(found, along, 1.0), 0.0)
+        return triangle, depth, along < 0
 
     def first_hits(self, origins: np.ndarray, rows: np.ndarray, travel: np.ndarray, samples: np.ndarray):
         """The raster's discrete decisions for pads ``(*, 3)`` origins, ``(*, 3, 3)`` frame rows (`pad_frame`)
@@ -215,15 +220,19 @@ class HostScene:
         crossed more than `MAX_CROSSINGS` faces on its way.
         """
         batch, num_samples = travel.shape, samples.shape[0]
-        origins = np.asarray(origins, np.float64).reshape(-1, 1, 3)
-        rows = np.asarray(rows, np.float64).reshape(-1, 1, 3, 3)
-        ray_origins = (origins + samples[:, :1] * rows[..., 0, :] + samples[:, 1:] * rows[..., 1, :]).reshape(-1, 3)
-        directions = np.broadcast_to(rows[..., 2, :], (rows.shape[0], num_samples, 3)).reshape(-1, 3)
-        reach = np.repeat(np.asarray(travel, np.float64).reshape(-1), num_samples)
-        finite = np.isfinite(ray_origins).all(axis=1) & np.isfinite(directions).all(axis=1) & np.isfinite(reach)
-        ray_origins = np.where(finite[:, None], ray_origins, self.center)
-        directions = np.where(finite[:, None], directions, (1.0, 0.0, 0.0))
-        reach = np.where(finite, reach, -1.0)
+        origins = np.asarray(origins, np.float64).reshape(-1, 3)
+        rows = np.asarray(rows, np.float64).reshape(-1, 3, 3)
+        travel = np.asarray(travel, np.float64).reshape(-1)
+        # A pad with a non-finite pose or travel casts nothing (its rays start at the centre, with no reach).
+        finite_pad = np.isfinite(origins).all(-1) & np.isfinite(rows).all((-2, -1)) & np.isfinite(travel)
+        if not finite_pad.all():
+            origins = np.where(finite_pad[:, None], origins, self.center)
+            rows = np.where(finite_pad[:, None, None], rows, np.eye(3)[[1, 2, 0]])
+            travel = np.where(finite_pad, travel, -1.0)
+        ray_origins = (origins[:, None, :] + samples @ rows[:, :2, :]).reshape(-1, 3)
+        directions = np.repeat(rows[:, 2, :], num_samples, axis=0)
+        reach = np.repeat(travel, num_samples)
+        finite = np.repeat(finite_pad, num_samples)
         num_rays = len(reach)
         winner, front, inside = np.zeros(num_rays, np.int64), np.zeros(num_rays, bool), np.zeros(num_rays, bool)
         unfinished = np.zeros(num_rays, bool)
@@ -233,9 +242,12 @@ class HostScene:
             says which rays go on past their hit."""
             jump = np.full(rays.size, self.step)
             for _ in range(MAX_CROSSINGS):
-                triangle, depth = self._next_hit(ray_origins[rays], directions[rays], start, stop[rays])
-                going_on = decide(rays, triangle, depth)  # a face met again is decided again, the same way
-                sign = np.where(stop[rays] >= start, 1.0, -1.0)
+                every = rays.size == num_rays  # no copies for the first pass over every ray
+                ray_stop = stop if every else stop[rays]
+                triangle, depth, facing = self._next_hit(ray_origins if every else ray_origins[rays],
+                                                         directions if every else directions[rays], start, ray_stop)
+                going_on = decide(rays, triangle, depth, facing)  # a face met again is decided again, the same way
+                sign = np.where(ray_stop >= start, 1.0, -1.0)
                 # At grazing angles Embree's float32 distance can be off by more than a step and meet the face
                 # just passed: start further on, twice as far each time.
                 again = (depth - start) * sign < 0
@@ -246,18 +258,15 @@ class HostScene:
                     return
             unfinished[rays] = True
 
-        def faces_front(rays, triangle):
-            return np.einsum("ij,ij->i", self.outward[triangle], directions[rays]) < 0
-
-        def behind(rays, triangle, depth):
+        def behind(rays, triangle, depth, facing):
             hit = (triangle >= 0) & (depth < 0) & (depth >= -INSIDE_REACH)
-            inside[rays[hit]] |= faces_front(rays[hit], triangle[hit])
+            inside[rays[hit]] |= facing[hit]
             return (triangle >= 0) & (depth >= 0)  # ahead of the pad after all: look further back
 
-        def ahead(rays, triangle, depth):
+        def ahead(rays, triangle, depth, facing):
             hit = (triangle >= 0) & (depth >= 0) & (depth <= reach[rays])
             hit_ahead[rays[hit]] = True
-            facing_pad = hit & faces_front(rays, np.maximum(triangle, 0))
+            facing_pad = hit & facing
             winner[rays[facing_pad]], front[rays[facing_pad]] = triangle[facing_pad], True
             # The raster keeps the first front face, skipping back faces; a back face first: the ray starts inside.
             inside[rays[hit & ~facing_pad]] = True

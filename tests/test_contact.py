@@ -1,5 +1,6 @@
 """REACH contact patches: analytic cases, invariances, degenerate input, gradients, no NaN."""
 
+import dataclasses
 import functools
 import os
 
@@ -341,6 +342,18 @@ def test_hits_found_before_the_compiled_step_give_the_same_patches():
     assert bool(jnp.any(outside.touches))
     for a, b in zip(jax.tree.leaves(inside), jax.tree.leaves(outside), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_a_non_finite_grasp_finds_no_host_hits_and_leaves_the_others_alone():
+    _, geometry = baked("cup")
+    grasps = jax.tree.map(lambda x: x[:6], _cup_grasps(jnp.float64))
+    clean = contact.grasp_hits(geometry, GRIPPER, grasps)
+    broken = dataclasses.replace(grasps, width=grasps.width.at[2].set(jnp.nan))
+    hits = contact.grasp_hits(geometry, GRIPPER, broken)
+    assert not bool(hits.has_front[2].any() or hits.inside[2].any())
+    keep = np.arange(6) != 2
+    for a, b in zip(jax.tree.leaves(hits), jax.tree.leaves(clean), strict=True):
+        np.testing.assert_array_equal(np.asarray(a)[keep], np.asarray(b)[keep])
 
 
 def test_host_and_raster_backends_give_the_same_pose_gradients():
