@@ -32,10 +32,15 @@ from ._numerics import safe_norm, safe_normalize
 PRESSING, IDLE, AT_LIMIT = 0, 1, 2
 """Contact states at the optimum (see the module docstring)."""
 
-STEPS = 4
-"""Newton steps on the optimality conditions (quadratic convergence once near)."""
+def newton_steps(dtype) -> int:
+    """Newton steps on the optimality conditions: 4 in float64 (quadratic convergence from the barrier's
+    accurate point); 8 in float32, whose barrier can stop with ``u`` several times farther out than the
+    optimum's, from where the first few steps are damped to a sixty-fourth (6 of 4,000 `plastic_cup` lanes
+    went uncertified with 4 steps, 1 with 8)."""
+    return 4 if jnp.dtype(dtype) == jnp.float64 else 8
 
-STEP_LENGTHS = (1.0, 0.5, 0.25)
+
+STEP_LENGTHS = (1.0, 1 / 4, 1 / 16, 1 / 64, 1 / 256)
 """Fractions of a Newton step tried, longest first (a tuple: a module-level array would start JAX's backend
 when jaxwork is imported)."""
 
@@ -112,7 +117,7 @@ def _newton(problem, z, states):
         better = jnp.any(ok)
         return (jnp.where(better, trials[pick], z), jnp.where(better, r_trials[pick], r)), None
 
-    (z, _), _ = jax.lax.scan(step, (z, residual(z, problem, states)), None, length=STEPS)
+    (z, _), _ = jax.lax.scan(step, (z, residual(z, problem, states)), None, length=newton_steps(z.dtype))
     return z
 
 

@@ -176,8 +176,9 @@ class SolverOptions:
             near as float32 resolves; then `jaxwork.polish` solves the exact optimality conditions from there
             and certifies the answer by its duality gap, so a held wrench gets the exact optimum, not the
             smoothed one). `solve_min_work` always uses the primal–dual method.
-        dual_steps: Newton steps of the ``"dual"`` method; default 50 in float64 and 36 in float32 (whose
-            barrier stops earlier, where its cone gaps stop being resolvable).
+        dual_steps: Newton steps of the ``"dual"`` method; default 50 in float64 and 28 in float32 (whose
+            barrier stops earlier, where its cone gaps stop being resolvable: on 4,000 `plastic_cup` problems
+            28 steps gave the same answers as 36).
     """
 
     model: str = "ellipsoid"
@@ -213,7 +214,7 @@ class SolverOptions:
     def dual_steps_for(self, dtype) -> int:
         if self.dual_steps is not None:
             return self.dual_steps
-        return 50 if jnp.dtype(dtype) == jnp.float64 else 36
+        return 50 if jnp.dtype(dtype) == jnp.float64 else 28
 
     def smoothing_for(self, dtype) -> float:
         if self.smoothing is not None:
