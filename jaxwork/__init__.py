@@ -20,10 +20,11 @@ from . import (
 )
 from .contact import ContactPatch, MeshGeometry, bake_mesh, baked_geometry, contact_patch, grasp_patches
 from .errors import JaxworkError
-from .friction import ScrewTwists, friction_wrenches, patch_length, sample_screw_twists
+from .friction import ScrewTwists, batch_friction_wrenches, friction_wrenches, patch_length, sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper, sample_perturbations
 from .limit_surface import (
     LimitSurface,
+    batch_limit_surfaces,
     ellipsoid_directions,
     fit_limit_surface,
     grasp_limit_surfaces,
@@ -50,13 +51,13 @@ __version__ = "0.1.0"
 __all__ = [  # sorted
     "ContactPatch", "Grasp", "GraspProblem", "JaxworkError", "LimitSurface", "MeshGeometry", "Normalization",
     "ObjectModel", "ParallelJawGripper", "Qualities", "RefineResult", "RefinementProblem", "Scores", "ScrewTwists",
-    "SolverOptions", "SolverResult", "StiffnessMap", "Task", "arguments", "bake_mesh", "baked_geometry", "batching",
-    "bottle", "box", "contact", "contact_patch", "cup", "ellipsoid_directions", "fit_limit_surface", "friction",
-    "friction_wrenches", "grasp_limit_surfaces", "grasp_patches", "grasp_problem", "grasp_qualities", "gripper",
-    "limit_surface", "linearize", "load_object", "metrics", "objects", "paper_object", "patch_length",
-    "patch_limit_surface", "perturbed_poses", "read_measurements_csv", "read_stiffness_json", "reference", "refine",
-    "refinement", "refinement_objective", "refinement_problem", "runtime", "sample_antipodal_grasps",
-    "sample_grasp_problems", "sample_grasps", "sample_perturbations", "sample_screw_twists", "sampling", "score",
-    "score_tasks", "scoring", "solve_min_force", "solve_min_work", "solver", "stiffness",
-    "stiffness_from_measurement", "tasks", "work", "write_stiffness_json",
+    "SolverOptions", "SolverResult", "StiffnessMap", "Task", "arguments", "bake_mesh", "baked_geometry",
+    "batch_friction_wrenches", "batch_limit_surfaces", "batching", "bottle", "box", "contact", "contact_patch",
+    "cup", "ellipsoid_directions", "fit_limit_surface", "friction", "friction_wrenches", "grasp_limit_surfaces",
+    "grasp_patches", "grasp_problem", "grasp_qualities", "gripper", "limit_surface", "linearize", "load_object",
+    "metrics", "objects", "paper_object", "patch_length", "patch_limit_surface", "perturbed_poses",
+    "read_measurements_csv", "read_stiffness_json", "reference", "refine", "refinement", "refinement_objective",
+    "refinement_problem", "runtime", "sample_antipodal_grasps", "sample_grasp_problems", "sample_grasps",
+    "sample_perturbations", "sample_screw_twists", "sampling", "score", "score_tasks", "scoring", "solve_min_force",
+    "solve_min_work", "solver", "stiffness", "stiffness_from_measurement", "tasks", "work", "write_stiffness_json",
 ]
