@@ -131,3 +131,28 @@ def compact_positions(mask: jax.Array, size: int) -> tuple[jax.Array, jax.Array,
     count = jnp.cumsum(mask.astype(jnp.int32))
     position = jnp.minimum(jnp.searchsorted(count, slots, method="scan_unrolled"), mask.shape[0] - 1)
     return position.astype(jnp.int32), slots <= count[-1], count[-1] > size
+
+
+def small_lu_solve(a: jax.Array, b: jax.Array) -> jax.Array:
+    """``a⁻¹ b`` for a small square ``a`` ``(n, n)`` and ``b`` ``(n,)`` by Gaussian elimination with partial
+    pivoting, unrolled (Golub & Van Loan, Matrix Computations, 4th ed., Alg. 3.4.1): under ``vmap`` XLA's CPU
+    LU of tiny matrices costs several times more. Row swaps are written as rank-one updates, so nothing is
+    scattered. A zero pivot (a singular ``a``) is replaced by the dtype's tiny: the answer is then meaningless
+    (possibly not finite), for the caller to reject; no NaN or inf arises otherwise."""
+    n = a.shape[-1]
+    m = jnp.concatenate([a, b[:, None]], axis=1)  # (n, n + 1)
+    rows = jnp.arange(n)
+    tiny = jnp.finfo(a.dtype).tiny
+    for k in range(n - 1):
+        pivot = k + jnp.argmax(jnp.abs(m[k:, k]))
+        chosen = (rows == pivot).astype(a.dtype)
+        current, wanted = m[k], chosen @ m
+        m = m + jnp.outer(chosen, current - wanted) + jnp.outer((rows == k).astype(a.dtype), wanted - current)
+        head = jnp.where(m[k, k] == 0, tiny, m[k, k])
+        factors = m[k + 1:, k] / head
+        m = m.at[k + 1:].add(-factors[:, None] * m[k])
+    x = [None] * n
+    for i in reversed(range(n)):
+        head = jnp.where(m[i, i] == 0, tiny, m[i, i])
+        x[i] = (m[i, n] - sum(m[i, j] * x[j] for j in range(i + 1, n))) / head
+    return jnp.stack(x)

@@ -27,7 +27,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ._numerics import safe_norm, safe_normalize
+from ._numerics import safe_norm, safe_normalize, small_lu_solve
 
 PRESSING, IDLE, AT_LIMIT = 0, 1, 2
 """Contact states at the optimum (see the module docstring)."""
@@ -105,7 +105,7 @@ def _newton(problem, z, states):
         row = jnp.where(row > 0, row, 1.0)
         col = jnp.max(jnp.abs(J / row[:, None]), axis=0)
         col = jnp.where(col > 0, col, 1.0)
-        dz = jnp.linalg.solve(J / row[:, None] / col[None, :], -r / row) / col
+        dz = small_lu_solve(J / row[:, None] / col[None, :], -r / row) / col
         # Backtracking on the equilibrated residual (the barrier's point can be coarse: float32 stops it where
         # its cone gaps stop being resolvable); the longest of the step lengths that lowers it is kept, none if
         # none does (a singular J gives finite nonsense).

@@ -9,6 +9,7 @@ import pytest
 from helpers import disk_problem, lift_total
 from jax.test_util import check_grads
 
+from jaxwork._numerics import small_lu_solve
 from jaxwork.errors import JaxworkError
 from jaxwork.objects import cup
 from jaxwork.polish import AT_LIMIT, IDLE, PRESSING, contact_states
@@ -160,3 +161,19 @@ def test_dual_refuses_the_linearised_model_and_unknown_methods():
         SolverOptions(method="dual", model="linearized")
     with pytest.raises(JaxworkError, match="method"):
         SolverOptions(method="newton")
+
+
+@pytest.mark.parametrize("dtype, tol", [(jnp.float64, 1e-14), (jnp.float32, 1e-5)])
+def test_small_lu_solve_is_backward_stable_and_pivots(dtype, tol):
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(200, 8, 8))
+    a[:50, 0, 0] = 0.0  # a zero leading entry: nothing works without a row swap
+    a[50:100] *= np.logspace(-2, 2, 8)[None, :, None]  # rows spanning decades
+    b = rng.normal(size=(200, 8))
+    x = jax.jit(jax.vmap(small_lu_solve))(jnp.asarray(a, dtype), jnp.asarray(b, dtype))
+    assert x.dtype == dtype
+    x = np.asarray(x, np.float64)
+    # Normwise backward error |a x − b| / (|a| |x| + |b|): what partial pivoting guarantees (Higham, §9.3).
+    residual = np.linalg.norm(np.einsum("nij,nj->ni", a, x) - b, axis=1)
+    scale = np.linalg.norm(a, axis=(1, 2)) * np.linalg.norm(x, axis=1) + np.linalg.norm(b, axis=1)
+    assert float(np.max(residual / scale)) < tol
