@@ -30,6 +30,11 @@ from jaxwork.limit_surface import batch_limit_surfaces  # noqa: E402
 from jaxwork.sampling import perturbed_poses, sample_antipodal_grasps  # noqa: E402
 
 
+def after_host_hits(step, geometry, gripper):
+    """``grasps -> step(grasps, hits)`` with the host backend's hits found first (``None`` for the raster)."""
+    return lambda grasps: step(grasps, grasp_hits(geometry, gripper, grasps) if geometry.uses_host else None)
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", action="store_true")
@@ -56,26 +61,19 @@ def main(argv=None):
         def patches_of(g, hits, geometry=geometry):
             return jax.vmap(lambda one, h: grasp_patches(geometry, gripper, one, h))(g, hits)
 
-        stages = {  # each on the whole batch, as `jaxwork.score` runs them
-            "hits": None,
+        host = geometry.uses_host
+        stages = {  # each on the whole batch, as `jaxwork.score` runs them, after the host's hits
             "patches": patches_of,
             "patches+friction": lambda g, h: batch_friction_wrenches(
                 jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), patches_of(g, h)), twists, 0.5),
             "patches+friction+fit": lambda g, h: batch_limit_surfaces(patches_of(g, h), twists, 0.5),
         }
-        host = geometry.uses_host
+        timings = {}
+        if host:  # the host's share alone: Embree's first hits (none for the raster)
+            timings["hits"] = time_compiled(lambda g, geometry=geometry: grasp_hits(geometry, gripper, g), grasps)
         for name, fn in stages.items():
-            if fn is None:  # the host's share alone: Embree's first hits (none for the raster)
-                if not host:
-                    continue
-                compile_s, run_s, _ = time_compiled(lambda g, geometry=geometry: grasp_hits(geometry, gripper, g),
-                                                       grasps)
-            else:
-                step = jax.jit(fn)
-                def chain(g, step=step, geometry=geometry, host=host):
-                    return step(g, grasp_hits(geometry, gripper, g) if host else None)
-
-                compile_s, run_s, _ = time_compiled(chain, grasps)
+            timings[name] = time_compiled(after_host_hits(jax.jit(fn), geometry, gripper), grasps)
+        for name, (compile_s, run_s, _) in timings.items():
             records.append({"object": args.object, "stage": name, "grasps": n, "dtype": "float32",
                             "backend": backend, "resolved_backend": "host" if host else "raster",
                             "grasps_per_s": n / run_s, "us_per_grasp": 1e6 * run_s / n, "compile_s": compile_s,

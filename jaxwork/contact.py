@@ -238,8 +238,8 @@ class HostScene:
         unfinished = np.zeros(num_rays, bool)
 
         def march(rays, start, stop, decide):
-            """Hits of ``rays`` one by one from depth ``start`` towards ``stop``; ``decide(rays, triangle, depth)``
-            says which rays go on past their hit."""
+            """Hits of ``rays`` one by one from depth ``start`` towards ``stop``; ``decide(rays, triangle, depth,
+            facing)`` says which rays go on past their hit."""
             jump = np.full(rays.size, self.step)
             for _ in range(MAX_CROSSINGS):
                 every = rays.size == num_rays  # no copies for the first pass over every ray

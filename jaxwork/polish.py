@@ -108,7 +108,7 @@ def _newton(problem, z, states):
         dz = small_lu_solve(J / row[:, None] / col[None, :], -r / row) / col
         # Backtracking on the equilibrated residual (the barrier's point can be coarse: float32 stops it where
         # its cone gaps stop being resolvable); the longest of the step lengths that lowers it is kept, none if
-        # none does (a singular J gives finite nonsense).
+        # none does (a singular J gives nonsense, finite or not).
         trials = z + jnp.asarray(STEP_LENGTHS, z.dtype)[:, None] * dz
         r_trials = jax.vmap(lambda t: residual(t, problem, states))(trials)
         ok = (jnp.all(jnp.isfinite(trials), axis=1) & jnp.all(jnp.isfinite(r_trials), axis=1)

@@ -185,6 +185,14 @@ def _contacts(geometry, twists, stiffness_map, grasps: Grasp, flat: Grasp, frict
                 contact_points=nominal, contact_stiffness=jax.vmap(jax.vmap(stiffness_map.stiffness_at))(nominal))
 
 
+def _host_hits(geometry, gripper, flat: Grasp, nominal: Grasp):
+    """`contact.grasp_hits` of the perturbed and the nominal grasps of a chunk, in one host call."""
+    both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), flat, nominal)
+    hits = grasp_hits(geometry, gripper, both)
+    split = flat.width.shape[0]
+    return jax.tree.map(lambda x: x[:split], hits), jax.tree.map(lambda x: x[split:], hits)
+
+
 def _solve_in_two_passes(problems, options: SolverOptions, compliance=None, epsilon=None):
     """`solve_min_force` over a flat batch, as one call with ``options`` would give it, but faster.
 
@@ -304,8 +312,7 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
         flat = _perturbed(part, tangents)
         # The host's share (which triangles the pads meet) outside the compiled step, which the persistent
         # compilation cache can then keep.
-        hits, nominal_hits = ((grasp_hits(geometry, gripper, flat), grasp_hits(geometry, gripper, part))
-                              if geometry.uses_host else (None, None))
+        hits, nominal_hits = _host_hits(geometry, gripper, flat, part) if geometry.uses_host else (None, None)
         contacts = _contacts(geometry, twists, stiffness_map, part, flat, mu, hits, nominal_hits, gripper=gripper)
         problems = problem_batch(contacts["patches"], contacts["surfaces"], disturbances, com, max_force)
         work_result = None
