@@ -68,6 +68,7 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
+from ._numerics import REASSOCIATING_REDUCTIONS
 from .batching import as_grasp_batch, map_in_chunks, problem_batch, solve_batch
 from .contact import baked_geometry, grasp_patches
 from .errors import JaxworkError
@@ -364,7 +365,7 @@ def _project(grasp: Grasp, update, approach0, margin, setup: RefineSetup, config
     return best_grasp, jnp.where(any_ok, fractions[first], 0.0)
 
 
-@functools.partial(jax.jit, static_argnames=("optimizer", "config"))
+@functools.partial(jax.jit, static_argnames=("optimizer", "config"), compiler_options=REASSOCIATING_REDUCTIONS)
 def _step(state: RefineState, setup: RefineSetup, *, optimizer, config: RefineConfig):
     """One refinement step of every grasp: evaluate the proposed poses, which become the base where the
     optimiser takes its gradient (with exploration or ``backtracking``: only where one beats the best so far;

@@ -21,6 +21,7 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from ._numerics import REASSOCIATING_REDUCTIONS
 from .batching import map_in_chunks, problem_batch
 from .contact import INSIDE_REACH, baked_geometry
 from .errors import JaxworkError
@@ -394,7 +395,7 @@ def perturbed_poses(poses: np.ndarray, num: int, translation_std: float = 0.002,
     return out, np.repeat(widths, num)
 
 
-@partial(jax.jit, static_argnames=("gripper",))
+@partial(jax.jit, static_argnames=("gripper",), compiler_options=REASSOCIATING_REDUCTIONS)
 def _limit_surfaces(geometry, twists, grasps: Grasp, friction, *, gripper: ParallelJawGripper):
     """Both jaws' patches and limit surfaces of a batch of grasps; one compiled program per shape and gripper
     (geometry, twists and friction are arguments, not constants baked into it)."""

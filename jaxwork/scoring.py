@@ -21,6 +21,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ._io import atomic_open
+from ._numerics import REASSOCIATING_REDUCTIONS
 from .arguments import output_path
 from .batching import as_grasp_batch, pad_rows, problem_batch, solve_batch
 from .contact import baked_geometry, grasp_hits, grasp_patches
@@ -170,7 +171,7 @@ def _perturbed(grasps: Grasp, tangents) -> Grasp:
     return jax.tree.map(lambda x: x.reshape((G * K,) + x.shape[2:]), perturbed)
 
 
-@partial(jax.jit, static_argnames=("gripper",))
+@partial(jax.jit, static_argnames=("gripper",), compiler_options=REASSOCIATING_REDUCTIONS)
 def _contacts(geometry, twists, stiffness_map, grasps: Grasp, flat: Grasp, friction, hits=None, nominal_hits=None,
               *, gripper: ParallelJawGripper):
     """Patches and limit surfaces of the perturbed grasps ``flat`` ``(G·K,)`` (`_perturbed`), ``(G·K, 2)``, the

@@ -335,5 +335,9 @@ def test_batch_limit_surfaces_equal_the_per_patch_fits():
     got = jax.jit(lambda p: batch_limit_surfaces(p, twists, MU))(grid)
     expected = jax.jit(jax.vmap(jax.vmap(lambda p: patch_limit_surface(p, twists, MU))))(grid)
     assert got.A_scaled.shape == (20, 2, 6, 6)
-    np.testing.assert_allclose(got.A_scaled, expected.A_scaled, rtol=1e-8, atol=1e-10)
+    # Normwise per patch. The wrenches agree to 2e-15, but the fit's ridge (1e-9 relative) acts in the samples'
+    # principal basis, which rounding can turn within near-equal eigenvalues: 3e-8 normwise seen on an AVX-512
+    # CPU, where the two paths' sums round differently (entrywise, 1.7e-6 on a small entry beside 1.7e5 ones).
+    scale = np.max(np.abs(expected.A_scaled), axis=(-2, -1), keepdims=True)
+    assert np.all(np.abs(got.A_scaled - expected.A_scaled) <= 1e-6 * scale)
     np.testing.assert_array_equal(got.valid, expected.valid)
