@@ -18,6 +18,7 @@ import argparse
 import itertools
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 import jax
@@ -28,7 +29,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import add_device_argument, emit, environment, time_compiled, use_device  # noqa: E402
 
-from jaxwork import objects  # noqa: E402
+from jaxwork import objects, runtime  # noqa: E402
 from jaxwork.contact import BACKENDS, baked_geometry, grasp_hits, grasp_patches  # noqa: E402
 from jaxwork.friction import sample_screw_twists  # noqa: E402
 from jaxwork.gripper import Grasp, ParallelJawGripper  # noqa: E402
@@ -43,8 +44,9 @@ CHUNK = 1000  # grasps per vmapped chunk: bounds memory at 10,000 grasps
 
 def jax_chain(geometry, gripper, twists):
     """The chain as `jaxwork.score` runs it: per chunk, the host backend's hits (`grasp_hits`, outside the
-    compiled step), then the patches (vmapped) and the limit surfaces of the whole chunk (`batch_limit_surfaces`)."""
-    @jax.jit
+    compiled step), then the patches (vmapped) and the limit surfaces of the whole chunk (`batch_limit_surfaces`),
+    compiled with the library's `runtime.CPU_COMPILER_OPTIONS`."""
+    @partial(jax.jit, compiler_options=runtime.CPU_COMPILER_OPTIONS)
     def batched(grasps, hits):
         patches = jax.vmap(lambda g, h: grasp_patches(geometry, gripper, g, h))(grasps, hits)
         return patches, batch_limit_surfaces(patches, twists, FRICTION)

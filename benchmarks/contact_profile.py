@@ -22,7 +22,7 @@ import jaxlie
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import add_device_argument, emit, environment, time_compiled, use_device  # noqa: E402
 
-from jaxwork import objects  # noqa: E402
+from jaxwork import objects, runtime  # noqa: E402
 from jaxwork.contact import BACKENDS, baked_geometry, grasp_hits, grasp_patches  # noqa: E402
 from jaxwork.friction import batch_friction_wrenches, sample_screw_twists  # noqa: E402
 from jaxwork.gripper import Grasp, ParallelJawGripper  # noqa: E402
@@ -72,7 +72,8 @@ def main(argv=None):
         if host:  # the host's share alone: Embree's first hits (none for the raster)
             timings["hits"] = time_compiled(lambda g, geometry=geometry: grasp_hits(geometry, gripper, g), grasps)
         for name, fn in stages.items():
-            timings[name] = time_compiled(after_host_hits(jax.jit(fn), geometry, gripper), grasps)
+            compiled = jax.jit(fn, compiler_options=runtime.CPU_COMPILER_OPTIONS)  # as the scorer compiles them
+            timings[name] = time_compiled(after_host_hits(compiled, geometry, gripper), grasps)
         for name, (compile_s, run_s, _) in timings.items():
             records.append({"object": args.object, "stage": name, "grasps": n, "dtype": "float32",
                             "backend": backend, "resolved_backend": "host" if host else "raster",

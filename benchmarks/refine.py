@@ -75,7 +75,8 @@ def breakdown(name, task_name, grasps_n, dtype=jnp.float32) -> dict:
               "stage": "breakdown", "device": jax.devices()[0].device_kind}
     for label, fn in (("contacts_forward", contacts), ("objective_forward", forward),
                       ("objective_gradient", jax.grad(forward))):
-        compile_s, run_s, _ = _common.time_compiled(jax.jit(fn), deltas)
+        compiled = jax.jit(fn, compiler_options=jw.runtime.CPU_COMPILER_OPTIONS)  # as the refinement step compiles
+        compile_s, run_s, _ = _common.time_compiled(compiled, deltas)
         record[f"{label}_s"] = run_s
         record[f"{label}_compile_s"] = compile_s
     return record

@@ -62,7 +62,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import add_device_argument, code_version, emit, environment, time_compiled, use_device  # noqa: E402
 
-from jaxwork import objects  # noqa: E402
+from jaxwork import objects, runtime  # noqa: E402
 from jaxwork.limit_surface import ellipsoid_directions  # noqa: E402
 from jaxwork.reference import reference_min_force_cone, reference_min_force_lp  # noqa: E402
 from jaxwork.runtime import synchronous_cpu_dispatch  # noqa: E402
@@ -116,8 +116,9 @@ def cast(problems, dtype):
 
 
 def chunked(solve_one, chunk: int):
-    """``problems -> results`` by ``jit(vmap(solve_one))`` over host-loop chunks, the last one padded."""
-    batched = jax.jit(jax.vmap(solve_one))
+    """``problems -> results`` by ``jit(vmap(solve_one))`` over host-loop chunks, the last one padded; compiled
+    with the options `batching.solve_batch` has (`runtime.CPU_COMPILER_OPTIONS`)."""
+    batched = jax.jit(jax.vmap(solve_one), compiler_options=runtime.CPU_COMPILER_OPTIONS)
 
     def run(problems):
         n = problems.disturbance.shape[0]

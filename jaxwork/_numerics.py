@@ -8,22 +8,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-REASSOCIATING_REDUCTIONS = {
-    "xla_cpu_enable_fast_math": True,
-    "xla_cpu_fast_math_honor_nans": True,
-    "xla_cpu_fast_math_honor_infs": True,
-    "xla_cpu_fast_math_honor_division": True,
-    "xla_cpu_fast_math_honor_functions": True,
-}
-"""Compiler options (``jax.jit(..., compiler_options=...)``) for the hot programs: XLA CPU may reorder sums.
-
-Strict IEEE order forces every reduction into one scalar chain, so XLA CPU cannot vectorise a sum over samples:
-the friction loop ran at 5.5 ns per sample–twist pair, and at 0.75 ns with reassociation (measured, float32).
-Only the order of additions changes: NaN and inf, division and library functions stay exact (the ``honor``
-flags), so results differ from strict order by rounding alone (3e-6 relative on friction wrenches). Per program,
-not process-wide; other backends ignore these CPU options.
-"""
-
 
 def eps(dtype) -> float:
     """Machine epsilon of a floating dtype."""

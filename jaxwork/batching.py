@@ -7,14 +7,13 @@ minimal-force problems of many contact pairs and task poses are built and solved
 
 from __future__ import annotations
 
-from functools import partial
-
 import jax
 import jax.numpy as jnp
 import jaxlie
 
 from .errors import JaxworkError
 from .gripper import Grasp
+from .runtime import CPU_COMPILER_OPTIONS
 from .solver import SolverOptions, grasp_problem, solve_min_force, solve_min_work
 
 
@@ -65,10 +64,10 @@ def map_in_chunks(fn, tree, n: int, size: int, *, pad_single: bool = False):
     return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:n] if jnp.ndim(xs[0]) >= 1 else xs[0], *outs)
 
 
-@jax.jit
-def problem_batch(patches, surfaces, disturbances, center_of_mass, max_force):
+def flat_problems(patches, surfaces, disturbances, center_of_mass, max_force):
     """One `solver.grasp_problem` per contact pair ``(B,)`` (patches and limit surfaces ``(B, 2)``) and
-    disturbance ``(T, 6)``, flat: ``(B·T,)``, the poses varying fastest."""
+    disturbance ``(T, 6)``, flat: ``(B·T,)``, the poses varying fastest. For use inside a ``jit``; compiled on
+    its own, `problem_batch`."""
     def one(patch, surface, t):
         return grasp_problem(patch, surface, center_of_mass, t, max_force)
 
@@ -76,10 +75,17 @@ def problem_batch(patches, surfaces, disturbances, center_of_mass, max_force):
     return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), problems)
 
 
-@partial(jax.jit, static_argnames=("options",))
-def solve_batch(problems, compliance, epsilon, options: SolverOptions):
+problem_batch = jax.jit(flat_problems)
+"""`flat_problems`, compiled."""
+
+
+def solve_flat(problems, compliance, epsilon, options: SolverOptions):
     """`solver.solve_min_force` per problem of a flat batch, or `solver.solve_min_work` where a compliance
-    ``(B, N)`` (one row per problem) is given."""
+    ``(B, N)`` (one row per problem) is given. For use inside a ``jit``; compiled on its own, `solve_batch`."""
     if compliance is None:
         return jax.vmap(lambda p: solve_min_force(p, options))(problems)
     return jax.vmap(lambda p, c: solve_min_work(p, c, epsilon, options))(problems, compliance)
+
+
+solve_batch = jax.jit(solve_flat, static_argnames=("options",), compiler_options=CPU_COMPILER_OPTIONS)
+"""`solve_flat`, compiled with `runtime.CPU_COMPILER_OPTIONS`."""

@@ -68,14 +68,14 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
-from ._numerics import REASSOCIATING_REDUCTIONS
-from .batching import as_grasp_batch, map_in_chunks, problem_batch, solve_batch
+from .batching import as_grasp_batch, flat_problems, map_in_chunks, solve_flat
 from .contact import baked_geometry, grasp_patches
 from .errors import JaxworkError
 from .friction import sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper, sample_perturbations
 from .limit_surface import grasp_limit_surfaces
 from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, work
+from .runtime import CPU_COMPILER_OPTIONS
 from .sampling import check_grasps
 from .scoring import DEFAULT_PERTURBATIONS, ROTATION_STD, TRANSLATION_STD, Scores, score
 from .solver import SolverOptions
@@ -244,10 +244,10 @@ def solve_all(patches, surfaces, compliance, setup: RefineSetup, config: RefineC
     batch = compliance.shape[:2] + setup.disturbances.shape[:1]  # (n, K, T)
     patches, surfaces, compliance = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]),
                                                  (patches, surfaces, compliance))  # (n·K, …)
-    problems = problem_batch(patches, surfaces, setup.disturbances, setup.center_of_mass, setup.max_force)  # (n·K·T,)
-    # Poses vary fastest in `problem_batch`'s flat order, so each contact pair's compliance repeats T times.
+    problems = flat_problems(patches, surfaces, setup.disturbances, setup.center_of_mass, setup.max_force)  # (n·K·T,)
+    # Poses vary fastest in `flat_problems`' order, so each contact pair's compliance repeats T times.
     per_problem = jnp.repeat(compliance, batch[2], axis=0) if config.objective == "exact_work" else None
-    result = solve_batch(problems, per_problem, setup.epsilon, config.solver_options)
+    result = solve_flat(problems, per_problem, setup.epsilon, config.solver_options)
     return jax.tree.map(lambda x: x.reshape(batch + x.shape[1:]), result)
 
 
@@ -365,7 +365,7 @@ def _project(grasp: Grasp, update, approach0, margin, setup: RefineSetup, config
     return best_grasp, jnp.where(any_ok, fractions[first], 0.0)
 
 
-@functools.partial(jax.jit, static_argnames=("optimizer", "config"), compiler_options=REASSOCIATING_REDUCTIONS)
+@functools.partial(jax.jit, static_argnames=("optimizer", "config"), compiler_options=CPU_COMPILER_OPTIONS)
 def _step(state: RefineState, setup: RefineSetup, *, optimizer, config: RefineConfig):
     """One refinement step of every grasp: evaluate the proposed poses, which become the base where the
     optimiser takes its gradient (with exploration or ``backtracking``: only where one beats the best so far;

@@ -6,6 +6,8 @@ splitting its batch over the intra-op thread pool that runs it and waiting, so t
 ``eigh`` per limit-surface fit; synchronous CPU dispatch makes the hang rarer still. The command line, the
 benchmarks, the tests and the notebooks call it once at start; a user's long CPU runs may too.
 
+`CPU_COMPILER_OPTIONS`: per-program XLA options the library's hot programs compile with (not a global setting).
+
 `use_compilation_cache`: JAX's persistent compilation cache, so that a second run with the same shapes loads
 its programs from disk instead of compiling them again (tracing still happens). The command line turns it on;
 ``JAXWORK_CACHE`` moves it (a folder) or turns it off (``off``).
@@ -17,6 +19,29 @@ import os
 from pathlib import Path
 
 import jax
+
+CPU_COMPILER_OPTIONS = {
+    "xla_cpu_enable_fast_math": True,
+    "xla_cpu_fast_math_honor_nans": True,
+    "xla_cpu_fast_math_honor_infs": True,
+    "xla_cpu_fast_math_honor_division": True,
+    "xla_cpu_fast_math_honor_functions": True,
+    "xla_cpu_experimental_ynn_fusion_type": "LIBRARY_FUSION_TYPE_DOT",
+}
+"""Compiler options (``jax.jit(..., compiler_options=...)``) for the hot programs: contacts, solver, refinement.
+
+* XLA CPU may reorder sums. Strict IEEE order forces every reduction into one scalar chain, so XLA CPU cannot
+  vectorise a sum over samples: the friction loop ran at 5.5 ns per sample–twist pair, and at 0.75 ns with
+  reassociation (measured, float32). Only the order of additions changes: NaN and inf, division and library
+  functions stay exact (the ``honor`` flags), so results differ from strict order by rounding alone (3e-6
+  relative on friction wrenches).
+* Reductions stay with XLA's own loops rather than YNNPACK: the solver's sums run over two contacts, where a
+  library call costs more than the sum (solver throughput +10–20 %, measured).
+
+Per program, not process-wide (the library sets no global configuration); other backends ignore these CPU
+options. Only a top-level ``jit`` takes them, so library functions meant to be called inside another ``jit``
+come unjitted as well (`jaxwork.batching.flat_problems`, `jaxwork.batching.solve_flat`).
+"""
 
 CACHE_ENV = "JAXWORK_CACHE"
 """Environment variable: the compilation cache's folder, or ``off`` (also ``0``, ``false``, ``no``, empty) for none."""

@@ -21,13 +21,13 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from ._numerics import REASSOCIATING_REDUCTIONS
 from .batching import map_in_chunks, problem_batch
 from .contact import INSIDE_REACH, baked_geometry
 from .errors import JaxworkError
 from .friction import sample_screw_twists
 from .gripper import JAW_SIDES, Grasp, ParallelJawGripper
 from .limit_surface import grasp_limit_surfaces
+from .runtime import CPU_COMPILER_OPTIONS
 from .solver import GraspProblem
 
 _INSET = 1e-5  # m; the exit ray starts this far inside the first contact
@@ -395,7 +395,7 @@ def perturbed_poses(poses: np.ndarray, num: int, translation_std: float = 0.002,
     return out, np.repeat(widths, num)
 
 
-@partial(jax.jit, static_argnames=("gripper",), compiler_options=REASSOCIATING_REDUCTIONS)
+@partial(jax.jit, static_argnames=("gripper",), compiler_options=CPU_COMPILER_OPTIONS)
 def _limit_surfaces(geometry, twists, grasps: Grasp, friction, *, gripper: ParallelJawGripper):
     """Both jaws' patches and limit surfaces of a batch of grasps; one compiled program per shape and gripper
     (geometry, twists and friction are arguments, not constants baked into it)."""

@@ -21,7 +21,6 @@ import numpy as np
 from tqdm import tqdm
 
 from ._io import atomic_open
-from ._numerics import REASSOCIATING_REDUCTIONS
 from .arguments import output_path
 from .batching import as_grasp_batch, pad_rows, problem_batch, solve_batch
 from .contact import baked_geometry, grasp_hits, grasp_patches
@@ -30,6 +29,7 @@ from .friction import sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper, sample_perturbations
 from .limit_surface import batch_limit_surfaces
 from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, Qualities, grasp_qualities, work
+from .runtime import CPU_COMPILER_OPTIONS
 from .solver import CONVERGED, MAX_ITERATIONS, UNCERTIFIED, SolverOptions
 from .tasks import Task
 
@@ -171,7 +171,7 @@ def _perturbed(grasps: Grasp, tangents) -> Grasp:
     return jax.tree.map(lambda x: x.reshape((G * K,) + x.shape[2:]), perturbed)
 
 
-@partial(jax.jit, static_argnames=("gripper",), compiler_options=REASSOCIATING_REDUCTIONS)
+@partial(jax.jit, static_argnames=("gripper",), compiler_options=CPU_COMPILER_OPTIONS)
 def _contacts(geometry, twists, stiffness_map, grasps: Grasp, flat: Grasp, friction, hits=None, nominal_hits=None,
               *, gripper: ParallelJawGripper):
     """Patches and limit surfaces of the perturbed grasps ``flat`` ``(G·K,)`` (`_perturbed`), ``(G·K, 2)``, the
