@@ -7,6 +7,8 @@ minimal-force problems of many contact pairs and task poses are built and solved
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import jax
 import jax.numpy as jnp
 import jaxlie
@@ -62,6 +64,19 @@ def map_in_chunks(fn, tree, n: int, size: int, *, pad_single: bool = False):
 
     outs = [chunk(start) for start in range(0, n, size)]
     return jax.tree.map(lambda *xs: jnp.concatenate(xs)[:n] if jnp.ndim(xs[0]) >= 1 else xs[0], *outs)
+
+
+def prefetched(fn, items):
+    """``fn(item)`` for each of ``items`` in order, each computed in a worker thread while the caller works on
+    the one before: host work (Embree's ray casts, numpy) then overlaps the device's compiled steps, which
+    release the GIL. At most one result waits ahead, so memory stays that of two items."""
+    items = iter(items)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        ahead = next((pool.submit(fn, item) for item in items), None)
+        while ahead is not None:
+            current = ahead.result()
+            ahead = next((pool.submit(fn, item) for item in items), None)
+            yield current
 
 
 def flat_problems(patches, surfaces, disturbances, center_of_mass, max_force):

@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from ._io import atomic_open
 from .arguments import output_path
-from .batching import as_grasp_batch, pad_rows, problem_batch, solve_batch
+from .batching import as_grasp_batch, pad_rows, prefetched, problem_batch, solve_batch
 from .contact import baked_geometry, grasp_hits, grasp_patches
 from .errors import JaxworkError
 from .friction import sample_screw_twists
@@ -306,14 +306,17 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
     bar = tqdm(starts, desc=f"scoring {n} grasps × {K} perturbations", unit="chunk", delay=2.0,
                disable=(progress is False) or (progress is None and len(starts) == 1 and n * K < 4096),
                leave=False)
-    for start in bar:
+    def prepare(start):
         # Padded with copies of the last grasp, so that every chunk has one compiled shape.
-        part = pad_rows(jax.tree.map(lambda x, s=start: x[s:s + per_chunk], grasps), per_chunk)
-        short = per_chunk - min(per_chunk, n - start)
+        part = pad_rows(jax.tree.map(lambda x: x[start:start + per_chunk], grasps), per_chunk)
         flat = _perturbed(part, tangents)
         # The host's share (which triangles the pads meet) outside the compiled step, which the persistent
-        # compilation cache can then keep.
+        # compilation cache can then keep; the next chunk's while this one's compiled steps run.
         hits, nominal_hits = _host_hits(geometry, gripper, flat, part) if geometry.uses_host else (None, None)
+        return start, part, flat, hits, nominal_hits
+
+    for start, part, flat, hits, nominal_hits in prefetched(prepare, bar):
+        short = per_chunk - min(per_chunk, n - start)
         contacts = _contacts(geometry, twists, stiffness_map, part, flat, mu, hits, nominal_hits, gripper=gripper)
         problems = problem_batch(contacts["patches"], contacts["surfaces"], disturbances, com, max_force)
         work_result = None
