@@ -144,6 +144,7 @@ def main() -> None:
                     scores.q_w.block_until_ready()
                     runs.append(time.perf_counter() - start)
                 run_s = statistics.median(runs)
+                log(f"{name} {task.name} {model}: runs {[round(r, 2) for r in runs]} s")
                 evals = n * args.perturbations * task.num_poses
                 k = subset.width.shape[0]
                 q = {m: np.asarray(getattr(scores, m), np.float64)[:k] for m in ("q_r", "q_f", "q_w")}

@@ -12,6 +12,7 @@ from concurrent.futures import ThreadPoolExecutor
 import jax
 import jax.numpy as jnp
 import jaxlie
+import numpy as np
 
 from .errors import JaxworkError
 from .gripper import Grasp
@@ -30,7 +31,7 @@ def as_grasp_batch(grasps, dtype=None) -> Grasp:
         raise JaxworkError(f"grasps must be a batch (n,) of grasps; got poses {params.shape} and widths {width.shape}.")
     if width.shape[0] == 0:
         raise JaxworkError("There are no grasps to score.")
-    if not (bool(jnp.all(jnp.isfinite(params))) and bool(jnp.all(jnp.isfinite(width)))):
+    if not (np.all(np.isfinite(np.asarray(params))) and np.all(np.isfinite(np.asarray(width)))):  # on the host
         raise JaxworkError("The grasps hold NaN or inf in their poses or widths.")
     dtype = dtype or (params.dtype if jnp.issubdtype(params.dtype, jnp.floating) else jnp.float32)
     return Grasp(jaxlie.SE3(params.astype(dtype)), width.astype(dtype))
@@ -38,10 +39,11 @@ def as_grasp_batch(grasps, dtype=None) -> Grasp:
 
 def pad_rows(tree, size: int):
     """``tree`` with every leaf's leading axis (all of the same length ``≤ size``) padded to ``size`` with
-    copies of its last row."""
+    copies of its last row (numpy leaves padded by numpy)."""
     def pad(x):
         short = size - x.shape[0]
-        return jnp.concatenate([x, jnp.repeat(x[-1:], short, axis=0)]) if short else x
+        xp = np if isinstance(x, np.ndarray) else jnp  # host rows stay on the host (no program per length)
+        return xp.concatenate([x, xp.repeat(x[-1:], short, axis=0)]) if short else x
 
     return jax.tree.map(pad, tree)
 

@@ -245,6 +245,12 @@ def _outcomes(result, compliance, epsilon, work_result=None):
                 resisted=_verdict(result), solver_result=result.result)
 
 
+@partial(jax.jit, static_argnames=("norm",))
+def _chunk_qualities(total_force, work_done, resisted, *, norm: Normalization) -> Qualities:
+    """`metrics.grasp_qualities` of every grasp of a chunk, from its ``(G, K, T)`` outcomes."""
+    return jax.vmap(lambda f, w, r: grasp_qualities(f, w, r, norm))(total_force, work_done, resisted)
+
+
 # ---------------------------------------------------------------------------------------------------------
 # Host side: validation, chunking, progress
 
@@ -296,6 +302,8 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
     mu = jnp.asarray(friction, dtype)
     max_force, epsilon_ = jnp.asarray(gripper.max_force, dtype), jnp.asarray(epsilon, dtype)
 
+    pose_index = np.ravel(pose_index)
+    task_poses = np.split(pose_index, np.cumsum([t.num_poses for t in tasks])[:-1])  # each task's columns
     # Equal chunks of at most chunk_size grasp-perturbations, rounded up to a multiple of 16 grasps (so that
     # nearby batch sizes share a compiled shape) without wasting most of a last, padded chunk.
     most = max(1, chunk_size // K)
@@ -306,9 +314,13 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
     bar = tqdm(starts, desc=f"scoring {n} grasps × {K} perturbations", unit="chunk", delay=2.0,
                disable=(progress is False) or (progress is None and len(starts) == 1 and n * K < 4096),
                leave=False)
+    # Chunks are cut on the host: slicing a device array at each new offset dispatches (and first compiles) a
+    # program of its own.
+    host_grasps = jax.tree.map(np.asarray, grasps)
+
     def prepare(start):
         # Padded with copies of the last grasp, so that every chunk has one compiled shape.
-        part = pad_rows(jax.tree.map(lambda x: x[start:start + per_chunk], grasps), per_chunk)
+        part = pad_rows(jax.tree.map(lambda x: x[start:start + per_chunk], host_grasps), per_chunk)
         flat = _perturbed(part, tangents)
         # The host's share (which triangles the pads meet) outside the compiled step, which the persistent
         # compilation cache can then keep; the next chunk's while this one's compiled steps run.
@@ -325,23 +337,25 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
             work_result = _solve_in_two_passes(problems, options, flat_compliance, epsilon_)
         out = _outcomes(_solve_in_two_passes(problems, options), contacts["compliance"], epsilon_, work_result)
         keep = per_chunk - short
-        out = {k: np.asarray(v).reshape((per_chunk, K) + v.shape[1:])[:keep] for k, v in out.items()}
+        out = {k: v.reshape((per_chunk, K) + v.shape[1:]) for k, v in out.items()}
+        # Each task's qualities per chunk, in the chunk's compiled shape (not once over all n, which would
+        # compile a program per batch size).
+        qualities = {task.name: _chunk_qualities(*(out[k][:, :, poses] for k in ("total_force", "work", "resisted")),
+                                                 norm=norm) for task, poses in zip(tasks, task_poses, strict=True)}
+        out = {k: np.asarray(v)[:keep] for k, v in out.items()}
         out.update({k: np.asarray(contacts[k])[:keep] for k in ("contact_points", "contact_stiffness")})
+        out["qualities"] = jax.tree.map(lambda x, keep=keep: np.asarray(x)[:keep], qualities)
         outs.append(out)
     bar.close()
     merged = jax.tree.map(lambda *xs: np.concatenate(xs), *outs)
-    pose_index = np.ravel(pose_index)
 
-    results, first = {}, 0
-    for task in tasks:
-        poses = pose_index[first:first + task.num_poses]
-        first += task.num_poses
-
+    results = {}
+    for task, poses in zip(tasks, task_poses, strict=True):
         def pick(x, poses=poses):
             return jnp.asarray(x[:, :, poses])
 
         total, work_done, resisted = (pick(merged[k]) for k in ("total_force", "work", "resisted"))
-        q: Qualities = jax.vmap(lambda f, w, r: grasp_qualities(f, w, r, norm))(total, work_done, resisted)
+        q: Qualities = jax.tree.map(jnp.asarray, merged["qualities"][task.name])
         results[task.name] = Scores(
             grasps=grasps, q_r=q.q_r, q_f=q.q_f, q_w=q.q_w, pose_q_r=q.pose_q_r, pose_q_f=q.pose_q_f,
             pose_q_w=q.pose_q_w, resisted_fraction=q.resisted_fraction, expected_force=q.expected_force,
