@@ -9,7 +9,7 @@ antipodal grasps (`sample_grasps`, seed 0) are scored with ``--perturbations`` p
 lifting task (one pose) and the lifting-and-rotation task (three poses), per friction model. One evaluation is
 one grasp × one perturbation × one task pose. JAX: a warm-up call on the first 200 grasps compiles the chunk
 shapes (``compile_s`` is its time, compilation and a fifth of the work), then the full call is timed
-``--repeats`` times, median -> ``evaluations_per_s``
+``--repeats`` times (default 5; every time in ``runs_s``), median -> ``evaluations_per_s``
 (wall clock, everything a user waits for: perturbation, contact, friction, fit, solve, work, reduction and
 the host loop over chunks).
 
@@ -103,7 +103,7 @@ def main() -> None:
     parser.add_argument("--objects", nargs="+", default=["plastic_cup", "cup"])
     parser.add_argument("--models", nargs="+", default=["ellipsoid", "linearized"])
     parser.add_argument("--dtype", default="float32", choices=["float32", "float64"])
-    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--chunk-size", type=int, default=1024)
     parser.add_argument("--memory-check", type=int, default=0)
     add_device_argument(parser)
@@ -159,7 +159,7 @@ def main() -> None:
                     "spearman_q_f": float(spearmanr(q["q_f"], ref.q_f).statistic),
                     "q_r_agreement": float(np.mean(np.abs(q["q_r"] - ref.q_r) < 1e-6)),
                     "reference_grasps": k, "reference_model": "linearized LP M=256 (HiGHS)",
-                    "compile_s": compile_s, "run_s": run_s, "reference_s": ref_s,
+                    "compile_s": compile_s, "run_s": run_s, "runs_s": runs, "reference_s": ref_s,
                     "resisted_fraction": float(np.mean(np.asarray(scores.resisted))),
                     # What the metrics prefer (all n grasps): stiffness at the nominal contacts of the ten best.
                     **{f"mean_stiffness_best10_{m}": float(stiffness[scores.best(m, 10)].mean())
