@@ -202,11 +202,11 @@ def line_search(y, d, t, problem: DualProblem):
     return alpha
 
 
-def _newton_steps(problem: DualProblem, t_final, steps: int) -> DualPoint:
+def _newton_steps(problem: DualProblem, t_final, steps: int, start_weight: float) -> DualPoint:
     N = problem.B.shape[0]
     dtype = problem.b.dtype
     # Far out: the barrier dominates the cost, so the start u = 0, λ = 1 is near its centre.
-    t0 = 1.0 / (1.0 + problem.f_max)
+    t0 = start_weight / (1.0 + problem.f_max)
     centred, floor = converged_decrement(dtype), resolvable_gap(dtype)
 
     def step(point: DualPoint, _):
@@ -231,20 +231,21 @@ def _newton_steps(problem: DualProblem, t_final, steps: int) -> DualPoint:
     return point
 
 
-@partial(jax.custom_vjp, nondiff_argnums=(2,))
-def central_point(problem: DualProblem, t_final, steps: int) -> DualPoint:
+@partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def central_point(problem: DualProblem, t_final, steps: int, start_weight: float = 1.0) -> DualPoint:
     """The dual barrier's minimiser after ``steps`` Newton steps (fixed: every lane of a batch runs the same
-    steps), at weight ``t_final`` or where the lane's cone gaps stop being resolvable (`resolvable_gap`).
-    Differentiable in ``problem`` by implicit differentiation."""
-    return _newton_steps(problem, t_final, steps)
+    steps), at weight ``t_final`` or where the lane's cone gaps stop being resolvable (`resolvable_gap`),
+    from the weight ``start_weight / (1 + f_max)`` (1: far out, near the analytic centre). Differentiable in
+    ``problem`` by implicit differentiation."""
+    return _newton_steps(problem, t_final, steps, start_weight)
 
 
-def _central_point_fwd(problem, t_final, steps):
-    point = _newton_steps(problem, t_final, steps)
+def _central_point_fwd(problem, t_final, steps, start_weight):
+    point = _newton_steps(problem, t_final, steps, start_weight)
     return point, (problem, point)
 
 
-def _central_point_bwd(steps, saved, cotangent):
+def _central_point_bwd(steps, start_weight, saved, cotangent):
     problem, point = saved
     w = _schur_solve(point.y, problem, cotangent.y)  # H⁻¹ ȳ through the same elimination as the Newton step
     _, pullback = jax.vjp(lambda prob: gradient(point.y, point.t, prob), problem)
@@ -265,13 +266,14 @@ class DualSolution(NamedTuple):
     centred: jax.Array  # () the lane is centred at its last barrier weight
 
 
-def solve(problem: DualProblem, smoothing, steps: int) -> DualSolution:
+def solve(problem: DualProblem, smoothing, steps: int, start_weight: float = 1.0) -> DualSolution:
     """Central point of the exact-ellipsoid program at ``ϑ / t = smoothing`` (or where its cone gaps stop
-    being resolvable) after ``steps`` Newton steps, and the primal it gives (module docstring)."""
+    being resolvable) after ``steps`` Newton steps from ``start_weight`` (`central_point`), and the primal it
+    gives (module docstring)."""
     N = problem.B.shape[0]
     theta = barrier_parameter(N)
     t_final = jnp.asarray(theta / smoothing, problem.b.dtype)
-    point = central_point(problem, t_final, steps)
+    point = central_point(problem, t_final, steps, start_weight)
     u, lam, a, v, q, p = _terms(point.y, problem)
     mu = 1.0 / point.t
     x = 2 * mu * jnp.concatenate([a[:, None], v], axis=1) / q[:, None]

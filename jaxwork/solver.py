@@ -72,6 +72,17 @@ from .limit_surface import ellipsoid_directions
 FRICTION_MODELS = ("ellipsoid", "linearized")
 METHODS = ("auto", "primal-dual", "dual")
 
+SLACK_USED_FRACTION = 0.75
+"""The dual method polishes with the elastic slack in use where the barrier's price ``|u|`` exceeds this
+fraction of the ball's radius ``ρ`` (or its slack exceeds the resisted tolerance)."""
+
+SECOND_TRY_START_WEIGHT = 100.0
+"""A second try's dual barrier starts at this many times the first try's weight (`dual.central_point`): nearer
+the optimum, past the far-out part of the path where float32's first try can stop."""
+
+SECOND_TRY_EXTRA_STEPS = 12
+"""A second try's dual barrier steps beyond `SolverOptions.dual_steps` (its start is not central)."""
+
 
 
 class Result(enum.IntEnum):
@@ -92,7 +103,8 @@ _RESULT_MESSAGES = {
                       "certified by its duality gap (dual), or a wrench shown unholdable",
     Result.MAX_ITERATIONS: "stopped by the iteration limit before the tolerances were met",
     Result.STALLED: "the steps shrank to rounding before the tolerances were met (the gap still bounds the bias)",
-    Result.UNCERTIFIED: "the dual method's polish could not certify the optimum; the forces are the barrier's, "
+    Result.UNCERTIFIED: "the dual method's polish could not certify the verdict (nor, within `batching."
+                        "solve_flat`'s budget, a second try); counted as not resisted, with the barrier's forces, "
                         "coarse in float32",
 }
 
@@ -175,7 +187,8 @@ class SolverOptions:
             dual's barrier, `jaxwork.dual`, one 6×6 solve each, to the central point of ``smoothing`` or as
             near as float32 resolves; then `jaxwork.polish` solves the exact optimality conditions from there
             and certifies the answer by its duality gap, so a held wrench gets the exact optimum, not the
-            smoothed one). `solve_min_work` always uses the primal–dual method.
+            smoothed one, and an unholdable one its exact least penalised slack; a verdict it cannot certify
+            is `UNCERTIFIED` and not resisted). `solve_min_work` always uses the primal–dual method.
         dual_steps: Newton steps of the ``"dual"`` method; default 50 in float64 and 28 in float32 (whose
             barrier stops earlier, where its cone gaps stop being resolvable: on 4,000 `plastic_cup` problems
             28 steps gave the same answers as 36).
@@ -248,7 +261,8 @@ class SolverResult:
         contact_wrenches: ``G_i (f_i + F_i ŵ⊥_i)`` about the centre of mass (SI), ``(*, N, 6)``.
         slack: the part of the disturbance left unbalanced, ``Σ_i contact_wrenches + t`` (SI), ``(*, 6)``.
         slack_fraction: ``|slack|`` in units of the disturbance scale (torque over ``L``), ``(*,)``.
-        resisted: the slack is within `SolverOptions.resisted_tolerance`, ``(*,)``.
+        resisted: the slack is within `SolverOptions.resisted_tolerance`, ``(*,)``; with the dual method only
+            where the polish certified it (never for an `UNCERTIFIED` lane).
         sensitivity: ``∂ Σ F / ∂ t`` (dual of the equilibrium; N per N and N per N·m), ``(*, 6)``; from
             `solve_min_work` ``∂W/∂t`` (J per N and J per N·m).
         bias_bound: the duality gap ``sᵀz`` in newtons, a bound on how much the smoothing raises ``Σ F`` above
@@ -258,7 +272,7 @@ class SolverResult:
         disturbance_scale: ``d`` (N), ``(*,)``.
         iterations: Newton steps taken, ``(*,)``.
         result: a `Result` code, ``(*,)``: `CONVERGED`, `MAX_ITERATIONS`, `STALLED` or (dual method: a
-            held wrench whose optimum the polish could not certify) `UNCERTIFIED`.
+            verdict the polish could not certify, and which is then not ``resisted``) `UNCERTIFIED`.
     """
 
     forces: jax.Array
@@ -860,7 +874,7 @@ def _solve(problem: GraspProblem, options: SolverOptions, conic: _Conic, length:
 
 
 def _report(problem: GraspProblem, options: SolverOptions, conic: _Conic, length, scale, friction_map, x, slack,
-            slack_unit, y, gap, iterations, code, objective_scale=None) -> SolverResult:
+            slack_unit, y, gap, iterations, code, objective_scale=None, resisted=None) -> SolverResult:
     """A non-dimensional solution in SI units: contact blocks ``x = (F_i, g_i)`` ``(N, 7)``, the slack ``s =
     slack / slack_unit`` of ``Σ_i B_i x_i − s = b`` ``(6,)``, the equilibrium's multiplier ``y = ∂ΣF̂/∂t̂``
     ``(6,)`` and the gap."""
@@ -884,7 +898,7 @@ def _report(problem: GraspProblem, options: SolverOptions, conic: _Conic, length
         contact_wrenches=contact,
         slack=scale * slack / (slack_unit * row_scale),
         slack_fraction=slack_fraction,
-        resisted=slack_fraction <= options.resisted_tolerance_for(dtype),
+        resisted=slack_fraction <= options.resisted_tolerance_for(dtype) if resisted is None else resisted,
         sensitivity=sensitivity,
         bias_bound=bias_bound,
         disturbance_scale=scale,
@@ -893,35 +907,59 @@ def _report(problem: GraspProblem, options: SolverOptions, conic: _Conic, length
     )
 
 
-def solve_min_force(problem: GraspProblem, options: SolverOptions = SolverOptions()) -> SolverResult:
+def solve_min_force(problem: GraspProblem, options: SolverOptions = SolverOptions(), *,
+                    second_try: bool = False) -> SolverResult:
     """Minimal total grasp force of one `GraspProblem` (``vmap`` over problems; ``jit`` with ``options``
-    static). Differentiable in every field of ``problem`` by implicit differentiation."""
+    static). Differentiable in every field of ``problem`` by implicit differentiation.
+
+    ``second_try`` (dual method only): for a lane the first try left `UNCERTIFIED` (float32's barrier can
+    stop far from the optimum, or where a held wrench and one just beyond the grasp look alike), the barrier
+    from nearer the optimum (`SECOND_TRY_START_WEIGHT`) and the polish in both of the slack's states.
+    `batching.solve_flat` gives such lanes a second try within a fixed budget per batch."""
     _check_single(problem, "solve_min_force")
     conic, length, scale, friction_map = _conic_form(problem, options)
     if options.resolved_method == "dual":
-        return _solve_dual(problem, options, conic, length, scale, friction_map)
+        return _solve_dual(problem, options, conic, length, scale, friction_map, second_try)
     return _solve(problem, options, conic, length, scale, friction_map)
 
 
 def _solve_dual(problem: GraspProblem, options: SolverOptions, conic: _Conic, length, scale,
-                friction_map) -> SolverResult:
+                friction_map, second_try: bool = False) -> SolverResult:
     """`solve_min_force` by the dual method: the dual barrier (`jaxwork.dual`) to near the optimum, then the
     exact optimum by `jaxwork.polish` where the wrench is held; reported as `_solve` reports its answer."""
     dtype = conic.B.dtype
     program = dual.DualProblem(conic.B, conic.b, conic.f_max, conic.rho)
     steps = options.dual_steps_for(dtype)
-    sol = dual.solve(program, options.smoothing_for(dtype), steps)
-    exact = polish.polish(program, sol.u, sol.x[:, 0], problem.valid, sol.gap)
-    held = safe_norm(sol.slack) <= options.resisted_tolerance_for(dtype)
-    use = held & exact.certified
+    tolerance = options.resisted_tolerance_for(dtype)
+    if second_try:  # a path from nearer the optimum, and the polish in both of the slack's states
+        steps = steps + SECOND_TRY_EXTRA_STEPS
+        sol = dual.solve(program, options.smoothing_for(dtype), steps, SECOND_TRY_START_WEIGHT)
+        barrier_slack = safe_norm(sol.slack)
+        held = barrier_slack <= tolerance
+        unused, used = (polish.polish(program, sol.u, sol.x[:, 0], problem.valid, sol.gap, slack=sigma)
+                        for sigma in (0.0, jnp.maximum(barrier_slack, tolerance)))
+        exact = jax.tree.map(lambda a, b: jnp.where(unused.certified, a, b), unused, used)
+    else:
+        sol = dual.solve(program, options.smoothing_for(dtype), steps)
+        barrier_slack = safe_norm(sol.slack)
+        held = barrier_slack <= tolerance
+        # The slack's state for the polish: used where the barrier leaves slack, or where its price sits near
+        # the ball (float32's barrier can stop with a marginal wrench's slack still small).
+        slack_used = ~held | (safe_norm(sol.u) > SLACK_USED_FRACTION * program.rho)
+        exact = polish.polish(program, sol.u, sol.x[:, 0], problem.valid, sol.gap,
+                              slack=jnp.where(slack_used, jnp.maximum(barrier_slack, tolerance), 0.0))
+    # A verdict stands on the polished optimum (certified either way), or, for an unholdable wrench, on the
+    # barrier's slack at its central point; a lane with neither counts as not resisted.
+    unholdable = ~held & sol.centred
+    use = exact.certified
     x = jnp.where(use, exact.x, sol.x)
-    slack = jnp.where(use, 0.0, sol.slack)
+    slack = jnp.where(use, exact.slack, sol.slack)
     # The dual's u prices b = −t̂, so ∂ΣF̂/∂t̂ = −u.
     u = jnp.where(use, exact.u, sol.u)
     gap = jnp.where(use, jnp.abs(exact.gap), sol.gap)
-    code = jnp.where(use | (~held & sol.centred), CONVERGED, jnp.where(held, UNCERTIFIED, MAX_ITERATIONS))
+    code = jnp.where(use | unholdable, CONVERGED, UNCERTIFIED)
     return _report(problem, options, conic, length, scale, friction_map, x, slack, 1.0, -u, gap,
-                   jnp.asarray(steps, jnp.int32), code)
+                   jnp.asarray(steps, jnp.int32), code, resisted=use & (safe_norm(exact.slack) <= tolerance))
 
 
 def _concrete(value):

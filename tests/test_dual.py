@@ -9,7 +9,9 @@ import pytest
 from helpers import disk_problem, lift_total
 from jax.test_util import check_grads
 
+from jaxwork import solver
 from jaxwork._numerics import small_lu_solve
+from jaxwork.batching import second_try_budget, solve_flat
 from jaxwork.errors import JaxworkError
 from jaxwork.objects import cup
 from jaxwork.polish import AT_LIMIT, IDLE, PRESSING, contact_states
@@ -23,7 +25,8 @@ GRAVITY = ((0.0, 0.0, -1.0), (0.0, -0.7071, -0.7071))
 
 
 def _solve(problems, options=DUAL):
-    return jax.tree.map(np.asarray, jax.jit(jax.vmap(lambda p: solve_min_force(p, options)))(problems))
+    """The library's batch solve (`batching.solve_flat`: the dual method's second tries included)."""
+    return jax.tree.map(np.asarray, jax.jit(lambda ps: solve_flat(ps, None, None, options))(problems))
 
 
 @pytest.fixture(scope="module")
@@ -125,9 +128,25 @@ def test_float32_decides_as_clarabel_and_its_forces_agree_to_1e_3(problems):
     assert certified.sum() >= (decided & feasible).sum() - 1
     total = np.array([r.total_force for r in refs])
     np.testing.assert_allclose(res.total_force[certified], total[certified], rtol=1e-3)
-    assert not np.any((res.result == UNCERTIFIED) & ~res.resisted)
+    assert not np.any((res.result == UNCERTIFIED) & res.resisted)  # an uncertified verdict is never trusted
     for leaf in jax.tree.leaves(res):
         assert np.all(np.isfinite(leaf))
+
+
+def test_a_second_try_certifies_what_a_wrong_slack_state_left_uncertified(problems, monkeypatch):
+    # Every lane's first polish with the slack in use: the held wrenches go uncertified (and count as not
+    # resisted); `solve_flat`'s second tries, with the slack unused, certify them as a correct first try does.
+    few = jax.tree.map(lambda x: x[:8], problems)  # the lifts: held
+    right = _solve(few)
+    monkeypatch.setattr(solver, "SLACK_USED_FRACTION", 0.0)
+    first = jax.tree.map(np.asarray, jax.jit(jax.vmap(lambda p: solve_min_force(p, DUAL)))(few))
+    held = right.resisted
+    assert held.sum() >= 4 and np.all(first.result[held] == UNCERTIFIED) and not np.any(first.resisted)
+    assert second_try_budget(len(held)) == len(held)
+    again = _solve(few)
+    np.testing.assert_array_equal(again.resisted, right.resisted)
+    np.testing.assert_allclose(again.total_force[held], right.total_force[held], rtol=1e-9)
+    assert np.all(again.result == CONVERGED)
 
 
 def test_float32_gradients_are_finite_and_near_float64(problems):
