@@ -10,9 +10,9 @@ pipeline; the float32 runs solve problems built by the float32 pipeline (``dtype
 same grasps), so float32 is float32 end to end. Every configuration solves the same instances.
 
 JAX: for each model (``ellipsoid``; ``linearized`` with ``--directions`` hyperplanes) and dtype,
-``jit(batching.solve_flat)`` (``vmap(solve_min_force)`` and, for the dual method, its second tries) over the
-batch in host-loop chunks of ``--chunk`` (one compiled shape; the last chunk padded), compile time apart,
-median of ``--repeats`` -> ``jax_per_s``.
+`batching.solve_with_second_tries` (``jit(vmap(solve_min_force))`` and, for the dual method, second tries for
+the lanes left uncertified) over the batch in host-loop chunks of ``--chunk`` (one compiled shape; the last
+chunk padded), compile time apart, median of ``--repeats`` -> ``jax_per_s``.
 
 HiGHS: `reference.reference_min_force_lp` (the paper's linearised LP, scipy ``linprog``) in a plain Python
 loop, one problem at a time, on the first ``--highs-instances`` of the same float64 instances (a loop over all
@@ -64,7 +64,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import add_device_argument, code_version, emit, environment, time_compiled, use_device  # noqa: E402
 
 from jaxwork import objects, runtime  # noqa: E402
-from jaxwork.batching import solve_flat  # noqa: E402
+from jaxwork.batching import solve_with_second_tries  # noqa: E402
 from jaxwork.limit_surface import ellipsoid_directions  # noqa: E402
 from jaxwork.reference import reference_min_force_cone, reference_min_force_lp  # noqa: E402
 from jaxwork.runtime import synchronous_cpu_dispatch  # noqa: E402
@@ -118,10 +118,10 @@ def cast(problems, dtype):
 
 
 def chunked(solve_one, chunk: int, *, batch=None):
-    """``problems -> results`` by ``jit(vmap(solve_one))`` (or ``jit(batch)``, a function of a whole batch) over
-    host-loop chunks, the last one padded; compiled with the options `batching.solve_batch` has
-    (`runtime.CPU_COMPILER_OPTIONS`)."""
-    batched = jax.jit(batch or jax.vmap(solve_one), compiler_options=runtime.CPU_COMPILER_OPTIONS)
+    """``problems -> results`` by ``jit(vmap(solve_one))`` (compiled with the options `batching.solve_batch`
+    has, `runtime.CPU_COMPILER_OPTIONS`), or by ``batch`` (a host function of a whole batch), over host-loop
+    chunks, the last one padded."""
+    batched = batch or jax.jit(jax.vmap(solve_one), compiler_options=runtime.CPU_COMPILER_OPTIONS)
 
     def run(problems):
         n = problems.disturbance.shape[0]
@@ -359,9 +359,9 @@ def main(argv=None) -> dict:
             options = SolverOptions(model=model, num_directions=args.directions, method=method)
             for dtype in (jnp.float64, jnp.float32):
                 dname = jnp.dtype(dtype).name
-                # The library's batch solve (`batching.solve_flat`: the dual method's second tries included).
-                fn = fns[model, method, dname] = chunked(None, chunk, batch=lambda ps, o=options: solve_flat(
-                    ps, None, None, o))
+                # The library's batch solve (the dual method's second tries included), as scoring runs it.
+                fn = fns[model, method, dname] = chunked(None, chunk, batch=lambda ps, o=options:
+                                                         solve_with_second_tries(ps, o))
                 compile_s, run_s, res, usage = timed(fn, problems64 if dtype == jnp.float64 else problems32,
                                                      repeats=args.repeats)
                 res = jax.tree.map(np.asarray, res)

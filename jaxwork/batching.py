@@ -8,6 +8,7 @@ minimal-force problems of many contact pairs and task poses are built and solved
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -96,32 +97,43 @@ problem_batch = jax.jit(flat_problems)
 """`flat_problems`, compiled."""
 
 
-def second_try_budget(batch: int) -> int:
-    """Lanes of a batch of ``batch`` problems that get a second try (`solve_flat`): 1 in 64, at least 8."""
-    return min(batch, max(8, batch // 64))
-
-
 def solve_flat(problems, compliance, epsilon, options: SolverOptions):
     """`solver.solve_min_force` per problem of a flat batch, or `solver.solve_min_work` where a compliance
-    ``(B, N)`` (one row per problem) is given. For use inside a ``jit``; compiled on its own, `solve_batch`.
-
-    With the dual method, the first `second_try_budget` lanes left `solver.UNCERTIFIED` are solved again with
-    ``second_try`` (static shapes: a fixed number of lanes gathered, solved and put back where the second try
-    certified them; more than that stay uncertified). On 10,000 float32 `plastic_cup` problems ~0.1 % need it."""
-    if compliance is not None:
-        return jax.vmap(lambda p, c: solve_min_work(p, c, epsilon, options))(problems, compliance)
-    result = jax.vmap(lambda p: solve_min_force(p, options))(problems)
-    if options.resolved_method != "dual":
-        return result
-    batch = result.result.shape[0]
-    (lanes,) = jnp.nonzero(result.result == UNCERTIFIED, size=second_try_budget(batch), fill_value=0)
-    again = jax.vmap(lambda p: solve_min_force(p, options, second_try=True))(
-        jax.tree.map(lambda x: x[lanes], problems))
-    # Padding lanes (index 0 repeated) and failed second tries leave the first result in place.
-    better = (again.result == CONVERGED) & (result.result[lanes] == UNCERTIFIED)
-    return jax.tree.map(lambda first, second: first.at[lanes].set(
-        jnp.where(better.reshape(better.shape + (1,) * (second.ndim - 1)), second, first[lanes])), result, again)
+    ``(B, N)`` (one row per problem) is given. For use inside a ``jit``; compiled on its own, `solve_batch`."""
+    if compliance is None:
+        return jax.vmap(lambda p: solve_min_force(p, options))(problems)
+    return jax.vmap(lambda p, c: solve_min_work(p, c, epsilon, options))(problems, compliance)
 
 
 solve_batch = jax.jit(solve_flat, static_argnames=("options",), compiler_options=CPU_COMPILER_OPTIONS)
 """`solve_flat`, compiled with `runtime.CPU_COMPILER_OPTIONS`."""
+
+
+SECOND_TRY_BATCH = 64
+"""Lanes per compiled second-try batch (`solve_with_second_tries`): one shape, however many need it."""
+
+
+@partial(jax.jit, static_argnames=("options",), compiler_options=CPU_COMPILER_OPTIONS)
+def second_try_batch(problems, options: SolverOptions):
+    """`solver.solve_min_force` with ``second_try`` per problem of a flat batch (dual method)."""
+    return jax.vmap(lambda p: solve_min_force(p, options, second_try=True))(problems)
+
+
+def solve_with_second_tries(problems, options: SolverOptions):
+    """`solve_batch` (minimal force), then, with the dual method, a second try (``solver.solve_min_force(...,
+    second_try=True)``) for every lane left `solver.UNCERTIFIED`, in batches of `SECOND_TRY_BATCH` (a program
+    of its own, compiled when first needed), kept where it certified the verdict. On 10,000 float32
+    `plastic_cup` problems 0.1 % of the lanes needed it, in float64 none. A host function (one look at the
+    result codes per call), not for use inside a ``jit``; inside one, `solve_flat` gives first tries only."""
+    result = solve_batch(problems, None, None, options)
+    if options.resolved_method != "dual":
+        return result
+    redo = np.flatnonzero(np.asarray(result.result) == UNCERTIFIED)
+    for start in range(0, redo.size, SECOND_TRY_BATCH):
+        lanes = pad_rows(redo[start:start + SECOND_TRY_BATCH], SECOND_TRY_BATCH)
+        again = second_try_batch(jax.tree.map(lambda x, i=lanes: x[i], problems), options)
+        better = np.asarray(again.result) == CONVERGED
+        if better.any():
+            keep = lanes[better]
+            result = jax.tree.map(lambda a, b, k=keep, m=better: a.at[k].set(b[m]), result, again)
+    return result

@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from ._io import atomic_open
 from .arguments import output_path
-from .batching import as_grasp_batch, pad_rows, prefetched, problem_batch, solve_batch
+from .batching import as_grasp_batch, pad_rows, prefetched, problem_batch, solve_batch, solve_with_second_tries
 from .contact import baked_geometry, grasp_hits, grasp_patches
 from .errors import JaxworkError
 from .friction import sample_screw_twists
@@ -202,8 +202,8 @@ def _solve_in_two_passes(problems, options: SolverOptions, compliance=None, epsi
     solved again from the start with the full budget, gathered into smaller batches. Every lane follows the same
     steps as in a single call, and the batch no longer waits on its slowest lanes.
     """
-    if options.resolved_method == "dual" and compliance is None:  # a fixed number of steps: nothing to solve again
-        return solve_batch(problems, compliance, epsilon, options)
+    if options.resolved_method == "dual" and compliance is None:  # a fixed number of steps; uncertified lanes
+        return solve_with_second_tries(problems, options)  # get a second try
     first = dataclasses.replace(options, max_iterations=min(FIRST_PASS_ITERATIONS, options.max_iterations))
     result = solve_batch(problems, compliance, epsilon, first)
     if first.max_iterations == options.max_iterations:

@@ -931,23 +931,24 @@ def _solve_dual(problem: GraspProblem, options: SolverOptions, conic: _Conic, le
     program = dual.DualProblem(conic.B, conic.b, conic.f_max, conic.rho)
     steps = options.dual_steps_for(dtype)
     tolerance = options.resisted_tolerance_for(dtype)
-    if second_try:  # a path from nearer the optimum, and the polish in both of the slack's states
-        steps = steps + SECOND_TRY_EXTRA_STEPS
-        sol = dual.solve(program, options.smoothing_for(dtype), steps, SECOND_TRY_START_WEIGHT)
-        barrier_slack = safe_norm(sol.slack)
-        held = barrier_slack <= tolerance
-        unused, used = (polish.polish(program, sol.u, sol.x[:, 0], problem.valid, sol.gap, slack=sigma)
-                        for sigma in (0.0, jnp.maximum(barrier_slack, tolerance)))
-        exact = jax.tree.map(lambda a, b: jnp.where(unused.certified, a, b), unused, used)
+    # A second try: the barrier's path from nearer the optimum (past where float32's first can stop), and the
+    # polish in both of the slack's states (one traced polish, vmapped over the two).
+    start_weight = SECOND_TRY_START_WEIGHT if second_try else 1.0
+    steps = steps + SECOND_TRY_EXTRA_STEPS if second_try else steps
+    sol = dual.solve(program, options.smoothing_for(dtype), steps, start_weight)
+    barrier_slack = safe_norm(sol.slack)
+    held = barrier_slack <= tolerance
+    used_slack = jnp.maximum(barrier_slack, tolerance)
+    if second_try:
+        both = jax.vmap(lambda sigma: polish.polish(program, sol.u, sol.x[:, 0], problem.valid, sol.gap,
+                                                    slack=sigma))(jnp.stack([jnp.zeros_like(used_slack), used_slack]))
+        exact = jax.tree.map(lambda x: jnp.where(both.certified[0], x[0], x[1]), both)
     else:
-        sol = dual.solve(program, options.smoothing_for(dtype), steps)
-        barrier_slack = safe_norm(sol.slack)
-        held = barrier_slack <= tolerance
-        # The slack's state for the polish: used where the barrier leaves slack, or where its price sits near
-        # the ball (float32's barrier can stop with a marginal wrench's slack still small).
+        # The slack's state: used where the barrier leaves slack, or where its price sits near the ball
+        # (float32's barrier can stop with a marginal wrench's slack still small).
         slack_used = ~held | (safe_norm(sol.u) > SLACK_USED_FRACTION * program.rho)
         exact = polish.polish(program, sol.u, sol.x[:, 0], problem.valid, sol.gap,
-                              slack=jnp.where(slack_used, jnp.maximum(barrier_slack, tolerance), 0.0))
+                              slack=jnp.where(slack_used, used_slack, 0.0))
     # A verdict stands on the polished optimum (certified either way), or, for an unholdable wrench, on the
     # barrier's slack at its central point; a lane with neither counts as not resisted.
     unholdable = ~held & sol.centred

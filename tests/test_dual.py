@@ -11,7 +11,7 @@ from jax.test_util import check_grads
 
 from jaxwork import solver
 from jaxwork._numerics import small_lu_solve
-from jaxwork.batching import second_try_budget, solve_flat
+from jaxwork.batching import solve_with_second_tries
 from jaxwork.errors import JaxworkError
 from jaxwork.objects import cup
 from jaxwork.polish import AT_LIMIT, IDLE, PRESSING, contact_states
@@ -25,8 +25,8 @@ GRAVITY = ((0.0, 0.0, -1.0), (0.0, -0.7071, -0.7071))
 
 
 def _solve(problems, options=DUAL):
-    """The library's batch solve (`batching.solve_flat`: the dual method's second tries included)."""
-    return jax.tree.map(np.asarray, jax.jit(lambda ps: solve_flat(ps, None, None, options))(problems))
+    """The library's batch solve (the dual method's second tries included)."""
+    return jax.tree.map(np.asarray, solve_with_second_tries(problems, options))
 
 
 @pytest.fixture(scope="module")
@@ -135,14 +135,13 @@ def test_float32_decides_as_clarabel_and_its_forces_agree_to_1e_3(problems):
 
 def test_a_second_try_certifies_what_a_wrong_slack_state_left_uncertified(problems, monkeypatch):
     # Every lane's first polish with the slack in use: the held wrenches go uncertified (and count as not
-    # resisted); `solve_flat`'s second tries, with the slack unused, certify them as a correct first try does.
+    # resisted); `solve_with_second_tries` tries again with both states and certifies them as a right first try.
     few = jax.tree.map(lambda x: x[:8], problems)  # the lifts: held
     right = _solve(few)
     monkeypatch.setattr(solver, "SLACK_USED_FRACTION", 0.0)
     first = jax.tree.map(np.asarray, jax.jit(jax.vmap(lambda p: solve_min_force(p, DUAL)))(few))
     held = right.resisted
     assert held.sum() >= 4 and np.all(first.result[held] == UNCERTIFIED) and not np.any(first.resisted)
-    assert second_try_budget(len(held)) == len(held)
     again = _solve(few)
     np.testing.assert_array_equal(again.resisted, right.resisted)
     np.testing.assert_allclose(again.total_force[held], right.total_force[held], rtol=1e-9)
