@@ -30,7 +30,7 @@ from .gripper import Grasp, ParallelJawGripper, sample_perturbations
 from .limit_surface import batch_limit_surfaces
 from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, Qualities, grasp_qualities, work
 from .runtime import CPU_COMPILER_OPTIONS
-from .solver import CONVERGED, MAX_ITERATIONS, UNCERTIFIED, SolverOptions
+from .solver import CONVERGED, MAX_ITERATIONS, SolverOptions
 from .tasks import Task
 
 DEFAULT_PERTURBATIONS = 20
@@ -200,10 +200,11 @@ def _solve_in_two_passes(problems, options: SolverOptions, compliance=None, epsi
     Under ``vmap`` a batch iterates as long as its slowest lane; most lanes converge in 10–20 Newton steps and a
     few take 50. So all lanes run to `FIRST_PASS_ITERATIONS`, and only those that stopped there unconverged are
     solved again from the start with the full budget, gathered into smaller batches. Every lane follows the same
-    steps as in a single call, and the batch no longer waits on its slowest lanes.
+    steps as in a single call, and the batch no longer waits on its slowest lanes. The dual method runs a fixed
+    number of steps; its uncertified lanes get a second try instead (`batching.solve_with_second_tries`).
     """
-    if options.resolved_method == "dual" and compliance is None:  # a fixed number of steps; uncertified lanes
-        return solve_with_second_tries(problems, options)  # get a second try
+    if options.resolved_method == "dual" and compliance is None:
+        return solve_with_second_tries(problems, options)
     first = dataclasses.replace(options, max_iterations=min(FIRST_PASS_ITERATIONS, options.max_iterations))
     result = solve_batch(problems, compliance, epsilon, first)
     if first.max_iterations == options.max_iterations:
@@ -225,9 +226,10 @@ def _solve_in_two_passes(problems, options: SolverOptions, compliance=None, epsi
 
 
 def _verdict(result):
-    # An uncertified dual lane's forces are the float32 barrier's, too coarse to trust whatever its gap.
-    trusted = (result.result == CONVERGED) | ((result.result != UNCERTIFIED) & (
-        result.bias_bound <= TRUSTED_BIAS * (result.total_force + result.disturbance_scale)))
+    # An unconverged primal–dual lane is trusted where its gap is small; an uncertified dual lane is never
+    # resisted in the first place.
+    trusted = (result.result == CONVERGED) | (
+        result.bias_bound <= TRUSTED_BIAS * (result.total_force + result.disturbance_scale))
     return result.resisted & trusted
 
 

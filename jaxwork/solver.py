@@ -103,9 +103,9 @@ _RESULT_MESSAGES = {
                       "certified by its duality gap (dual), or a wrench shown unholdable",
     Result.MAX_ITERATIONS: "stopped by the iteration limit before the tolerances were met",
     Result.STALLED: "the steps shrank to rounding before the tolerances were met (the gap still bounds the bias)",
-    Result.UNCERTIFIED: "the dual method's polish could not certify the verdict (nor, within `batching."
-                        "solve_flat`'s budget, a second try); counted as not resisted, with the barrier's forces, "
-                        "coarse in float32",
+    Result.UNCERTIFIED: "the dual method's polish could not certify the verdict (nor could a second try, where "
+                        "`batching.solve_with_second_tries` gave one); counted as not resisted, with the "
+                        "barrier's forces, coarse in float32",
 }
 
 CONVERGED, MAX_ITERATIONS, STALLED, UNCERTIFIED = Result
@@ -932,23 +932,22 @@ def _solve_dual(problem: GraspProblem, options: SolverOptions, conic: _Conic, le
     steps = options.dual_steps_for(dtype)
     tolerance = options.resisted_tolerance_for(dtype)
     # A second try: the barrier's path from nearer the optimum (past where float32's first can stop), and the
-    # polish in both of the slack's states (one traced polish, vmapped over the two).
+    # polish in both of the slack's states (one traced polish, vmapped over the states tried).
     start_weight = SECOND_TRY_START_WEIGHT if second_try else 1.0
     steps = steps + SECOND_TRY_EXTRA_STEPS if second_try else steps
     sol = dual.solve(program, options.smoothing_for(dtype), steps, start_weight)
     barrier_slack = safe_norm(sol.slack)
     held = barrier_slack <= tolerance
     used_slack = jnp.maximum(barrier_slack, tolerance)
-    if second_try:
-        both = jax.vmap(lambda sigma: polish.polish(program, sol.u, sol.x[:, 0], problem.valid, sol.gap,
-                                                    slack=sigma))(jnp.stack([jnp.zeros_like(used_slack), used_slack]))
-        exact = jax.tree.map(lambda x: jnp.where(both.certified[0], x[0], x[1]), both)
-    else:
-        # The slack's state: used where the barrier leaves slack, or where its price sits near the ball
-        # (float32's barrier can stop with a marginal wrench's slack still small).
+    if second_try:  # both of the slack's states
+        sigmas = jnp.stack([jnp.zeros_like(used_slack), used_slack])
+    else:  # used where the barrier leaves slack, or where its price sits near the ball (float32's barrier
+        # can stop with a marginal wrench's slack still small)
         slack_used = ~held | (safe_norm(sol.u) > SLACK_USED_FRACTION * program.rho)
-        exact = polish.polish(program, sol.u, sol.x[:, 0], problem.valid, sol.gap,
-                              slack=jnp.where(slack_used, used_slack, 0.0))
+        sigmas = jnp.where(slack_used, used_slack, 0.0)[None]
+    tries = jax.vmap(lambda sigma: polish.polish(program, sol.u, sol.x[:, 0], problem.valid, sol.gap,
+                                                 slack=sigma))(sigmas)
+    exact = jax.tree.map(lambda x: x[jnp.argmax(tries.certified)], tries)  # the first certified, else the first
     # A verdict stands on the polished optimum (certified either way), or, for an unholdable wrench, on the
     # barrier's slack at its central point; a lane with neither counts as not resisted.
     unholdable = ~held & sol.centred
