@@ -21,7 +21,12 @@ def add_device_argument(parser) -> None:
 
 
 def use_device(name: str) -> None:
-    """Point JAX at ``name`` (`DEVICES`) before anything runs; exit with one sentence if it is not there."""
+    """Point JAX at ``name`` (`DEVICES`) before anything runs, with one CPU device per core
+    (`jaxwork.runtime.use_cpu_cores`: batches are spread over every device); exit with one sentence if it is
+    not there."""
+    from jaxwork.runtime import use_cpu_cores
+
+    use_cpu_cores()
     platform_name = DEVICES[name]
     if platform_name is None:
         return

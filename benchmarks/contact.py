@@ -18,7 +18,6 @@ import argparse
 import itertools
 import sys
 import time
-from functools import partial
 from pathlib import Path
 
 import jax
@@ -30,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import add_device_argument, emit, environment, time_compiled, use_device  # noqa: E402
 
 from jaxwork import objects, runtime  # noqa: E402
+from jaxwork.batching import per_device, row_mesh, shard_rows  # noqa: E402
 from jaxwork.contact import BACKENDS, baked_geometry, grasp_hits, grasp_patches  # noqa: E402
 from jaxwork.friction import sample_screw_twists  # noqa: E402
 from jaxwork.gripper import Grasp, ParallelJawGripper  # noqa: E402
@@ -45,18 +45,21 @@ CHUNK = 1000  # grasps per vmapped chunk: bounds memory at 10,000 grasps
 def jax_chain(geometry, gripper, twists):
     """The chain as `jaxwork.score` runs it: per chunk, the host backend's hits (`grasp_hits`, outside the
     compiled step), then the patches (vmapped) and the limit surfaces of the whole chunk (`batch_limit_surfaces`),
-    compiled with the library's `runtime.CPU_COMPILER_OPTIONS`."""
-    @partial(jax.jit, compiler_options=runtime.CPU_COMPILER_OPTIONS)
-    def batched(grasps, hits):
+    compiled with the library's `runtime.CPU_COMPILER_OPTIONS`, each chunk's grasps split over every device (one
+    per CPU core) as `score` splits them."""
+    def local(grasps, hits):
         patches = jax.vmap(lambda g, h: grasp_patches(geometry, gripper, g, h))(grasps, hits)
         return patches, batch_limit_surfaces(patches, twists, FRICTION)
+
+    batched = jax.jit(per_device(local, row_mesh(), split=(True, True)), compiler_options=runtime.CPU_COMPILER_OPTIONS)
 
     def run(grasps):  # a host loop over chunks bounds memory (one compiled chunk shape)
         n = grasps.width.shape[0]
         outs = []
         for start in range(0, n, CHUNK):
             part = jax.tree.map(lambda x, s=start: x[s:s + CHUNK], grasps)
-            outs.append(batched(part, grasp_hits(geometry, gripper, part) if geometry.uses_host else None))
+            hits = grasp_hits(geometry, gripper, part) if geometry.uses_host else None
+            outs.append(batched(*shard_rows((part, hits))))
         return jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
 
     return run

@@ -80,6 +80,7 @@ def memory_check(count: int, perturbations: int) -> dict:
     code = f"""
 import time, jax
 import jaxwork as jw
+jw.runtime.use_cpu_cores()
 jw.runtime.synchronous_cpu_dispatch()
 cup = jw.cup()
 grasps = jw.sample_grasps(cup, {max(1, count // max(perturbations, 1))}, seed=0)

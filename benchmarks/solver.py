@@ -12,7 +12,8 @@ same grasps), so float32 is float32 end to end. Every configuration solves the s
 JAX: for each model (``ellipsoid``; ``linearized`` with ``--directions`` hyperplanes) and dtype,
 `batching.solve_with_second_tries` (``jit(vmap(solve_min_force))`` and, for the dual method, second tries for
 the lanes left uncertified) over the batch in host-loop chunks of ``--chunk`` (one compiled shape; the last
-chunk padded), compile time apart, median of ``--repeats`` -> ``jax_per_s``.
+chunk padded; each chunk's rows spread over every device, one per CPU core), compile time apart, median of
+``--repeats`` -> ``jax_per_s``.
 
 HiGHS: `reference.reference_min_force_lp` (the paper's linearised LP, scipy ``linprog``) in a plain Python
 loop, one problem at a time, on the first ``--highs-instances`` of the same float64 instances (a loop over all
@@ -64,7 +65,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import add_device_argument, code_version, emit, environment, time_compiled, use_device  # noqa: E402
 
 from jaxwork import objects, runtime  # noqa: E402
-from jaxwork.batching import solve_with_second_tries  # noqa: E402
+from jaxwork.batching import shard_rows, solve_with_second_tries  # noqa: E402
 from jaxwork.limit_surface import ellipsoid_directions  # noqa: E402
 from jaxwork.reference import reference_min_force_cone, reference_min_force_lp  # noqa: E402
 from jaxwork.runtime import synchronous_cpu_dispatch  # noqa: E402
@@ -131,7 +132,8 @@ def chunked(solve_one, chunk: int, *, batch=None):
             short = chunk - part.disturbance.shape[0]
             if short:
                 part = jax.tree.map(lambda x, k=short: jnp.concatenate([x, jnp.repeat(x[-1:], k, axis=0)]), part)
-            outs.append(jax.tree.map(lambda x, k=chunk - short: x[:k], batched(part)))
+            # Rows spread over every device (one per CPU core: `_common.use_device`), as `jaxwork.score` does.
+            outs.append(jax.tree.map(lambda x, k=chunk - short: x[:k], batched(shard_rows(part))))
         return jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
 
     return run

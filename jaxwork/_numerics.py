@@ -55,6 +55,49 @@ def small_cholesky(a: jax.Array) -> jax.Array:
     return jnp.stack([jnp.stack([L[i][j] if j <= i else zero for j in range(n)]) for i in range(n)])
 
 
+def small_lower_inverse(L: jax.Array) -> jax.Array:
+    """``L⁻¹`` of a small lower-triangular ``L`` ``(n, n)`` with a nonzero diagonal, by unrolled forward
+    substitution (lower triangular itself). Elementwise, like `small_cholesky`: no LAPACK call, which on CPU
+    runs a batched kernel on the shared thread pool and can deadlock two devices' programs running at once
+    (`jaxwork.runtime`)."""
+    n = L.shape[-1]
+    X = [[None] * n for _ in range(n)]
+    zero = jnp.zeros_like(L[0, 0])
+    for j in range(n):
+        X[j][j] = 1.0 / L[j, j]
+        for i in range(j + 1, n):
+            X[i][j] = -sum(L[i, k] * X[k][j] for k in range(j, i)) / L[i, i]
+    return jnp.stack([jnp.stack([X[i][j] if j <= i else zero for j in range(n)]) for i in range(n)])
+
+
+def spd_solve(a: jax.Array, b: jax.Array) -> jax.Array:
+    """``a⁻¹ b`` for a symmetric positive definite ``a`` ``(n, n)`` and ``b`` ``(n,)``, by Gauss–Jordan
+    elimination without pivoting (stable for SPD matrices: Higham, Accuracy and Stability of Numerical
+    Algorithms, 2nd ed., §9.3 and §14.4), in a loop of ``n`` rank-one updates of elementwise arithmetic
+    that vectorises across a ``vmap`` batch and calls no LAPACK kernel (see `small_lower_inverse`).
+    Differentiated implicitly (``jax.lax.custom_linear_solve``): the loop itself is never traced for
+    gradients. A zero pivot is replaced by the dtype's tiny, as in `small_lu_solve`."""
+    n = a.shape[-1]
+    rows = jnp.arange(n)
+    tiny = jnp.finfo(a.dtype).tiny
+
+    def eliminate(matrix, rhs):
+        def step(k, carry):
+            m, r = carry
+            pivot = m[k, k]
+            pivot = jnp.where(pivot == 0, tiny, pivot)
+            row, value = m[k] / pivot, r[k] / pivot
+            column = jnp.where(rows == k, 0.0, m[:, k])  # every other row loses its multiple of row k
+            m = (m - column[:, None] * row[None, :]).at[k].set(row)
+            r = (r - column * value).at[k].set(value)
+            return m, r
+
+        return jax.lax.fori_loop(0, n, step, (matrix, rhs))[1]
+
+    a_fixed = jax.lax.stop_gradient(a)
+    return jax.lax.custom_linear_solve(lambda x: a @ x, b, lambda _, r: eliminate(a_fixed, r), symmetric=True)
+
+
 def small_cho_solve(L: jax.Array, b: jax.Array) -> jax.Array:
     """``(L Lᵀ)⁻¹ b`` for a small factor ``L`` ``(n, n)`` and ``b`` ``(n,)``, by unrolled substitution."""
     n = L.shape[-1]

@@ -38,6 +38,43 @@ def as_grasp_batch(grasps, dtype=None) -> Grasp:
     return Grasp(jaxlie.SE3(params.astype(dtype)), width.astype(dtype))
 
 
+def row_devices(devices=None) -> tuple:
+    """The devices a batch's rows are spread over: ``devices`` as given, else every local device of JAX's
+    default backend (one per CPU core after `runtime.use_cpu_cores`)."""
+    return tuple(devices) if devices is not None else tuple(jax.local_devices())
+
+
+ROWS = jax.sharding.PartitionSpec("rows")
+"""A batch's leading (row) axis split over the ``"rows"`` axis of `row_mesh`."""
+
+
+def row_mesh(devices=None) -> jax.sharding.Mesh | None:
+    """A one-axis (``"rows"``) device mesh over `row_devices`, or ``None`` for a single device."""
+    devices = row_devices(devices)
+    return jax.sharding.Mesh(np.asarray(devices), ("rows",)) if len(devices) > 1 else None
+
+
+def shard_rows(tree, devices=None):
+    """``tree``'s leaves (numpy or JAX arrays with one leading row axis, its length a multiple of the device
+    count) placed with their rows split evenly over `row_devices`, each device holding a contiguous block;
+    jitted programs then run on every device at once, each on its rows (the per-row work is independent, so
+    no device waits on another). With one device the leaves are returned as they are."""
+    mesh = row_mesh(devices)
+    return tree if mesh is None else jax.device_put(tree, jax.sharding.NamedSharding(mesh, ROWS))
+
+
+def per_device(fn, mesh: jax.sharding.Mesh | None, split: tuple[bool, ...]):
+    """``fn`` run by each device of ``mesh`` (`row_mesh`) on its own block of rows (``jax.shard_map``), for use
+    inside a ``jit``: the positional arguments flagged in ``split`` come split by rows (`ROWS`), the others
+    whole; every output is split by rows. For work whose rows are independent but which groups a batch's rows
+    (a sort, buckets), so that no device waits on another's data. With no mesh, ``fn`` itself."""
+    if mesh is None:
+        return fn
+    whole = jax.sharding.PartitionSpec()
+    return jax.shard_map(fn, mesh=mesh, in_specs=tuple(ROWS if rows else whole for rows in split), out_specs=ROWS,
+                         check_vma=False)
+
+
 def pad_rows(tree, size: int):
     """``tree`` with every leaf's leading axis (all of the same length ``≤ size``) padded to ``size`` with
     copies of its last row (numpy leaves padded by numpy)."""

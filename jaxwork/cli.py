@@ -32,7 +32,7 @@ import numpy as np
 from ._io import atomic_open
 from .arguments import OneLineParser, non_negative_int, output_path, positive
 from .errors import JaxworkError
-from .runtime import synchronous_cpu_dispatch, use_compilation_cache
+from .runtime import synchronous_cpu_dispatch, use_compilation_cache, use_cpu_cores
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -339,8 +339,10 @@ def refine_command(args) -> int:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    # An application may set process-wide options (`runtime`): the CPU-dispatch workaround, and the persistent
-    # compilation cache, so that a second run with the same shapes does not compile again.
+    # An application may set process-wide options (`runtime`): one CPU device per core (`score` spreads its
+    # chunks over them), the CPU-dispatch workaround, and the persistent compilation cache, so that a second run
+    # with the same shapes does not compile again.
+    use_cpu_cores()
     synchronous_cpu_dispatch()
     use_compilation_cache()
     try:

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._numerics import eps, jacobi_eigh, safe_div
+from ._numerics import eps, jacobi_eigh, safe_div, spd_solve
 
 NULL_SEMI_AXIS = {"float32": 1e-3, "float64": 1e-3}  # unspanned directions' semi-axis, relative to the largest
 
@@ -115,7 +115,7 @@ def fit_limit_surface(wrenches_scaled: jax.Array, length_scale: jax.Array, cente
     ridge = max(ridge, 100 * eps(dtype))
     lam = jnp.where(pinned, data_scale, ridge * data_scale).astype(dtype)
     # Σ_t φ(f_t) as a sum: XLA CPU runs X.T @ ones as a small batched matmul, three times slower.
-    theta = jnp.linalg.solve(gram + jnp.diag(lam), jnp.sum(X, axis=0) + lam * prior)
+    theta = spd_solve(gram + jnp.diag(lam), jnp.sum(X, axis=0) + lam * prior)
     A_white = _symmetric_from_upper(theta)
     unwhiten = jnp.where(null, 1.0, whiten)  # pinned entries are already in principal coordinates
     A = basis @ (unwhiten[:, None] * A_white * unwhiten[None, :]) @ basis.T

@@ -143,7 +143,7 @@ def _solve_fwd(problem, z0, states, slack_used):
 def _solve_bwd(saved, z_bar):
     problem, z, states, slack_used = saved
     J = jax.jacfwd(residual)(z, problem, states, slack_used)
-    w = jnp.linalg.solve(J.T, z_bar)
+    w = small_lu_solve(J.T, z_bar)
     w = jnp.where(jnp.all(jnp.isfinite(w)), w, 0.0)  # a singular J (an uncertified lane): no gradient
     _, pullback = jax.vjp(lambda prob: residual(z, prob, states, slack_used), problem)
     (problem_bar,) = pullback(-w)

@@ -8,6 +8,10 @@ benchmarks, the tests and the notebooks call it once at start; a user's long CPU
 
 `CPU_COMPILER_OPTIONS`: per-program XLA options the library's hot programs compile with (not a global setting).
 
+`use_cpu_cores`: one JAX CPU device per core. XLA:CPU runs one program on one core, so a batch spread over
+the devices (`jaxwork.batching.shard_rows`, which `score` uses on every chunk) uses every core. The command
+line and the benchmarks turn it on; a user's script may, right after ``import jax``.
+
 `use_compilation_cache`: JAX's persistent compilation cache, so that a second run with the same shapes loads
 its programs from disk instead of compiling them again (tracing still happens). The command line turns it on;
 ``JAXWORK_CACHE`` moves it (a folder) or turns it off (``off``).
@@ -50,6 +54,22 @@ CACHE_ENV = "JAXWORK_CACHE"
 def synchronous_cpu_dispatch() -> None:
     """Turn off JAX's asynchronous dispatch on CPU for this process (``jax_cpu_enable_async_dispatch``)."""
     jax.config.update("jax_cpu_enable_async_dispatch", False)
+
+
+def use_cpu_cores(count: int | None = None) -> int:
+    """Give JAX's CPU backend ``count`` devices (default: as many as the cores this process may run on), if
+    JAX has not started its backends yet; returns how many CPU devices there are either way. The library's hot
+    programs call no LAPACK kernel, so programs on several CPU devices run side by side without the hang
+    `synchronous_cpu_dispatch` describes (jaxlib 0.10's batched kernels share one thread pool)."""
+    wanted = count if count is not None else len(os.sched_getaffinity(0))
+    try:
+        jax.config.update("jax_num_cpu_devices", max(1, int(wanted)))
+    except RuntimeError:  # backends already started: keep what they have
+        pass
+    try:
+        return len(jax.devices("cpu"))
+    except RuntimeError:
+        return 0
 
 
 def default_cache_dir() -> Path | None:

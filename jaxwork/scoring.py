@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import math
 from collections.abc import Sequence
 from functools import partial
 
@@ -22,7 +23,18 @@ from tqdm import tqdm
 
 from ._io import atomic_open
 from .arguments import output_path
-from .batching import as_grasp_batch, pad_rows, prefetched, problem_batch, solve_batch, solve_with_second_tries
+from .batching import (
+    as_grasp_batch,
+    pad_rows,
+    per_device,
+    prefetched,
+    problem_batch,
+    row_devices,
+    row_mesh,
+    shard_rows,
+    solve_batch,
+    solve_with_second_tries,
+)
 from .contact import baked_geometry, grasp_hits, grasp_patches
 from .errors import JaxworkError
 from .friction import sample_screw_twists
@@ -171,12 +183,21 @@ def _perturbed(grasps: Grasp, tangents) -> Grasp:
     return jax.tree.map(lambda x: x.reshape((G * K,) + x.shape[2:]), perturbed)
 
 
-@partial(jax.jit, static_argnames=("gripper",), compiler_options=CPU_COMPILER_OPTIONS)
+@partial(jax.jit, static_argnames=("gripper", "mesh"), compiler_options=CPU_COMPILER_OPTIONS)
 def _contacts(geometry, twists, stiffness_map, grasps: Grasp, flat: Grasp, friction, hits=None, nominal_hits=None,
-              *, gripper: ParallelJawGripper):
+              *, gripper: ParallelJawGripper, mesh=None):
     """Patches and limit surfaces of the perturbed grasps ``flat`` ``(G·K,)`` (`_perturbed`), ``(G·K, 2)``, the
     compliance at their centres of pressure, and the nominal grasps' ``(G,)`` contacts and stiffness; ``hits``
-    and ``nominal_hits`` from `contact.grasp_hits` where the host finds them (else ``None``)."""
+    and ``nominal_hits`` from `contact.grasp_hits` where the host finds them (else ``None``). With a ``mesh``
+    (`batching.row_mesh`) each device computes its own rows' contacts on its own: the friction stage groups a
+    batch's patches by size (`friction.batch_friction_wrenches`), which partitioned as one global program
+    would exchange data between the devices."""
+    local = per_device(partial(_local_contacts, gripper=gripper), mesh,
+                       split=(False, False, False, True, True, False, True, True))
+    return local(geometry, twists, stiffness_map, grasps, flat, friction, hits, nominal_hits)
+
+
+def _local_contacts(geometry, twists, stiffness_map, grasps, flat, friction, hits, nominal_hits, *, gripper):
     patches = jax.vmap(lambda g, h: grasp_patches(geometry, gripper, g, h))(flat, hits)
     surfaces = batch_limit_surfaces(patches, twists, friction)
     # The nominal pose is not among the perturbations: its patches alone (no friction fit) give the contacts.
@@ -262,7 +283,8 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
                 translation_std: float = TRANSLATION_STD, rotation_std: float = ROTATION_STD, seed: int = 0,
                 num_twists: int = 128, solver_options: SolverOptions | None = None,
                 epsilon: float = DEFAULT_EPSILON, acquisition_force: float = ACQUISITION_FORCE, dtype=None,
-                chunk_size: int = 1024, progress: bool | None = None, exact_work: bool = False) -> dict[str, Scores]:
+                chunk_size: int = 1024, progress: bool | None = None, exact_work: bool = False,
+                devices=None) -> dict[str, Scores]:
     """`score` for several tasks at once: the perturbed contacts are computed once and shared by all task
     poses (identical poses are solved once). Returns ``{task.name: Scores}`` in the order given (names must
     differ)."""
@@ -307,10 +329,14 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
     pose_index = np.ravel(pose_index)
     task_poses = np.split(pose_index, np.cumsum([t.num_poses for t in tasks])[:-1])  # each task's columns
     # Equal chunks of at most chunk_size grasp-perturbations, rounded up to a multiple of 16 grasps (so that
-    # nearby batch sizes share a compiled shape) without wasting most of a last, padded chunk.
-    most = max(1, chunk_size // K)
+    # nearby batch sizes share a compiled shape) and of the device count (each device takes an equal block of a
+    # chunk's grasps), without wasting most of a last, padded chunk.
+    devices = row_devices(devices)
+    mesh = row_mesh(devices)
+    share = len(devices)
+    most = max(share, chunk_size // K // share * share)
     per_chunk = -(-n // -(-n // most))
-    per_chunk = min(most, -(-per_chunk // 16) * 16)
+    per_chunk = min(most, -(-per_chunk // math.lcm(16, share)) * math.lcm(16, share))
     outs = []
     starts = range(0, n, per_chunk)
     bar = tqdm(starts, desc=f"scoring {n} grasps × {K} perturbations", unit="chunk", delay=2.0,
@@ -323,15 +349,17 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
     def prepare(start):
         # Padded with copies of the last grasp, so that every chunk has one compiled shape.
         part = pad_rows(jax.tree.map(lambda x: x[start:start + per_chunk], host_grasps), per_chunk)
-        flat = _perturbed(part, tangents)
+        flat = _perturbed(shard_rows(part, devices), tangents)
         # The host's share (which triangles the pads meet) outside the compiled step, which the persistent
         # compilation cache can then keep; the next chunk's while this one's compiled steps run.
         hits, nominal_hits = _host_hits(geometry, gripper, flat, part) if geometry.uses_host else (None, None)
+        part, hits, nominal_hits = shard_rows((part, hits, nominal_hits), devices)
         return start, part, flat, hits, nominal_hits
 
     for start, part, flat, hits, nominal_hits in prefetched(prepare, bar):
         short = per_chunk - min(per_chunk, n - start)
-        contacts = _contacts(geometry, twists, stiffness_map, part, flat, mu, hits, nominal_hits, gripper=gripper)
+        contacts = _contacts(geometry, twists, stiffness_map, part, flat, mu, hits, nominal_hits, gripper=gripper,
+                             mesh=mesh)
         problems = problem_batch(contacts["patches"], contacts["surfaces"], disturbances, com, max_force)
         work_result = None
         if exact_work:  # the convex minimal-work problem itself, per contact pair and task pose
@@ -383,7 +411,9 @@ def score(obj, grasps: Grasp, task: Task | str = "lift", **kwargs) -> Scores:
     Runs in chunks of about ``chunk_size`` grasp-perturbations (memory is bounded by the chunk, not by
     ``n``), in the grasps' dtype unless ``dtype`` is given (float32 is the fast choice; float64 needs
     ``jax_enable_x64``), with a progress bar when it takes longer than two seconds (``progress=False``
-    silences it). ``gripper`` defaults to `ParallelJawGripper()`.
+    silences it). ``gripper`` defaults to `ParallelJawGripper()`. Each chunk's grasps are split evenly over
+    ``devices`` (default: every local device, `batching.row_devices`; on CPU one per core after
+    `runtime.use_cpu_cores`), with the same per-grasp results as on one device.
 
     Returns:
         `Scores`: per grasp ``q_r``, ``q_f``, ``q_w``, the stiffness at the nominal contacts, and per

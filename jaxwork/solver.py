@@ -65,7 +65,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import dual, polish
-from ._numerics import eps, safe_div, safe_norm, safe_normalize, small_cho_solve, small_cholesky
+from ._numerics import eps, safe_div, safe_norm, safe_normalize, small_cho_solve, small_cholesky, small_lower_inverse
 from .errors import JaxworkError
 from .limit_surface import ellipsoid_directions
 
@@ -333,10 +333,11 @@ def _cholesky(A: jax.Array) -> jax.Array:
     test runs on the values only, so the factor that is differentiated is always of a definite matrix. (A
     jitter on every matrix would shrink the float32 friction sets: the trace is dominated by the stiff
     directions friction cannot reach.)"""
-    definite = jnp.all(jnp.isfinite(jnp.linalg.cholesky(jax.lax.stop_gradient(A))), axis=(-2, -1))
+    factor = jax.vmap(small_cholesky)  # unrolled: no LAPACK call (see `_numerics.small_lower_inverse`)
+    definite = jnp.all(jnp.isfinite(factor(jax.lax.stop_gradient(A))), axis=(-2, -1))
     shift = 1e-3 * jnp.trace(A, axis1=-2, axis2=-1) + jnp.finfo(A.dtype).tiny ** 0.5
     shift = jnp.where(definite, 0.0, shift)[..., None, None]
-    return jnp.linalg.cholesky(A + shift * jnp.eye(6, dtype=A.dtype))
+    return factor(A + shift * jnp.eye(6, dtype=A.dtype))
 
 
 def _scales(problem: GraspProblem) -> tuple[jax.Array, jax.Array]:
@@ -357,8 +358,7 @@ def _conic_form(problem: GraspProblem, options: SolverOptions):
     the last ``(N, 6, 6)`` mapping ``g`` to the SI friction wrench about ``c_i``."""
     length, scale = _scales(problem)
     chol = _cholesky(problem.A_scaled)  # (N, 6, 6), A = R Rᵀ
-    eye = jnp.eye(6, dtype=chol.dtype)
-    R_inv_T = jax.vmap(lambda r: jax.scipy.linalg.solve_triangular(r.T, eye, lower=False))(chol)
+    R_inv_T = jnp.swapaxes(jax.vmap(small_lower_inverse)(chol), -1, -2)
     ones = jnp.ones_like(problem.length_scale)[:, None]
     to_si = jnp.concatenate([ones, ones, ones, jnp.broadcast_to(problem.length_scale[:, None], (ones.shape[0], 3))],
                             axis=1)  # (N, 6)
@@ -542,8 +542,8 @@ def _hessian(sc: _Scaling, directions: jax.Array | None, curvature: jax.Array | 
     a = jnp.concatenate([jnp.ones((directions.shape[0], 1), dtype), -directions], axis=1)  # (M, 7)
     contact = jnp.einsum("mi,km,mj->kij", a, 1.0 / sc.w[:, :-1] ** 2, a).at[:, 0, 0].add(upper)
     shift = eps(dtype) * jnp.trace(contact, axis1=1, axis2=2)[:, None, None] * jnp.eye(7, dtype=dtype)
-    chol = jnp.linalg.cholesky(contact + shift)
-    inverse = jax.vmap(lambda c: jax.scipy.linalg.cho_solve((c, True), jnp.eye(7, dtype=dtype)))(chol)
+    chol_inverse = jax.vmap(lambda c: small_lower_inverse(small_cholesky(c)))(contact + shift)  # L⁻¹
+    inverse = jnp.swapaxes(chol_inverse, -1, -2) @ chol_inverse  # (L Lᵀ)⁻¹ = L⁻ᵀ L⁻¹
     return _Hessian(sc, upper, contact, inverse, None, None)
 
 
