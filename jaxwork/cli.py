@@ -7,15 +7,17 @@
                    [--steps S] [--learning-rate LR] [--objective work|force|exact_work] [--friction MU]
                    [--perturbations K] [--seed S] [--out FILE.json|.csv|.npz] [--figure FILE.png]
     jaxwork patches [MESH] [--stiffness FILE] [--mass KG] [--grasps N] [--friction MU] [--seed S] [--out FILE]
+    jaxwork batch MANIFEST --out DIR [--dtype float32|float64] [--ray ADDRESS|local] [--ray-workers N]
 
 ``demo`` is the main job: it samples antipodal grasps on the built-in cup, scores them for lifting and for
 lifting with a 90° rotation under 20 pose perturbations, prints the ten best grasps under each metric and
 writes the paper's Fig. 3 for them. ``score`` does the same for any mesh and writes a table. ``refine``
 climbs the smoothed robust quality from sampled (or given) grasps by gradient steps and re-scores the result
 on fresh perturbations. ``patches``
-prints both jaws' REACH contact patches and fitted limit surfaces. Bad input ends in one sentence on stderr
-and exit status 2; an output file is written whole or not at all. Compiled programs are kept in JAX's
-persistent compilation cache (`runtime.use_compilation_cache`: ``~/.cache/jaxwork/xla``; ``JAXWORK_CACHE``
+prints both jaws' REACH contact patches and fitted limit surfaces. ``batch`` scores every object of a manifest
+into a resumable Parquet dataset (`jaxwork.batch`); its exit status is 1 when a row failed. Bad input ends in
+one sentence on stderr and exit status 2; an output file is written whole or not at all. Compiled programs are
+kept in JAX's persistent compilation cache (`runtime.use_compilation_cache`: ``~/.cache/jaxwork/xla``; ``JAXWORK_CACHE``
 names another folder, or ``off``), so a second run with the same shapes compiles nothing.
 """
 
@@ -77,6 +79,15 @@ def _parser() -> argparse.ArgumentParser:
     refine.add_argument("--out", help="write the refined grasps' re-scored table (.json, .csv or .npz); it "
                                       "reads back with --grasps-file")
     refine.add_argument("--figure", help="write before/after figure with the trajectories (.png)")
+    batch = commands.add_parser("batch", help="score every object of a manifest into a Parquet dataset (resumable)")
+    batch.add_argument("manifest", help="CSV or JSONL, one row per object: mesh (required), name, stiffness, mass, "
+                                        "friction, tasks (e.g. lift;lift-rotate), grasps (a count or a grasps file), "
+                                        "perturbations, seed")
+    batch.add_argument("--out", required=True, help="output folder: objects/NAME.parquet, failed/, run.json")
+    batch.add_argument("--dtype", choices=("float32", "float64"), default="float32", help="precision (float32)")
+    batch.add_argument("--ray", metavar="ADDRESS", help="score objects as Ray tasks on the cluster at ADDRESS, or "
+                                                        "'local' to start a local one (pip install -e '.[ray]')")
+    batch.add_argument("--ray-workers", type=positive(int), help="CPUs of a local Ray cluster (default: all)")
     return parser
 
 
@@ -337,6 +348,25 @@ def refine_command(args) -> int:
     return 0
 
 
+def batch_command(args) -> int:
+    from .batch import run_batch
+
+    if args.dtype == "float64":
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+    record = run_batch(args.manifest, args.out, dtype=args.dtype, ray_address=args.ray, ray_workers=args.ray_workers)
+    for entry in record["objects"]:
+        if entry["status"] == "failed":
+            print(f"failed  {entry['name']}: {entry['reason']}")
+    done = [e for e in record["objects"] if e["status"] == "done"]
+    evaluations = sum(e["evaluations"] for e in done)
+    print(f"{record['done']} scored, {record['skipped']} already done, {record['failed']} failed, in "
+          f"{record['seconds']:.0f} s ({evaluations / max(record['seconds'], 1e-9):.0f} evaluations/s); "
+          f"wrote {args.out}")
+    return 1 if record["failed"] else 0
+
+
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     # An application may set process-wide options (`runtime`): one CPU device per core (`score` spreads its
@@ -347,7 +377,7 @@ def main(argv=None) -> int:
     use_compilation_cache()
     try:
         commands = {"patches": patches_command, "demo": demo_command, "score": score_command,
-                    "refine": refine_command}
+                    "refine": refine_command, "batch": batch_command}
         return commands[args.command](args)
     except JaxworkError as error:
         print(f"jaxwork: error: {error}", file=sys.stderr)

@@ -26,6 +26,9 @@ jax.config.update("jax_enable_x64", True)
 from jaxwork.runtime import synchronous_cpu_dispatch  # noqa: E402
 
 synchronous_cpu_dispatch()
+# Start the backends now, with one CPU device: the in-process CLI tests call `runtime.use_cpu_cores`, which would
+# otherwise give a worker whose first test is one of them a device per core (`tests/test_devices.py` runs two).
+jax.devices()
 
 
 # ---------------------------------------------------------------------------------------------- tiers

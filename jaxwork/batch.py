@@ -1,0 +1,386 @@
+"""Scoring many objects to a dataset on disk: a manifest in, one Parquet file per object out, resumable.
+
+    jaxwork batch MANIFEST --out DIR [--ray ADDRESS | --ray local]
+
+The manifest (CSV or JSONL) has one row per object; only ``mesh`` is required (`MANIFEST_COLUMNS`, defaults
+as the ``score`` command's). Each object is scored by `scoring.score_tasks` for its tasks and written to
+``DIR/objects/NAME.parquet``: one row per grasp and task, with the settings in the file's metadata. A file
+is written whole or not at all, so a killed run loses at most the objects in flight; a later run with the
+same settings skips every object whose file holds them. A bad row (a missing or unreadable mesh, a bad
+stiffness map, no grasp that fits) is recorded in ``DIR/failed/NAME.json`` with its one-sentence reason and
+the other rows go on. ``DIR/run.json`` records the run: package versions, commit, settings, and each object's
+status. ``pyarrow.dataset.dataset(DIR / "objects")`` (or pandas, or DuckDB) reads every object as one table.
+
+With Ray (`run_batch` with ``ray_address``; the ``ray`` install extra) each object is one Ray task; a worker
+process keeps its compiled programs for the next object, and every worker shares the persistent compilation
+cache.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import json
+import os
+import platform
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ._io import atomic_open
+from .errors import JaxworkError
+
+MANIFEST_COLUMNS = ("mesh", "name", "stiffness", "mass", "friction", "tasks", "grasps", "perturbations", "seed")
+"""Columns a manifest may have (others are an error, so that a misspelt one is not silently ignored)."""
+
+DEFAULTS = dict(mass=0.2, friction=0.5, tasks=("lift",), grasps=100, perturbations=20, seed=0)
+"""A manifest's defaults, as the ``score`` command's: 0.2 kg, friction 0.5, lifting, 100 sampled grasps,
+K = 20 perturbations, seed 0 (and a uniform 2000 N/m stiffness map when none is given)."""
+
+TASK_NAMES = ("lift", "lift-rotate")
+
+FORMAT = 1
+"""The layout of an object's file; a change makes earlier files count as other settings."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectJob:
+    """One manifest row, checked: paths resolved against the manifest's folder, numbers parsed."""
+
+    name: str
+    mesh: str
+    stiffness: str | None
+    mass: float
+    friction: float
+    tasks: tuple[str, ...]
+    grasps: int | str  # a count to sample, or a grasps file (`cli.read_grasps`)
+    perturbations: int
+    seed: int
+    row: int  # the manifest row (1-based), for messages
+
+
+@dataclasses.dataclass(frozen=True)
+class BadRow:
+    """A manifest row that cannot be scored, and why (one sentence)."""
+
+    name: str
+    row: int
+    reason: str
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The manifest
+
+
+def read_manifest(path) -> list[ObjectJob | BadRow]:
+    """The rows of a CSV or JSONL manifest, each an `ObjectJob` or, where a value is bad, a `BadRow`.
+
+    Raises:
+        JaxworkError: when the manifest itself cannot be read (missing, not CSV/JSONL, no rows, unknown columns).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise JaxworkError(f"Manifest {path} does not exist.")
+    suffix = path.suffix.lower()
+    try:
+        with open(path, newline="") as f:
+            if suffix == ".csv":
+                records = [dict(r) for r in csv.DictReader(f)]
+            elif suffix in (".jsonl", ".ndjson"):
+                records = [json.loads(line) for line in f if line.strip()]
+            else:
+                raise JaxworkError(f"Manifest {path} must end in .csv or .jsonl.")
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, csv.Error) as e:
+        raise JaxworkError(f"Manifest {path} could not be read ({type(e).__name__}).") from None
+    if not records:
+        raise JaxworkError(f"Manifest {path} has no rows.")
+    if not all(isinstance(r, dict) for r in records):
+        raise JaxworkError(f"Manifest {path} must hold one JSON object per line.")
+    unknown = sorted({k for r in records for k in r if k not in MANIFEST_COLUMNS})
+    if unknown:
+        raise JaxworkError(f"Manifest {path} has unknown column(s) {', '.join(unknown)}; the columns are "
+                           f"{', '.join(MANIFEST_COLUMNS)}.")
+    rows = [_job(r, i + 1, path.parent) for i, r in enumerate(records)]
+    seen: dict[str, int] = {}
+    for i, row in enumerate(rows):
+        if row.name in seen:
+            rows[i] = BadRow(row.name, row.row, f"Row {row.row} repeats the name {row.name!r} of row {seen[row.name]}.")
+        else:
+            seen[row.name] = row.row
+    return rows
+
+
+def _blank(value) -> bool:
+    return value is None or (isinstance(value, str) and value.strip() == "")
+
+
+def _job(record: dict, row: int, folder: Path) -> ObjectJob | BadRow:
+    mesh = record.get("mesh")
+    name = record.get("name")
+    if _blank(name):
+        name = Path(str(mesh)).stem if not _blank(mesh) else f"row{row}"
+    name = str(name).strip()
+    if _blank(mesh):
+        return BadRow(name, row, f"Row {row} has no mesh.")
+    if not all(c.isalnum() or c in "-_." for c in name) or name.startswith("."):
+        return BadRow(name, row, f"Row {row}: the name {name!r} may hold only letters, digits, '-', '_' and '.'.")
+
+    def resolve(value):
+        p = Path(str(value).strip()).expanduser()
+        return str(p if p.is_absolute() else folder / p)
+
+    def number(key, kind, check, what):
+        value = record.get(key)
+        if _blank(value):
+            return DEFAULTS[key]
+        try:
+            parsed = kind(float(value)) if kind is int and float(value) == int(float(value)) else kind(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"Row {row}: {key} must be {what}, got {value!r}.") from None
+        if not check(parsed):
+            raise ValueError(f"Row {row}: {key} must be {what}, got {value!r}.")
+        return parsed
+
+    try:
+        mass = number("mass", float, lambda v: np.isfinite(v) and v > 0, "a positive number (kg)")
+        friction = number("friction", float, lambda v: np.isfinite(v) and v > 0, "a positive number")
+        perturbations = number("perturbations", int, lambda v: v >= 0, "a non-negative whole number")
+        seed = number("seed", int, lambda v: True, "a whole number")
+        grasps_value = record.get("grasps")
+        if _blank(grasps_value):
+            grasps: int | str = DEFAULTS["grasps"]
+        elif isinstance(grasps_value, int | float) or str(grasps_value).strip().isdigit():
+            grasps = number("grasps", int, lambda v: v > 0, "a positive count or a grasps file")
+        else:
+            grasps = resolve(grasps_value)
+        tasks_value = record.get("tasks")
+        if _blank(tasks_value):
+            tasks = DEFAULTS["tasks"]
+        else:
+            parts = tasks_value if isinstance(tasks_value, list) else str(tasks_value).split(";")
+            tasks = tuple(str(t).strip() for t in parts if str(t).strip())
+            bad = [t for t in tasks if t not in TASK_NAMES]
+            if bad or not tasks or len(set(tasks)) != len(tasks):
+                raise ValueError(f"Row {row}: tasks must be distinct names among {', '.join(TASK_NAMES)} "
+                                 f"separated by ';', got {tasks_value!r}.")
+    except ValueError as e:
+        return BadRow(name, row, str(e))
+    stiffness = None if _blank(record.get("stiffness")) else resolve(record["stiffness"])
+    return ObjectJob(name=name, mesh=resolve(mesh), stiffness=stiffness, mass=mass, friction=friction, tasks=tasks,
+                     grasps=grasps, perturbations=perturbations, seed=seed, row=row)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# One object
+
+
+def _fingerprint(path: str | None) -> str | None:
+    """SHA-1 of a file's bytes (``None`` for no file, or one that cannot be read: the load then says why)."""
+    if path is None:
+        return None
+    try:
+        return hashlib.sha1(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+def job_settings(job: ObjectJob, dtype: str) -> dict:
+    """Everything an object's results depend on: the row's values, its files' contents, the dtype, the file
+    layout and the library's version. An existing file with these settings is not scored again."""
+    from . import __version__
+
+    fields = {k: v for k, v in dataclasses.asdict(job).items() if k != "row"}
+    fields["tasks"] = list(job.tasks)
+    files = {"mesh": _fingerprint(job.mesh), "stiffness": _fingerprint(job.stiffness),
+             "grasps": _fingerprint(job.grasps) if isinstance(job.grasps, str) else None}
+    return {"job": fields, "files": files, "dtype": dtype, "format": FORMAT, "jaxwork": __version__}
+
+
+def object_path(out_dir, name: str) -> Path:
+    return Path(out_dir) / "objects" / f"{name}.parquet"
+
+
+def failure_path(out_dir, name: str) -> Path:
+    return Path(out_dir) / "failed" / f"{name}.json"
+
+
+def stored_settings(path: Path) -> dict | None:
+    """The settings an object's file was written with, or ``None`` (no file, or not one of ours)."""
+    import pyarrow.parquet as pq
+
+    try:
+        metadata = pq.read_schema(path).metadata or {}
+        return json.loads(metadata[b"jaxwork.settings"])
+    except (OSError, KeyError, ValueError):
+        return None
+
+
+def _table(job: ObjectJob, results: dict, obj):
+    """One row per grasp and task, as a pyarrow table."""
+    import pyarrow as pa
+
+    columns: dict[str, list] = {}
+    for task, scores in results.items():
+        part = scores.table()
+        n = len(scores)
+        part = {"object": np.full(n, job.name), "task": np.full(n, task), **part,
+                "mass": np.full(n, obj.mass), "friction": np.full(n, job.friction),
+                "perturbations": np.full(n, job.perturbations), "seed": np.full(n, job.seed),
+                "status": np.where(np.asarray(scores.q_r) > 0, "held", "not_held")}
+        for k, v in part.items():
+            columns.setdefault(k, []).append(np.asarray(v))
+    return pa.table({k: np.concatenate(v) for k, v in columns.items()})
+
+
+def score_object(job: ObjectJob, out_dir, *, dtype: str = "float32", progress: bool = True) -> dict:
+    """Score one manifest row and write its file (atomically), or its failure record. Returns a summary:
+    ``name``, ``status`` (``"done"`` or ``"failed"``), ``reason``, ``grasps``, ``evaluations``, ``seconds``."""
+    import jax.numpy as jnp
+    import pyarrow.parquet as pq
+
+    from . import objects
+    from .cli import read_grasps
+    from .sampling import sample_grasps
+    from .scoring import score_tasks
+    from .tasks import Task
+
+    start = time.perf_counter()
+    settings = job_settings(job, dtype)
+    path, failed = object_path(out_dir, job.name), failure_path(out_dir, job.name)
+    try:
+        obj = objects.load_object(job.mesh, mass=job.mass, stiffness=job.stiffness, name=job.name)
+        if isinstance(job.grasps, str):
+            grasps = read_grasps(job.grasps)
+        else:
+            grasps = sample_grasps(obj, job.grasps, seed=job.seed, friction=job.friction)
+            if grasps.width.shape[0] == 0:
+                raise JaxworkError(f"No antipodal grasp fits the gripper on {job.name}.")
+        tasks = [Task.named(t) for t in job.tasks]
+        results = score_tasks(obj, grasps, tasks, friction=job.friction, num_perturbations=job.perturbations,
+                              seed=job.seed, dtype=jnp.dtype(dtype), progress=progress)
+    except JaxworkError as error:
+        _write_json(failed, {"name": job.name, "row": job.row, "reason": str(error), "settings": settings})
+        return {"name": job.name, "status": "failed", "reason": str(error), "grasps": 0, "evaluations": 0,
+                "seconds": time.perf_counter() - start}
+    table = _table(job, results, obj)
+    table = table.replace_schema_metadata({b"jaxwork.settings": json.dumps(settings).encode()})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_open(path, binary=True, what="object file") as f:
+        pq.write_table(table, f)
+    failed.unlink(missing_ok=True)
+    n = grasps.width.shape[0]
+    evaluations = sum(n * max(job.perturbations, 1) * t.num_poses for t in tasks)
+    return {"name": job.name, "status": "done", "reason": None, "grasps": int(n), "evaluations": int(evaluations),
+            "seconds": time.perf_counter() - start}
+
+
+def _write_json(path: Path, record: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_open(path, what="record") as f:
+        json.dump(record, f, indent=1)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# The run
+
+
+def _ray_score(job, out_dir, dtype):
+    """A Ray task: one object, scored in a worker process with one CPU device (Ray gives each task a core)."""
+    from .runtime import synchronous_cpu_dispatch, use_compilation_cache, use_cpu_cores
+
+    use_cpu_cores(1)
+    synchronous_cpu_dispatch()
+    use_compilation_cache()
+    return score_object(job, out_dir, dtype=dtype, progress=False)
+
+
+def run_batch(manifest, out_dir, *, dtype: str = "float32", ray_address: str | None = None,
+              ray_workers: int | None = None, progress: bool = True) -> dict:
+    """Score every row of ``manifest`` into ``out_dir`` (see the module docstring); returns the run record
+    (also written to ``out_dir/run.json``), whose ``failed`` count says whether any row failed.
+
+    ``ray_address``: ``None`` scores in this process, one object after another (each over every local device);
+    ``"local"`` starts a local Ray cluster with ``ray_workers`` CPUs (default: all); anything else is the
+    address of a running cluster (``ray.init(address=...)``)."""
+    from tqdm import tqdm
+
+    rows = read_manifest(manifest)
+    out_dir = Path(out_dir)
+    try:
+        (out_dir / "objects").mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise JaxworkError(f"Cannot make the output folder {out_dir} ({type(e).__name__}).") from None
+    started = time.time()
+    summaries: dict[str, dict] = {}
+    todo = []
+    for row in rows:
+        if isinstance(row, BadRow):
+            _write_json(failure_path(out_dir, row.name), {"name": row.name, "row": row.row, "reason": row.reason})
+            summaries[row.name] = {"name": row.name, "status": "failed", "reason": row.reason}
+        elif stored_settings(object_path(out_dir, row.name)) == job_settings(row, dtype):
+            summaries[row.name] = {"name": row.name, "status": "skipped", "reason": None}
+        else:
+            todo.append(row)
+    bar = tqdm(total=len(todo), desc=f"scoring {len(todo)} of {len(rows)} objects", unit="object",
+               disable=not progress or not todo)
+    if ray_address is None:
+        for job in todo:
+            bar.set_postfix_str(job.name)
+            summaries[job.name] = score_object(job, out_dir, dtype=dtype, progress=progress)
+            bar.update()
+    else:
+        for summary in _run_on_ray(todo, out_dir, dtype, ray_address, ray_workers):
+            summaries[summary["name"]] = summary
+            bar.update()
+    bar.close()
+    record = _run_record(manifest, out_dir, dtype, ray_address, rows, summaries, time.time() - started)
+    _write_json(out_dir / "run.json", record)
+    return record
+
+
+def _run_on_ray(jobs, out_dir, dtype, address, workers):
+    try:
+        import ray
+    except ImportError:
+        raise JaxworkError("--ray needs Ray: pip install -e \".[ray]\".") from None
+    if not jobs:
+        return
+    if not ray.is_initialized():
+        if address == "local":
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=address, log_to_driver=False)
+    remote = ray.remote(num_cpus=1, max_retries=0)(_ray_score)
+    pending = [remote.remote(job, str(out_dir), dtype) for job in jobs]
+    while pending:
+        done, pending = ray.wait(pending, num_returns=1)
+        yield ray.get(done[0])
+
+
+def _run_record(manifest, out_dir, dtype, ray_address, rows, summaries, seconds) -> dict:
+    import jax
+
+    from . import __version__
+
+    def version(module):
+        try:
+            return __import__(module).__version__
+        except ImportError:
+            return None
+
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
+                                text=True, timeout=10).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        commit = None
+    objects_ = [summaries[r.name] for r in rows]
+    counts = {s: sum(o["status"] == s for o in objects_) for s in ("done", "skipped", "failed")}
+    return {"manifest": str(Path(manifest).resolve()), "out": str(out_dir.resolve()), "dtype": dtype,
+            "ray": ray_address, "seconds": seconds, **counts,
+            "versions": {"jaxwork": __version__, "jax": jax.__version__, "numpy": np.__version__,
+                         "pyarrow": version("pyarrow"), "ray": version("ray"), "python": platform.python_version()},
+            "commit": commit, "devices": [str(d) for d in jax.local_devices()], "host": platform.node(),
+            "pid": os.getpid(), "objects": objects_}
