@@ -76,9 +76,11 @@ SLACK_USED_FRACTION = 0.75
 """The dual method polishes with the elastic slack in use where the barrier's price ``|u|`` exceeds this
 fraction of the ball's radius ``ρ`` (or its slack exceeds the resisted tolerance)."""
 
-SECOND_TRY_START_WEIGHT = 100.0
+SECOND_TRY_START_WEIGHT = 1000.0
 """A second try's dual barrier starts at this many times the first try's weight (`dual.central_point`): nearer
-the optimum, past the far-out part of the path where float32's first try can stop."""
+the optimum, past the far-out part of the path where float32's first try can stop. On the 7 lanes of 10,000
+float32 `plastic_cup` problems that a first try left uncertified, 100× certified 6, 300× 5, 1,000× to 10,000×
+all 7, 100,000× none (a start too near the cone's boundary)."""
 
 SECOND_TRY_EXTRA_STEPS = 12
 """A second try's dual barrier steps beyond `SolverOptions.dual_steps` (its start is not central)."""
