@@ -320,6 +320,9 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
     unique, pose_index = np.unique(wanted, axis=0, return_inverse=True)
     disturbances = jnp.asarray(unique, dtype)
     geometry = baked_geometry(obj, gripper).astype(dtype)
+    # The compiled step gets the host's hits, not its Embree scene: a static field that compares by identity,
+    # which made every new object (even of the same mesh) compile the contacts again (~9 s each, measured).
+    device_geometry = dataclasses.replace(geometry, host_scene=None) if geometry.uses_host else geometry
     twists = sample_screw_twists(num_twists, dtype=dtype)
     stiffness_map = jax.tree.map(lambda x: jnp.asarray(x, dtype), obj.stiffness)
     com = jnp.asarray(obj.center_of_mass, dtype)
@@ -358,8 +361,8 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
 
     for start, part, flat, hits, nominal_hits in prefetched(prepare, bar):
         short = per_chunk - min(per_chunk, n - start)
-        contacts = _contacts(geometry, twists, stiffness_map, part, flat, mu, hits, nominal_hits, gripper=gripper,
-                             mesh=mesh)
+        contacts = _contacts(device_geometry, twists, stiffness_map, part, flat, mu, hits, nominal_hits,
+                             gripper=gripper, mesh=mesh)
         problems = problem_batch(contacts["patches"], contacts["surfaces"], disturbances, com, max_force)
         work_result = None
         if exact_work:  # the convex minimal-work problem itself, per contact pair and task pose
