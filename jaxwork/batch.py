@@ -263,6 +263,7 @@ def score_object(job: ObjectJob, out_dir, *, dtype: str = "float32", progress: b
                               seed=job.seed, dtype=jnp.dtype(dtype), progress=progress)
     except JaxworkError as error:
         _write_json(failed, {"name": job.name, "row": job.row, "reason": str(error), "settings": settings})
+        path.unlink(missing_ok=True)  # an earlier run's file of this row no longer stands for it
         return {"name": job.name, "status": "failed", "reason": str(error), "grasps": 0, "evaluations": 0,
                 "seconds": time.perf_counter() - start}
     table = _table(job, results, obj)
