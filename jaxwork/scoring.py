@@ -352,11 +352,12 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
     def prepare(start):
         # Padded with copies of the last grasp, so that every chunk has one compiled shape.
         part = pad_rows(jax.tree.map(lambda x: x[start:start + per_chunk], host_grasps), per_chunk)
-        flat = _perturbed(shard_rows(part, devices), tangents)
+        part = shard_rows(part, devices)
+        flat = _perturbed(part, tangents)
         # The host's share (which triangles the pads meet) outside the compiled step, which the persistent
         # compilation cache can then keep; the next chunk's while this one's compiled steps run.
         hits, nominal_hits = _host_hits(geometry, gripper, flat, part) if geometry.uses_host else (None, None)
-        part, hits, nominal_hits = shard_rows((part, hits, nominal_hits), devices)
+        hits, nominal_hits = shard_rows((hits, nominal_hits), devices)
         return start, part, flat, hits, nominal_hits
 
     for start, part, flat, hits, nominal_hits in prefetched(prepare, bar):
