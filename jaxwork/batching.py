@@ -150,27 +150,34 @@ SECOND_TRY_BATCH = 64
 """Lanes per compiled second-try batch (`solve_with_second_tries`): one shape, however many need it."""
 
 
-@partial(jax.jit, static_argnames=("options",), compiler_options=CPU_COMPILER_OPTIONS)
-def second_try_batch(problems, options: SolverOptions):
-    """`solver.solve_min_force` with ``second_try`` per problem of a flat batch (dual method)."""
-    return jax.vmap(lambda p: solve_min_force(p, options, second_try=True))(problems)
+@partial(jax.jit, static_argnames=("options",), compiler_options=CPU_COMPILER_OPTIONS, donate_argnames=("result",))
+def second_try_batch(problems, result, lanes, options: SolverOptions):
+    """``result`` (of the flat batch ``problems``) with the lanes ``lanes`` ``(SECOND_TRY_BATCH,)`` solved
+    again by `solver.solve_min_force` with ``second_try`` (dual method), each kept where it certified. One
+    program per batch shape: gathering and merging inside it, rather than eagerly, compiles nothing new
+    however many lanes certify (eager merges compiled a gather and a scatter per count, ~11 s per run)."""
+    again = jax.vmap(lambda p: solve_min_force(p, options, second_try=True))(
+        jax.tree.map(lambda x: x[lanes], problems))
+    better = again.result == CONVERGED
+
+    def merge(old, new):
+        keep = better.reshape(better.shape + (1,) * (new.ndim - 1))
+        return old.at[lanes].set(jnp.where(keep, new, old[lanes]))  # repeated lanes write the same value
+
+    return jax.tree.map(merge, result, again)
 
 
 def solve_with_second_tries(problems, options: SolverOptions):
-    """`solve_batch` (minimal force), then, with the dual method, a second try (``solver.solve_min_force(...,
-    second_try=True)``) for every lane left `solver.UNCERTIFIED`, in batches of `SECOND_TRY_BATCH` (a program
-    of its own, compiled when first needed), kept where it certified the verdict. On 10,000 float32
-    `plastic_cup` problems 0.1 % of the lanes needed it, in float64 none. A host function (one look at the
-    result codes per call), not for use inside a ``jit``; inside one, `solve_flat` gives first tries only."""
+    """`solve_batch` (minimal force), then, with the dual method, a second try (`second_try_batch`) for every
+    lane left `solver.UNCERTIFIED`, in batches of `SECOND_TRY_BATCH` (a program of its own, compiled when
+    first needed), kept where it certified the verdict. On 10,000 float32 `plastic_cup` problems 0.1 % of the
+    lanes needed it, in float64 none. A host function (one look at the result codes per call), not for use
+    inside a ``jit``; inside one, `solve_flat` gives first tries only."""
     result = solve_batch(problems, None, None, options)
     if options.resolved_method != "dual":
         return result
-    redo = np.flatnonzero(np.asarray(result.result) == UNCERTIFIED)
+    redo = np.flatnonzero(np.asarray(result.result) == UNCERTIFIED).astype(np.int32)
     for start in range(0, redo.size, SECOND_TRY_BATCH):
-        lanes = pad_rows(redo[start:start + SECOND_TRY_BATCH], SECOND_TRY_BATCH)
-        again = second_try_batch(jax.tree.map(lambda x, i=lanes: x[i], problems), options)
-        better = np.asarray(again.result) == CONVERGED
-        if better.any():
-            keep = lanes[better]
-            result = jax.tree.map(lambda a, b, k=keep, m=better: a.at[k].set(b[m]), result, again)
+        result = second_try_batch(problems, result, pad_rows(redo[start:start + SECOND_TRY_BATCH], SECOND_TRY_BATCH),
+                                  options)
     return result

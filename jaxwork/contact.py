@@ -156,14 +156,16 @@ class HostScene:
         rows = np.asarray(triangles, np.float64).transpose(0, 2, 1).reshape(-1, 9)
         self.triangle_index = np.flatnonzero(np.asarray(valid).reshape(-1)).astype(np.int32)
         """Row of each scene triangle in the cluster-major triangle ordering ``(N_c · C)``, ``(T,)``."""
-        self.v0, e1, e2 = (rows[self.triangle_index, 3 * i:3 * i + 3] for i in range(3))
-        self.outward = np.cross(e1, e2)  # (T, 3), unnormalised
-        self.plane_offset = np.einsum("ij,ij->i", self.outward, self.v0)  # outward · x on each triangle's plane
-        # Embree works in float32: coordinates relative to the centre keep its precision over the object.
-        self.center = 0.5 * (self.v0.min(axis=0) + self.v0.max(axis=0))
-        self._corners = np.stack([self.v0, self.v0 + e1, self.v0 + e2], axis=1) - self.center  # (T, 3, 3)
+        v0, e1, e2 = (rows[self.triangle_index, 3 * i:3 * i + 3] for i in range(3))
+        # Embree works in float32: coordinates relative to the centre keep its precision over the object. The
+        # rays' arithmetic is too, in coordinate rows (3, R): numpy is slow over a trailing axis of length 3.
+        self.center = 0.5 * (v0.min(axis=0) + v0.max(axis=0))
+        outward = np.cross(e1, e2)  # (T, 3), unnormalised
+        self.outward = np.ascontiguousarray(outward.T)  # (3, T)
+        self.plane_offset = np.einsum("ij,ij->i", outward, v0 - self.center)  # outward · x on each plane, (T,)
+        self._corners = np.stack([v0, v0 + e1, v0 + e2], axis=1) - self.center  # (T, 3, 3)
         # Embree's float32 distances are off by ~1e-9 m: casts start this far early, and step this far past a face.
-        self.step = 1e-6 * max(1e-3, float(np.ptp(self.v0, axis=0).max()))
+        self.step = 1e-6 * max(1e-3, float(np.ptp(v0, axis=0).max()))
         self._scene = None
 
     def __repr__(self) -> str:
@@ -193,19 +195,19 @@ class HostScene:
             lambda part: scene.run(origins[part], directions[part], dists=dists[part]), pieces)))
 
     def _next_hit(self, origins, directions, start, stop):
-        """First hit of rays ``origins + h · directions`` (``(R, 3)`` each) for depths ``h`` from ``start`` towards
-        ``stop`` (``(R,)``, either order): scene triangle ``(R,)`` (−1: none), its exact depth ``h`` ``(R,)``, and
-        whether it faces the ray (a front face) ``(R,)``."""
+        """First hit of rays ``origins + h · directions`` (coordinate rows ``(3, R)`` each, relative to `center`)
+        for depths ``h`` from ``start`` towards ``stop`` (``(R,)``, either order): scene triangle ``(R,)`` (−1:
+        none), its exact depth ``h`` ``(R,)``, and whether it faces the ray (a front face) ``(R,)``."""
         forward = stop >= start
-        cast_directions = directions if forward.all() else np.where(forward[:, None], directions, -directions)
-        # Only the triangle: its depth is recomputed exactly, in float64.
-        triangle = self._cast((origins + start[:, None] * directions - self.center).astype(np.float32),
-                              cast_directions.astype(np.float32), np.abs(stop - start).astype(np.float32))
+        cast_directions = directions if forward.all() else np.where(forward, directions, -directions)
+        # Only the triangle: its depth is recomputed exactly, in float64. Embree takes (R, 3) views of the rows.
+        triangle = self._cast((origins + start * directions).astype(np.float32).T,
+                              cast_directions.astype(np.float32).T, np.abs(stop - start).astype(np.float32))
         found = triangle >= 0
         hit = np.where(found, triangle, 0)
-        normal = self.outward[hit]
-        along = np.einsum("ij,ij->i", normal, directions)
-        offset = self.plane_offset[hit] - np.einsum("ij,ij->i", normal, origins)
+        normal = self.outward.take(hit, axis=1)  # (3, R)
+        along = np.einsum("ij,ij->j", normal, directions)
+        offset = self.plane_offset.take(hit) - np.einsum("ij,ij->j", normal, origins)
         depth = np.where(found, offset / np.where(found, along, 1.0), 0.0)
         return triangle, depth, along < 0
 
@@ -229,8 +231,10 @@ class HostScene:
             origins = np.where(finite_pad[:, None], origins, self.center)
             rows = np.where(finite_pad[:, None, None], rows, np.eye(3)[[1, 2, 0]])
             travel = np.where(finite_pad, travel, -1.0)
-        ray_origins = (origins[:, None, :] + samples @ rows[:, :2, :]).reshape(-1, 3)
-        directions = np.repeat(rows[:, 2, :], num_samples, axis=0)
+        # Coordinate rows (3, R), relative to the centre; pad-major, as the samples of `pad_frame`'s rows.
+        ray_origins = ((origins - self.center).T[:, :, None] + rows[:, 0].T[:, :, None] * samples[:, 0]
+                       + rows[:, 1].T[:, :, None] * samples[:, 1]).reshape(3, -1)
+        directions = np.repeat(rows[:, 2].T, num_samples, axis=1)
         reach = np.repeat(travel, num_samples)
         finite = np.repeat(finite_pad, num_samples)
         num_rays = len(reach)
@@ -244,8 +248,9 @@ class HostScene:
             for _ in range(MAX_CROSSINGS):
                 every = rays.size == num_rays  # no copies for the first pass over every ray
                 ray_stop = stop if every else stop[rays]
-                triangle, depth, facing = self._next_hit(ray_origins if every else ray_origins[rays],
-                                                         directions if every else directions[rays], start, ray_stop)
+                triangle, depth, facing = self._next_hit(ray_origins if every else ray_origins[:, rays],
+                                                         directions if every else directions[:, rays], start,
+                                                         ray_stop)
                 going_on = decide(rays, triangle, depth, facing)  # a face met again is decided again, the same way
                 sign = np.where(ray_stop >= start, 1.0, -1.0)
                 # At grazing angles Embree's float32 distance can be off by more than a step and meet the face

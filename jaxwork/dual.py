@@ -202,7 +202,7 @@ def line_search(y, d, t, problem: DualProblem):
     return alpha
 
 
-def _newton_steps(problem: DualProblem, t_final, steps: int, start_weight: float) -> DualPoint:
+def _newton_steps(problem: DualProblem, t_final, steps: int, start_weight) -> DualPoint:
     N = problem.B.shape[0]
     dtype = problem.b.dtype
     # Far out: the barrier dominates the cost, so the start u = 0, λ = 1 is near its centre.
@@ -231,26 +231,27 @@ def _newton_steps(problem: DualProblem, t_final, steps: int, start_weight: float
     return point
 
 
-@partial(jax.custom_vjp, nondiff_argnums=(2, 3))
-def central_point(problem: DualProblem, t_final, steps: int, start_weight: float = 1.0) -> DualPoint:
+@partial(jax.custom_vjp, nondiff_argnums=(3,))
+def central_point(problem: DualProblem, t_final, start_weight, steps: int) -> DualPoint:
     """The dual barrier's minimiser after ``steps`` Newton steps (fixed: every lane of a batch runs the same
     steps), at weight ``t_final`` or where the lane's cone gaps stop being resolvable (`resolvable_gap`),
-    from the weight ``start_weight / (1 + f_max)`` (1: far out, near the analytic centre). Differentiable in
-    ``problem`` by implicit differentiation."""
+    from the weight ``start_weight / (1 + f_max)`` (1: far out, near the analytic centre; an array, so that
+    several starts can be vmapped). Differentiable in ``problem`` by implicit differentiation (the minimiser
+    does not depend on where the path started)."""
     return _newton_steps(problem, t_final, steps, start_weight)
 
 
-def _central_point_fwd(problem, t_final, steps, start_weight):
+def _central_point_fwd(problem, t_final, start_weight, steps):
     point = _newton_steps(problem, t_final, steps, start_weight)
-    return point, (problem, point)
+    return point, (problem, point, start_weight)
 
 
-def _central_point_bwd(steps, start_weight, saved, cotangent):
-    problem, point = saved
+def _central_point_bwd(steps, saved, cotangent):
+    problem, point, start_weight = saved
     w = _schur_solve(point.y, problem, cotangent.y)  # H⁻¹ ȳ through the same elimination as the Newton step
     _, pullback = jax.vjp(lambda prob: gradient(point.y, point.t, prob), problem)
     (problem_bar,) = pullback(-w)
-    return problem_bar, jnp.zeros_like(point.t)
+    return problem_bar, jnp.zeros_like(point.t), jnp.zeros_like(start_weight)
 
 
 central_point.defvjp(_central_point_fwd, _central_point_bwd)
@@ -266,14 +267,14 @@ class DualSolution(NamedTuple):
     centred: jax.Array  # () the lane is centred at its last barrier weight
 
 
-def solve(problem: DualProblem, smoothing, steps: int, start_weight: float = 1.0) -> DualSolution:
+def solve(problem: DualProblem, smoothing, steps: int, start_weight=1.0) -> DualSolution:
     """Central point of the exact-ellipsoid program at ``ϑ / t = smoothing`` (or where its cone gaps stop
     being resolvable) after ``steps`` Newton steps from ``start_weight`` (`central_point`), and the primal it
     gives (module docstring)."""
     N = problem.B.shape[0]
     theta = barrier_parameter(N)
     t_final = jnp.asarray(theta / smoothing, problem.b.dtype)
-    point = central_point(problem, t_final, steps, start_weight)
+    point = central_point(problem, t_final, jnp.asarray(start_weight, problem.b.dtype), steps)
     u, lam, a, v, q, p = _terms(point.y, problem)
     mu = 1.0 / point.t
     x = 2 * mu * jnp.concatenate([a[:, None], v], axis=1) / q[:, None]

@@ -76,11 +76,13 @@ SLACK_USED_FRACTION = 0.75
 """The dual method polishes with the elastic slack in use where the barrier's price ``|u|`` exceeds this
 fraction of the ball's radius ``ρ`` (or its slack exceeds the resisted tolerance)."""
 
-SECOND_TRY_START_WEIGHT = 1000.0
-"""A second try's dual barrier starts at this many times the first try's weight (`dual.central_point`): nearer
-the optimum, past the far-out part of the path where float32's first try can stop. On the 7 lanes of 10,000
-float32 `plastic_cup` problems that a first try left uncertified, 100× certified 6, 300× 5, 1,000× to 10,000×
-all 7, 100,000× none (a start too near the cone's boundary)."""
+SECOND_TRY_START_WEIGHTS = (1000.0, 10000.0, 300.0)
+"""A second try's dual barrier starts at these many times the first try's weight (`dual.central_point`), all
+tried at once, the first that ends converged kept: nearer the optimum, past the far-out part of the path where
+float32's first try can stop. On the 7 lanes of 10,000 float32 `plastic_cup` problems that a first try left
+uncertified, 100× certified 6, 300× 5, 1,000× to 10,000× all 7, 100,000× none (a start too near the cone's
+boundary); on the 20,000 lanes of `benchmarks/score.py`'s lifting, 1,000× left 3 uncertified, 10,000× 5 and
+300× 3, but 1 of the three together."""
 
 SECOND_TRY_EXTRA_STEPS = 12
 """A second try's dual barrier steps beyond `SolverOptions.dual_steps` (its start is not central)."""
@@ -916,7 +918,7 @@ def solve_min_force(problem: GraspProblem, options: SolverOptions = SolverOption
 
     ``second_try`` (dual method only): for a lane the first try left `UNCERTIFIED` (float32's barrier can
     stop far from the optimum, or where a held wrench and one just beyond the grasp look alike), the barrier
-    from nearer the optimum (`SECOND_TRY_START_WEIGHT`) and the polish in both of the slack's states.
+    from nearer the optimum (`SECOND_TRY_START_WEIGHTS`) and the polish in both of the slack's states.
     `batching.solve_flat` gives such lanes a second try within a fixed budget per batch."""
     _check_single(problem, "solve_min_force")
     conic, length, scale, friction_map = _conic_form(problem, options)
@@ -925,23 +927,49 @@ def solve_min_force(problem: GraspProblem, options: SolverOptions = SolverOption
     return _solve(problem, options, conic, length, scale, friction_map)
 
 
+class _DualTry(NamedTuple):
+    """One dual-method answer before `_report` (non-dimensional)."""
+
+    x: jax.Array  # (N, 7) contact blocks
+    slack: jax.Array  # (6,)
+    u: jax.Array  # (6,) the equilibrium's multiplier, prices b = −t̂
+    gap: jax.Array  # ()
+    code: jax.Array  # () CONVERGED or UNCERTIFIED
+    resisted: jax.Array  # ()
+
+
 def _solve_dual(problem: GraspProblem, options: SolverOptions, conic: _Conic, length, scale,
                 friction_map, second_try: bool = False) -> SolverResult:
     """`solve_min_force` by the dual method: the dual barrier (`jaxwork.dual`) to near the optimum, then the
-    exact optimum by `jaxwork.polish` where the wrench is held; reported as `_solve` reports its answer."""
+    exact optimum by `jaxwork.polish` where the wrench is held; reported as `_solve` reports its answer. A
+    second try runs from each of `SECOND_TRY_START_WEIGHTS` (vmapped) and keeps the first that converged."""
     dtype = conic.B.dtype
     program = dual.DualProblem(conic.B, conic.b, conic.f_max, conic.rho)
     steps = options.dual_steps_for(dtype)
+    if second_try:
+        steps = steps + SECOND_TRY_EXTRA_STEPS
+        tries = jax.vmap(lambda weight: _dual_try(problem, program, options, steps, weight, True))(
+            jnp.asarray(SECOND_TRY_START_WEIGHTS, dtype))
+        answer = jax.tree.map(lambda x: x[jnp.argmax(tries.code == CONVERGED)], tries)
+    else:
+        answer = _dual_try(problem, program, options, steps, 1.0, False)
+    # The dual's u prices b = −t̂, so ∂ΣF̂/∂t̂ = −u.
+    return _report(problem, options, conic, length, scale, friction_map, answer.x, answer.slack, 1.0, -answer.u,
+                   answer.gap, jnp.asarray(steps, jnp.int32), answer.code, resisted=answer.resisted)
+
+
+def _dual_try(problem: GraspProblem, program: dual.DualProblem, options: SolverOptions, steps: int, start_weight,
+              both_states: bool) -> _DualTry:
+    """The barrier's path from ``start_weight`` (`dual.solve`), then the polish: in both of the slack's states
+    where ``both_states`` (a second try: one traced polish, vmapped over the states), else in the one the
+    barrier suggests."""
+    dtype = program.b.dtype
     tolerance = options.resisted_tolerance_for(dtype)
-    # A second try: the barrier's path from nearer the optimum (past where float32's first can stop), and the
-    # polish in both of the slack's states (one traced polish, vmapped over the states tried).
-    start_weight = SECOND_TRY_START_WEIGHT if second_try else 1.0
-    steps = steps + SECOND_TRY_EXTRA_STEPS if second_try else steps
     sol = dual.solve(program, options.smoothing_for(dtype), steps, start_weight)
     barrier_slack = safe_norm(sol.slack)
     held = barrier_slack <= tolerance
     used_slack = jnp.maximum(barrier_slack, tolerance)
-    if second_try:  # both of the slack's states
+    if both_states:
         sigmas = jnp.stack([jnp.zeros_like(used_slack), used_slack])
     else:  # used where the barrier leaves slack, or where its price sits near the ball (float32's barrier
         # can stop with a marginal wrench's slack still small)
@@ -954,14 +982,10 @@ def _solve_dual(problem: GraspProblem, options: SolverOptions, conic: _Conic, le
     # barrier's slack at its central point; a lane with neither counts as not resisted.
     unholdable = ~held & sol.centred
     use = exact.certified
-    x = jnp.where(use, exact.x, sol.x)
-    slack = jnp.where(use, exact.slack, sol.slack)
-    # The dual's u prices b = −t̂, so ∂ΣF̂/∂t̂ = −u.
-    u = jnp.where(use, exact.u, sol.u)
-    gap = jnp.where(use, jnp.abs(exact.gap), sol.gap)
-    code = jnp.where(use | unholdable, CONVERGED, UNCERTIFIED)
-    return _report(problem, options, conic, length, scale, friction_map, x, slack, 1.0, -u, gap,
-                   jnp.asarray(steps, jnp.int32), code, resisted=use & (safe_norm(exact.slack) <= tolerance))
+    return _DualTry(x=jnp.where(use, exact.x, sol.x), slack=jnp.where(use, exact.slack, sol.slack),
+                    u=jnp.where(use, exact.u, sol.u), gap=jnp.where(use, jnp.abs(exact.gap), sol.gap),
+                    code=jnp.where(use | unholdable, CONVERGED, UNCERTIFIED),
+                    resisted=use & (safe_norm(exact.slack) <= tolerance))
 
 
 def _concrete(value):
