@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import disk_problem, lift_total
+from helpers import disk_problem, lift_total, solve_one
 from jax.test_util import check_grads
 
 from jaxwork import solver
@@ -22,6 +22,11 @@ from jaxwork.solver import CONVERGED, UNCERTIFIED, GraspProblem, Result, SolverO
 DUAL = SolverOptions(method="dual")
 PRIMAL_DUAL = SolverOptions(method="primal-dual")
 GRAVITY = ((0.0, 0.0, -1.0), (0.0, -0.7071, -0.7071))
+
+
+force_gradient = jax.jit(jax.grad(lambda t, p: solve_min_force(GraspProblem(**{**vars(p), "disturbance": t}),
+                                                               DUAL).total_force))
+"""``∂ΣF/∂t`` of one dual solve, compiled once (eager, each test compiled its primitives anew)."""
 
 
 def _solve(problems, options=DUAL):
@@ -71,14 +76,14 @@ def test_swapping_the_contacts_changes_nothing(problems):
 
 
 def test_zero_disturbance_needs_no_force_and_is_certified():
-    res = solve_min_force(disk_problem(disturbance=(0.0,) * 6), DUAL)
+    res = solve_one(disk_problem(disturbance=(0.0,) * 6), DUAL)
     assert bool(res.resisted) and int(res.result) == CONVERGED
     assert float(res.total_force) <= 1e-9
 
 
 def test_dual_lifts_the_two_disk_box_with_the_analytic_force():
     for offset in (0.0, 0.02):
-        res = solve_min_force(disk_problem(offset), DUAL)
+        res = solve_one(disk_problem(offset), DUAL)
         assert bool(res.resisted)
         np.testing.assert_allclose(float(res.total_force), lift_total(offset), rtol=1e-5)
 
@@ -106,13 +111,11 @@ def test_a_missing_contact_and_an_unholdable_wrench_give_no_nan():
     missing = disk_problem(valid=(True, False))
     heavy = disk_problem(disturbance=(0.0, 0.0, -200 * 0.3 * 9.81, 0.0, 0.0, 0.0))
     for problem in (missing, heavy):
-        res = solve_min_force(problem, DUAL)
+        res = solve_one(problem, DUAL)
         assert not bool(res.resisted)
         assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(res) if jnp.issubdtype(x.dtype, jnp.inexact))
-        grad = jax.grad(lambda t, p=problem: solve_min_force(
-            GraspProblem(**{**vars(p), "disturbance": t}), DUAL).total_force)(problem.disturbance)
-        assert bool(jnp.all(jnp.isfinite(grad)))
-    assert float(solve_min_force(missing, DUAL).forces[1]) == 0.0
+        assert bool(jnp.all(jnp.isfinite(force_gradient(problem.disturbance, problem))))
+    assert float(solve_one(missing, DUAL).forces[1]) == 0.0
 
 
 def test_float32_decides_as_clarabel_and_its_forces_agree_to_1e_3(problems):

@@ -299,7 +299,7 @@ def with_pressure(patch, raw):
     return dataclasses.replace(patch, weights=pressure / jnp.where(total > 0, total, 1.0))
 
 
-@pytest.mark.parametrize("group_size", [16, 64])
+@pytest.mark.parametrize("group_size", [16, pytest.param(64, marks=pytest.mark.slow)])
 def test_batch_friction_wrenches_equal_the_per_patch_ones_in_value_and_gradient(group_size):
     # 150 patches: groups of every budget, and a last group padded (150 is no multiple of either size).
     patch, raw = random_patches(150)

@@ -47,6 +47,7 @@ def _with_bad_grasps(grasps):
     return jw.Grasp(jaxlie.SE3(jnp.asarray(params, jnp.float32)), jnp.asarray(widths, jnp.float32))
 
 
+@pytest.mark.slow  # the fast tier checks the whole chain's gradient in test_solver (compiles 40 s)
 def test_gradients_of_the_whole_chain_pass_check_grads_in_float64(cup, sampled):
     """Pose → perturbed REACH patches → friction fit → implicit min-force gradients → work and slack.
 

@@ -494,7 +494,10 @@ def _check_grads_on(cup_data, row, options, eps):
     check_grads(f, args, order=1, modes=["rev"], eps=eps, atol=1e-4, rtol=1e-4)
 
 
-@pytest.mark.parametrize("options", [ELLIPSOID, LINEARIZED], ids=["ellipsoid", "linearized"])
+# The exact model's gradients are checked in the fast tier by test_dual (check_grads, and against the
+# primal-dual method) and near the boundary below; its sweep here is slow.
+@pytest.mark.parametrize("options", [pytest.param(ELLIPSOID, marks=pytest.mark.slow), LINEARIZED],
+                         ids=["ellipsoid", "linearized"])
 def test_gradients_match_finite_differences(cup_data, cup_results, options):
     """Three feasible grasps well inside their feasible sets."""
     for row in _instances(cup_results, 3):
