@@ -2,9 +2,10 @@
 
     jaxwork demo [--grasps N] [--figure FILE.png] [--seed S]
     jaxwork score MESH [--stiffness FILE] [--mass KG] [--task lift|lift-rotate] [--grasps N | --grasps-file FILE]
-                  [--friction MU] [--perturbations K] [--seed S] [--out FILE.json|.csv|.npz] [--figure FILE.png]
+                  [--friction MU] [--perturbations K] [--seed S] [--work-forces minimal|applied]
+                  [--out FILE.json|.csv|.npz] [--figure FILE.png]
     jaxwork refine MESH [--stiffness FILE] [--mass KG] [--task lift|lift-rotate] [--grasps N | --grasps-file FILE]
-                   [--steps S] [--learning-rate LR] [--objective work|force|exact_work] [--friction MU]
+                   [--steps S] [--learning-rate LR] [--objective work|force|exact_work|applied_work] [--friction MU]
                    [--perturbations K] [--seed S] [--out FILE.json|.csv|.npz] [--figure FILE.png]
     jaxwork patches [MESH] [--stiffness FILE] [--mass KG] [--grasps N] [--friction MU] [--seed S] [--out FILE]
     jaxwork batch MANIFEST --out DIR [--dtype float32|float64] [--ray ADDRESS|local] [--ray-workers N]
@@ -34,6 +35,8 @@ import numpy as np
 from ._io import atomic_open
 from .arguments import OneLineParser, non_negative_int, output_path, positive
 from .errors import JaxworkError
+from .metrics import WORK_FORCES
+from .refinement import OBJECTIVES
 from .runtime import synchronous_cpu_dispatch, use_compilation_cache, use_cpu_cores
 
 
@@ -60,6 +63,9 @@ def _parser() -> argparse.ArgumentParser:
     score.add_argument("--friction", type=positive(float), default=0.5, help="friction coefficient (0.5)")
     score.add_argument("--perturbations", type=non_negative_int, default=20, help="pose perturbations K (20)")
     score.add_argument("--seed", type=int, default=0, help="sampling and perturbation seed (default 0)")
+    score.add_argument("--work-forces", choices=WORK_FORCES, default="minimal",
+                       help="whose work q_w measures: the minimal forces (the paper, default) or the forces the jaws "
+                            "apply, each at least the gripper's least force (20 N)")
     score.add_argument("--out", help="write the per-grasp table (.json, .csv or .npz)")
     score.add_argument("--figure", help="write the figure (.png)")
 
@@ -71,7 +77,7 @@ def _parser() -> argparse.ArgumentParser:
     refine.add_argument("--exploration", type=positive(float, zero_allowed=True), default=1.0,
                         help="exploration noise added to each step, in units of refine.EXPLORATION_STD (6 mm and "
                              "0.1 rad per axis; default 1; 0: plain gradient steps)")
-    refine.add_argument("--objective", choices=("work", "force", "exact_work"), default="work",
+    refine.add_argument("--objective", choices=OBJECTIVES, default="work",
                         help="what to minimise under the slack penalty (default work)")
     refine.add_argument("--friction", type=positive(float), default=0.5, help="friction coefficient (0.5)")
     refine.add_argument("--perturbations", type=positive(int), default=20, help="pose perturbations K (20)")
@@ -309,7 +315,8 @@ def score_command(args) -> int:
     from .scoring import score
 
     obj, grasps, task = _object_grasps_task(args)
-    scores = score(obj, grasps, task, friction=args.friction, num_perturbations=args.perturbations, seed=args.seed)
+    scores = score(obj, grasps, task, friction=args.friction, num_perturbations=args.perturbations, seed=args.seed,
+                   work_forces=args.work_forces)
     _print_best(scores, f"{obj.name}, {task.name}")
     if args.out:
         scores.save(args.out)

@@ -56,9 +56,21 @@ DEFAULT_DATASET = Path(__file__).parent / "data" / "sim_trials"
 """The dataset `load_dataset` reads when given no path."""
 
 METRICS = ("q_r", "q_f", "q_w")
+"""The paper's quality metrics, in its column order."""
+
+VARIANTS = ("q_w_applied", "applied_work")
+"""Predictors beside the paper's: ``q_w_applied``, q_w over the applied-force work ``W_a``
+(``score(..., work_forces="applied")``, `metrics.applied_forces`); ``applied_work``, ``1 / E[W_a]`` (1/J) over
+the resisted perturbations alone (less work predicts success)."""
+
+BASELINES = ("stiffness",)
+"""``stiffness``: the harmonic mean of the map's stiffness at the two nominal contacts (N/m), no mechanics."""
+
+PREDICTORS = (*METRICS, *VARIANTS, *BASELINES)
+"""Every column `table` scores, when the scores hold it (the paper's three are required)."""
+
 DIAGNOSTICS = ("expected_work", "contact_stiffness")
 DEFAULT_SQUEEZE_FORCE = 20.0  # N per pad, the 2F-85's least and the paper's grasping force
-"""The quality metrics compared, in the paper's column order."""
 
 TASKS = ("lift", "lift-rotate")
 """Task names a trial may carry (`jaxwork.tasks.Task.named`)."""
@@ -94,6 +106,22 @@ class Dataset:
     def labels(self) -> np.ndarray:
         """``success`` of every row, ``(n,)`` bool."""
         return np.array([bool(row["success"]) for row in self.rows], dtype=bool)
+
+    def planned_grasps(self) -> np.ndarray:
+        """The planned grasp of every row as an integer code ``(n,)``: rows of one object with the same planned
+        pose and opening (the repeated executions of one grasp, whatever the task) share it."""
+        keys = [(row["object"], tuple(row["T_object_gripper"]), row["width"]) for row in self.rows]
+        codes = {key: k for k, key in enumerate(dict.fromkeys(keys))}
+        return np.array([codes[key] for key in keys], dtype=np.int64)
+
+    def arms(self) -> list[str]:
+        """The arm of every row: its ``arm`` field, else its squeeze force (``"20 N"``; 20 N when absent)."""
+        def arm(row):
+            if row.get("arm"):
+                return str(row["arm"])
+            return f"{float(row.get('squeeze_force', DEFAULT_SQUEEZE_FORCE)):g} N"
+
+        return [arm(row) for row in self.rows]
 
 
 def load_dataset(path=None) -> Dataset:
@@ -199,8 +227,8 @@ def _load_object(objects_dir: Path, name: str, where: str):
 def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 0, dtype=jnp.float32,
                   max_force: float | None = None, progress: bool = True) -> dict[str, np.ndarray]:
     """q_r, q_f and q_w of every trial, ``{"q_r": (n,), "q_f": (n,), "q_w": (n,)}`` float64 aligned with
-    ``dataset.rows``, and two diagnostics: ``expected_work`` (J, the mean work over resisted perturbations)
-    and ``contact_stiffness`` (N/m, the harmonic mean of the map's stiffness at the two nominal contacts).
+    ``dataset.rows``, the `VARIANTS` and `BASELINES`, and two diagnostics: ``expected_work`` (J, the mean work
+    over resisted perturbations) and ``contact_stiffness`` (N/m, the same as ``stiffness``).
 
     Each object's distinct planned grasps (pose ``T_object_gripper``, opening, squeeze force) are scored
     once, for all the tasks its rows ask for, in one `jaxwork.score_tasks` call (contacts computed once;
@@ -209,7 +237,9 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 
     paper (§V: "F_max is the maximal grasp force used in the experiments"), the force the trial squeezed
     with (its ``squeeze_force``, 20 N when absent): a grasp needing more cannot hold, and ``F_max`` and
     ``W_max`` normalise q_f and q_w. Give ``max_force`` (N per jaw) to score every trial with one gripper
-    instead (235 N: the 2F-85's rated maximum).
+    instead (235 N: the 2F-85's rated maximum). The gripper's least force (for ``W_a``) is 20 N, or the squeeze
+    force where that is lower. The variants come from a second scoring with ``work_forces="applied"`` (the
+    same perturbations, so the same contacts and verdicts).
     """
     import jaxlie
 
@@ -219,7 +249,7 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 
 
     if max_force is not None and not (np.isfinite(max_force) and max_force > 0):
         raise JaxworkError(f"max_force must be a positive force (N), got {max_force}.")
-    out = {metric: np.full(len(dataset.rows), np.nan) for metric in (*METRICS, *DIAGNOSTICS)}
+    out = {metric: np.full(len(dataset.rows), np.nan) for metric in (*PREDICTORS, *DIAGNOSTICS)}
     groups: dict[tuple[str, float], list[int]] = {}
     for i, row in enumerate(dataset.rows):
         force = float(row.get("squeeze_force", DEFAULT_SQUEEZE_FORCE)) if max_force is None else max_force
@@ -233,17 +263,21 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 
         params = np.array([key[0] for key in unique], dtype=np.float64)
         width = np.array([key[1] for key in unique], dtype=np.float64)
         grasps = Grasp(jaxlie.SE3(jnp.asarray(params, dtype)), jnp.asarray(width, dtype))
-        scored = score_tasks(dataset.objects[name], grasps, [Task.named(t) for t in tasks],
-                             friction=dataset.friction[name], gripper=gripper, num_perturbations=num_perturbations,
-                             seed=seed, dtype=dtype, progress=progress)
+        scored, applied = (score_tasks(dataset.objects[name], grasps, [Task.named(t) for t in tasks],
+                                       friction=dataset.friction[name], gripper=gripper,
+                                       num_perturbations=num_perturbations, seed=seed, dtype=dtype,
+                                       progress=progress, work_forces=forces)
+                           for forces in ("minimal", "applied"))
         for task, scores in scored.items():
             rows = [i for i in index if dataset.rows[i]["task"] == task]
             at = np.array([where[keys[i]] for i in rows])
             for metric in METRICS:
                 out[metric][rows] = np.asarray(getattr(scores, metric), np.float64)[at]
+            out["q_w_applied"][rows] = np.asarray(applied[task].q_w, np.float64)[at]
+            out["applied_work"][rows] = 1.0 / np.asarray(applied[task].expected_work, np.float64)[at]
             out["expected_work"][rows] = np.asarray(scores.expected_work, np.float64)[at]
             stiffness = np.asarray(scores.contact_stiffness, np.float64)[at]
-            out["contact_stiffness"][rows] = 2.0 / np.sum(1.0 / stiffness, axis=-1)
+            out["contact_stiffness"][rows] = out["stiffness"][rows] = 2.0 / np.sum(1.0 / stiffness, axis=-1)
     return out
 
 
@@ -353,16 +387,32 @@ def best_threshold(scores, labels) -> float:
     return float(thresholds[tied[(len(tied) - 1) // 2]])
 
 
-def stratified_folds(labels, folds: int = 5, seed: int = 0) -> np.ndarray:
+def stratified_folds(labels, folds: int = 5, seed: int = 0, groups=None) -> np.ndarray:
     """Fold index ``(n,)`` of each row: successes and failures each shuffled (``seed``) and dealt in turn, so
     every fold holds about the same share of each class and the folds differ in size by at most one. With
-    fewer rows than ``folds``, every row is its own fold (leave-one-out)."""
+    fewer rows than ``folds``, every row is its own fold (leave-one-out).
+
+    With ``groups`` (an integer code per row, e.g. `Dataset.planned_grasps`) whole groups are dealt instead, so
+    that the repeated executions of one planned grasp never straddle training and test: groups shuffled, then
+    ordered by their success rate and dealt in turn (each fold gets groups of every rate); with fewer groups
+    than ``folds``, every group is its own fold."""
     labels = _as_labels(labels, "labels")
     if isinstance(folds, bool) or not isinstance(folds, int | np.integer) or folds < 2:
         raise JaxworkError(f"folds must be an integer >= 2, got {folds!r}.")
     n = len(labels)
-    k = min(int(folds), n)
     rng = np.random.default_rng(seed)
+    if groups is not None:
+        groups = np.asarray(groups)
+        if groups.shape != labels.shape:
+            raise JaxworkError(f"The groups {groups.shape} and labels {labels.shape} differ in shape.")
+        names, code = np.unique(groups, return_inverse=True)
+        rate = np.bincount(code, weights=labels, minlength=len(names)) / np.bincount(code, minlength=len(names))
+        shuffled = rng.permutation(len(names))
+        order = shuffled[np.argsort(rate[shuffled], kind="stable")]
+        group_fold = np.empty(len(names), dtype=np.int64)
+        group_fold[order] = np.arange(len(names)) % min(int(folds), len(names))
+        return group_fold[code]
+    k = min(int(folds), n)
     # Successes then failures, dealt round-robin: the failures carry on where the successes stopped.
     order = np.concatenate([rng.permutation(np.flatnonzero(labels)), rng.permutation(np.flatnonzero(~labels))])
     fold = np.empty(n, dtype=np.int64)
@@ -370,25 +420,53 @@ def stratified_folds(labels, folds: int = 5, seed: int = 0) -> np.ndarray:
     return fold
 
 
-def cross_validated_predictions(scores, labels, *, folds: int = 5, seed: int = 0) -> np.ndarray:
-    """Held-out predictions ``(n,)`` bool: for each fold of `stratified_folds`, the `best_threshold` of the
-    other folds' scores and labels applied to this fold's scores. No threshold ever sees the labels it
-    predicts (leave-one-out when there are fewer rows than folds).
+def cross_validated_predictions(scores, labels, *, folds: int = 5, seed: int = 0, groups=None) -> np.ndarray:
+    """Held-out predictions ``(n,)`` bool: for each fold of `stratified_folds` (whole ``groups`` per fold when
+    given), the `best_threshold` of the other folds' scores and labels applied to this fold's scores. No
+    threshold ever sees the labels it predicts (leave-one-out when there are fewer rows than folds).
 
     Raises:
-        JaxworkError: for fewer than two rows (nothing to train on), or bad inputs.
+        JaxworkError: for fewer than two rows or groups (nothing to train on), or bad inputs.
     """
     labels = _as_labels(labels, "labels")
     scores = _as_scores(scores, len(labels))
-    if len(labels) < 2:
-        raise JaxworkError(f"Cross-validation needs at least 2 trials, got {len(labels)}.")
-    fold = stratified_folds(labels, folds, seed)
+    if len(labels) < 2 or (groups is not None and len(np.unique(groups)) < 2):
+        raise JaxworkError(f"Cross-validation needs at least 2 trials (and 2 planned grasps), got {len(labels)}.")
+    fold = stratified_folds(labels, folds, seed, groups)
     predictions = np.zeros(len(labels), dtype=bool)
     for f in range(int(fold.max()) + 1):
         test = fold == f
         threshold = best_threshold(scores[~test], labels[~test])
         predictions[test] = scores[test] >= threshold
     return predictions
+
+
+BOOTSTRAP_RESAMPLES = 2000
+"""Resamples of `bootstrap_interval`."""
+
+
+def bootstrap_interval(labels, predictions, groups=None, *, level: float = 0.95,
+                       resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap interval of the `balanced_accuracy` of fixed ``predictions``: whole ``groups`` (one
+    code per row; default every row its own) drawn with replacement, as many as there are, ``resamples`` times
+    (``seed``). The repeats of a planned grasp are not independent trials, so they are resampled together.
+    A resample without one class scores its rate of the other, as `balanced_accuracy` does."""
+    labels = _as_labels(labels, "labels")
+    predictions = _as_labels(predictions, "predictions")
+    if labels.shape != predictions.shape or labels.size == 0:
+        raise JaxworkError("The bootstrap needs labels and predictions of one non-empty shape.")
+    code = np.unique(np.arange(len(labels)) if groups is None else np.asarray(groups), return_inverse=True)[1]
+    count = lambda mask: np.bincount(code, weights=mask, minlength=code.max() + 1)  # noqa: E731
+    per_group = np.stack([count(labels & predictions), count(labels), count(~labels & ~predictions), count(~labels)])
+    draws = np.random.default_rng(seed).multinomial(per_group.shape[1], np.full(per_group.shape[1],
+                                                                               1.0 / per_group.shape[1]), resamples)
+    true_pos, pos, true_neg, neg = (draws @ per_group.T).T  # (R,) each
+    rates = np.stack([np.where(pos > 0, true_pos / np.maximum(pos, 1), np.nan),
+                      np.where(neg > 0, true_neg / np.maximum(neg, 1), np.nan)])
+    accuracy = np.nanmean(rates, axis=0)
+    tail = 50 * (1 - level)
+    low, high = np.percentile(accuracy, [tail, 100 - tail])
+    return float(low), float(high)
 
 
 def roc_curve(scores, labels) -> tuple[np.ndarray, np.ndarray]:
@@ -418,62 +496,108 @@ def roc_auc(scores, labels) -> float:
 
 
 def table(dataset: Dataset, scores: dict, *, folds: int = 5, seed: int = 0) -> list[dict]:
-    """Balanced accuracies of q_r, q_f and q_w, each cross-validated (`cross_validated_predictions`)
-    **within** a group of trials, so every group gets its own thresholds, as each cell of the paper's Table I.
+    """Balanced accuracies of every predictor (`PREDICTORS`: the paper's q_r, q_f, q_w and the others the
+    scores hold), each cross-validated (`cross_validated_predictions`) **within** a group of trials, so every
+    group gets its own thresholds, as each cell of the paper's Table I; folds hold whole planned grasps
+    (`Dataset.planned_grasps`), so repeats never straddle training and test.
 
     Groups, in this order: each (object, task) cell (``"plastic_cup/lift"``), each object (``"plastic_cup"``,
-    both tasks), each task (``"lift"``, all objects) and ``"all"``. A record holds ``group``, ``kind``
-    (``"cell"``, ``"object"``, ``"task"`` or ``"all"``), ``object`` and ``task`` (None where pooled),
-    ``trials``, ``successes`` and ``q_r``, ``q_f``, ``q_w`` in [0, 1]; a group of one trial cannot be
-    cross-validated and gets NaN.
+    both tasks), each task (``"lift"``, all objects), each arm when there are several (`Dataset.arms`) and
+    ``"all"``; then, with several objects, **leave-one-object-out** records (kind ``"loo"``): each object's trials
+    predicted by thresholds fitted on every other object's (``"loo:NAME"``), and all of those predictions
+    together (``"loo:all"``). A record holds ``group``, ``kind`` (``"cell"``, ``"object"``, ``"task"``,
+    ``"arm"``, ``"all"`` or ``"loo"``), ``object``, ``task`` and ``arm`` (None where pooled), ``trials``,
+    ``successes``, each predictor's balanced accuracy in [0, 1] and its 95 % interval ``PREDICTOR_ci``
+    (`bootstrap_interval` over planned grasps, ``[low, high]``); a group of fewer than two planned grasps cannot
+    be cross-validated and gets NaN.
     """
     checked = {}
     for metric in METRICS:
         if metric not in scores:
             raise JaxworkError(f"The scores lack {metric}.")
+    for metric in _columns(scores):
         checked[metric] = _as_scores(scores[metric], len(dataset.rows))
     labels = dataset.labels()
+    planned = dataset.planned_grasps()
     objects = list(dict.fromkeys(row["object"] for row in dataset.rows))
     tasks = [t for t in TASKS if any(row["task"] == t for row in dataset.rows)]
+    arms = list(dict.fromkeys(dataset.arms()))
     of_object = np.array([row["object"] for row in dataset.rows])
     of_task = np.array([row["task"] for row in dataset.rows])
+    of_arm = np.array(dataset.arms())
 
-    groups = [(f"{name}/{task}", "cell", name, task, index) for (name, task), index in _cells(dataset).items()]
-    groups += [(name, "object", name, None, np.flatnonzero(of_object == name)) for name in objects]
-    groups += [(task, "task", None, task, np.flatnonzero(of_task == task)) for task in tasks]
-    groups.append(("all", "all", None, None, np.arange(len(labels))))
+    groups = [(f"{name}/{task}", "cell", name, task, None, index) for (name, task), index in _cells(dataset).items()]
+    groups += [(name, "object", name, None, None, np.flatnonzero(of_object == name)) for name in objects]
+    groups += [(task, "task", None, task, None, np.flatnonzero(of_task == task)) for task in tasks]
+    if len(arms) > 1:
+        groups += [(f"arm:{arm}", "arm", None, None, arm, np.flatnonzero(of_arm == arm)) for arm in arms]
+    groups.append(("all", "all", None, None, None, np.arange(len(labels))))
+
+    def record_of(group, kind, name, task, arm, index, predict):
+        record = {"group": group, "kind": kind, "object": name, "task": task, "arm": arm, "trials": int(len(index)),
+                  "successes": int(labels[index].sum())}
+        for metric in checked:
+            predicted = predict(metric)
+            if predicted is None:
+                record[metric], record[f"{metric}_ci"] = float("nan"), [float("nan")] * 2
+                continue
+            record[metric] = balanced_accuracy(labels[index], predicted)
+            record[f"{metric}_ci"] = list(bootstrap_interval(labels[index], predicted, planned[index], seed=seed))
+        return record
 
     records = []
-    for group, kind, name, task, index in groups:
-        record = {"group": group, "kind": kind, "object": name, "task": task, "trials": int(len(index)),
-                  "successes": int(labels[index].sum())}
-        for metric in METRICS:
-            if len(index) < 2:
-                record[metric] = float("nan")
-                continue
-            predicted = cross_validated_predictions(checked[metric][index], labels[index], folds=folds, seed=seed)
-            record[metric] = balanced_accuracy(labels[index], predicted)
-        records.append(record)
+    for group, kind, name, task, arm, index in groups:
+        def within(metric, index=index):
+            if len(np.unique(planned[index])) < 2:
+                return None
+            return cross_validated_predictions(checked[metric][index], labels[index], folds=folds, seed=seed,
+                                               groups=planned[index])
+
+        records.append(record_of(group, kind, name, task, arm, index, within))
+    if len(objects) > 1:
+        held_out = {metric: np.zeros(len(labels), dtype=bool) for metric in checked}
+        for metric in checked:
+            for name in objects:
+                test = of_object == name
+                threshold = best_threshold(checked[metric][~test], labels[~test])
+                held_out[metric][test] = checked[metric][test] >= threshold
+        for name in objects:
+            index = np.flatnonzero(of_object == name)
+            records.append(record_of(f"loo:{name}", "loo", name, None, None, index,
+                                     lambda metric, index=index: held_out[metric][index]))
+        records.append(record_of("loo:all", "loo", None, None, None, np.arange(len(labels)),
+                                 lambda metric: held_out[metric]))
     return records
+
+
+def _columns(scores) -> list[str]:
+    """The `PREDICTORS` present in ``scores`` (a dict of columns, or a `table` record), in their order."""
+    return [metric for metric in PREDICTORS if metric in scores]
 
 
 def format_table(records: list[dict]) -> str:
     """A markdown table like the paper's Table I: a row per group with its trials and successes, a column per
-    metric with the balanced accuracy; the best metric of each row in bold (all tied ones), n/a for NaN."""
-    lines = ["| group | trials | successes | " + " | ".join(METRICS) + " |",
-             "|---|---:|---:|" + "---:|" * len(METRICS)]
+    predictor with the balanced accuracy (and its 95 % interval where the record has one); the best of each row
+    in bold (all tied ones), n/a for NaN."""
+    columns = _columns(records[0]) if records else list(METRICS)
+    lines = ["| group | trials | successes | " + " | ".join(columns) + " |",
+             "|---|---:|---:|" + "---:|" * len(columns)]
     for record in records:
-        values = [record[metric] for metric in METRICS]
+        values = [record[metric] for metric in columns]
         finite = [v for v in values if v is not None and math.isfinite(v)]
         best = max(finite) if finite else None
         cells = []
-        for v in values:
+        for metric, v in zip(columns, values, strict=True):
             if v is None or not math.isfinite(v):
                 cells.append("n/a")
-            else:
-                text = f"{v:.3f}"
-                # Bold only a best that stands out: a row of equal accuracies has no winner.
-                cells.append(f"**{text}**" if best is not None and len(set(finite)) > 1 and v == best else text)
+                continue
+            text = f"{v:.3f}"
+            # Bold only a best that stands out: a row of equal accuracies has no winner.
+            text = f"**{text}**" if best is not None and len(set(finite)) > 1 and v == best else text
+            low, high = record.get(f"{metric}_ci") or (None, None)
+            if low is not None and high is not None and math.isfinite(low) and math.isfinite(high):
+                text += f" ({low:.2f}–{high:.2f})"
+            cells.append(text)
         lines.append(f"| {record['group']} | {record['trials']} | {record['successes']} | " + " | ".join(cells)
                      + " |")
     return "\n".join(lines)
@@ -553,7 +677,12 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _json_safe(record: dict) -> dict:
-    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in record.items()}
+    def safe(v):
+        if isinstance(v, list):
+            return [safe(x) for x in v]
+        return None if isinstance(v, float) and not math.isfinite(v) else v
+
+    return {k: safe(v) for k, v in record.items()}
 
 
 def main(argv=None) -> int:

@@ -16,6 +16,12 @@ jaw forces ``F_{k,t,j}`` and whether the disturbance is resisted, ``r_{k,t}``. W
   A grasp that needs more work than ``W_max`` scores 0 for that perturbation (the clip; it never binds in
   the paper's regime, where ``W ≪ W_max``).
 
+The paper's robot could squeeze no lighter than 20 N, "much larger than the planned force", which "causes large
+object deformations and false positives" (Discussion). The **applied-force work** (``work_forces="applied"`` in
+`scoring.score`) measures what the object then feels: each jaw presses with ``F_a = max(F_min, F_j)``, the
+gripper's least force or the minimal force, whichever is larger, and ``W_a = Σ_j F_a (F_a / s_j + ε)``; ``q_w``
+is then taken over ``W_a``.
+
 A perturbation that cannot resist the disturbance contributes 0 to all three. A task with several poses takes
 the lowest quality over its poses (the paper, "Simulation results"). Everything here is per grasp, batched
 with ``vmap``.
@@ -75,6 +81,23 @@ def work(forces: jax.Array, compliance: jax.Array, epsilon: float | jax.Array = 
     """``W = Σ_j F_j (F_j / s_j + ε)`` (J) over the last axis: ``forces (*, N)`` (N) and the compliance
     ``1 / s_j`` ``(*, N)`` (m/N; 0 for a rigid contact, so no division by a huge stiffness)."""
     return jnp.sum(forces * (forces * compliance + epsilon), axis=-1)
+
+
+WORK_FORCES = ("minimal", "applied")
+"""Whose work ``W`` is: the minimal forces' (the paper's Eq. 2) or the forces the jaws apply (`applied_forces`)."""
+
+
+def applied_forces(forces: jax.Array, least_force: float | jax.Array) -> jax.Array:
+    """``F_a = max(F_min, F_j)`` ``(*, N)``: what each jaw presses with when the gripper cannot squeeze below its
+    least force ``F_min`` (N; `gripper.ParallelJawGripper.min_force`, 20 N for the 2F-85)."""
+    return jnp.maximum(forces, least_force)
+
+
+def check_work_forces(work_forces: str) -> str:
+    """``work_forces`` if it names one of `WORK_FORCES`, else a `JaxworkError` in one sentence."""
+    if work_forces not in WORK_FORCES:
+        raise JaxworkError(f"Unknown work_forces {work_forces!r}; choose one of {', '.join(WORK_FORCES)}.")
+    return work_forces
 
 
 @jax.tree_util.register_dataclass

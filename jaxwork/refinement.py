@@ -23,7 +23,8 @@ reparameterised twists ``exp(τ_k)``, drawn once per run) and task pose ``t``,
     q̃_kt = 1 − W_kt / W_max − slack_weight · max(σ_kt − σ_tol, 0),
 
 where ``W_kt`` is the work of the minimal grasp forces (the paper's ``q_w`` numerator; ``objective="force"``
-takes ``ΣF / F_max``, ``"exact_work"`` the minimal work of `solver.solve_min_work`) and ``σ_kt`` the solver's
+takes ``ΣF / F_max``, ``"exact_work"`` the minimal work of `solver.solve_min_work`, ``"applied_work"`` the work
+of the forces the jaws apply, `metrics.applied_forces`) and ``σ_kt`` the solver's
 elastic slack (`solver.SolverResult.slack_fraction`, the unbalanced part of the disturbance; ``σ_tol`` its
 "resisted" tolerance): zero where the grasp holds, so ``q̃`` is then the paper's per-perturbation ``q_w``;
 where it cannot hold, the slack turns the paper's step down to 0 into a smooth penalty that points towards
@@ -74,14 +75,14 @@ from .errors import JaxworkError
 from .friction import sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper, sample_perturbations
 from .limit_surface import grasp_limit_surfaces
-from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, work
+from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, applied_forces, work
 from .runtime import CPU_COMPILER_OPTIONS
 from .sampling import check_grasps
 from .scoring import DEFAULT_PERTURBATIONS, ROTATION_STD, TRANSLATION_STD, Scores, score
 from .solver import SolverOptions
 from .tasks import Task
 
-OBJECTIVES = ("work", "force", "exact_work")
+OBJECTIVES = ("work", "force", "exact_work", "applied_work")
 POSE_REDUCTIONS = ("min", "softmin", "mean")
 
 TRANSLATION_UNIT = 1e-3
@@ -261,7 +262,10 @@ def grasp_shortfall(delta, result, compliance, setup: RefineSetup, config: Refin
     if config.objective == "force":
         cost = result.total_force / setup.max_total_force
     else:
-        cost = work(result.forces, compliance[:, None, :], setup.epsilon) / setup.max_work
+        forces = result.forces
+        if config.objective == "applied_work":
+            forces = applied_forces(forces, config.gripper.min_force)
+        cost = work(forces, compliance[:, None, :], setup.epsilon) / setup.max_work
     # Only slack beyond the solver's "resisted" tolerance counts: below it the barrier leaves a residue of
     # about the smoothing (~1e-4 in float32) that would drown the work differences of holding grasps.
     tolerance = config.solver_options.resisted_tolerance_for(cost.dtype)
@@ -496,7 +500,9 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
         num_perturbations: ``K``, the perturbations averaged over (default 20), drawn once from ``seed`` (with
             ``translation_std``, ``rotation_std``) and fixed for the run.
         objective: ``"work"`` (default, the paper's work of the minimal forces), ``"force"`` (minimal total
-            force) or ``"exact_work"`` (`solver.solve_min_work`, minimal work itself).
+            force), ``"exact_work"`` (`solver.solve_min_work`, minimal work itself) or ``"applied_work"`` (the
+            work of the forces the jaws apply, each at least ``gripper.min_force``: `metrics.applied_forces`;
+            the grasps are then re-scored with ``work_forces="applied"``).
         pose_reduction: ``"min"`` (default, as ``q_w``), ``"softmin"`` (with ``temperature``) or ``"mean"``
             over the task poses.
         slack_weight: price of the unbalanced fraction of the disturbance (default 1: a perturbation that
@@ -557,7 +563,8 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
     )
     score_options = dict(gripper=gripper, friction=friction, num_perturbations=num_perturbations,
                          translation_std=translation_std, rotation_std=rotation_std, solver_options=options,
-                         epsilon=epsilon, acquisition_force=acquisition_force, progress=False)
+                         epsilon=epsilon, acquisition_force=acquisition_force, progress=False,
+                         work_forces="applied" if objective == "applied_work" else "minimal")
     return RefinementProblem(obj=obj, task=task, config=config, setup=setup, exploration=float(exploration),
                              score_options=score_options)
 

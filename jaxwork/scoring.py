@@ -40,7 +40,16 @@ from .errors import JaxworkError
 from .friction import sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper, sample_perturbations
 from .limit_surface import batch_limit_surfaces
-from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, Qualities, grasp_qualities, work
+from .metrics import (
+    ACQUISITION_FORCE,
+    DEFAULT_EPSILON,
+    Normalization,
+    Qualities,
+    applied_forces,
+    check_work_forces,
+    grasp_qualities,
+    work,
+)
 from .runtime import CPU_COMPILER_OPTIONS
 from .solver import CONVERGED, MAX_ITERATIONS, SolverOptions
 from .tasks import Task
@@ -255,14 +264,17 @@ def _verdict(result):
 
 
 @jax.jit
-def _outcomes(result, compliance, epsilon, work_result=None):
+def _outcomes(result, compliance, epsilon, work_result=None, least_force=None):
     """Forces, work and verdicts ``(G·K, T, …)`` from the flat results and the compliance ``(G·K, 2)``; the
-    work is that of the minimal forces (the paper), or of ``work_result`` (`solve_min_work`) when given."""
+    work is that of the minimal forces (the paper), or of ``work_result`` (`solve_min_work`) when given, each
+    jaw's force raised to ``least_force`` (N) where given (`metrics.applied_forces`)."""
     def per_pair(tree):
         return jax.tree.map(lambda x: x.reshape((compliance.shape[0], -1) + x.shape[1:]), tree)
 
     result = per_pair(result)
     work_forces = result.forces if work_result is None else per_pair(work_result).forces
+    if least_force is not None:
+        work_forces = applied_forces(work_forces, least_force)
     return dict(forces=result.forces, total_force=result.total_force,
                 work=work(work_forces, compliance[:, None, :], epsilon),
                 resisted=_verdict(result), solver_result=result.result)
@@ -284,7 +296,7 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
                 num_twists: int = 128, solver_options: SolverOptions | None = None,
                 epsilon: float = DEFAULT_EPSILON, acquisition_force: float = ACQUISITION_FORCE, dtype=None,
                 chunk_size: int = 1024, progress: bool | None = None, exact_work: bool = False,
-                devices=None) -> dict[str, Scores]:
+                work_forces: str = "minimal", devices=None) -> dict[str, Scores]:
     """`score` for several tasks at once: the perturbed contacts are computed once and shared by all task
     poses (identical poses are solved once). Returns ``{task.name: Scores}`` in the order given (names must
     differ)."""
@@ -300,6 +312,7 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
         raise JaxworkError(f"num_perturbations must be non-negative, got {num_perturbations}.")
     if chunk_size < 1:
         raise JaxworkError(f"chunk_size must be positive, got {chunk_size}.")
+    applied = check_work_forces(work_forces) == "applied"
     gripper = gripper or ParallelJawGripper()
     options = solver_options or SolverOptions()
     grasps = as_grasp_batch(grasps, dtype)
@@ -328,6 +341,7 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
     com = jnp.asarray(obj.center_of_mass, dtype)
     mu = jnp.asarray(friction, dtype)
     max_force, epsilon_ = jnp.asarray(gripper.max_force, dtype), jnp.asarray(epsilon, dtype)
+    least_force = jnp.asarray(gripper.min_force, dtype) if applied else None
 
     pose_index = np.ravel(pose_index)
     task_poses = np.split(pose_index, np.cumsum([t.num_poses for t in tasks])[:-1])  # each task's columns
@@ -369,7 +383,8 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
         if exact_work:  # the convex minimal-work problem itself, per contact pair and task pose
             flat_compliance = jnp.repeat(contacts["compliance"], disturbances.shape[0], axis=0)
             work_result = _solve_in_two_passes(problems, options, flat_compliance, epsilon_)
-        out = _outcomes(_solve_in_two_passes(problems, options), contacts["compliance"], epsilon_, work_result)
+        out = _outcomes(_solve_in_two_passes(problems, options), contacts["compliance"], epsilon_, work_result,
+                        least_force)
         keep = per_chunk - short
         out = {k: v.reshape((per_chunk, K) + v.shape[1:]) for k, v in out.items()}
         # Each task's qualities per chunk, in the chunk's compiled shape (not once over all n, which would
@@ -411,6 +426,9 @@ def score(obj, grasps: Grasp, task: Task | str = "lift", **kwargs) -> Scores:
     and the qualities of `metrics` (``epsilon``, ``acquisition_force``). The work is that of the minimal-force
     solution, as in the paper; ``exact_work=True`` instead minimises the work itself (`solver.solve_min_work`,
     a second convex solve per problem, never more work), while ``q_f`` stays that of the minimal force.
+    ``work_forces="applied"`` takes the work of the forces the jaws apply, each at least the gripper's least
+    force ``gripper.min_force`` (`metrics.applied_forces`; the paper's robot squeezed at 20 N whatever the plan),
+    for ``work``, ``expected_work`` and ``q_w``; the default ``"minimal"`` is the paper's.
 
     Runs in chunks of about ``chunk_size`` grasp-perturbations (memory is bounded by the chunk, not by
     ``n``), in the grasps' dtype unless ``dtype`` is given (float32 is the fast choice; float64 needs

@@ -100,6 +100,46 @@ def test_stratified_folds_balance_classes_and_sizes_and_follow_the_seed():
     assert sorted(evaluate.stratified_folds(np.array([True, False, True]), 5)) == [0, 1, 2]
 
 
+def test_grouped_folds_keep_each_planned_grasp_whole_and_balance_the_rates():
+    rng = np.random.default_rng(2)
+    groups = np.repeat(np.arange(60), 5)  # 60 planned grasps, 5 executions each
+    labels = rng.random(300) < np.repeat(rng.random(60), 5)
+    fold = evaluate.stratified_folds(labels, 5, seed=1, groups=groups)
+    assert all(len(set(fold[groups == g])) == 1 for g in range(60))
+    assert np.bincount(fold).tolist() == [60] * 5  # 12 whole groups in each fold
+    rates = [labels[fold == f].mean() for f in range(5)]
+    assert max(rates) - min(rates) < 0.1 and np.array_equal(fold, evaluate.stratified_folds(labels, 5, 1, groups))
+    predicted = evaluate.cross_validated_predictions(rng.random(300), labels, folds=5, groups=groups)
+    assert predicted.shape == (300,)
+    with pytest.raises(JaxworkError, match="2 planned grasps"):
+        evaluate.cross_validated_predictions(rng.random(5), labels[:5], groups=np.zeros(5))
+
+
+def test_bootstrap_interval_covers_the_estimate_and_widens_for_repeated_trials():
+    rng = np.random.default_rng(3)
+    labels = rng.random(200) < 0.5
+    predictions = np.where(rng.random(200) < 0.8, labels, ~labels)  # 80 % right
+    estimate = evaluate.balanced_accuracy(labels, predictions)
+    low, high = evaluate.bootstrap_interval(labels, predictions, seed=0)
+    assert low < estimate < high and 0.05 < high - low < 0.2
+    assert evaluate.bootstrap_interval(labels, labels) == (1.0, 1.0)
+    # The same outcomes as 40 planned grasps repeated 5 times: fewer independent draws, a wider interval.
+    repeated = np.repeat(labels[:40], 5), np.repeat(predictions[:40], 5)
+    lo_rows, hi_rows = evaluate.bootstrap_interval(*repeated, seed=0)
+    lo_groups, hi_groups = evaluate.bootstrap_interval(*repeated, np.repeat(np.arange(40), 5), seed=0)
+    assert hi_groups - lo_groups > 1.5 * (hi_rows - lo_rows)
+
+
+def test_arms_are_groups_of_their_own(tmp_path, cup, grasps):
+    params, widths = grasps
+    rows = [trial(i, params[i], widths[i], success=i % 2, squeeze_force=(20.0, 5.0)[i // 4]) for i in range(8)]
+    dataset = evaluate.load_dataset(write_dataset(tmp_path / "d", cup, rows))
+    assert dataset.arms() == ["20 N"] * 4 + ["5 N"] * 4
+    scores = {m: np.linspace(0, 1, 8) for m in evaluate.METRICS}
+    by = {r["group"]: r for r in evaluate.table(dataset, scores)}
+    assert by["arm:20 N"]["trials"] == by["arm:5 N"]["trials"] == 4 and by["arm:5 N"]["arm"] == "5 N"
+
+
 def test_cross_validated_predictions_are_perfect_on_separable_data():
     scores, labels = _separable(200, seed=2)
     predicted = evaluate.cross_validated_predictions(scores, labels, folds=5, seed=0)
@@ -239,7 +279,9 @@ def two_objects_two_tasks(tmp_path_factory, cup, grasps):
     rows, q_f, q_w = [], [], []
     for i in range(40):
         obj, task, success = "ab"[i % 2], ("lift", "lift-rotate")[(i // 2) % 2], (i // 4) % 2 == 0
-        rows.append(trial(i, params[i % 8], widths[i % 8], obj=obj, task=task, success=success))
+        planned = np.array(params[i % 8], dtype=np.float64)
+        planned[4] += 1e-4 * i  # every trial its own planned grasp (folds hold whole planned grasps)
+        rows.append(trial(i, planned, widths[i % 8], obj=obj, task=task, success=success))
         if obj == "a":
             q_f.append(rng.uniform(0.85, 0.95) if success else rng.uniform(0.6, 0.7))
         else:
@@ -256,7 +298,8 @@ def test_table_has_every_group_with_its_counts_and_cross_validates_within_each(t
     labels = dataset.labels()
     records = evaluate.table(dataset, scores, folds=5, seed=0)
     groups = [r["group"] for r in records]
-    assert groups == ["a/lift", "a/lift-rotate", "b/lift", "b/lift-rotate", "a", "b", "lift", "lift-rotate", "all"]
+    assert groups == ["a/lift", "a/lift-rotate", "b/lift", "b/lift-rotate", "a", "b", "lift", "lift-rotate", "all",
+                      "loo:a", "loo:b", "loo:all"]
     by = {r["group"]: r for r in records}
     assert by["all"]["trials"] == 40 and by["all"]["successes"] == int(labels.sum()) == 20
     assert by["a"]["trials"] == 20 and by["a/lift"]["trials"] == 10 and by["lift-rotate"]["trials"] == 20
@@ -270,6 +313,15 @@ def test_table_has_every_group_with_its_counts_and_cross_validates_within_each(t
     for group in ("a/lift", "a/lift-rotate", "a", "b/lift", "b/lift-rotate", "b"):
         assert by[group]["q_f"] == 1.0
     assert 0.5 < by["all"]["q_f"] < 1.0 and 0.5 < by["lift"]["q_f"] < 1.0
+    # Leave one object out: q_f's threshold fitted on the other object calls all of a's trials successes and
+    # none of b's (balanced accuracy 0.5 each); q_w's one threshold fits both.
+    assert by["loo:a"]["q_f"] == by["loo:b"]["q_f"] == 0.5 and by["loo:all"]["q_w"] == 1.0
+    assert by["loo:a"]["kind"] == "loo" and by["loo:a"]["trials"] == 20 and by["loo:all"]["trials"] == 40
+    for record in records:  # every accuracy has its interval around it
+        for metric in evaluate.METRICS:
+            low, high = record[f"{metric}_ci"]
+            assert low <= record[metric] + 1e-12 and record[metric] <= high + 1e-12
+    assert by["all"]["q_w_ci"] == [1.0, 1.0] and by["all"]["q_f_ci"][0] < by["all"]["q_f"] < by["all"]["q_f_ci"][1]
 
 
 def test_format_table_is_markdown_with_counts_bold_best_and_na(two_objects_two_tasks):
@@ -279,7 +331,8 @@ def test_format_table_is_markdown_with_counts_bold_best_and_na(two_objects_two_t
                     "q_w": float("nan")})
     lines = evaluate.format_table(records).splitlines()
     assert lines[0] == "| group | trials | successes | q_r | q_f | q_w |" and len(lines) == 2 + len(records)
-    assert lines[-2].startswith("| all | 40 | 20 | 0.500 |") and lines[-2].endswith("| **1.000** |")
+    assert lines[-2].startswith("| loo:all | 40 | 20 | 0.500 (0.50–0.50) |")
+    assert lines[-2].endswith("| **1.000** (1.00–1.00) |")
     assert lines[-1] == "| single | 1 | 1 | n/a | n/a | n/a |"
 
 
@@ -330,7 +383,7 @@ def scored(tmp_path_factory, cup, grasps):
 
 def test_score_dataset_scatters_each_object_groups_scores_back_to_its_rows(scored):
     dataset, scores = scored
-    assert set(scores) == {"q_r", "q_f", "q_w", "expected_work", "contact_stiffness"}
+    assert set(scores) == {*evaluate.PREDICTORS, "expected_work", "contact_stiffness"}
     assert all(v.shape == (16,) for v in scores.values())
     for k, (name, friction) in enumerate((("cup", 0.5), ("heavy_cup", 0.3))):
         rows = dataset.rows[k::2]
@@ -345,6 +398,15 @@ def test_score_dataset_scatters_each_object_groups_scores_back_to_its_rows(score
             assert getattr(direct, metric).dtype == jnp.float32  # float32 grasps in, float32 scores out
             np.testing.assert_allclose(scores[metric][k::2], np.asarray(getattr(direct, metric)), atol=1e-6)
         assert direct.forces.dtype == direct.total_force.dtype == jnp.float32
+        # The variants: q_w over the applied-force work (a jaw presses with at least 20 N), and 1 / E[W_a].
+        applied = jaxwork.score(dataset.objects[name], g, "lift", friction=friction, num_perturbations=2, seed=0,
+                                gripper=gripper, progress=False, work_forces="applied")
+        np.testing.assert_allclose(scores["q_w_applied"][k::2], np.asarray(applied.q_w), atol=1e-6)
+        np.testing.assert_allclose(scores["applied_work"][k::2], 1 / np.asarray(applied.expected_work, np.float64),
+                                   rtol=1e-5)
+        assert np.all(np.asarray(applied.work) >= np.asarray(direct.work))
+        harmonic = 2 / np.sum(1 / np.asarray(direct.contact_stiffness, np.float64), axis=1)
+        np.testing.assert_allclose(scores["stiffness"][k::2], harmonic, rtol=1e-6)
     # The heavier, more slippery object needs more force: never a higher q_f.
     assert np.all(scores["q_f"][1::2] <= scores["q_f"][0::2] + 1e-6) and np.any(scores["q_f"][1::2] < 1)
 
@@ -358,7 +420,7 @@ def test_evaluate_command_prints_the_table_and_json_last_and_writes_the_roc(scor
     result = json.loads(out.strip().splitlines()[-1])
     assert result["skipped"] == 1 and result["dataset"] == str(dataset.path)
     expected = evaluate.table(dataset, scores)
-    assert result["table"] == expected and result["all"] == expected[-1]
+    assert result["table"] == expected and result["all"] == next(r for r in expected if r["group"] == "all")
     assert result["all"]["trials"] == 16 and result["all"]["successes"] == int(dataset.labels().sum())
     assert roc.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

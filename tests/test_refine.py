@@ -214,3 +214,20 @@ def test_flat_solve_keeps_each_grasp_perturbation_and_task_pose_apart(cup, sampl
                 np.testing.assert_allclose(result.slack_fraction[i, k, t], one.slack_fraction, rtol=rtol,
                                            atol=1e-12)
                 np.testing.assert_allclose(result.forces[i, k, t], one.forces, rtol=rtol, atol=1e-9)
+
+
+@pytest.mark.slow
+def test_applied_work_objective_counts_the_least_force(cup, sampled):
+    """``objective="applied_work"``: every jaw presses with at least the gripper's 20 N, far above what lifting
+    the cup needs, so the objective is below the paper's work objective on every grasp, by about the work of
+    20 N on each jaw, and finite."""
+    grasps = jax.tree.map(lambda x: jnp.asarray(x[:3], jnp.float64), sampled)
+    deltas = jnp.zeros((3, 6), jnp.float64)
+    values = {objective: np.asarray(jax.jit(jw.refinement_objective(
+        cup, grasps, "lift", num_perturbations=2, dtype=jnp.float64, objective=objective))(deltas))
+        for objective in ("work", "applied_work")}
+    assert np.all(np.isfinite(values["applied_work"]))
+    problem = jw.refinement_problem(cup, "lift", dtype=jnp.float64, num_perturbations=2)
+    stiffness = np.asarray(cup.stiffness.stiffness)
+    least = 2 * 20.0 * (20.0 / stiffness.max() + 1e-4) / float(problem.setup.max_work)  # the stiffest spot's
+    assert np.all(values["work"] - values["applied_work"] >= 0.9 * least)

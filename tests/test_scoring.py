@@ -45,6 +45,16 @@ def test_box_held_at_its_centre_needs_mg_over_mu(dtype):
     W = np.sum(forces * (forces / stiffness + 1e-4), axis=1)
     assert norm.max_work == pytest.approx(470.0 * (20.0 / np.min(np.asarray(box.stiffness.stiffness)) + 1e-4))
     np.testing.assert_allclose(s.q_w, 1 - W / norm.max_work, rtol=1e-5)
+    # The applied-force work: each jaw presses with at least the gripper's least force (20 N here, far above
+    # m g / 2μ), the same solves otherwise.
+    applied = jw.score(box, box_grasps(box, dtype), "lift", num_perturbations=0, friction=0.5, chunk_size=8,
+                       progress=False, work_forces="applied")
+    np.testing.assert_array_equal(applied.forces, s.forces)
+    assert np.all(forces < 20.0)
+    W_a = np.sum(20.0 * (20.0 / stiffness + 1e-4), axis=1)
+    np.testing.assert_allclose(np.asarray(applied.work, np.float64)[:, 0, 0], W_a, rtol=1e-5)
+    np.testing.assert_allclose(applied.q_w, 1 - W_a / norm.max_work, rtol=1e-5)
+    np.testing.assert_array_equal(applied.q_f, s.q_f)
 
 
 def test_a_grasp_that_misses_scores_zero_without_nan(cup, cup_grasps):
@@ -112,6 +122,8 @@ def test_nominal_only_and_bad_input(cup, cup_grasps):
         jw.score(cup, jax.tree.map(lambda x: x[:0], grasps), "lift")
     with pytest.raises(JaxworkError, match="NaN"):
         jw.score(cup, jw.Grasp(grasps.T_object_gripper, grasps.width.at[0].set(jnp.nan)), "lift")
+    with pytest.raises(JaxworkError, match="work_forces"):
+        jw.score(cup, grasps, "lift", work_forces="planned")
 
 
 @pytest.mark.parametrize("suffix", [".json", ".csv", ".npz"])
