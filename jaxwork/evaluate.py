@@ -63,8 +63,15 @@ VARIANTS = ("q_w_applied", "applied_work")
 (``score(..., work_forces="applied")``, `metrics.applied_forces`); ``applied_work``, ``1 / E[W_a]`` (1/J) over
 the resisted perturbations alone (less work predicts success)."""
 
-BASELINES = ("stiffness",)
-"""``stiffness``: the harmonic mean of the map's stiffness at the two nominal contacts (N/m), no mechanics."""
+BASELINES = ("stiffness", "intact")
+"""``stiffness``: the harmonic mean of the map's stiffness at the two nominal contacts (N/m), no mechanics;
+``intact``: the oracle's own ``intact`` flag of the trial (1 or 0, present when every row has it), a ceiling
+rather than a predictor: it knows whether the trial crushed, and only the drops are left to guess."""
+
+FAILURES = {"dropped": ("held", False), "crushed": ("intact", False), "not_recovered": ("recovered", False),
+            "spilled": ("spilled", True)}
+"""The failure mix `table` counts: a failure mode -> the trial field and the value that marks it (a trial may
+fail in several ways; rows without the field count in none)."""
 
 PREDICTORS = (*METRICS, *VARIANTS, *BASELINES)
 """Every column `table` scores, when the scores hold it (the paper's three are required)."""
@@ -238,8 +245,9 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 
     with (its ``squeeze_force``, 20 N when absent): a grasp needing more cannot hold, and ``F_max`` and
     ``W_max`` normalise q_f and q_w. Give ``max_force`` (N per jaw) to score every trial with one gripper
     instead (235 N: the 2F-85's rated maximum). The gripper's least force (for ``W_a``) is 20 N, or the squeeze
-    force where that is lower. The variants come from a second scoring with ``work_forces="applied"`` (the
-    same perturbations, so the same contacts and verdicts).
+    force where that is lower. A row with ``force_range`` ``[least, most]`` (N per jaw; the planned-force arm's
+    gripper, `jaxwork.sim.runner.PLANNED_RANGE`) is scored with that gripper instead. The variants come from a
+    second scoring with ``work_forces="applied"`` (the same perturbations, so the same contacts and verdicts).
     """
     import jaxlie
 
@@ -250,16 +258,22 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 
     if max_force is not None and not (np.isfinite(max_force) and max_force > 0):
         raise JaxworkError(f"max_force must be a positive force (N), got {max_force}.")
     out = {metric: np.full(len(dataset.rows), np.nan) for metric in (*PREDICTORS, *DIAGNOSTICS)}
-    groups: dict[tuple[str, float], list[int]] = {}
+    groups: dict[tuple[str, float, float], list[int]] = {}
     for i, row in enumerate(dataset.rows):
-        force = float(row.get("squeeze_force", DEFAULT_SQUEEZE_FORCE)) if max_force is None else max_force
-        groups.setdefault((row["object"], force), []).append(i)
-    for (name, force), index in groups.items():
+        if max_force is not None:
+            low, high = min(20.0, max_force), max_force
+        elif row.get("force_range"):
+            low, high = map(float, row["force_range"])
+        else:
+            high = float(row.get("squeeze_force", DEFAULT_SQUEEZE_FORCE))
+            low = min(20.0, high)
+        groups.setdefault((row["object"], low, high), []).append(i)
+    for (name, low, high), index in groups.items():
         keys = {i: (tuple(dataset.rows[i]["T_object_gripper"]), dataset.rows[i]["width"]) for i in index}
         unique = list(dict.fromkeys(keys.values()))
         where = {key: k for k, key in enumerate(unique)}
         tasks = [t for t in TASKS if any(dataset.rows[i]["task"] == t for i in index)]
-        gripper = ParallelJawGripper(min_force=min(20.0, force), max_force=force)
+        gripper = ParallelJawGripper(min_force=low, max_force=high)
         params = np.array([key[0] for key in unique], dtype=np.float64)
         width = np.array([key[1] for key in unique], dtype=np.float64)
         grasps = Grasp(jaxlie.SE3(jnp.asarray(params, dtype)), jnp.asarray(width, dtype))
@@ -278,6 +292,10 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 
             out["expected_work"][rows] = np.asarray(scores.expected_work, np.float64)[at]
             stiffness = np.asarray(scores.contact_stiffness, np.float64)[at]
             out["contact_stiffness"][rows] = out["stiffness"][rows] = 2.0 / np.sum(1.0 / stiffness, axis=-1)
+    if all("intact" in row for row in dataset.rows):
+        out["intact"] = np.array([float(bool(row["intact"])) for row in dataset.rows])
+    else:
+        del out["intact"]
     return out
 
 
@@ -507,8 +525,8 @@ def table(dataset: Dataset, scores: dict, *, folds: int = 5, seed: int = 0) -> l
     predicted by thresholds fitted on every other object's (``"loo:NAME"``), and all of those predictions
     together (``"loo:all"``). A record holds ``group``, ``kind`` (``"cell"``, ``"object"``, ``"task"``,
     ``"arm"``, ``"all"`` or ``"loo"``), ``object``, ``task`` and ``arm`` (None where pooled), ``trials``,
-    ``successes``, each predictor's balanced accuracy in [0, 1] and its 95 % interval ``PREDICTOR_ci``
-    (`bootstrap_interval` over planned grasps, ``[low, high]``); a group of fewer than two planned grasps cannot
+    ``successes``, the failure mix (a count per `FAILURES` mode), each predictor's balanced accuracy in [0, 1]
+    and its 95 % interval ``PREDICTOR_ci`` (`bootstrap_interval` over planned grasps, ``[low, high]``); a group of fewer than two planned grasps cannot
     be cross-validated and gets NaN.
     """
     checked = {}
@@ -536,6 +554,8 @@ def table(dataset: Dataset, scores: dict, *, folds: int = 5, seed: int = 0) -> l
     def record_of(group, kind, name, task, arm, index, predict):
         record = {"group": group, "kind": kind, "object": name, "task": task, "arm": arm, "trials": int(len(index)),
                   "successes": int(labels[index].sum())}
+        for mode, (field, value) in FAILURES.items():
+            record[mode] = sum(1 for i in index if field in dataset.rows[i] and bool(dataset.rows[i][field]) == value)
         for metric in checked:
             predicted = predict(metric)
             if predicted is None:

@@ -140,6 +140,18 @@ def test_arms_are_groups_of_their_own(tmp_path, cup, grasps):
     assert by["arm:20 N"]["trials"] == by["arm:5 N"]["trials"] == 4 and by["arm:5 N"]["arm"] == "5 N"
 
 
+def test_the_failure_mix_counts_each_mode_and_rows_without_a_field_in_none(tmp_path, cup, grasps):
+    params, widths = grasps
+    outcomes = [dict(held=True, intact=True), dict(held=False, intact=True), dict(held=False, intact=False),
+                dict(held=True, intact=False, recovered=False, spilled=True), dict()]
+    rows = [trial(i, params[i], widths[i], success=i == 0, **o) for i, o in enumerate(outcomes)]
+    dataset = evaluate.load_dataset(write_dataset(tmp_path / "d", cup, rows))
+    scores = {m: np.linspace(0, 1, 5) for m in evaluate.METRICS}
+    everything = next(r for r in evaluate.table(dataset, scores) if r["group"] == "all")
+    assert {mode: everything[mode] for mode in evaluate.FAILURES} == {"dropped": 2, "crushed": 2,
+                                                                      "not_recovered": 1, "spilled": 1}
+
+
 def test_cross_validated_predictions_are_perfect_on_separable_data():
     scores, labels = _separable(200, seed=2)
     predicted = evaluate.cross_validated_predictions(scores, labels, folds=5, seed=0)
@@ -383,7 +395,8 @@ def scored(tmp_path_factory, cup, grasps):
 
 def test_score_dataset_scatters_each_object_groups_scores_back_to_its_rows(scored):
     dataset, scores = scored
-    assert set(scores) == {*evaluate.PREDICTORS, "expected_work", "contact_stiffness"}
+    # The rows carry no ``intact`` flag, so the oracle's ceiling is absent.
+    assert set(scores) == {*evaluate.PREDICTORS, "expected_work", "contact_stiffness"} - {"intact"}
     assert all(v.shape == (16,) for v in scores.values())
     for k, (name, friction) in enumerate((("cup", 0.5), ("heavy_cup", 0.3))):
         rows = dataset.rows[k::2]

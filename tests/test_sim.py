@@ -93,6 +93,66 @@ def test_bad_inputs_are_named():
         run_trial(Scene(CupShell(sections=8, rings=3)), np.eye(4), 0.05, task="throw")
 
 
+def test_object_specs_build_cups_and_a_bad_spec_is_one_sentence():
+    from jaxwork.sim import parse_object_spec
+
+    cup = parse_object_spec("cup:radius_base=0.03,radius_rim=0.036,height=0.095,wall=0.0007,young=3e9,fill=0.25")
+    assert (cup.radius_base, cup.height, cup.young, cup.fill, cup.sections) == (0.03, 0.095, 3e9, 0.25, 20)
+    assert cup.name.startswith("cup_") and cup.name != parse_object_spec("cup:fill=0.2").name
+    assert parse_object_spec("cup:name=mine,rings=6") == CupShell(name="mine", rings=6)
+    for spec, words in (("bottle:height=0.2", "kind"), ("cup:heigth=0.1", "key=value"),
+                        ("cup:height=tall", "number"), ("cup:fill=-0.1", "fill")):
+        with pytest.raises(JaxworkError, match=words) as error:
+            parse_object_spec(spec)
+        assert "\n" not in str(error.value)
+
+
+def test_a_fill_rests_on_the_bottom():
+    """The fill's mass goes onto the bottom's vertex bodies, not the wall's: the model's mass rises by it and the
+    centre of mass drops towards the bottom, and the jaxwork object carries both."""
+    empty, full = CupShell(sections=8, rings=3), CupShell(sections=8, rings=3, fill=0.3)
+    a, b = Scene(empty), Scene(full)
+    assert b.model.body_mass.sum() == pytest.approx(a.model.body_mass.sum() + 0.3)
+    bottom = b.model.flex_vertbodyid[full.bottom_indices()]
+    wall = np.setdiff1d(b.model.flex_vertbodyid, bottom)
+    np.testing.assert_allclose(b.model.body_mass[wall], a.model.body_mass[wall])
+    assert full.center_of_mass()[2] < 0.5 * empty.center_of_mass()[2] and full.total_mass == pytest.approx(0.4)
+    assert np.allclose(b.vertices()[full.bottom_indices(), 2], full.wall / 2)  # the vertices at the bottom
+
+
+@pytest.mark.slow  # compiles jaxwork.score
+def test_the_planned_arm_squeezes_above_what_friction_needs_and_the_floor_arm_at_its_force(tmp_path):
+    """Two arms per grasp: ``floor`` at 20 N, ``planned`` at 1.3 times the grasp's minimal force. Lifting needs
+    friction μ (F_0 + F_1) ≥ m g, so the larger jaw needs at least m g / 2μ: the planned squeeze is at least 1.3
+    times that, and for this light cup far below 20 N."""
+    import json
+
+    from jaxwork.sim import runner
+    from jaxwork.stiffness import StiffnessMap, write_stiffness_json
+
+    shell = CupShell("coarse_cup", 0.03, 0.034, 0.08, 0.0008, mass=0.1, sections=12, rings=5, fill=0.2)
+    objects = tmp_path / "objects"
+    objects.mkdir()
+    shell.mesh().export(objects / "coarse_cup.obj")
+    r = float(shell.outer_radius(0.04))
+    write_stiffness_json(StiffnessMap.from_points([[r, 0, 0.04], [-r, 0, 0.04]], [3000.0, 3000.0]),
+                         objects / "coarse.json")
+    (objects / "coarse_cup.json").write_text(json.dumps({
+        "mesh": "coarse_cup.obj", "stiffness": "coarse.json", "mass": shell.total_mass, "center_of_mass": None,
+        "friction": shell.friction, "shell": shell.to_dict()}))
+    assert runner.has_object(tmp_path, "coarse_cup") and not runner.has_object(tmp_path, "other")
+    n = runner.plan_trials(tmp_path, ["coarse_cup"], grasps_per_object=4, tasks=("lift",), repeats=1,
+                           arms=("floor", "planned"))
+    plan = [json.loads(line) for line in (tmp_path / "plan.jsonl").read_text().splitlines()]
+    assert n == len(plan) == 8 and [row["arm"] for row in plan[:2]] == ["floor", "planned"]
+    floor = [row["squeeze_force"] for row in plan if row["arm"] == "floor"]
+    planned = np.array([row["squeeze_force"] for row in plan if row["arm"] == "planned"])
+    assert floor == [20.0] * 4
+    assert np.all(planned >= 1.3 * shell.total_mass * G / (2 * shell.friction) * 0.999) and np.all(planned < 20.0)
+    with pytest.raises(JaxworkError, match="arms"):
+        runner.plan_trials(tmp_path, ["coarse_cup"], grasps_per_object=1, arms=("gentle",))
+
+
 @pytest.mark.sim
 def test_runner_plans_runs_and_resumes(tmp_path):
     """plan → run writes one row per planned trial (with the outcome and the executed pose); a rerun skips

@@ -4,30 +4,51 @@
     python -m jaxwork.sim plan DIR        sample grasps over each object, both tasks, into DIR/plan.jsonl
     python -m jaxwork.sim run DIR         run the planned trials not yet done, one process per core
     python -m jaxwork.sim all DIR         the three in turn
+    python -m jaxwork.sim build DIR --object SPEC [--object SPEC ...]
+                                          the three for new objects given as parameter strings, e.g.
+        --object "cup:radius_base=0.03,radius_rim=0.036,height=0.095,wall=0.0007,young=3e9,fill=0.25"
+        (`jaxwork.sim.parse_object_spec`; every parameter optional, with `CupShell`'s defaults)
 
-Reruns skip finished trials. `python -m jaxwork.evaluate DIR` then prints the Table I analogue.
+Reruns skip finished trials (and ``build`` objects already acquired). `python -m jaxwork.evaluate DIR` then
+prints the Table I analogue.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import time
 
 from ..errors import JaxworkError
 
 
-def main(argv=None) -> int:
+def _names(text: str) -> list[str]:
+    return [part.strip() for part in text.split(",") if part.strip()]
+
+
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m jaxwork.sim", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("command", choices=["objects", "plan", "run", "all"])
+    parser.add_argument("command", choices=["objects", "plan", "run", "all", "build"])
     parser.add_argument("folder", help="dataset folder (created if absent)")
     parser.add_argument("--objects", nargs="+", default=None,
                         help="procedural cups to use (default: all of jaxwork.sim.procedural_cups())")
-    parser.add_argument("--repeats", type=int, default=5, help="closings per stiffness location (median kept)")
-    parser.add_argument("--grasps", type=int, default=40, help="grasps per object (each tried in both tasks)")
-    parser.add_argument("--force", type=float, default=20.0, help="squeeze force per pad (N), default 20")
+    parser.add_argument("--object", action="append", default=None, metavar="SPEC",
+                        help="build: a new object as KIND:key=value,... (repeat for several)")
+    parser.add_argument("--repeats", type=int, default=None,
+                        help="objects/all: closings per stiffness location (median kept; default 5); build: "
+                             "noisy executions per grasp, task and arm (default 5)")
+    parser.add_argument("--acquisition-repeats", type=int, default=3,
+                        help="build: closings per stiffness location (default 3)")
+    parser.add_argument("--grasps", type=int, default=None,
+                        help="grasps per object, each tried in every task (default 40; build 15)")
+    parser.add_argument("--tasks", default="lift,lift-rotate", help="comma-separated tasks (default both)")
+    parser.add_argument("--arms", default=None,
+                        help="comma-separated arms: floor (squeeze at --force) and planned (1.3x the grasp's "
+                             "minimal force); default floor, build floor,planned")
+    parser.add_argument("--force", type=float, default=20.0, help="the floor arm's squeeze per pad (N), default 20")
     parser.add_argument("--trial-repeats", type=int, default=2,
-                        help="trials per grasp and task, each with its own execution pose error (default 2)")
+                        help="plan/all: trials per grasp and task, each with its own execution pose error (default 2)")
     parser.add_argument("--execution-noise", type=float, nargs=2, default=None, metavar=("METRES", "RADIANS"),
                         help="std of the execution pose error per axis (default: the metrics' perturbations, "
                              "2 mm and 0.05 rad); 0 0 executes the planned poses")
@@ -35,24 +56,50 @@ def main(argv=None) -> int:
     parser.add_argument("--processes", type=int, default=None, help="worker processes (default: one per core)")
     parser.add_argument("--limit", type=int, default=None, help="run at most this many trials now")
     parser.add_argument("--no-progress", action="store_true")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
     try:
         from . import runner
-        from .shell import procedural_cups
+        from .shell import parse_object_spec, procedural_cups
 
+        started = time.perf_counter()
+        tasks = tuple(_names(args.tasks))
+        t_std, r_std = args.execution_noise or (None, None)
+        if args.command == "build":
+            if not args.object:
+                raise JaxworkError("build needs at least one --object SPEC.")
+            shells = {shell.name: shell for shell in map(parse_object_spec, args.object)}
+            arms = tuple(_names(args.arms or "floor,planned"))
+            repeats = 5 if args.repeats is None else args.repeats
+            missing = {name: shell for name, shell in shells.items() if not runner.has_object(args.folder, name)}
+            if missing:
+                runner.build_objects(args.folder, missing, repeats=args.acquisition_repeats,
+                                     processes=args.processes, progress=not args.no_progress)
+            n = runner.plan_trials(args.folder, list(shells), grasps_per_object=args.grasps or 15, tasks=tasks,
+                                   squeeze_force=args.force, repeats=repeats, translation_std=t_std,
+                                   rotation_std=r_std, seed=args.seed, arms=arms, append=True)
+            print(f"planned {n} trials in {args.folder}/plan.jsonl")
+            n = runner.run_trials(args.folder, processes=args.processes, limit=args.limit,
+                                  progress=not args.no_progress)
+            print(f"ran {n} trials into {args.folder}/trials.jsonl in {time.perf_counter() - started:.0f} s")
+            return 0
         cups = procedural_cups()
         names = args.objects or list(cups)
         unknown = [n for n in names if n not in cups]
         if unknown:
             raise JaxworkError(f"Unknown objects {unknown}; choose from {', '.join(cups)}.")
         if args.command in ("objects", "all"):
-            runner.build_objects(args.folder, {n: cups[n] for n in names}, repeats=args.repeats,
+            runner.build_objects(args.folder, {n: cups[n] for n in names},
+                                 repeats=5 if args.repeats is None else args.repeats,
                                  processes=args.processes, progress=not args.no_progress)
         if args.command in ("plan", "all"):
-            t_std, r_std = args.execution_noise or (None, None)
-            n = runner.plan_trials(args.folder, names, grasps_per_object=args.grasps, squeeze_force=args.force,
-                                   repeats=args.trial_repeats, translation_std=t_std, rotation_std=r_std,
-                                   seed=args.seed)
+            n = runner.plan_trials(args.folder, names, grasps_per_object=args.grasps or 40,
+                                   squeeze_force=args.force, repeats=args.trial_repeats, translation_std=t_std,
+                                   rotation_std=r_std, seed=args.seed, tasks=tasks,
+                                   arms=tuple(_names(args.arms or "floor")))
             print(f"planned {n} trials in {args.folder}/plan.jsonl")
         if args.command in ("run", "all"):
             n = runner.run_trials(args.folder, processes=args.processes, limit=args.limit,

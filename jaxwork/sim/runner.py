@@ -79,10 +79,9 @@ def build_objects(folder, shells: dict[str, CupShell], *, repeats: int = 5, proc
             write_stiffness_json(smap, out / f"{shell.name}.stiffness.json")
             _write_json(out / f"{shell.name}.measurements.json",
                         {"seconds": seconds, "measurements": [dataclasses.asdict(m) for m in measurements]})
-            vertices, _ = shell.mid_surface()
             _write_json(out / f"{shell.name}.json", {
-                "mesh": f"{shell.name}.obj", "stiffness": f"{shell.name}.stiffness.json", "mass": shell.mass,
-                "center_of_mass": vertices.mean(axis=0).tolist(), "friction": shell.friction,
+                "mesh": f"{shell.name}.obj", "stiffness": f"{shell.name}.stiffness.json", "mass": shell.total_mass,
+                "center_of_mass": shell.center_of_mass().tolist(), "friction": shell.friction,
                 "shell": shell.to_dict(),
             })
 
@@ -94,14 +93,61 @@ def load_shell(folder, name: str) -> CupShell:
     return CupShell.from_dict(json.loads(path.read_text())["shell"])
 
 
+def has_object(folder, name: str) -> bool:
+    """Whether ``folder/objects/`` holds an acquired object ``name`` (its description and stiffness map)."""
+    description = Path(folder) / "objects" / f"{name}.json"
+    return description.exists() and (description.parent / json.loads(description.read_text())["stiffness"]).exists()
+
+
+def load_object_model(folder, name: str):
+    """The jaxwork `ObjectModel` of an acquired object: its shell with the stiffness map its description names."""
+    objects = Path(folder) / "objects"
+    stiffness = json.loads((objects / f"{name}.json").read_text())["stiffness"]
+    return load_shell(folder, name).object_model(objects / stiffness)
+
+
 # ------------------------------------------------------------------------------------------------ plan
+
+
+ARMS = ("floor", "planned")
+"""How hard a trial squeezes: ``"floor"``, the paper's robot, at the gripper's least force (``squeeze_force``,
+20 N for the 2F-85) whatever the grasp needs; ``"planned"``, an arm that squeezes with `PLANNED_FACTOR` times
+the grasp's minimal force (`planned_forces`)."""
+
+PLANNED_FACTOR = 1.3
+"""A planned-force arm's squeeze over the grasp's minimal force (the margin a controller would keep)."""
+
+PLANNED_RANGE = (0.5, 235.0)
+"""The planned-force arm's force range per pad (N): a finer gripper than the 2F-85 below, its 235 N above."""
+
+
+def planned_forces(obj, poses: np.ndarray, widths: np.ndarray, task: str, friction: float) -> np.ndarray:
+    """The planned-force arm's squeeze per pad ``(n,)`` (N) for grasps ``(n, 4, 4)``, ``(n,)`` on ``obj`` (an
+    `objects.ObjectModel`, Coulomb ``friction``): `PLANNED_FACTOR` times the larger jaw's minimal force
+    (`jaxwork.score` at the planned pose in float32, no perturbations, the worst task pose), within
+    `PLANNED_RANGE`; a grasp that cannot hold the task within the range squeezes at its top."""
+    import jax.numpy as jnp
+    import jaxlie
+
+    from ..gripper import Grasp, ParallelJawGripper
+    from ..scoring import score
+
+    low, high = PLANNED_RANGE
+    grasps = Grasp(jaxlie.SE3.from_matrix(jnp.asarray(poses, jnp.float32)), jnp.asarray(widths, jnp.float32))
+    scores = score(obj, grasps, task, num_perturbations=0, gripper=ParallelJawGripper(min_force=low, max_force=high),
+                   friction=friction, progress=False)
+    need = np.asarray(scores.forces, np.float64)[:, 0].max(axis=(1, 2))  # (n,): the larger jaw, the worst pose
+    held = np.asarray(scores.resisted)[:, 0].all(axis=1)
+    return np.where(held, np.clip(PLANNED_FACTOR * need, low, high), high)
 
 
 def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "lift-rotate"),
                 squeeze_force: float = 20.0, repeats: int = 2, translation_std: float | None = None,
-                rotation_std: float | None = None, seed: int = 0) -> int:
+                rotation_std: float | None = None, seed: int = 0, arms=("floor",), append: bool = False) -> int:
     """Sample antipodal grasps over each object (area-uniform, so they cover it; good and bad alike), keep
-    those whose pads clear the table, and write ``repeats`` trials per grasp and task to ``plan.jsonl``.
+    those whose pads clear the table, and write ``repeats`` trials per grasp, task and arm (`ARMS`) to
+    ``plan.jsonl``; a ``"floor"`` trial squeezes at ``squeeze_force``, a ``"planned"`` one at the grasp's
+    `planned_forces` for its task (scored on the object's acquired stiffness map).
 
     Each trial executes its grasp with a pose error, as a robot does (the paper repeated each real grasp 5
     times): a gripper-frame twist with Gaussian translation and rotation of ``translation_std`` m and
@@ -109,7 +155,11 @@ def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "l
     (`scoring.TRANSLATION_STD`, `scoring.ROTATION_STD`); 0 executes the planned pose. A row holds the planned
     pose (``T_object_gripper``, what the metrics score) and the executed one.
 
-    Returns the number of planned trials.
+    With ``append`` an existing plan keeps the trials of other objects (`python -m jaxwork.sim build` adds
+    objects to a dataset); planning is deterministic in ``seed``, so replanned trials keep their ids and a
+    rerun skips those already run.
+
+    Returns the number of trials in the plan.
     """
     from ..gripper import ParallelJawGripper
     from ..sampling import sample_antipodal_grasps, se3_exp
@@ -119,6 +169,9 @@ def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "l
     rotation_std = ROTATION_STD if rotation_std is None else rotation_std
     if repeats < 1:
         raise JaxworkError(f"repeats must be at least 1, got {repeats}.")
+    unknown = [arm for arm in arms if arm not in ARMS]
+    if unknown or not arms:
+        raise JaxworkError(f"Unknown arms {unknown or list(arms)}; choose from {', '.join(ARMS)}.")
     noise = np.random.default_rng(seed)
 
     gripper = ParallelJawGripper()
@@ -128,29 +181,42 @@ def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "l
     for name in names:
         shell = load_shell(folder, name)
         poses, widths, _ = sample_antipodal_grasps(shell.mesh(), 4 * grasps_per_object, gripper, shell.friction, seed)
-        kept = 0
+        chosen = []
         for T, width in zip(poses, widths, strict=True):
             pads = []
             for side in (-1, 1):
                 offset = np.array([side * width / 2, 0, 0])
                 pads.append((T[:3, :3] @ (corners + offset).T).T + T[:3, 3])
-            if np.concatenate(pads)[:, 2].min() < TABLE_CLEARANCE:
-                continue
-            for task in tasks:
-                for r in range(repeats):
-                    twist = np.concatenate([noise.normal(0, translation_std, 3), noise.normal(0, rotation_std, 3)])
-                    executed = T @ se3_exp(twist[None])[0]
-                    rows.append({"id": f"{name}-{kept:03d}-{task}-{r}", "object": name, "task": task,
-                                 "grasp": kept, "repeat": r, "T_object_gripper": _pose_to_params(T),
-                                 "width": float(width), "squeeze_force": squeeze_force,
-                                 "executed_T_object_gripper": _pose_to_params(executed),
-                                 "execution_twist": twist.tolist()})
-            kept += 1
-            if kept == grasps_per_object:
+            if np.concatenate(pads)[:, 2].min() >= TABLE_CLEARANCE:
+                chosen.append((T, float(width)))
+            if len(chosen) == grasps_per_object:
                 break
-        if kept < grasps_per_object:
-            raise JaxworkError(f"Only {kept} of {grasps_per_object} grasps on {name} clear the table.")
+        if len(chosen) < grasps_per_object:
+            raise JaxworkError(f"Only {len(chosen)} of {grasps_per_object} grasps on {name} clear the table.")
+        forces = {("floor", task): np.full(len(chosen), squeeze_force) for task in tasks}
+        if "planned" in arms:
+            obj = load_object_model(folder, name)
+            for task in tasks:
+                forces["planned", task] = planned_forces(obj, np.array([T for T, _ in chosen]),
+                                                         np.array([w for _, w in chosen]), task, shell.friction)
+        for kept, (T, width) in enumerate(chosen):
+            for task in tasks:
+                for arm in arms:
+                    for r in range(repeats):
+                        twist = np.concatenate([noise.normal(0, translation_std, 3),
+                                                noise.normal(0, rotation_std, 3)])
+                        executed = T @ se3_exp(twist[None])[0]
+                        label = "" if arm == "floor" else f"-{arm}"  # floor ids as in the stored dataset
+                        rows.append({"id": f"{name}-{kept:03d}-{task}{label}-{r}", "object": name, "task": task,
+                                     "grasp": kept, "repeat": r, "arm": arm, "T_object_gripper": _pose_to_params(T),
+                                     "width": width, "squeeze_force": float(forces[arm, task][kept]),
+                                     "force_range": list(PLANNED_RANGE) if arm == "planned" else None,
+                                     "executed_T_object_gripper": _pose_to_params(executed),
+                                     "execution_twist": twist.tolist()})
     path = Path(folder) / "plan.jsonl"
+    if append and path.exists():  # other objects' planned trials stay; these objects' are planned anew
+        kept_rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+        rows = [r for r in kept_rows if r["object"] not in set(names)] + rows
     tmp = path.with_suffix(".tmp")
     tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
     os.replace(tmp, path)

@@ -114,7 +114,17 @@ class Scene:
         self.shell = shell
         self.gripper = gripper or ParallelJawGripper()
         self.model = mujoco.MjModel.from_xml_string(scene_xml(shell, self.gripper, dof=dof, timestep=timestep))
+        if shell.fill > 0:  # a flexcomp spreads its mass evenly: the fill goes onto the bottom's vertex bodies
+            if dof != "full":
+                raise JaxworkError("A fill needs the flex's vertices as bodies of their own (dof='full').")
+            bodies = self.model.flex_vertbodyid[shell.bottom_indices()]
+            share = shell.fill / len(bodies)
+            self.model.body_inertia[bodies] *= (self.model.body_mass[bodies, None] + share) / self.model.body_mass[
+                bodies, None]
+            self.model.body_mass[bodies] += share
         self.data = mujoco.MjData(self.model)
+        if shell.fill > 0:
+            mujoco.mj_setConst(self.model, self.data)
         self._jaws = [self.model.joint(f"jaw{j}") for j in (0, 1)]
         self._qpos = [int(j.qposadr[0]) for j in self._jaws]
         self._dofs = [int(j.dofadr[0]) for j in self._jaws]

@@ -29,9 +29,12 @@ class CupShell:
         wall: wall thickness (m); also the flex's collision thickness.
         young: Young's modulus of the wall (Pa); default PET's.
         poisson: Poisson's ratio.
-        mass: total mass (kg): the shell and its filling, spread evenly over the wall's vertices (the paper
-            filled its objects with wet towels pressed against the wall).
+        mass: mass of the shell (kg), spread evenly over the wall's vertices (the stored dataset's cups also
+            carry their filling this way: the paper's wet towels pressed against the wall).
         friction: Coulomb friction between pads and wall (also used by `jaxwork.score`).
+        fill: mass resting on the bottom (kg; default 0): a load on the bottom disc, added evenly to the
+            vertices of the bottom and the wall's foot (`bottom_indices`), not to the wall: the paper's fillings
+            weighed 0.2–0.5 kg and sat in the bottom.
         sections, rings: mesh resolution around and along the wall (the bottom disc adds one ring); on a
             coarser 16 x 8 wall a slipping cup dents around a pad and catches on its edge.
     """
@@ -47,12 +50,15 @@ class CupShell:
     friction: float = 0.5
     sections: int = 20
     rings: int = 12
+    fill: float = 0.0
 
     def __post_init__(self):
         for field in ("radius_base", "radius_rim", "height", "wall", "young", "mass", "friction"):
             value = getattr(self, field)
             if not (np.isfinite(value) and value > 0):
                 raise JaxworkError(f"CupShell {field} must be a positive finite number, got {value}.")
+        if not (np.isfinite(self.fill) and self.fill >= 0):
+            raise JaxworkError(f"CupShell fill must be a non-negative mass (kg), got {self.fill}.")
         if not 0 <= self.poisson < 0.5:
             raise JaxworkError(f"CupShell poisson must lie in [0, 0.5), got {self.poisson}.")
         if self.sections < 8 or self.rings < 3:
@@ -89,6 +95,21 @@ class CupShell:
             faces += [np.column_stack([a, b, b + n]), np.column_stack([a, b + n, a + n])]
         return vertices, np.concatenate(faces).astype(np.int64)
 
+    def bottom_indices(self) -> np.ndarray:
+        """Indices of the vertices that carry the `fill`: the bottom's centre, its ring and the wall's foot."""
+        return np.arange(1 + 2 * self.sections)
+
+    @property
+    def total_mass(self) -> float:
+        """Shell and fill (kg)."""
+        return self.mass + self.fill
+
+    def center_of_mass(self) -> np.ndarray:
+        """Centre of mass of shell and fill ``(3,)`` (m), as the simulator spreads them over the vertices."""
+        vertices, _ = self.mid_surface()
+        shell = self.mass * vertices.mean(axis=0)
+        return (shell + self.fill * vertices[self.bottom_indices()].mean(axis=0)) / self.total_mass
+
     def rim_indices(self) -> np.ndarray:
         """Indices of the rim ring's vertices in `mid_surface`."""
         n = self.sections
@@ -104,12 +125,12 @@ class CupShell:
     def object_model(self, stiffness):
         """The jaxwork `ObjectModel` of this cup with ``stiffness`` (a map, or a path to its JSON file).
 
-        The centre of mass is the mid-surface's vertex centroid, matching how the simulator spreads mass.
+        The mass and centre of mass are the shell's and the fill's (`center_of_mass`), as the simulator
+        spreads them.
         """
         from ..objects import load_object
 
-        vertices, _ = self.mid_surface()
-        return load_object(self.mesh(), mass=self.mass, center_of_mass=vertices.mean(axis=0),
+        return load_object(self.mesh(), mass=self.total_mass, center_of_mass=self.center_of_mass(),
                            stiffness=stiffness, name=self.name)
 
     def to_dict(self) -> dict:
@@ -122,6 +143,41 @@ class CupShell:
         if unknown:
             raise JaxworkError(f"Unknown CupShell fields {sorted(unknown)}.")
         return CupShell(**data)
+
+
+OBJECT_KINDS = ("cup",)
+"""Kinds `parse_object_spec` builds (a sealed bottle with a cap and meshes from files are not built yet)."""
+
+
+def parse_object_spec(spec: str) -> CupShell:
+    """A procedural object from a parameter string ``KIND:key=value,...``, e.g.
+    ``"cup:radius_base=0.03,radius_rim=0.036,height=0.095,wall=0.0007,young=3e9,fill=0.25"``.
+
+    Kind ``cup``: any `CupShell` field, each optional with the field's default (SI units: m, Pa, kg); ``name``
+    defaults to ``cup_`` and a digest of the spec, so that two specs never share a name. A bad spec raises a
+    `JaxworkError` in one sentence.
+    """
+    import hashlib
+
+    kind, _, body = str(spec).strip().partition(":")
+    if kind not in OBJECT_KINDS:
+        raise JaxworkError(f"Unknown object kind {kind!r} in {spec!r}; this version builds {', '.join(OBJECT_KINDS)}.")
+    fields = {f.name: f.type for f in dataclasses.fields(CupShell)}
+    values: dict = {}
+    for item in filter(None, (part.strip() for part in body.split(","))):
+        key, equals, text = item.partition("=")
+        key = key.strip()
+        if not equals or key not in fields:
+            raise JaxworkError(f"{item!r} in {spec!r} is not key=value with a key among {', '.join(fields)}.")
+        if key == "name":
+            values[key] = text.strip()
+            continue
+        try:
+            values[key] = int(text) if fields[key] in (int, "int") else float(text)
+        except ValueError:
+            raise JaxworkError(f"{key}={text!r} in {spec!r} is not a number.") from None
+    values.setdefault("name", f"{kind}_{hashlib.sha1(str(spec).encode()).hexdigest()[:8]}")
+    return CupShell(**values)
 
 
 def procedural_cups() -> dict[str, CupShell]:
