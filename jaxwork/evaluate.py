@@ -526,8 +526,8 @@ def table(dataset: Dataset, scores: dict, *, folds: int = 5, seed: int = 0) -> l
     together (``"loo:all"``). A record holds ``group``, ``kind`` (``"cell"``, ``"object"``, ``"task"``,
     ``"arm"``, ``"all"`` or ``"loo"``), ``object``, ``task`` and ``arm`` (None where pooled), ``trials``,
     ``successes``, the failure mix (a count per `FAILURES` mode), each predictor's balanced accuracy in [0, 1]
-    and its 95 % interval ``PREDICTOR_ci`` (`bootstrap_interval` over planned grasps, ``[low, high]``); a group of fewer than two planned grasps cannot
-    be cross-validated and gets NaN.
+    and its 95 % interval ``PREDICTOR_ci`` (`bootstrap_interval` over planned grasps, ``[low, high]``); a
+    group of fewer than two planned grasps cannot be cross-validated and gets NaN.
     """
     checked = {}
     for metric in METRICS:
