@@ -80,7 +80,8 @@ def main(argv=None) -> int:
                                      processes=args.processes, progress=not args.no_progress)
             n = runner.plan_trials(args.folder, list(shells), grasps_per_object=args.grasps or 15, tasks=tasks,
                                    squeeze_force=args.force, repeats=repeats, translation_std=t_std,
-                                   rotation_std=r_std, seed=args.seed, arms=arms, append=True)
+                                   rotation_std=r_std, seed=args.seed, arms=arms, append=True,
+                                   redraw_overlaps=True)
             print(f"planned {n} trials in {args.folder}/plan.jsonl")
             n = runner.run_trials(args.folder, processes=args.processes, limit=args.limit,
                                   progress=not args.no_progress)

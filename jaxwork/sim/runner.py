@@ -22,6 +22,7 @@ import numpy as np
 from ..errors import JaxworkError
 from ..stiffness import write_stiffness_json
 from .shell import CupShell
+from .trials import START_OVERLAP
 
 TABLE_CLEARANCE = 0.003  # m: a planned grasp's pads stay this far above the table
 
@@ -141,9 +142,33 @@ def planned_forces(obj, poses: np.ndarray, widths: np.ndarray, task: str, fricti
     return np.where(held, np.clip(PLANNED_FACTOR * need, low, high), high)
 
 
+MAX_REDRAWS = 20
+"""How often `plan_trials` draws an execution error again whose pads start inside the wall."""
+
+def starts_inside_wall(scene, T_object_gripper: np.ndarray, width: float) -> bool:
+    """Whether a pad overlaps the wall of ``scene``'s cup at rest with the hand at the pose, jaws ``width`` apart."""
+    scene.reset(T_object_gripper, width)
+    return scene.penetration() > START_OVERLAP
+
+
+def _draw_execution(noise, T: np.ndarray, width: float, stds: tuple[float, float], scene):
+    """An execution error (twist) of the planned pose ``T`` and the executed pose, drawn again while the pads start
+    inside the wall of ``scene`` (None: never); returns ``(twist, executed, redraws)``."""
+    from ..sampling import se3_exp
+
+    redraws = 0
+    while True:
+        twist = np.concatenate([noise.normal(0, stds[0], 3), noise.normal(0, stds[1], 3)])
+        executed = T @ se3_exp(twist[None])[0]
+        if scene is None or redraws == MAX_REDRAWS or not starts_inside_wall(scene, executed, width):
+            return twist, executed, redraws
+        redraws += 1
+
+
 def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "lift-rotate"),
                 squeeze_force: float = 20.0, repeats: int = 2, translation_std: float | None = None,
-                rotation_std: float | None = None, seed: int = 0, arms=("floor",), append: bool = False) -> int:
+                rotation_std: float | None = None, seed: int = 0, arms=("floor",), append: bool = False,
+                redraw_overlaps: bool = False) -> int:
     """Sample antipodal grasps over each object (area-uniform, so they cover it; good and bad alike), keep
     those whose pads clear the table, and write ``repeats`` trials per grasp, task and arm (`ARMS`) to
     ``plan.jsonl``; a ``"floor"`` trial squeezes at ``squeeze_force``, a ``"planned"`` one at the grasp's
@@ -155,6 +180,10 @@ def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "l
     (`scoring.TRANSLATION_STD`, `scoring.ROTATION_STD`); 0 executes the planned pose. A row holds the planned
     pose (``T_object_gripper``, what the metrics score) and the executed one.
 
+    With ``redraw_overlaps`` an execution error whose pads start inside the wall (`starts_inside_wall`) is
+    drawn again, up to `MAX_REDRAWS` times (a robot's pad cannot start in the wall; the stored dataset was planned
+    without it, and 51 of its 270 trials started so); the row's ``redraws`` says how often.
+
     With ``append`` an existing plan keeps the trials of other objects (`python -m jaxwork.sim build` adds
     objects to a dataset); planning is deterministic in ``seed``, so replanned trials keep their ids and a
     rerun skips those already run.
@@ -162,8 +191,9 @@ def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "l
     Returns the number of trials in the plan.
     """
     from ..gripper import ParallelJawGripper
-    from ..sampling import sample_antipodal_grasps, se3_exp
+    from ..sampling import sample_antipodal_grasps
     from ..scoring import ROTATION_STD, TRANSLATION_STD
+    from .scene import Scene
 
     translation_std = TRANSLATION_STD if translation_std is None else translation_std
     rotation_std = ROTATION_STD if rotation_std is None else rotation_std
@@ -199,20 +229,21 @@ def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "l
             for task in tasks:
                 forces["planned", task] = planned_forces(obj, np.array([T for T, _ in chosen]),
                                                          np.array([w for _, w in chosen]), task, shell.friction)
+        scene = Scene(shell) if redraw_overlaps else None
         for kept, (T, width) in enumerate(chosen):
             for task in tasks:
                 for arm in arms:
                     for r in range(repeats):
-                        twist = np.concatenate([noise.normal(0, translation_std, 3),
-                                                noise.normal(0, rotation_std, 3)])
-                        executed = T @ se3_exp(twist[None])[0]
+                        twist, executed, redraws = _draw_execution(noise, T, width, (translation_std, rotation_std),
+                                                                   scene)
                         label = "" if arm == "floor" else f"-{arm}"  # floor ids as in the stored dataset
                         rows.append({"id": f"{name}-{kept:03d}-{task}{label}-{r}", "object": name, "task": task,
                                      "grasp": kept, "repeat": r, "arm": arm, "T_object_gripper": _pose_to_params(T),
                                      "width": width, "squeeze_force": float(forces[arm, task][kept]),
                                      "force_range": list(PLANNED_RANGE) if arm == "planned" else None,
                                      "executed_T_object_gripper": _pose_to_params(executed),
-                                     "execution_twist": twist.tolist()})
+                                     "execution_twist": twist.tolist(),
+                                     **({"redraws": redraws} if scene is not None else {})})
     path = Path(folder) / "plan.jsonl"
     if append and path.exists():  # other objects' planned trials stay; these objects' are planned anew
         kept_rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]

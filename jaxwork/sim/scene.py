@@ -21,6 +21,8 @@ Modelling choices (facts from the feasibility trial quoted in issue 6, and ours)
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from ..errors import JaxworkError
@@ -135,6 +137,7 @@ class Scene:
         mujoco.mj_forward(self.model, self.data)
         self.rest_vertices = self.vertices()
         self.rest_volume = self.enclosed_volume()
+        self._hinges = _Hinges.of(self._faces, self.rest_vertices)
 
     # ------------------------------------------------------------------------------------------- setup
 
@@ -212,6 +215,18 @@ class Scene:
         tri = np.concatenate([tri, lid])
         return abs(float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum()) / 6)
 
+    def wall_strain(self) -> float:
+        """The wall's largest strain now: over the mesh's inner edges, the stretch ``|l / l0 - 1|`` plus the
+        bending strain ``wall / 2 * |dθ| * l0 / A`` (the change of the dihedral angle over the hinge's height,
+        ``A`` a third of its two triangles' area, the discrete-shell curvature of Grinspun et al. 2003).
+
+        On a mesh this coarse (about 1 cm edges) it is the strain averaged over a centimetre: a sharper crease
+        strains more than it says."""
+        hinges, v = self._hinges, self.vertices()
+        stretch = np.abs(np.linalg.norm(v[hinges.ends[:, 1]] - v[hinges.ends[:, 0]], axis=1) / hinges.length - 1)
+        bend = np.abs(_dihedral(v, hinges) - hinges.angle) * hinges.length / hinges.area
+        return float(np.max(stretch + self.shell.wall / 2 * bend))
+
     def object_pose(self) -> np.ndarray:
         """The cup's best-fit rigid pose (4x4) relative to its rest pose (Kabsch on the vertices)."""
         v, v0 = self.vertices(), self.rest_vertices
@@ -234,3 +249,41 @@ class Scene:
         """No NaN and no runaway velocity (MuJoCo's warnings are counted apart, in `WARNINGS`)."""
         finite = np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel))
         return bool(finite and np.abs(self.data.qvel).max() < 1e3)
+
+
+class _Hinges(NamedTuple):
+    """The mesh's inner edges with their two triangles' far vertices, at rest (``H`` hinges)."""
+
+    ends: np.ndarray  # (H, 2) vertex indices, in the first triangle's winding
+    wings: np.ndarray  # (H, 2) the far vertex of the first and of the second triangle
+    length: np.ndarray  # (H,) rest length (m)
+    area: np.ndarray  # (H,) a third of the two triangles' rest area (m²)
+    angle: np.ndarray  # (H,) rest dihedral angle (rad)
+
+    @staticmethod
+    def of(faces: np.ndarray, vertices: np.ndarray) -> _Hinges:
+        first: dict[tuple[int, int], int] = {}
+        ends, wings = [], []
+        for face in faces:
+            for k in range(3):
+                a, b, far = int(face[k]), int(face[(k + 1) % 3]), int(face[(k + 2) % 3])
+                if (b, a) in first:  # consistent winding: the neighbour runs the edge the other way
+                    ends.append((b, a))
+                    wings.append((first.pop((b, a)), far))
+                else:
+                    first[a, b] = far
+        ends, wings = np.array(ends), np.array(wings)
+        length = np.linalg.norm(vertices[ends[:, 1]] - vertices[ends[:, 0]], axis=1)
+        areas = [0.5 * np.linalg.norm(np.cross(vertices[ends[:, 1]] - vertices[ends[:, 0]],
+                                               vertices[wings[:, j]] - vertices[ends[:, 0]]), axis=1) for j in (0, 1)]
+        hinges = _Hinges(ends, wings, length, (areas[0] + areas[1]) / 3, np.zeros(len(ends)))
+        return hinges._replace(angle=_dihedral(vertices, hinges))
+
+
+def _dihedral(v: np.ndarray, hinges: _Hinges) -> np.ndarray:
+    """Signed angle between the two triangles' normals at each hinge ``(H,)`` (rad)."""
+    a, b = v[hinges.ends[:, 0]], v[hinges.ends[:, 1]]
+    axis = (b - a) / np.linalg.norm(b - a, axis=1, keepdims=True)
+    n0 = np.cross(b - a, v[hinges.wings[:, 0]] - a)  # the first triangle (a, b, wing0)
+    n1 = np.cross(v[hinges.wings[:, 1]] - a, b - a)  # the second (b, a, wing1), wound the other way round
+    return np.arctan2(np.einsum("ij,ij->i", np.cross(n0, n1), axis), np.einsum("ij,ij->i", n0, n1))

@@ -35,6 +35,11 @@ class CupShell:
         fill: mass resting on the bottom (kg; default 0): a load on the bottom disc, added evenly to the
             vertices of the bottom and the wall's foot (`bottom_indices`), not to the wall: the paper's fillings
             weighed 0.2–0.5 kg and sat in the bottom.
+        fill_level: the content's volume as a fraction of the cup's (default 0.9): a squeeze that takes more than
+            ``1 - fill_level`` of the volume pushes content over the rim (`jaxwork.sim.trials`' spill proxy).
+        yield_strain: the wall's strain at yield (default 0.04, PET's 3-4 %): a trial whose peak wall strain
+            exceeds it leaves a dent that does not recover (the simulated wall is elastic and always springs
+            back, so the permanent dent is a material proxy).
         sections, rings: mesh resolution around and along the wall (the bottom disc adds one ring); on a
             coarser 16 x 8 wall a slipping cup dents around a pad and catches on its edge.
     """
@@ -51,6 +56,8 @@ class CupShell:
     sections: int = 20
     rings: int = 12
     fill: float = 0.0
+    fill_level: float = 0.9
+    yield_strain: float = 0.04
 
     def __post_init__(self):
         for field in ("radius_base", "radius_rim", "height", "wall", "young", "mass", "friction"):
@@ -59,6 +66,10 @@ class CupShell:
                 raise JaxworkError(f"CupShell {field} must be a positive finite number, got {value}.")
         if not (np.isfinite(self.fill) and self.fill >= 0):
             raise JaxworkError(f"CupShell fill must be a non-negative mass (kg), got {self.fill}.")
+        if not 0 < self.fill_level <= 1:
+            raise JaxworkError(f"CupShell fill_level must lie in (0, 1], got {self.fill_level}.")
+        if not (np.isfinite(self.yield_strain) and self.yield_strain > 0):
+            raise JaxworkError(f"CupShell yield_strain must be a positive strain, got {self.yield_strain}.")
         if not 0 <= self.poisson < 0.5:
             raise JaxworkError(f"CupShell poisson must lie in [0, 0.5), got {self.poisson}.")
         if self.sections < 8 or self.rings < 3:

@@ -4,14 +4,25 @@ A trial places the hand at the grasp (object frame = world frame while the cup s
 squeezes with ``squeeze_force`` per pad (20 N by default, the 2F-85's least), lifts 5 cm, and for
 ``lift-rotate`` turns the hand 90° about the object's ``x`` axis (a pouring tilt, as `tasks.Task.lift_and_rotate`).
 
-Success (the label) needs both:
+Then the hand opens and the cup is **released** for `RELEASE_TIME` in the falling frame (gravity off: a cup let
+go falls freely, and uniform gravity loads nothing in free fall), and its shape is compared with its rest shape.
 
-- **held**: at the end the cup has slipped less than `MAX_SLIP` (10 mm) and `MAX_TURN` (15°) relative to
-  the hand since the squeeze settled, and it is off the table;
+Success (the label) needs all of:
+
+- **held**: at the end of the task the cup has slipped less than `MAX_SLIP` (10 mm) and `MAX_TURN` (15°)
+  relative to the hand since the squeeze settled, and it is off the table;
 - **intact**: the volume enclosed by the wall and its rim never shrank by more than `MAX_VOLUME_LOSS`
-  (10 %) during the trial. This stands for "returns to shape and spills nothing": a cup filled to 90 %
-  spills once squeezed by a tenth, and a wall pressed that far is near buckling (our cups buckle at about
-  a quarter).
+  (10 %) during the trial: a wall pressed that far is near buckling (our cups buckle at about a quarter);
+- **recovered**: the released wall springs back to within `MAX_RESIDUAL` of its rest shape (after the best
+  rigid fit) and its peak strain (`Scene.wall_strain`) stayed below the shell's ``yield_strain``. MuJoCo's wall
+  is elastic and always springs back (measured: within 0.2 mm in 0.2 s even from a 40 % crush), so a dent
+  that stays is the yield proxy: PET creases for good past its yield strain;
+- **not spilled**: the content (the shell's ``fill_level``, a fraction of the cup's volume) stayed inside:
+  the squeeze never took more than ``1 - fill_level`` of the volume (the content is the paper's wet towels,
+  which do not pour when the cup tilts, so the tilt is not counted). With the default 0.9 this is the
+  ``intact`` bound; a fuller cup spills first.
+
+The stored dataset's trials predate the release and carry only ``held`` and ``intact``.
 
 Everything measured is returned, not just the label.
 """
@@ -31,6 +42,10 @@ from .scene import Scene
 MAX_SLIP = 0.010  # m
 MAX_TURN = 15.0  # degrees
 MAX_VOLUME_LOSS = 0.10
+MAX_RESIDUAL = 0.001  # m: the released wall's largest distance from its rest shape, after a rigid fit
+RELEASE_TIME = 0.2  # s: long enough for a crushed wall to spring back (it takes about 0.1 s)
+OPEN_FORCE = 5.0  # N: opening the jaws
+START_OVERLAP = 1e-4  # m: a pad overlapping the wall this deep with the jaws open starts inside it
 LIFT_HEIGHT = 0.05  # m
 TASKS = ("lift", "lift-rotate")
 
@@ -50,16 +65,37 @@ def _turn_degrees(R: np.ndarray) -> float:
     return math.degrees(math.acos(min(1.0, max(-1.0, (np.trace(R) - 1) / 2))))
 
 
+def residual_deformation(scene: Scene) -> float:
+    """The wall's largest distance from its rest shape after the best rigid fit (m)."""
+    T = scene.object_pose()
+    fitted = scene.rest_vertices @ T[:3, :3].T + T[:3, 3]
+    return float(np.linalg.norm(scene.vertices() - fitted, axis=1).max())
+
+
+def release(scene: Scene, duration: float = RELEASE_TIME) -> float:
+    """Open the jaws and let the cup go for ``duration`` s in the falling frame (gravity off, restored after);
+    returns its `residual_deformation`."""
+    gravity = scene.model.opt.gravity.copy()
+    scene.model.opt.gravity[:] = 0.0
+    try:
+        scene.set_grip(-OPEN_FORCE)
+        scene.step(duration)
+        return residual_deformation(scene)
+    finally:
+        scene.model.opt.gravity[:] = gravity
+
+
 def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: str = "lift", *,
               squeeze_force: float = 20.0, lift_time: float = 0.3, rotate_time: float = 0.4,
               hold_time: float = 0.1, chunk: float = 0.001) -> dict:
     """Run one trial; returns the outcome and what was measured (lengths in m, volumes as fractions).
 
-    Keys: ``success``, ``held``, ``intact``, ``contact`` (both pads touched), ``L_s``, ``L_e``, ``squeeze``
-    (``L_s − L_e``), ``settled``, ``slip`` (m), ``turn`` (deg), ``lifted`` (m the cup's lowest point rose),
-    ``max_volume_loss``, ``penetration`` (deepest pad-wall overlap after the squeeze, m), ``start_overlap``
-    (pads overlapping the wall before closing), ``healthy`` (no NaN or runaway), ``sim_time``, ``wall_s``,
-    ``solver_warnings`` (MuJoCo warnings raised, e.g. an ill-conditioned solve on a crushed wall).
+    Keys: ``success``, ``held``, ``intact``, ``recovered``, ``spilled``, ``contact`` (both pads touched),
+    ``L_s``, ``L_e``, ``squeeze`` (``L_s − L_e``), ``settled``, ``slip`` (m), ``turn`` (deg), ``lifted`` (m the
+    cup's lowest point rose), ``max_volume_loss``, ``peak_strain``, ``residual`` (m, after the release),
+    ``penetration`` (deepest pad-wall overlap after the squeeze, m), ``start_overlap`` (pads overlapping the
+    wall before closing), ``healthy`` (no NaN or runaway), ``sim_time``, ``wall_s``, ``solver_warnings``
+    (MuJoCo warnings raised, e.g. an ill-conditioned solve on a crushed wall).
     """
     if task not in TASKS:
         raise JaxworkError(f"Unknown task {task!r}; choose one of {', '.join(TASKS)}.")
@@ -67,11 +103,12 @@ def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: st
     warnings_before = len(scene_module.WARNINGS)
     T0 = np.asarray(T_object_gripper, dtype=float)
     scene.reset(T0, width)
-    start_overlap = scene.penetration() > 1e-4
-    volume_loss = [0.0]
+    start_overlap = scene.penetration() > START_OVERLAP
+    volume_loss, strain = [0.0], [0.0]
 
     def track():
         volume_loss.append(1.0 - scene.enclosed_volume() / scene.rest_volume)
+        strain.append(scene.wall_strain())
 
     L_s, L_e, settled = squeeze(scene, squeeze_force, max_time=0.5)
     track()
@@ -117,10 +154,16 @@ def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: st
     lifted = float(scene.vertices()[:, 2].min() - floor0)
     held = bool(healthy and contact and slip < MAX_SLIP and turn < MAX_TURN
                 and lifted > LIFT_HEIGHT / 4)  # off the table: a cup left standing rises by ~0
-    max_loss = float(max(volume_loss))
+    max_loss, peak_strain = float(max(volume_loss)), float(max(strain))
     intact = bool(max_loss <= MAX_VOLUME_LOSS)
+    residual = release(scene) if healthy else float("nan")
+    healthy = healthy and scene.healthy()
+    recovered = bool(healthy and residual <= MAX_RESIDUAL and peak_strain <= scene.shell.yield_strain)
+    spilled = bool(max_loss > 1.0 - scene.shell.fill_level)
     return {
-        "success": bool(held and intact), "held": held, "intact": intact, "contact": contact,
+        "success": bool(held and intact and recovered and not spilled), "held": held, "intact": intact,
+        "recovered": recovered, "spilled": spilled, "peak_strain": peak_strain,
+        "residual": None if math.isnan(residual) else residual, "contact": contact,
         "L_s": None if math.isnan(L_s) else float(L_s), "L_e": float(L_e),
         "squeeze": None if math.isnan(L_s) else float(L_s - L_e), "settled": bool(settled),
         "slip": slip, "turn": turn, "lifted": lifted, "max_volume_loss": max_loss,
