@@ -525,9 +525,10 @@ def table(dataset: Dataset, scores: dict, *, folds: int = 5, seed: int = 0) -> l
     predicted by thresholds fitted on every other object's (``"loo:NAME"``), and all of those predictions
     together (``"loo:all"``). A record holds ``group``, ``kind`` (``"cell"``, ``"object"``, ``"task"``,
     ``"arm"``, ``"all"`` or ``"loo"``), ``object``, ``task`` and ``arm`` (None where pooled), ``trials``,
-    ``successes``, the failure mix (a count per `FAILURES` mode), each predictor's balanced accuracy in [0, 1]
-    and its 95 % interval ``PREDICTOR_ci`` (`bootstrap_interval` over planned grasps, ``[low, high]``); a
-    group of fewer than two planned grasps cannot be cross-validated and gets NaN.
+    ``successes``, the failure mix (a count per `FAILURES` mode), ``unsettled`` (trials whose squeeze had not
+    settled when the lift began), each predictor's balanced accuracy in [0, 1] and its 95 % interval
+    ``PREDICTOR_ci`` (`bootstrap_interval` over planned grasps, ``[low, high]``); a group of fewer than two
+    planned grasps cannot be cross-validated and gets NaN.
     """
     checked = {}
     for metric in METRICS:
@@ -556,6 +557,7 @@ def table(dataset: Dataset, scores: dict, *, folds: int = 5, seed: int = 0) -> l
                   "successes": int(labels[index].sum())}
         for mode, (field, value) in FAILURES.items():
             record[mode] = sum(1 for i in index if field in dataset.rows[i] and bool(dataset.rows[i][field]) == value)
+        record["unsettled"] = sum(1 for i in index if dataset.rows[i].get("settled") is False)
         for metric in checked:
             predicted = predict(metric)
             if predicted is None:
@@ -620,6 +622,20 @@ def format_table(records: list[dict]) -> str:
             cells.append(text)
         lines.append(f"| {record['group']} | {record['trials']} | {record['successes']} | " + " | ".join(cells)
                      + " |")
+    return "\n".join(lines)
+
+
+def format_failures(records: list[dict]) -> str:
+    """A markdown table of each group's failure mix (`FAILURES`, a trial may count in several modes) and its
+    unsettled squeezes, beside its trials and successes (records from `table`, the leave-one-out ones left out)."""
+    modes = [*FAILURES, "unsettled"]
+    lines = ["| group | trials | successes | " + " | ".join(mode.replace("_", " ") for mode in modes) + " |",
+             "|---|---:|---:|" + "---:|" * len(modes)]
+    for record in records:
+        if record.get("kind") == "loo":
+            continue
+        lines.append(f"| {record['group']} | {record['trials']} | {record['successes']} | "
+                     + " | ".join(str(record.get(mode, 0)) for mode in modes) + " |")
     return "\n".join(lines)
 
 
@@ -721,6 +737,8 @@ def main(argv=None) -> int:
         records = table(dataset, scores, folds=args.folds, seed=args.seed)
         print()
         print(format_table(records))
+        print()
+        print(format_failures(records))
         if args.roc is not None:
             plot_roc(dataset, scores, args.roc)
             print(f"\nwrote {args.roc}")

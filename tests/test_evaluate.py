@@ -142,7 +142,8 @@ def test_arms_are_groups_of_their_own(tmp_path, cup, grasps):
 
 def test_the_failure_mix_counts_each_mode_and_rows_without_a_field_in_none(tmp_path, cup, grasps):
     params, widths = grasps
-    outcomes = [dict(held=True, intact=True), dict(held=False, intact=True), dict(held=False, intact=False),
+    outcomes = [dict(held=True, intact=True, settled=False), dict(held=False, intact=True),
+                dict(held=False, intact=False),
                 dict(held=True, intact=False, recovered=False, spilled=True), dict()]
     rows = [trial(i, params[i], widths[i], success=i == 0, **o) for i, o in enumerate(outcomes)]
     dataset = evaluate.load_dataset(write_dataset(tmp_path / "d", cup, rows))
@@ -150,6 +151,10 @@ def test_the_failure_mix_counts_each_mode_and_rows_without_a_field_in_none(tmp_p
     everything = next(r for r in evaluate.table(dataset, scores) if r["group"] == "all")
     assert {mode: everything[mode] for mode in evaluate.FAILURES} == {"dropped": 2, "crushed": 2,
                                                                       "not_recovered": 1, "spilled": 1}
+    assert everything["unsettled"] == 1
+    lines = evaluate.format_failures(evaluate.table(dataset, scores)).splitlines()
+    assert lines[0] == "| group | trials | successes | dropped | crushed | not recovered | spilled | unsettled |"
+    assert lines[-1] == "| all | 5 | 1 | 2 | 2 | 1 | 1 | 1 |"
 
 
 def test_cross_validated_predictions_are_perfect_on_separable_data():

@@ -11,7 +11,11 @@ import pytest
 pytest.importorskip("mujoco", reason="jaxwork.sim needs the optional MuJoCo extra")
 
 from jaxwork.errors import JaxworkError  # noqa: E402
-from jaxwork.sim import CupShell, Scene  # noqa: E402
+from jaxwork.sim import (  # noqa: E402
+    CupShell,
+    Scene,
+    trials,  # noqa: E402
+)
 from jaxwork.sim.acquisition import measure, side_grasp_pose  # noqa: E402
 from jaxwork.sim.trials import run_trial  # noqa: E402
 
@@ -142,15 +146,56 @@ def test_the_planned_arm_squeezes_above_what_friction_needs_and_the_floor_arm_at
         "friction": shell.friction, "shell": shell.to_dict()}))
     assert runner.has_object(tmp_path, "coarse_cup") and not runner.has_object(tmp_path, "other")
     n = runner.plan_trials(tmp_path, ["coarse_cup"], grasps_per_object=4, tasks=("lift",), repeats=1,
-                           arms=("floor", "planned"))
+                           arms=("floor", "planned"), redraw_overlaps=True)
     plan = [json.loads(line) for line in (tmp_path / "plan.jsonl").read_text().splitlines()]
     assert n == len(plan) == 8 and [row["arm"] for row in plan[:2]] == ["floor", "planned"]
+    scene = Scene(shell)  # no executed pose starts with a pad inside the wall
+    assert not any(runner.starts_inside_wall(scene, runner.params_to_pose(row["executed_T_object_gripper"]),
+                                             row["width"]) for row in plan)
     floor = [row["squeeze_force"] for row in plan if row["arm"] == "floor"]
     planned = np.array([row["squeeze_force"] for row in plan if row["arm"] == "planned"])
     assert floor == [20.0] * 4
     assert np.all(planned >= 1.3 * shell.total_mass * G / (2 * shell.friction) * 0.999) and np.all(planned < 20.0)
     with pytest.raises(JaxworkError, match="arms"):
         runner.plan_trials(tmp_path, ["coarse_cup"], grasps_per_object=1, arms=("gentle",))
+
+
+@pytest.fixture(scope="module")
+def rim_squeeze():
+    """The soft dataset cup (0.5 mm wall) lifted by its rim at the 2F-85's least force."""
+    scene = Scene(CupShell())
+    return scene, run_trial(scene, side_grasp_pose(scene.shell.height - 0.008, 0.0), 0.085, "lift")
+
+
+@pytest.mark.sim
+def test_a_rim_squeeze_at_20_newtons_crushes_the_soft_cup(rim_squeeze):
+    _, out = rim_squeeze
+    assert out["held"] and not out["intact"] and not out["success"], out  # held, but squeezed past 10 %
+    assert out["max_volume_loss"] > 0.2, out  # measured 38 %
+
+
+@pytest.mark.sim
+def test_a_released_dent_does_not_recover(rim_squeeze):
+    """MuJoCo's wall is elastic: released, it springs back within a millimetre; the dent stays because the
+    wall strained past PET's yield (the yield proxy of `jaxwork.sim.trials`)."""
+    scene, out = rim_squeeze
+    assert out["residual"] <= trials.MAX_RESIDUAL, out
+    assert out["peak_strain"] > scene.shell.yield_strain and not out["recovered"], out
+
+
+@pytest.mark.sim
+def test_an_off_centre_lift_of_a_full_cup_drops_and_a_centred_one_holds():
+    """A full cup (0.5 kg on the bottom, μ 0.3) closed on a chord 20 mm off its axis turns out of the pads: the
+    weight's moment about the grasp axis beats the patches' torsional friction. Through the axis it holds,
+    intact and recovered."""
+    scene = Scene(CupShell("full", 0.032, 0.034, 0.10, 0.001, mass=0.15, fill=0.5, friction=0.3))
+    centred = side_grasp_pose(0.07, 0.0)
+    off_centre = centred.copy()
+    off_centre[1, 3] = 0.02  # the jaws close along x: a chord 20 mm off the axis
+    held = run_trial(scene, centred, 0.08, "lift")
+    dropped = run_trial(scene, off_centre, 0.08, "lift")
+    assert held["success"] and held["recovered"] and not held["spilled"], held
+    assert not dropped["held"] and dropped["intact"] and dropped["turn"] > 10, dropped
 
 
 @pytest.mark.sim
