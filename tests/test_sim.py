@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+import trimesh
 
 pytest.importorskip("mujoco", reason="jaxwork.sim needs the optional MuJoCo extra")
 
@@ -104,11 +105,51 @@ def test_object_specs_build_cups_and_a_bad_spec_is_one_sentence():
     assert (cup.radius_base, cup.height, cup.young, cup.fill, cup.sections) == (0.03, 0.095, 3e9, 0.25, 20)
     assert cup.name.startswith("cup_") and cup.name != parse_object_spec("cup:fill=0.2").name
     assert parse_object_spec("cup:name=mine,rings=6") == CupShell(name="mine", rings=6)
-    for spec, words in (("bottle:height=0.2", "kind"), ("cup:heigth=0.1", "key=value"),
-                        ("cup:height=tall", "number"), ("cup:fill=-0.1", "fill")):
+    for spec, words in (("box:height=0.2", "kind"), ("cup:heigth=0.1", "key=value"),
+                        ("cup:height=tall", "number"), ("cup:fill=-0.1", "fill"), ("mesh:wall=0.001", "path"),
+                        ("bottle:neck_radius=0.05", "neck_radius")):
         with pytest.raises(JaxworkError, match=words) as error:
             parse_object_spec(spec)
         assert "\n" not in str(error.value)
+
+
+def test_a_bottle_is_sealed_and_its_wall_a_watertight_solid():
+    from jaxwork.sim import parse_object_spec
+    from jaxwork.sim.shell import shell_from_dict
+
+    bottle = parse_object_spec("bottle:fill=0.3,wall=0.0008")
+    assert bottle.sealed and len(bottle.rim_indices()) == 0 and bottle.height == 0.16
+    assert shell_from_dict(bottle.to_dict()).to_dict() == bottle.to_dict()
+    solid = bottle.mesh()
+    vertices, faces = bottle.mid_surface()
+    area = trimesh.Trimesh(vertices, faces).area
+    # A wall, not a solid (offsetting along vertex normals cuts the sharp bottom edge: 4 % less).
+    assert solid.is_watertight and solid.volume == pytest.approx(area * bottle.wall, rel=0.05)
+    scene = Scene(bottle)  # closed: no lid, and the volume of the mid-surface is the bottle's
+    assert scene.rest_volume == pytest.approx(trimesh.Trimesh(vertices, faces).volume, rel=1e-9)
+    assert bottle.center_of_mass()[2] < 0.5 * bottle.height / 2  # the fill drags it down
+
+
+def test_a_cup_read_from_a_mesh_file_is_the_procedural_cup(tmp_path):
+    """CupShell's mid-surface written to a file and read back as a mesh shell: the same rim, rest volume, outer
+    radius and (within the fillet the procedural solid rounds) the same solid."""
+    from jaxwork.sim import parse_object_spec
+
+    cup = CupShell()
+    vertices, faces = cup.mid_surface()
+    trimesh.Trimesh(vertices * 1000, faces, process=False).export(tmp_path / "cup.obj")  # in millimetres
+    from_file = parse_object_spec(f"mesh:path={tmp_path / 'cup.obj'},scale=0.001,wall={cup.wall}")
+    assert from_file.name == "cup" and not from_file.sealed and len(from_file.rim_indices()) == cup.sections
+    assert Scene(from_file).rest_volume == pytest.approx(Scene(cup).rest_volume, rel=1e-6)
+    assert from_file.height == pytest.approx(cup.height) and from_file.outer_radius(0.06) == pytest.approx(
+        cup.outer_radius(0.06), rel=1e-3)
+    assert from_file.mesh().is_watertight
+    assert from_file.mesh().volume == pytest.approx(cup.mesh().volume, rel=0.05)
+    tube = trimesh.creation.cylinder(0.03, 0.1, sections=16)
+    tube.update_faces(np.abs(tube.face_normals[:, 2]) < 0.5)  # open at both ends: two rims
+    tube.export(tmp_path / "tube.obj")
+    with pytest.raises(JaxworkError, match="one rim"):
+        parse_object_spec(f"mesh:path={tmp_path / 'tube.obj'}").mid_surface()
 
 
 def test_a_fill_rests_on_the_bottom():

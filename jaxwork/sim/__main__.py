@@ -7,7 +7,8 @@
     python -m jaxwork.sim build DIR --object SPEC [--object SPEC ...]
                                           the three for new objects given as parameter strings, e.g.
         --object "cup:radius_base=0.03,radius_rim=0.036,height=0.095,wall=0.0007,young=3e9,fill=0.25"
-        (`jaxwork.sim.parse_object_spec`; every parameter optional, with `CupShell`'s defaults)
+        kinds cup, bottle (sealed) and mesh:path=FILE (`jaxwork.sim.parse_object_spec`; every parameter
+        optional but a mesh's path, with the shell's defaults)
 
 Reruns skip finished trials (and ``build`` objects already acquired). `python -m jaxwork.evaluate DIR` then
 prints the Table I analogue.

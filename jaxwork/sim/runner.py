@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import JaxworkError
 from ..stiffness import write_stiffness_json
-from .shell import CupShell
+from .shell import CupShell, shell_from_dict
 from .trials import START_OVERLAP
 
 TABLE_CLEARANCE = 0.003  # m: a planned grasp's pads stay this far above the table
@@ -91,7 +91,7 @@ def load_shell(folder, name: str) -> CupShell:
     path = Path(folder) / "objects" / f"{name}.json"
     if not path.exists():
         raise JaxworkError(f"No object {name!r} in {path.parent}; run `python -m jaxwork.sim objects` first.")
-    return CupShell.from_dict(json.loads(path.read_text())["shell"])
+    return shell_from_dict(json.loads(path.read_text())["shell"])
 
 
 def has_object(folder, name: str) -> bool:

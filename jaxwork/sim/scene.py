@@ -27,7 +27,7 @@ import numpy as np
 
 from ..errors import JaxworkError
 from ..gripper import ParallelJawGripper
-from .shell import CupShell
+from .shell import CupShell  # or any `surface.SurfaceShell`
 
 TIMESTEP = 1e-3  # s; 0.5 ms (the feasibility trial's) gave the same settled openings at twice the steps
 SOLREF = "0.001 1"
@@ -206,13 +206,14 @@ class Scene:
         return np.array(self.data.flexvert_xpos, dtype=float)
 
     def enclosed_volume(self) -> float:
-        """Volume inside the mid-surface closed by a lid across the rim (m³)."""
+        """Volume inside the mid-surface closed by a lid across the rim (m³; a sealed shell needs no lid)."""
         v = self.vertices()
         tri = v[self._faces]
-        centre = v[self._rim].mean(axis=0)
-        rim = v[self._rim]
-        lid = np.stack([np.broadcast_to(centre, rim.shape), rim, np.roll(rim, -1, axis=0)], axis=1)
-        tri = np.concatenate([tri, lid])
+        if len(self._rim):
+            centre = v[self._rim].mean(axis=0)
+            rim = v[self._rim]
+            lid = np.stack([np.broadcast_to(centre, rim.shape), rim, np.roll(rim, -1, axis=0)], axis=1)
+            tri = np.concatenate([tri, lid])
         return abs(float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum()) / 6)
 
     def wall_strain(self) -> float:

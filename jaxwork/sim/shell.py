@@ -149,46 +149,65 @@ class CupShell:
 
     @staticmethod
     def from_dict(data: dict) -> CupShell:
-        fields = {f.name for f in dataclasses.fields(CupShell)}
-        unknown = set(data) - fields
-        if unknown:
-            raise JaxworkError(f"Unknown CupShell fields {sorted(unknown)}.")
-        return CupShell(**data)
+        return shell_from_dict({**data, "kind": "cup"})
 
 
-OBJECT_KINDS = ("cup",)
-"""Kinds `parse_object_spec` builds (a sealed bottle with a cap and meshes from files are not built yet)."""
+def _kinds() -> dict:
+    from .surface import BottleShell, MeshShell
+
+    return {"cup": CupShell, "bottle": BottleShell, "mesh": MeshShell}
 
 
-def parse_object_spec(spec: str) -> CupShell:
-    """A procedural object from a parameter string ``KIND:key=value,...``, e.g.
+OBJECT_KINDS = ("cup", "bottle", "mesh")
+"""Kinds `parse_object_spec` builds: `CupShell`, `surface.BottleShell` (sealed) and `surface.MeshShell` (a file)."""
+
+
+def shell_from_dict(data: dict):
+    """A shell from its ``to_dict()`` (a `CupShell` when the dict names no ``kind``, as the stored datasets')."""
+    data = dict(data)
+    kind = data.pop("kind", "cup")
+    if kind not in OBJECT_KINDS:
+        raise JaxworkError(f"Unknown shell kind {kind!r}; choose from {', '.join(OBJECT_KINDS)}.")
+    cls = _kinds()[kind]
+    unknown = set(data) - {f.name for f in dataclasses.fields(cls)}
+    if unknown:
+        raise JaxworkError(f"Unknown {cls.__name__} fields {sorted(unknown)}.")
+    return cls(**data)
+
+
+def parse_object_spec(spec: str):
+    """An object from a parameter string ``KIND:key=value,...``, e.g.
     ``"cup:radius_base=0.03,radius_rim=0.036,height=0.095,wall=0.0007,young=3e9,fill=0.25"``.
 
-    Kind ``cup``: any `CupShell` field, each optional with the field's default (SI units: m, Pa, kg); ``name``
-    defaults to ``cup_`` and a digest of the spec, so that two specs never share a name. A bad spec raises a
-    `JaxworkError` in one sentence.
+    Kinds (`OBJECT_KINDS`): ``cup``, any `CupShell` field; ``bottle``, any `surface.BottleShell` field (a sealed
+    bottle with a shoulder and a neck); ``mesh``, ``path=FILE`` (the wall's mid-surface) and any
+    `surface.MeshShell` field. Every field is optional with its default (SI units: m, Pa, kg) except a mesh's
+    path; ``name`` defaults to the kind and a digest of the spec (a mesh: the file's name), so that two specs
+    never share a name. A bad spec raises a `JaxworkError` in one sentence.
     """
     import hashlib
 
     kind, _, body = str(spec).strip().partition(":")
     if kind not in OBJECT_KINDS:
         raise JaxworkError(f"Unknown object kind {kind!r} in {spec!r}; this version builds {', '.join(OBJECT_KINDS)}.")
-    fields = {f.name: f.type for f in dataclasses.fields(CupShell)}
+    cls = _kinds()[kind]
+    fields = {f.name: f.type for f in dataclasses.fields(cls)}
     values: dict = {}
     for item in filter(None, (part.strip() for part in body.split(","))):
         key, equals, text = item.partition("=")
         key = key.strip()
         if not equals or key not in fields:
             raise JaxworkError(f"{item!r} in {spec!r} is not key=value with a key among {', '.join(fields)}.")
-        if key == "name":
+        if key in ("name", "path"):
             values[key] = text.strip()
             continue
         try:
             values[key] = int(text) if fields[key] in (int, "int") else float(text)
         except ValueError:
             raise JaxworkError(f"{key}={text!r} in {spec!r} is not a number.") from None
-    values.setdefault("name", f"{kind}_{hashlib.sha1(str(spec).encode()).hexdigest()[:8]}")
-    return CupShell(**values)
+    if kind != "mesh":
+        values.setdefault("name", f"{kind}_{hashlib.sha1(str(spec).encode()).hexdigest()[:8]}")
+    return cls(**values)
 
 
 def procedural_cups() -> dict[str, CupShell]:

@@ -1,0 +1,278 @@
+"""Shells from any mid-surface: a mesh file (an open container or a sealed one) and a procedural sealed bottle.
+
+`CupShell` builds its mid-surface from a few numbers. A `SurfaceShell` takes the mid-surface as triangles, so the
+simulator can test objects the project has never seen: `MeshShell` reads a file (``mesh:path=FILE,...``), and
+`BottleShell` makes a shampoo-like bottle of revolution, with a shoulder and a neck, sealed at the top by a flat
+cap (``bottle:...``). Each offers what `Scene`, the trials and the acquisition read from a `CupShell`: the
+mid-surface, the rim (none when sealed: `Scene.enclosed_volume` then closes nothing), the vertices that carry the
+fill, the outer radius at a height, and the jaxwork solid (the mid-surface thickened by the wall, both ways).
+
+The object frame is the simulator's: the axis is ``z`` and the outer bottom lies on ``z = 0``. A mesh file is
+moved there: its lowest point onto the table, the centre of its bounding box onto the axis.
+
+Not modelled: a cap stiffer than the wall (the flex has one material; the cap here is the wall's thickness and
+modulus), threads, and labels.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import JaxworkError
+
+MAX_VERTICES = 1500
+"""The most mid-surface vertices a shell may have: each is a MuJoCo body with 3 degrees of freedom, and a trial's
+cost grows faster than their number (the procedural cups have about 260)."""
+
+FILL_BAND = 0.06
+"""The fill rests on the vertices within this fraction of the height above the lowest point."""
+
+
+@dataclasses.dataclass(frozen=True)
+class _Material:
+    """The fields every surface shell shares with `CupShell` (SI units; see `CupShell` for each)."""
+
+    wall: float = 0.0007
+    young: float = 2.5e9
+    poisson: float = 0.35
+    mass: float = 0.1
+    friction: float = 0.5
+    fill: float = 0.0
+    fill_level: float = 0.9
+    yield_strain: float = 0.04
+
+    def _check_material(self) -> None:
+        for field in ("wall", "young", "mass", "friction"):
+            value = getattr(self, field)
+            if not (np.isfinite(value) and value > 0):
+                raise JaxworkError(f"{type(self).__name__} {field} must be a positive finite number, got {value}.")
+        if not (np.isfinite(self.fill) and self.fill >= 0):
+            raise JaxworkError(f"{type(self).__name__} fill must be a non-negative mass (kg), got {self.fill}.")
+        if not 0 < self.fill_level <= 1:
+            raise JaxworkError(f"{type(self).__name__} fill_level must lie in (0, 1], got {self.fill_level}.")
+        if not 0 <= self.poisson < 0.5:
+            raise JaxworkError(f"{type(self).__name__} poisson must lie in [0, 0.5), got {self.poisson}.")
+
+
+class SurfaceShell:
+    """What a shell given by its mid-surface offers the simulator; subclasses give `_surface` (raw triangles)."""
+
+    kind = ""
+
+    def _surface(self) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    @functools.cached_property
+    def _placed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Vertices ``(V, 3)`` in the object frame, faces ``(E, 3)`` wound outwards, and the rim loop ``(R,)``
+        against the direction its triangles run along it (so that `Scene.enclosed_volume`'s lid closes them)."""
+        import trimesh
+
+        vertices, faces = self._surface()
+        mesh = trimesh.Trimesh(vertices, faces, process=True)
+        mesh.remove_unreferenced_vertices()
+        if len(mesh.vertices) > MAX_VERTICES:
+            raise JaxworkError(f"The mid-surface of {self.name} has {len(mesh.vertices)} vertices; simplify it to at "
+                               f"most {MAX_VERTICES} (each is a body in the simulator).")
+        if not mesh.is_winding_consistent:
+            raise JaxworkError(f"The mid-surface of {self.name} is not one consistently wound surface.")
+        v = np.array(mesh.vertices, dtype=float)
+        low, high = v.min(axis=0), v.max(axis=0)
+        v -= [(low[0] + high[0]) / 2, (low[1] + high[1]) / 2, low[2] - self.wall / 2]
+        f = np.array(mesh.faces, dtype=np.int64)
+        rim = _boundary_loop(f, self.name)[::-1]
+        if _signed_volume(v, f, rim) < 0:  # wound inwards: turn every triangle
+            f = f[:, ::-1].copy()
+            rim = rim[::-1].copy()
+        return v, f, rim
+
+    def mid_surface(self) -> tuple[np.ndarray, np.ndarray]:
+        """Vertices ``(V, 3)`` and triangles ``(E, 3)`` of the mid-surface, wound with normals pointing out."""
+        v, f, _ = self._placed
+        return v.copy(), f.copy()
+
+    def rim_indices(self) -> np.ndarray:
+        """The open rim's vertices in order ``(R,)``; empty for a sealed shell."""
+        return self._placed[2].copy()
+
+    @property
+    def sealed(self) -> bool:
+        return len(self._placed[2]) == 0
+
+    @property
+    def height(self) -> float:
+        """Outer bottom to the top (m)."""
+        return float(self._placed[0][:, 2].max() + self.wall / 2)
+
+    def bottom_indices(self) -> np.ndarray:
+        """The vertices that carry the fill: those within `FILL_BAND` of the height above the lowest point."""
+        z = self._placed[0][:, 2]
+        return np.flatnonzero(z <= z.min() + FILL_BAND * self.height)
+
+    @property
+    def total_mass(self) -> float:
+        return self.mass + self.fill
+
+    def center_of_mass(self) -> np.ndarray:
+        """Centre of mass of shell and fill ``(3,)`` (m), as the simulator spreads them over the vertices."""
+        v = self._placed[0]
+        return (self.mass * v.mean(axis=0) + self.fill * v[self.bottom_indices()].mean(axis=0)) / self.total_mass
+
+    def outer_radius(self, z) -> np.ndarray:
+        """The largest distance from the axis of the mid-surface near height ``z``, plus half the wall (m)."""
+        v = self._placed[0]
+        radius = np.hypot(v[:, 0], v[:, 1])
+        band = max(0.004, 0.05 * self.height)
+
+        def at(height):
+            near = np.abs(v[:, 2] - height) <= band
+            return (radius[near].max() if near.any() else radius.max()) + self.wall / 2
+
+        return np.vectorize(at, otypes=[float])(np.asarray(z, dtype=float))
+
+    def mesh(self):
+        """The jaxwork solid: the mid-surface offset by half the wall to each side along its vertex normals, the
+        two sides joined around the rim (a sealed shell gives two nested closed surfaces, a hollow solid)."""
+        import trimesh
+
+        v, f, rim = self._placed
+        normals = np.array(trimesh.Trimesh(v, f, process=False).vertex_normals)
+        outer, inner = v + normals * self.wall / 2, v - normals * self.wall / 2
+        n = len(v)
+        faces = [f, f[:, ::-1] + n]
+        if len(rim):
+            a = rim[::-1]
+            b = np.roll(a, -1)  # the outer surface's triangles run a -> b along the rim: the strip runs b -> a
+            faces += [np.column_stack([b, a, a + n]), np.column_stack([b, a + n, b + n])]
+        solid = trimesh.Trimesh(np.concatenate([outer, inner]), np.concatenate(faces), process=True)
+        if not solid.is_watertight:
+            raise JaxworkError(f"The thickened wall of {self.name} is not watertight (is the mid-surface one "
+                               "surface with at most one open rim?).")
+        return solid
+
+    def object_model(self, stiffness):
+        """The jaxwork `ObjectModel` with ``stiffness`` (a map, or a path to its JSON file)."""
+        from ..objects import load_object
+
+        return load_object(self.mesh(), mass=self.total_mass, center_of_mass=self.center_of_mass(),
+                           stiffness=stiffness, name=self.name)
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, **{f.name: getattr(self, f.name) for f in dataclasses.fields(self)}}
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MeshShell(_Material, SurfaceShell):
+    """A container whose wall's mid-surface is a mesh file (anything trimesh reads), ``scale`` times its units
+    (e.g. 0.001 for millimetres); the material fields as `CupShell`'s. Open (one rim) or sealed (closed)."""
+
+    path: str = ""
+    name: str = ""
+    scale: float = 1.0
+    kind = "mesh"
+
+    def __post_init__(self):
+        self._check_material()
+        if not self.path or not Path(self.path).is_file():
+            raise JaxworkError(f"MeshShell needs path=FILE of an existing mesh file, got {self.path!r}.")
+        if not (np.isfinite(self.scale) and self.scale > 0):
+            raise JaxworkError(f"MeshShell scale must be a positive number, got {self.scale}.")
+        object.__setattr__(self, "path", str(Path(self.path).resolve()))  # datasets name it from anywhere
+        if not self.name:
+            object.__setattr__(self, "name", Path(self.path).stem)
+
+    def _surface(self):
+        import trimesh
+
+        mesh = trimesh.load(self.path, force="mesh")
+        return np.asarray(mesh.vertices, float) * self.scale, np.asarray(mesh.faces, np.int64)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class BottleShell(_Material, SurfaceShell):
+    """A sealed shampoo-like bottle of revolution: a ``radius`` body up to ``shoulder`` (m above the base), a
+    rounded shoulder narrowing to a ``neck_radius`` neck, sealed by a flat cap at ``height`` (m); ``sections`` around,
+    ``rings`` up the body. The material fields as `CupShell`'s (default: a 0.7 mm PET wall)."""
+
+    name: str = "bottle"
+    radius: float = 0.03
+    height: float = 0.16
+    shoulder: float = 0.11
+    neck_radius: float = 0.012
+    sections: int = 20
+    rings: int = 12
+    kind = "bottle"
+
+    def __post_init__(self):
+        self._check_material()
+        if not 0 < self.neck_radius < self.radius:
+            raise JaxworkError(f"BottleShell needs 0 < neck_radius < radius, got {self.neck_radius}, {self.radius}.")
+        if not 0.3 * self.height < self.shoulder < self.height - 0.01:
+            raise JaxworkError(f"BottleShell shoulder must lie between 30 % of the height and 1 cm below the top, "
+                               f"got {self.shoulder} for height {self.height}.")
+        if self.sections < 8 or self.rings < 3:
+            raise JaxworkError(f"BottleShell needs sections >= 8 and rings >= 3, got {self.sections}, {self.rings}.")
+
+    def _profile(self) -> np.ndarray:
+        """(r, z) of the mid-surface's rings from the bottom's edge to the cap's edge."""
+        r, w = self.radius - self.wall / 2, self.wall / 2
+        body = [(r, z) for z in np.linspace(w, self.shoulder, self.rings)]
+        neck_top = self.height - w
+        turn = [(self.neck_radius + (r - self.neck_radius) * math.cos(a),
+                 self.shoulder + (neck_top - 0.01 - self.shoulder) * math.sin(a))
+                for a in np.linspace(0, math.pi / 2, 7)[1:]]
+        return np.array(body + turn + [(self.neck_radius, neck_top)])
+
+    def _surface(self):
+        n = self.sections
+        theta = np.arange(n) * 2 * np.pi / n
+        ring = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+        profile = self._profile()
+        w = self.wall / 2
+        rings = [np.column_stack([0.5 * profile[0, 0] * ring, np.full(n, w)])]  # the bottom's half-radius ring
+        rings += [np.column_stack([rr * ring, np.full(n, zz)]) for rr, zz in profile]
+        rings.append(np.column_stack([0.5 * profile[-1, 0] * ring, np.full(n, profile[-1, 1])]))  # the cap's
+        vertices = np.concatenate([[[0.0, 0.0, w]], *rings, [[0.0, 0.0, profile[-1, 1]]]])
+        top = len(vertices) - 1
+        nxt = (np.arange(n) + 1) % n
+        faces = [np.column_stack([np.zeros(n, int), 1 + nxt, 1 + np.arange(n)])]  # bottom fan, facing -z
+        for k in range(len(rings) - 1):
+            a, b = 1 + k * n + np.arange(n), 1 + k * n + nxt
+            faces += [np.column_stack([a, b, b + n]), np.column_stack([a, b + n, a + n])]
+        last = 1 + (len(rings) - 1) * n
+        faces.append(np.column_stack([np.full(n, top), last + np.arange(n), last + nxt]))  # cap fan, facing +z
+        return vertices, np.concatenate(faces).astype(np.int64)
+
+
+def _boundary_loop(faces: np.ndarray, name: str) -> np.ndarray:
+    """The vertices of the surface's one boundary loop in the direction its triangles run (empty when closed)."""
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    undirected = np.sort(edges, axis=1)
+    _, index, counts = np.unique(undirected, axis=0, return_index=True, return_counts=True)
+    boundary = edges[index[counts == 1]]
+    if len(boundary) == 0:
+        return np.zeros(0, np.int64)
+    following = dict(zip(boundary[:, 0].tolist(), boundary[:, 1].tolist(), strict=True))
+    loop = [int(boundary[0, 0])]
+    while following[loop[-1]] != loop[0] and len(loop) <= len(boundary):
+        loop.append(following[loop[-1]])
+    if len(loop) != len(boundary):
+        raise JaxworkError(f"The mid-surface of {name} has {len(boundary)} boundary edges that are not one rim loop; "
+                           "an open container needs exactly one rim.")
+    return np.array(loop, dtype=np.int64)
+
+
+def _signed_volume(v: np.ndarray, f: np.ndarray, rim: np.ndarray) -> float:
+    """Signed volume inside the surface closed by a fan across the rim as `Scene.enclosed_volume` closes it
+    (positive when wound outwards)."""
+    tri = v[f]
+    if len(rim):
+        centre = v[rim].mean(axis=0)
+        lid = np.stack([np.broadcast_to(centre, (len(rim), 3)), v[rim], v[np.roll(rim, -1)]], axis=1)
+        tri = np.concatenate([tri, lid])
+    return float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6)
