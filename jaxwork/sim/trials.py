@@ -20,7 +20,8 @@ Success (the label) needs all of:
 - **not spilled**: the content (the shell's ``fill_level``, a fraction of the cup's volume) stayed inside:
   the squeeze never took more than ``1 - fill_level`` of the volume (the content is the paper's wet towels,
   which do not pour when the cup tilts, so the tilt is not counted). With the default 0.9 this is the
-  ``intact`` bound; a fuller cup spills first.
+  ``intact`` bound; a fuller cup spills first. A sealed bottle (`surface.BottleShell`) has the same bound on its
+  internal volume: its content cannot compress, so a squeeze that takes more than the headspace forces the cap.
 
 The stored dataset's trials predate the release and carry only ``held`` and ``intact``.
 
