@@ -64,14 +64,10 @@ grasp, task and arm, with the release (``recovered``) and the spill proxy (``spi
 METRICS = ("q_r", "q_f", "q_w")
 """The paper's quality metrics, in its column order."""
 
-VARIANTS = ("q_w_applied", "applied_work", "q_w_least")
+VARIANTS = ("q_w_applied", "applied_work")
 """Predictors beside the paper's: ``q_w_applied``, q_w over the applied-force work ``W_a``
 (``score(..., work_forces="applied")``, `metrics.applied_forces`); ``applied_work``, ``1 / E[W_a]`` (1/J) over
-the resisted perturbations alone (less work predicts success); ``q_w_least``, q_w over ``W_a`` normalised by
-``W_least = N F_min (d_max F_min / F_c + ε)``, the work the gripper's least squeeze does on the object's softest
-measured spot, instead of the paper's ``W_max`` (``F_max`` times that deformation, some 20 times larger at
-235 N): ``(1/K) Σ_k r_k max(0, 1 − W_a,k / W_least)``, the lowest over task poses, so that the work term
-spans [0, 1] like reliability."""
+the resisted perturbations alone (less work predicts success)."""
 
 BASELINES = ("stiffness", "intact")
 """``stiffness``: the harmonic mean of the map's stiffness at the two nominal contacts (N/m), no mechanics;
@@ -299,7 +295,6 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 
                 out[metric][rows] = np.asarray(getattr(scores, metric), np.float64)[at]
             out["q_w_applied"][rows] = np.asarray(applied[task].q_w, np.float64)[at]
             out["applied_work"][rows] = 1.0 / np.asarray(applied[task].expected_work, np.float64)[at]
-            out["q_w_least"][rows] = _least_work_quality(applied[task], gripper)[at]
             out["expected_work"][rows] = np.asarray(scores.expected_work, np.float64)[at]
             stiffness = np.asarray(scores.contact_stiffness, np.float64)[at]
             out["contact_stiffness"][rows] = out["stiffness"][rows] = 2.0 / np.sum(1.0 / stiffness, axis=-1)
@@ -308,17 +303,6 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 
     else:
         del out["intact"]
     return out
-
-
-def _least_work_quality(scores, gripper) -> np.ndarray:
-    """``q_w_least`` (`VARIANTS`) of applied-force `Scores` ``(n,)``."""
-    from .metrics import ACQUISITION_FORCE
-
-    norm = scores.normalization
-    least = 2 * gripper.min_force * (norm.max_deformation * gripper.min_force / ACQUISITION_FORCE + norm.epsilon)
-    work, resisted = np.asarray(scores.work, np.float64), np.asarray(scores.resisted, bool)  # (n, K, T)
-    per_pose = np.mean(resisted * np.maximum(0.0, 1.0 - work / least), axis=1)  # (n, T)
-    return per_pose.min(axis=1)
 
 
 def _cells(dataset: Dataset) -> dict[tuple[str, str], np.ndarray]:

@@ -423,11 +423,6 @@ def test_score_dataset_scatters_each_object_groups_scores_back_to_its_rows(score
         np.testing.assert_allclose(scores["applied_work"][k::2], 1 / np.asarray(applied.expected_work, np.float64),
                                    rtol=1e-5)
         assert np.all(np.asarray(applied.work) >= np.asarray(direct.work))
-        # q_w_least: W_least = 2 F_min (F_min / s_min + ε) is half the paper's W_max at F_max = 40 N = 2 F_min, so
-        # (one task pose, no clip) its loss below q_r is twice q_w_applied's.
-        assert np.all(np.asarray(applied.work) < np.asarray(applied.normalization.max_work) / 2)
-        np.testing.assert_allclose(scores["q_r"][k::2] - scores["q_w_least"][k::2],
-                                   2 * (scores["q_r"][k::2] - scores["q_w_applied"][k::2]), atol=1e-6)
         harmonic = 2 / np.sum(1 / np.asarray(direct.contact_stiffness, np.float64), axis=1)
         np.testing.assert_allclose(scores["stiffness"][k::2], harmonic, rtol=1e-6)
     # The heavier, more slippery object needs more force: never a higher q_f.
