@@ -649,8 +649,9 @@ def format_failures(records: list[dict]) -> str:
 
 
 def plot_roc(dataset: Dataset, scores: dict, path=None, *, dpi: int = 120) -> matplotlib.figure.Figure:
-    """ROC curves of q_r, q_f and q_w over all trials, and a panel per task when there are several tasks; the
-    AUC of each curve is in the legend. A panel whose trials lack a class says so instead of drawing.
+    """ROC curves of q_r, q_f and q_w over all trials (and of ``applied_work``, ``q_w_applied`` and ``stiffness``
+    where ``scores`` hold them), and a panel per task when there are several tasks; the AUC of each curve is in
+    the legend. A panel whose trials lack a class says so instead of drawing.
 
     Axes carry labels ``"roc:all"`` and ``"roc:<task>"`` (`ax.get_label()`). The figure is on an Agg canvas
     (`pyplot` and the global backend are not touched); with ``path`` the PNG is written atomically.
@@ -659,9 +660,10 @@ def plot_roc(dataset: Dataset, scores: dict, path=None, *, dpi: int = 120) -> ma
 
     dpi = checked_int(dpi, "dpi", minimum=1)
     path = None if path is None else output_path(path, what="figure")
-    checked = {metric: _as_scores(scores[metric], len(dataset.rows)) for metric in METRICS if metric in scores}
-    if len(checked) != len(METRICS):
+    if any(metric not in scores for metric in METRICS):
         raise JaxworkError(f"The scores must hold {', '.join(METRICS)}.")
+    drawn = [metric for metric in _columns(scores) if metric != "intact"]  # the oracle's flag is no score
+    checked = {metric: _as_scores(scores[metric], len(dataset.rows)) for metric in drawn}
     labels = dataset.labels()
     of_task = np.array([row["task"] for row in dataset.rows])
     tasks = [t for t in TASKS if np.any(of_task == t)]
@@ -670,7 +672,8 @@ def plot_roc(dataset: Dataset, scores: dict, path=None, *, dpi: int = 120) -> ma
         panels += [(task, of_task == task) for task in tasks]
 
     fig = new_figure(figsize=(4.0 * len(panels), 4.0), dpi=dpi)
-    colors = {"q_r": "tab:gray", "q_f": "tab:blue", "q_w": "tab:red"}
+    colors = {"q_r": "tab:gray", "q_f": "tab:blue", "q_w": "tab:red", "q_w_applied": "tab:orange",
+              "applied_work": "tab:green", "stiffness": "tab:purple"}
     for k, (name, mask) in enumerate(panels):
         ax = fig.add_subplot(1, len(panels), k + 1)
         ax.set_label(f"roc:{name}")
@@ -679,11 +682,11 @@ def plot_roc(dataset: Dataset, scores: dict, path=None, *, dpi: int = 120) -> ma
         if y.all() or not y.any():
             ax.text(0.5, 0.5, "needs successes and failures", ha="center", va="center", transform=ax.transAxes)
         else:
-            for metric in METRICS:
+            for metric in drawn:
                 fpr, tpr = roc_curve(checked[metric][mask], y)
                 auc = roc_auc(checked[metric][mask], y)
-                ax.plot(fpr, tpr, color=colors[metric], linewidth=1.8,
-                        label=f"{METRIC_LABELS[metric]}, AUC {auc:.3f}")
+                ax.plot(fpr, tpr, color=colors[metric], linewidth=1.8, linestyle="-" if metric in METRICS else "--",
+                        label=f"{METRIC_LABELS.get(metric, metric)}, AUC {auc:.3f}")
         ax.set_xlim(0, 1)
         ax.set_ylim(0, 1.01)
         ax.set_aspect("equal")

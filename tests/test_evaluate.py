@@ -375,6 +375,10 @@ def test_plot_roc_draws_a_panel_per_task_with_the_auc_and_writes_a_png(tmp_path,
     assert auc == 0.5 and any("$q_r$" in t and "AUC 0.500" in t for t in legend)
     assert any("$q_w$" in t and "AUC 1.000" in t for t in legend)
     assert imread(path).shape[:2] == (160, 480)
+    # Other predictors the scores hold are drawn too (dashed); the oracle's intact flag is not a score.
+    extra = {**scores, "stiffness": np.asarray(scores["q_w"]), "intact": np.zeros(len(dataset.rows))}
+    legend = [t.get_text() for t in evaluate.plot_roc(dataset, extra).axes[0].get_legend().get_texts()]
+    assert any(t.startswith("stiffness, AUC 1.000") for t in legend) and not any("intact" in t for t in legend)
     with pytest.raises(JaxworkError, match="does not exist"):
         evaluate.plot_roc(dataset, scores, tmp_path / "no" / "roc.png")
 
