@@ -18,6 +18,23 @@ import numpy as np
 from ..errors import JaxworkError
 
 
+def check_material(shell, *lengths: str) -> None:
+    """Raise a one-sentence `JaxworkError` unless ``shell``'s material (``wall``, ``young``, ``poisson``, ``mass``,
+    ``friction``, ``fill``, ``fill_level``, ``yield_strain``: the fields of `CupShell` and of every `surface` shell)
+    and the fields ``lengths`` (each a positive length) are in range."""
+    what = type(shell).__name__
+    for field in (*lengths, "wall", "young", "mass", "friction", "yield_strain"):
+        value = getattr(shell, field)
+        if not (np.isfinite(value) and value > 0):
+            raise JaxworkError(f"{what} {field} must be a positive finite number, got {value}.")
+    if not (np.isfinite(shell.fill) and shell.fill >= 0):
+        raise JaxworkError(f"{what} fill must be a non-negative mass (kg), got {shell.fill}.")
+    if not 0 < shell.fill_level <= 1:
+        raise JaxworkError(f"{what} fill_level must lie in (0, 1], got {shell.fill_level}.")
+    if not 0 <= shell.poisson < 0.5:
+        raise JaxworkError(f"{what} poisson must lie in [0, 0.5), got {shell.poisson}.")
+
+
 @dataclasses.dataclass(frozen=True)
 class CupShell:
     """An open thin-walled cup for simulation (SI units).
@@ -60,18 +77,7 @@ class CupShell:
     yield_strain: float = 0.04
 
     def __post_init__(self):
-        for field in ("radius_base", "radius_rim", "height", "wall", "young", "mass", "friction"):
-            value = getattr(self, field)
-            if not (np.isfinite(value) and value > 0):
-                raise JaxworkError(f"CupShell {field} must be a positive finite number, got {value}.")
-        if not (np.isfinite(self.fill) and self.fill >= 0):
-            raise JaxworkError(f"CupShell fill must be a non-negative mass (kg), got {self.fill}.")
-        if not 0 < self.fill_level <= 1:
-            raise JaxworkError(f"CupShell fill_level must lie in (0, 1], got {self.fill_level}.")
-        if not (np.isfinite(self.yield_strain) and self.yield_strain > 0):
-            raise JaxworkError(f"CupShell yield_strain must be a positive strain, got {self.yield_strain}.")
-        if not 0 <= self.poisson < 0.5:
-            raise JaxworkError(f"CupShell poisson must lie in [0, 0.5), got {self.poisson}.")
+        check_material(self, "radius_base", "radius_rim", "height")
         if self.sections < 8 or self.rings < 3:
             raise JaxworkError(f"CupShell needs sections >= 8 and rings >= 3, got {self.sections}, {self.rings}.")
 

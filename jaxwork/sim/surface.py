@@ -16,6 +16,7 @@ modulus), threads, and labels.
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 import functools
 import math
@@ -24,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import JaxworkError
+from .shell import check_material
 
 MAX_VERTICES = 1500
 """The most mid-surface vertices a shell may have: each is a MuJoCo body with 3 degrees of freedom, and a trial's
@@ -35,7 +37,7 @@ FILL_BAND = 0.06
 
 @dataclasses.dataclass(frozen=True)
 class _Material:
-    """The fields every surface shell shares with `CupShell` (SI units; see `CupShell` for each)."""
+    """The material fields every surface shell shares with `CupShell` (SI units; see `CupShell` for each)."""
 
     wall: float = 0.0007
     young: float = 2.5e9
@@ -46,26 +48,15 @@ class _Material:
     fill_level: float = 0.9
     yield_strain: float = 0.04
 
-    def _check_material(self) -> None:
-        for field in ("wall", "young", "mass", "friction"):
-            value = getattr(self, field)
-            if not (np.isfinite(value) and value > 0):
-                raise JaxworkError(f"{type(self).__name__} {field} must be a positive finite number, got {value}.")
-        if not (np.isfinite(self.fill) and self.fill >= 0):
-            raise JaxworkError(f"{type(self).__name__} fill must be a non-negative mass (kg), got {self.fill}.")
-        if not 0 < self.fill_level <= 1:
-            raise JaxworkError(f"{type(self).__name__} fill_level must lie in (0, 1], got {self.fill_level}.")
-        if not 0 <= self.poisson < 0.5:
-            raise JaxworkError(f"{type(self).__name__} poisson must lie in [0, 0.5), got {self.poisson}.")
 
-
-class SurfaceShell:
+class SurfaceShell(abc.ABC):
     """What a shell given by its mid-surface offers the simulator; subclasses give `_surface` (raw triangles)."""
 
     kind = ""
 
+    @abc.abstractmethod
     def _surface(self) -> tuple[np.ndarray, np.ndarray]:
-        raise NotImplementedError
+        """The mid-surface as read or made, before it is placed: vertices ``(V, 3)`` (m) and triangles ``(E, 3)``."""
 
     @functools.cached_property
     def _placed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -177,7 +168,7 @@ class MeshShell(_Material, SurfaceShell):
     kind = "mesh"
 
     def __post_init__(self):
-        self._check_material()
+        check_material(self)
         if not self.path or not Path(self.path).is_file():
             raise JaxworkError(f"MeshShell needs path=FILE of an existing mesh file, got {self.path!r}.")
         if not (np.isfinite(self.scale) and self.scale > 0):
@@ -209,7 +200,7 @@ class BottleShell(_Material, SurfaceShell):
     kind = "bottle"
 
     def __post_init__(self):
-        self._check_material()
+        check_material(self)
         if not 0 < self.neck_radius < self.radius:
             raise JaxworkError(f"BottleShell needs 0 < neck_radius < radius, got {self.neck_radius}, {self.radius}.")
         if not 0.3 * self.height < self.shoulder < self.height - 0.01:
