@@ -152,6 +152,57 @@ def test_a_cup_read_from_a_mesh_file_is_the_procedural_cup(tmp_path):
         parse_object_spec(f"mesh:path={tmp_path / 'tube.obj'}").mid_surface()
 
 
+def test_regions_cover_each_shell_and_the_plan_takes_them_in_turn():
+    """A bottle's cap, neck, shoulder, body and base (a cup's bottom, middle and rim) tile its height; the plan draws
+    grasps from each in turn, in sampled order, and a region with no grasps left gives way to the others."""
+    from jaxwork.sim import parse_object_spec
+    from jaxwork.sim.runner import grasp_region, select_by_region
+
+    bottle = parse_object_spec("bottle:neck=0.03,cap=0.015")
+    regions = bottle.regions()
+    assert [r[0] for r in regions] == ["base", "body", "shoulder", "neck", "cap"]
+    assert regions[0][1] == 0 and regions[-1][2] == bottle.height
+    assert all(a[2] == pytest.approx(b[1]) for a, b in zip(regions, regions[1:], strict=False))
+    assert regions[-1][1] == pytest.approx(bottle.height - 0.015)
+    assert [r[0] for r in CupShell().regions()] == ["bottom", "middle", "rim"]
+
+    def at(z):
+        T = np.eye(4)
+        T[2, 3] = z
+        return T, 0.05
+
+    grasps = [at(z) for z in (0.15, 0.06, 0.07, 0.155, 0.08, 0.115, 0.09)]
+    assert [grasp_region(T, regions) for T, _ in grasps] == ["cap", "body", "body", "cap", "body", "shoulder", "body"]
+    chosen = select_by_region(grasps, regions, 6)
+    assert [c[2] for c in chosen] == ["body", "shoulder", "cap", "body", "cap", "body"]
+    assert [c[0][2, 3] for c in chosen] == [0.06, 0.115, 0.15, 0.07, 0.155, 0.08]
+    assert len(select_by_region(grasps, regions, 50)) == len(grasps)
+
+
+def test_a_dataset_keeps_its_own_copy_of_a_mesh_shell(tmp_path):
+    """An acquired mesh object's description names its mid-surface relative to ``objects/``, so the folder can move."""
+    import json
+    import shutil
+
+    from jaxwork.sim import parse_object_spec
+    from jaxwork.sim.runner import load_shell
+
+    vertices, faces = CupShell(sections=8, rings=3).mid_surface()
+    trimesh.Trimesh(vertices, faces, process=False).export(tmp_path / "little.obj")
+    shell = parse_object_spec(f"mesh:path={tmp_path / 'little.obj'},fill=0.1")
+    expected = shell.mid_surface()[0]
+    objects = tmp_path / "data" / "objects"
+    objects.mkdir(parents=True)
+    shutil.copyfile(tmp_path / "little.obj", objects / "little.surface.obj")
+    (objects / "little.json").write_text(json.dumps({"shell": {**shell.to_dict(), "path": "little.surface.obj"}}))
+    moved = tmp_path / "moved"
+    shutil.move(tmp_path / "data", moved)
+    (tmp_path / "little.obj").unlink()
+    again = load_shell(moved, "little")
+    assert again.path == str((moved / "objects" / "little.surface.obj").resolve()) and again.fill == 0.1
+    assert np.allclose(again.mid_surface()[0], expected)
+
+
 def test_a_fill_rests_on_the_bottom():
     """The fill's mass goes onto the bottom's vertex bodies, not the wall's: the model's mass rises by it and the
     centre of mass drops towards the bottom, and the jaxwork object carries both."""

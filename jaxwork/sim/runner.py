@@ -2,8 +2,9 @@
 
 A dataset is a folder in the format `jaxwork.evaluate.load_dataset` reads:
 
-- ``objects/NAME.json`` (mesh, stiffness map, mass, friction, the `CupShell` parameters),
-  ``NAME.obj``, ``NAME.stiffness.json`` and ``NAME.measurements.json`` (every acquisition closing);
+- ``objects/NAME.json`` (mesh, stiffness map, mass, friction, the shell's parameters),
+  ``NAME.obj``, a mesh shell's mid-surface ``NAME.surface.EXT``, ``NAME.stiffness.json`` and
+  ``NAME.measurements.json`` (every acquisition closing);
 - ``plan.jsonl``: the trials to run (id, object, task, planned and executed grasp pose, squeeze force);
 - ``trials.jsonl``: one row per finished trial, appended as each finishes, so a rerun skips what is done.
 """
@@ -14,6 +15,7 @@ import dataclasses
 import json
 import multiprocessing
 import os
+import shutil
 import time
 from pathlib import Path
 
@@ -76,6 +78,11 @@ def build_objects(folder, shells: dict[str, CupShell], *, repeats: int = 5, proc
     with multiprocessing.get_context("spawn").Pool(processes or min(len(jobs), os.cpu_count() or 1)) as pool:
         for shell, smap, measurements, seconds in tqdm(pool.imap_unordered(_acquire, jobs), total=len(jobs),
                                                         desc="stiffness acquisition", disable=not progress):
+            description = shell.to_dict()
+            if description.get("kind") == "mesh":  # the dataset keeps its own copy of the mid-surface, named relatively
+                surface = f"{shell.name}.surface{Path(shell.path).suffix}"
+                shutil.copyfile(shell.path, out / surface)
+                description["path"] = surface
             shell.mesh().export(out / f"{shell.name}.obj")
             write_stiffness_json(smap, out / f"{shell.name}.stiffness.json")
             _write_json(out / f"{shell.name}.measurements.json",
@@ -83,7 +90,7 @@ def build_objects(folder, shells: dict[str, CupShell], *, repeats: int = 5, proc
             _write_json(out / f"{shell.name}.json", {
                 "mesh": f"{shell.name}.obj", "stiffness": f"{shell.name}.stiffness.json", "mass": shell.total_mass,
                 "center_of_mass": shell.center_of_mass().tolist(), "friction": shell.friction,
-                "shell": shell.to_dict(),
+                "shell": description,
             })
 
 
@@ -91,7 +98,10 @@ def load_shell(folder, name: str) -> CupShell:
     path = Path(folder) / "objects" / f"{name}.json"
     if not path.exists():
         raise JaxworkError(f"No object {name!r} in {path.parent}; run `python -m jaxwork.sim objects` first.")
-    return shell_from_dict(json.loads(path.read_text())["shell"])
+    data = json.loads(path.read_text())["shell"]
+    if data.get("kind") == "mesh" and not Path(data["path"]).is_absolute():  # a copy in the dataset's objects/
+        data = {**data, "path": str(path.parent / data["path"])}
+    return shell_from_dict(data)
 
 
 def has_object(folder, name: str) -> bool:
@@ -142,6 +152,36 @@ def planned_forces(obj, poses: np.ndarray, widths: np.ndarray, task: str, fricti
     return np.where(held, np.clip(PLANNED_FACTOR * need, low, high), high)
 
 
+def _pads_clear_table(T: np.ndarray, width: float, corners: np.ndarray) -> bool:
+    pads = [(T[:3, :3] @ (corners + [side * width / 2, 0, 0]).T).T + T[:3, 3] for side in (-1, 1)]
+    return bool(np.concatenate(pads)[:, 2].min() >= TABLE_CLEARANCE)
+
+
+def grasp_region(T_object_gripper: np.ndarray, regions) -> str:
+    """The name of the band of ``regions`` (``(name, z_low, z_high)``, a shell's `regions`) holding the grasp's
+    centre."""
+    z = float(T_object_gripper[2, 3])
+    for name, low, high in regions:
+        if low <= z < high:
+            return name
+    return regions[0][0] if z < regions[0][1] else regions[-1][0]
+
+
+def select_by_region(grasps, regions, count: int) -> list[tuple[np.ndarray, float, str]]:
+    """``count`` of ``grasps`` (``(T, width)`` in sampled order) taken from the ``regions`` in turn, bottom up, so that
+    each region has its share while it has grasps (the paper planned grasps per region); each with its region's name."""
+    queues = {name: [] for name, _, _ in regions}
+    for T, width in grasps:
+        queues[grasp_region(T, regions)].append((T, width))
+    chosen: list = []
+    while len(chosen) < count and any(queues.values()):
+        for name, queue in queues.items():
+            if queue and len(chosen) < count:
+                T, width = queue.pop(0)
+                chosen.append((T, width, name))
+    return chosen
+
+
 MAX_REDRAWS = 20
 """How often `plan_trials` draws an execution error again whose pads start inside the wall."""
 
@@ -170,7 +210,9 @@ def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "l
                 rotation_std: float | None = None, seed: int = 0, arms=("floor",), append: bool = False,
                 redraw_overlaps: bool = False) -> int:
     """Sample antipodal grasps over each object (area-uniform, so they cover it; good and bad alike), keep
-    those whose pads clear the table, and write ``repeats`` trials per grasp, task and arm (`ARMS`) to
+    those whose pads clear the table, take them from the shell's regions in turn (`select_by_region`: rim, middle
+    and bottom of a cup; cap, neck, shoulder, body and base of a bottle), and write ``repeats`` trials per grasp,
+    task and arm (`ARMS`) to
     ``plan.jsonl``; a ``"floor"`` trial squeezes at ``squeeze_force``, a ``"planned"`` one at the grasp's
     `planned_forces` for its task (scored on the object's acquired stiffness map).
 
@@ -210,27 +252,20 @@ def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "l
     rows = []
     for name in names:
         shell = load_shell(folder, name)
-        poses, widths, _ = sample_antipodal_grasps(shell.mesh(), 4 * grasps_per_object, gripper, shell.friction, seed)
-        chosen = []
-        for T, width in zip(poses, widths, strict=True):
-            pads = []
-            for side in (-1, 1):
-                offset = np.array([side * width / 2, 0, 0])
-                pads.append((T[:3, :3] @ (corners + offset).T).T + T[:3, 3])
-            if np.concatenate(pads)[:, 2].min() >= TABLE_CLEARANCE:
-                chosen.append((T, float(width)))
-            if len(chosen) == grasps_per_object:
-                break
+        poses, widths, _ = sample_antipodal_grasps(shell.mesh(), 8 * grasps_per_object, gripper, shell.friction, seed)
+        clear = [(T, float(width)) for T, width in zip(poses, widths, strict=True)
+                 if _pads_clear_table(T, width, corners)]
+        chosen = select_by_region(clear, shell.regions(), grasps_per_object)
         if len(chosen) < grasps_per_object:
             raise JaxworkError(f"Only {len(chosen)} of {grasps_per_object} grasps on {name} clear the table.")
         forces = {("floor", task): np.full(len(chosen), squeeze_force) for task in tasks}
         if "planned" in arms:
             obj = load_object_model(folder, name)
             for task in tasks:
-                forces["planned", task] = planned_forces(obj, np.array([T for T, _ in chosen]),
-                                                         np.array([w for _, w in chosen]), task, shell.friction)
+                forces["planned", task] = planned_forces(obj, np.array([c[0] for c in chosen]),
+                                                         np.array([c[1] for c in chosen]), task, shell.friction)
         scene = Scene(shell) if redraw_overlaps else None
-        for kept, (T, width) in enumerate(chosen):
+        for kept, (T, width, region) in enumerate(chosen):
             for task in tasks:
                 for arm in arms:
                     for r in range(repeats):
@@ -238,7 +273,8 @@ def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "l
                                                                    scene)
                         label = "" if arm == "floor" else f"-{arm}"  # floor ids as in the stored dataset
                         rows.append({"id": f"{name}-{kept:03d}-{task}{label}-{r}", "object": name, "task": task,
-                                     "grasp": kept, "repeat": r, "arm": arm, "T_object_gripper": _pose_to_params(T),
+                                     "grasp": kept, "region": region, "repeat": r, "arm": arm,
+                                     "T_object_gripper": _pose_to_params(T),
                                      "width": width, "squeeze_force": float(forces[arm, task][kept]),
                                      "force_range": list(PLANNED_RANGE) if arm == "planned" else None,
                                      "executed_T_object_gripper": _pose_to_params(executed),

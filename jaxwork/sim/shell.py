@@ -112,6 +112,12 @@ class CupShell:
             faces += [np.column_stack([a, b, b + n]), np.column_stack([a, b + n, a + n])]
         return vertices, np.concatenate(faces).astype(np.int64)
 
+    def regions(self) -> tuple[tuple[str, float, float], ...]:
+        """Named bands of height ``(name, z_low, z_high)`` (m) the grasp plan draws from: the paper's cup regions,
+        ``bottom``, ``middle`` and ``rim``, thirds of the height."""
+        h = self.height
+        return (("bottom", 0.0, h / 3), ("middle", h / 3, 2 * h / 3), ("rim", 2 * h / 3, h))
+
     def bottom_indices(self) -> np.ndarray:
         """Indices of the vertices that carry the `fill`: the bottom's centre, its ring and the wall's foot."""
         return np.arange(1 + 2 * self.sections)

@@ -10,8 +10,14 @@ fill, the outer radius at a height, and the jaxwork solid (the mid-surface thick
 The object frame is the simulator's: the axis is ``z`` and the outer bottom lies on ``z = 0``. A mesh file is
 moved there: its lowest point onto the table, the centre of its bounding box onto the axis.
 
-Not modelled: a cap stiffer than the wall (the flex has one material; the cap here is the wall's thickness and
-modulus), threads, and labels.
+Each also names its regions (`SurfaceShell.regions`: bands of height such as the paper's cap, neck, shoulder, body
+and base), which the trial plan draws its grasps from in turn.
+
+Not modelled: a cap of another material (the flex has one: a bottle's cap is its narrow neck's top, in the wall's
+material, which at a 12 mm radius measures about 7 times the body's stiffness). Pinning the cap's vertices to a
+rigid parent body made it rigid but every step 2.7 times slower (all vertices become that body's children), and
+stiff ``connect`` ties to a light body stayed as soft as the wall (their stiffness scales with the bodies' mass).
+Nor threads and labels.
 """
 
 from __future__ import annotations
@@ -100,6 +106,12 @@ class SurfaceShell(abc.ABC):
         """Outer bottom to the top (m)."""
         return float(self._placed[0][:, 2].max() + self.wall / 2)
 
+    def regions(self) -> tuple[tuple[str, float, float], ...]:
+        """Named bands of height ``(name, z_low, z_high)`` (m), bottom up, that the grasp plan draws from: by default
+        thirds of the height, ``bottom``, ``middle`` and ``rim`` (``top`` when sealed)."""
+        h = self.height
+        return (("bottom", 0.0, h / 3), ("middle", h / 3, 2 * h / 3), ("top" if self.sealed else "rim", 2 * h / 3, h))
+
     def bottom_indices(self) -> np.ndarray:
         """The vertices that carry the fill: those within `FILL_BAND` of the height above the lowest point."""
         z = self._placed[0][:, 2]
@@ -187,14 +199,19 @@ class MeshShell(_Material, SurfaceShell):
 @dataclasses.dataclass(frozen=True, eq=False)
 class BottleShell(_Material, SurfaceShell):
     """A sealed shampoo-like bottle of revolution: a ``radius`` body up to ``shoulder`` (m above the base), a
-    rounded shoulder narrowing to a ``neck_radius`` neck, sealed by a flat cap at ``height`` (m); ``sections`` around,
-    ``rings`` up the body. The material fields as `CupShell`'s (default: a 0.7 mm PET wall)."""
+    rounded shoulder narrowing to a straight ``neck_radius`` neck ``neck`` long, sealed at ``height`` (m) by a flat
+    top; the top ``cap`` metres are the cap (a region of grasps; the wall's material, see the module's note).
+    ``sections`` around, ``rings`` up the body. The material fields as `CupShell`'s (default: a 0.7 mm PET wall).
+
+    Regions (`regions`): ``base`` (the lowest fifth of the body), ``body``, ``shoulder``, ``neck`` and ``cap``."""
 
     name: str = "bottle"
     radius: float = 0.03
     height: float = 0.16
-    shoulder: float = 0.11
+    shoulder: float = 0.1
     neck_radius: float = 0.012
+    neck: float = 0.03
+    cap: float = 0.015
     sections: int = 20
     rings: int = 12
     kind = "bottle"
@@ -203,9 +220,13 @@ class BottleShell(_Material, SurfaceShell):
         check_material(self)
         if not 0 < self.neck_radius < self.radius:
             raise JaxworkError(f"BottleShell needs 0 < neck_radius < radius, got {self.neck_radius}, {self.radius}.")
-        if not 0.3 * self.height < self.shoulder < self.height - 0.01:
-            raise JaxworkError(f"BottleShell shoulder must lie between 30 % of the height and 1 cm below the top, "
-                               f"got {self.shoulder} for height {self.height}.")
+        if not 0.005 <= self.neck <= 0.5 * self.height:
+            raise JaxworkError(f"BottleShell neck must lie between 5 mm and half the height, got {self.neck}.")
+        if not 0.3 * self.height < self.shoulder < self.height - self.neck - 0.01:
+            raise JaxworkError(f"BottleShell shoulder must lie between 30 % of the height and 1 cm below the neck, "
+                               f"got {self.shoulder} for height {self.height} and neck {self.neck}.")
+        if not 0 <= self.cap < self.neck:
+            raise JaxworkError(f"BottleShell cap must lie in [0, neck), got {self.cap} for neck {self.neck}.")
         if self.sections < 8 or self.rings < 3:
             raise JaxworkError(f"BottleShell needs sections >= 8 and rings >= 3, got {self.sections}, {self.rings}.")
 
@@ -213,11 +234,23 @@ class BottleShell(_Material, SurfaceShell):
         """(r, z) of the mid-surface's rings from the bottom's edge to the cap's edge."""
         r, w = self.radius - self.wall / 2, self.wall / 2
         body = [(r, z) for z in np.linspace(w, self.shoulder, self.rings)]
-        neck_top = self.height - w
+        neck_top, neck_foot = self.height - w, self.height - self.neck
         turn = [(self.neck_radius + (r - self.neck_radius) * math.cos(a),
-                 self.shoulder + (neck_top - 0.01 - self.shoulder) * math.sin(a))
+                 self.shoulder + (neck_foot - self.shoulder) * math.sin(a))
                 for a in np.linspace(0, math.pi / 2, 7)[1:]]
-        return np.array(body + turn + [(self.neck_radius, neck_top)])
+        steps = max(2, math.ceil((neck_top - neck_foot) / 0.008))  # about the body's ring spacing
+        neck = list(np.linspace(neck_foot, neck_top, steps + 1)[1:])
+        cut = self.height - self.cap  # a ring where the cap begins
+        if self.cap > 0:
+            neck = sorted([z for z in neck if abs(z - cut) > 0.002] + [cut])
+        return np.array(body + turn + [(self.neck_radius, z) for z in neck])
+
+    def regions(self):
+        foot = 0.2 * self.shoulder
+        return (("base", 0.0, foot), ("body", foot, self.shoulder),
+                ("shoulder", self.shoulder, self.height - self.neck),
+                ("neck", self.height - self.neck, self.height - self.cap), ("cap", self.height - self.cap, self.height))
+
 
     def _surface(self):
         n = self.sections
