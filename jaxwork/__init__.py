@@ -14,6 +14,7 @@ from . import (
     runtime,
     sampling,
     scoring,
+    searching,
     solver,
     stiffness,
     tasks,
@@ -36,6 +37,7 @@ from .objects import ObjectModel, bottle, box, cup, load_object, paper_object
 from .refinement import RefinementProblem, RefineResult, refine, refinement_objective, refinement_problem
 from .sampling import perturbed_poses, sample_antipodal_grasps, sample_grasp_problems, sample_grasps
 from .scoring import Scores, score, score_tasks
+from .searching import SearchResult, search
 from .solver import GraspProblem, SolverOptions, SolverResult, grasp_problem, solve_min_force, solve_min_work
 from .stiffness import (
     StiffnessMap,
@@ -51,13 +53,14 @@ __version__ = "0.1.0"
 __all__ = [  # sorted
     "ContactPatch", "Grasp", "GraspProblem", "JaxworkError", "LimitSurface", "MeshGeometry", "Normalization",
     "ObjectModel", "ParallelJawGripper", "Qualities", "RefineResult", "RefinementProblem", "Scores", "ScrewTwists",
-    "SolverOptions", "SolverResult", "StiffnessMap", "Task", "arguments", "bake_mesh", "baked_geometry",
-    "batch_friction_wrenches", "batch_limit_surfaces", "batching", "bottle", "box", "contact", "contact_patch",
-    "cup", "ellipsoid_directions", "fit_limit_surface", "friction", "friction_wrenches", "grasp_limit_surfaces",
-    "grasp_patches", "grasp_problem", "grasp_qualities", "gripper", "limit_surface", "linearize", "load_object",
-    "metrics", "objects", "paper_object", "patch_length", "patch_limit_surface", "perturbed_poses",
-    "read_measurements_csv", "read_stiffness_json", "reference", "refine", "refinement", "refinement_objective",
-    "refinement_problem", "runtime", "sample_antipodal_grasps", "sample_grasp_problems", "sample_grasps",
-    "sample_perturbations", "sample_screw_twists", "sampling", "score", "score_tasks", "scoring", "solve_min_force",
-    "solve_min_work", "solver", "stiffness", "stiffness_from_measurement", "tasks", "work", "write_stiffness_json",
+    "SearchResult", "SolverOptions", "SolverResult", "StiffnessMap", "Task", "arguments", "bake_mesh",
+    "baked_geometry", "batch_friction_wrenches", "batch_limit_surfaces", "batching", "bottle", "box", "contact",
+    "contact_patch", "cup", "ellipsoid_directions", "fit_limit_surface", "friction", "friction_wrenches",
+    "grasp_limit_surfaces", "grasp_patches", "grasp_problem", "grasp_qualities", "gripper", "limit_surface",
+    "linearize", "load_object", "metrics", "objects", "paper_object", "patch_length", "patch_limit_surface",
+    "perturbed_poses", "read_measurements_csv", "read_stiffness_json", "reference", "refine", "refinement",
+    "refinement_objective", "refinement_problem", "runtime", "sample_antipodal_grasps", "sample_grasp_problems",
+    "sample_grasps", "sample_perturbations", "sample_screw_twists", "sampling", "score", "score_tasks", "scoring",
+    "search", "searching", "solve_min_force", "solve_min_work", "solver", "stiffness", "stiffness_from_measurement",
+    "tasks", "work", "write_stiffness_json",
 ]

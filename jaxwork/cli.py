@@ -69,16 +69,24 @@ def _parser() -> argparse.ArgumentParser:
     score.add_argument("--out", help="write the per-grasp table (.json, .csv or .npz)")
     score.add_argument("--figure", help="write the figure (.png)")
 
-    refine = commands.add_parser("refine", help="refine grasps on a mesh by gradient steps on the robust quality")
-    _add_object_and_grasps(refine, default_grasps=64)
+    refine = commands.add_parser("refine", help="refine grasps on a mesh by gradient steps on the robust quality; "
+                                                "with --pool, sample and score a pool and refine its best --top")
+    which = _add_object_and_grasps(refine, default_grasps=64)
+    which.add_argument("--pool", type=positive(int), help="sample and score this many grasps, then refine the best "
+                                                          "--top of them (the sample-then-refine search)")
+    refine.add_argument("--top", type=non_negative_int, default=8,
+                        help="with --pool: how many of the pool's best to refine (default 8)")
+    refine.add_argument("--time-budget", type=positive(float), metavar="SECONDS",
+                        help="stop refining once the whole run (sampling, scoring, steps) has taken this long")
     refine.add_argument("--steps", type=non_negative_int, default=50, help="optimiser steps (default 50)")
     refine.add_argument("--learning-rate", type=positive(float), default=2.0,
                         help="step length in units of 1 mm and 0.02 rad (default 2)")
     refine.add_argument("--exploration", type=positive(float, zero_allowed=True), default=1.0,
                         help="exploration noise added to each step, in units of refine.EXPLORATION_STD (6 mm and "
                              "0.1 rad per axis; default 1; 0: plain gradient steps)")
-    refine.add_argument("--objective", choices=OBJECTIVES, default="work",
-                        help="what to minimise under the slack penalty (default work)")
+    refine.add_argument("--objective", choices=OBJECTIVES, default="applied_work",
+                        help="what to minimise under the slack penalty (default applied_work, the work of the forces "
+                             "the jaws apply, at least the gripper's least force; work: the paper's q_w)")
     refine.add_argument("--friction", type=positive(float), default=0.5, help="friction coefficient (0.5)")
     refine.add_argument("--perturbations", type=positive(int), default=20, help="pose perturbations K (20)")
     refine.add_argument("--seed", type=int, default=0, help="sampling and perturbation seed (default 0)")
@@ -108,6 +116,7 @@ def _add_object_and_grasps(parser, default_grasps: int) -> None:
                        help=f"antipodal grasps to sample ({default_grasps})")
     which.add_argument("--grasps-file", help="grasps instead of sampling: a table written by --out (.json, .csv), "
                                              "or .npz with poses (n, 4, 4) and widths (n,)")
+    return which
 
 
 def _write_atomically(path: str, text: str) -> None:
@@ -330,6 +339,8 @@ def score_command(args) -> int:
 def refine_command(args) -> int:
     from .refinement import refine
 
+    if args.pool:
+        return search_command(args)
     obj, grasps, task = _object_grasps_task(args)
     n = grasps.width.shape[0]
     print(f"{obj.name}, {task.name}: refining {n} grasps for {args.steps} steps under {args.perturbations} "
@@ -337,7 +348,7 @@ def refine_command(args) -> int:
           f"{args.exploration:g})")
     result = refine(obj, grasps, task, steps=args.steps, learning_rate=args.learning_rate,
                     exploration=args.exploration, objective=args.objective, friction=args.friction,
-                    num_perturbations=args.perturbations, seed=args.seed)
+                    num_perturbations=args.perturbations, seed=args.seed, time_budget=args.time_budget)
     before, after = (np.asarray(s.q_w, np.float64) for s in (result.before, result.after))
     moved = np.asarray(result.chosen_step) > 0
     print(f"re-scored on fresh perturbations: mean q_w {before.mean():.5f} -> {after.mean():.5f}, "
@@ -351,6 +362,44 @@ def refine_command(args) -> int:
         from .viz import plot_refinement
 
         plot_refinement(obj, result, args.figure)
+        print(f"wrote {args.figure}")
+    return 0
+
+
+def search_command(args) -> int:
+    from . import objects
+    from .searching import search
+    from .tasks import Task
+
+    for path, suffixes, what in ((args.out, (".json", ".csv", ".npz"), "output file"),
+                                 (args.figure, (".png",), "figure")):
+        if path is not None:
+            output_path(path, suffixes, what)
+    obj = objects.load_object(args.mesh, mass=args.mass, stiffness=args.stiffness)
+    task = Task.named(args.task)
+    budget = "" if args.time_budget is None else f", within {args.time_budget:g} s"
+    print(f"{obj.name}, {task.name}: sampling and scoring {args.pool} grasps, then refining the best {args.top} for "
+          f"up to {args.steps} steps{budget} (objective {args.objective})")
+    result = search(obj, task, pool=args.pool, top=args.top, steps=args.steps, time_budget=args.time_budget,
+                    objective=args.objective, num_perturbations=args.perturbations, friction=args.friction,
+                    seed=args.seed, learning_rate=args.learning_rate, exploration=args.exploration)
+    print(f"pool: best q_w {result.pool_best_quality:.5f} after {result.sample_s + result.score_s:.1f} s "
+          f"(sampling {result.sample_s:.1f} s, scoring {result.score_s:.1f} s)")
+    if result.refinement is not None:
+        before = np.asarray(result.refinement.before.q_w, np.float64)
+        after = result.refined_quality
+        print(f"refined the best {before.size} for {result.steps_taken} steps in {result.refine_s:.1f} s: "
+              f"{int(np.sum(after > before))} improved, best {before.max():.5f} -> {after.max():.5f}")
+    print(f"best grasp ({result.best_from}): q_w {result.best_quality:.5f}, {result.total_s:.1f} s in all")
+    table = result.refinement.after if result.refinement is not None else result.pool
+    _print_best(table, f"refined, {task.name}", count=min(10, len(table)))
+    if args.out:
+        table.save(args.out)
+        print(f"wrote {args.out}")
+    if args.figure and result.refinement is not None:
+        from .viz import plot_refinement
+
+        plot_refinement(obj, result.refinement, args.figure)
         print(f"wrote {args.figure}")
     return 0
 

@@ -22,9 +22,10 @@ reparameterised twists ``exp(τ_k)``, drawn once per run) and task pose ``t``,
 
     q̃_kt = 1 − W_kt / W_max − slack_weight · max(σ_kt − σ_tol, 0),
 
-where ``W_kt`` is the work of the minimal grasp forces (the paper's ``q_w`` numerator; ``objective="force"``
-takes ``ΣF / F_max``, ``"exact_work"`` the minimal work of `solver.solve_min_work`, ``"applied_work"`` the work
-of the forces the jaws apply, `metrics.applied_forces`) and ``σ_kt`` the solver's
+where ``W_kt`` is, by default (``objective="applied_work"``), the work of the forces the jaws apply (each at
+least the gripper's least force, `metrics.applied_forces`); ``"work"`` takes the minimal grasp forces' (the
+paper's ``q_w`` numerator), ``"force"`` ``ΣF / F_max`` and ``"exact_work"`` the minimal work of
+`solver.solve_min_work`; ``σ_kt`` is the solver's
 elastic slack (`solver.SolverResult.slack_fraction`, the unbalanced part of the disturbance; ``σ_tol`` its
 "resisted" tolerance): zero where the grasp holds, so ``q̃`` is then the paper's per-perturbation ``q_w``;
 where it cannot hold, the slack turns the paper's step down to 0 into a smooth penalty that points towards
@@ -140,6 +141,7 @@ class RefineConfig:
     backtracking: bool = False
     explore: bool = False
     likelihood_ratio: bool = True
+    solver_gradient: bool = True
 
 
 class RefineSetup(NamedTuple):
@@ -299,6 +301,8 @@ def jump_gradient_term(delta, shortfall, per_pose, resisted, setup: RefineSetup,
 def batch_shortfall(deltas, grasps: Grasp, setup: RefineSetup, config: RefineConfig):
     patches, surfaces, compliance = jax.vmap(lambda d, g: perturbed_contacts(d, g, setup, config))(deltas, grasps)
     result = solve_all(patches, surfaces, compliance, setup, config)
+    if not config.solver_gradient:  # forces and slack as constants: no reverse pass through the solver
+        result = jax.lax.stop_gradient(result)
     values, aux = jax.vmap(lambda d, r, c: grasp_shortfall(d, r, c, setup, config))(deltas, result, compliance)
     return jnp.sum(values), (values, aux)
 
@@ -482,14 +486,16 @@ def _check_choice(name, value, allowed):
 
 
 def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
-                       num_perturbations: int = DEFAULT_PERTURBATIONS, seed: int = 0, objective: str = "work",
+                       num_perturbations: int = DEFAULT_PERTURBATIONS, seed: int = 0,
+                       objective: str = "applied_work",
                        pose_reduction: str = "min", temperature: float = 0.01, slack_weight: float = 1.0,
                        max_approach_change: float = math.pi / 2, gripper: ParallelJawGripper | None = None,
                        friction: float = 0.5, translation_std: float = TRANSLATION_STD,
                        rotation_std: float = ROTATION_STD, num_twists: int = 64,
                        solver_options: SolverOptions | None = None, epsilon: float = DEFAULT_EPSILON,
                        acquisition_force: float = ACQUISITION_FORCE, exploration: float = 1.0,
-                       backtracking: bool = False, likelihood_ratio: bool = True) -> RefinementProblem:
+                       backtracking: bool = False, likelihood_ratio: bool = True,
+                       solver_gradient: bool | None = None) -> RefinementProblem:
     """Check the settings of a refinement of grasps on ``obj`` for ``task`` and set up what its compiled step
     needs, once (shared by `refine`, `refinement_objective`, the tests and the benchmark).
 
@@ -499,10 +505,13 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
         dtype: computation dtype (default float32, the fast choice; float64 needs ``jax_enable_x64``).
         num_perturbations: ``K``, the perturbations averaged over (default 20), drawn once from ``seed`` (with
             ``translation_std``, ``rotation_std``) and fixed for the run.
-        objective: ``"work"`` (default, the paper's work of the minimal forces), ``"force"`` (minimal total
-            force), ``"exact_work"`` (`solver.solve_min_work`, minimal work itself) or ``"applied_work"`` (the
-            work of the forces the jaws apply, each at least ``gripper.min_force``: `metrics.applied_forces`;
-            the grasps are then re-scored with ``work_forces="applied"``).
+        objective: ``"applied_work"`` (default: the work of the forces the jaws apply, each at least
+            ``gripper.min_force``, `metrics.applied_forces`; the grasps are then re-scored with
+            ``work_forces="applied"``, and ``q_w`` is over that work), ``"work"`` (the paper's work of the minimal
+            forces), ``"force"`` (minimal total force) or ``"exact_work"`` (`solver.solve_min_work`, minimal work
+            itself). The default climbs what predicts the simulated oracle best (issue 24: 0.81 balanced accuracy
+            on the 20 N arm against q_w's 0.62) and has room to: the paper's ``W / W_max`` differs by about 1e-5
+            among the best grasps, the applied work by about 1e-3.
         pose_reduction: ``"min"`` (default, as ``q_w``), ``"softmin"`` (with ``temperature``) or ``"mean"``
             over the task poses.
         slack_weight: price of the unbalanced fraction of the disturbance (default 1: a perturbation that
@@ -519,6 +528,14 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
         likelihood_ratio: for grasps that fail on some of the run's draws, add the likelihood-ratio estimate of
             the Gaussian-smoothed objective's gradient to the pathwise one (default True; `jump_gradient_term`):
             it sees the hold/no-hold jumps, which have no pathwise derivative.
+        solver_gradient: differentiate through the solver (the forces' and the slack's dependence on the pose).
+            Default: not for ``"applied_work"``, whose jaws press with the gripper's least force wherever the
+            grasp needs less (20 N against the ~1 N lifting a cup takes), so that the work's gradient is the
+            pathwise one through the contacts and the stiffness map with the forces fixed, exact there; the slack
+            then moves the step only through the likelihood-ratio estimate. Measured on the built-in cup (64
+            grasps × 20 perturbations, float32, 2 cores), the solver's reverse pass is about four fifths of the
+            gradient's cost; the gradients agree (cosine 1.0) on the median grasp, not on failing ones.
+            True for the other objectives, whose work moves with the forces.
     """
     task = Task.named(task) if isinstance(task, str) else task
     if not isinstance(task, Task):
@@ -540,7 +557,9 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
                           pose_reduction=pose_reduction, temperature=float(temperature),
                           slack_weight=float(slack_weight), clearance=CLEARANCE,
                           min_approach_cos=float(np.cos(max_approach_change)), backtracking=bool(backtracking),
-                          explore=exploration > 0, likelihood_ratio=bool(likelihood_ratio))
+                          explore=exploration > 0, likelihood_ratio=bool(likelihood_ratio),
+                          solver_gradient=(objective != "applied_work") if solver_gradient is None
+                          else bool(solver_gradient))
     norm = Normalization.for_object(np.asarray(obj.stiffness.stiffness), gripper.max_force, 2, epsilon,
                                     acquisition_force)
     key = jax.random.fold_in(jax.random.key(seed), _NOISE_STREAM)
@@ -572,7 +591,7 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
 def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
            optimizer: optax.GradientTransformation | None = None, learning_rate: float = 2.0, seed: int = 0,
            dtype=None, candidates: int = 4, resample_every: int = 0, chunk_size: int = 64, rescore: bool = True,
-           progress: bool | None = None, **options) -> RefineResult:
+           progress: bool | None = None, time_budget: float | None = None, **options) -> RefineResult:
     """Refine ``grasps`` (a batched `Grasp`, ``(n,)``) on ``obj`` for ``task`` by gradient ascent on the
     smoothed robust quality (module docstring), all grasps in one compiled step.
 
@@ -599,6 +618,9 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
         rescore: score the starting and refined grasps with `scoring.score` on fresh perturbations (``seed``'s
             scoring stream, which the optimiser never sees) and return them as ``before`` and ``after``.
         progress: show a progress bar (default: when there is more than one step).
+        time_budget: stop stepping once this many seconds (wall time, the first step's compilation included)
+            have gone into the steps, after at most ``steps`` (default None: all ``steps``); the selection and
+            re-scoring come after it. ``RefineResult.objective`` then has a row per step taken.
         **options: the objective's settings, as for `refinement_problem` (``num_perturbations``,
             ``objective``, ``exploration``, ``friction``, ``solver_options``, …).
 
@@ -607,6 +629,8 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
     """
     if steps < 0:
         raise JaxworkError(f"steps must be non-negative, got {steps}.")
+    if time_budget is not None and not time_budget >= 0:
+        raise JaxworkError(f"time_budget must be a non-negative number of seconds, got {time_budget}.")
     if candidates < 1 or resample_every < 0 or chunk_size < 1:
         raise JaxworkError(f"candidates and chunk_size must be at least 1 and resample_every non-negative, got "
                            f"{candidates}, {chunk_size} and {resample_every}.")
@@ -614,7 +638,7 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
     problem = refinement_problem(obj, task, dtype=grasps.width.dtype, seed=seed, **options)
     optimizer = optimizer or default_optimizer(steps, learning_rate)
 
-    path, times = _run(problem, grasps, optimizer, steps, seed, resample_every, chunk_size, progress)
+    path, times = _run(problem, grasps, optimizer, steps, seed, resample_every, chunk_size, progress, time_budget)
     passed = _host_checks(problem, path)
     chosen = _select(problem, path, passed, candidates, seed)
     n = grasps.width.shape[0]
@@ -648,8 +672,10 @@ def initial_state(problem: RefinementProblem, grasps: Grasp, optimizer) -> Refin
                        margin=margin.astype(dtype), noise=deltas, step=jnp.zeros((), jnp.int32))
 
 
-def _run(problem: RefinementProblem, grasps: Grasp, optimizer, steps, seed, resample_every, chunk_size, progress):
-    """The step loop: every evaluated pose and its diagnostics as a `Trajectory`, and each step's wall time."""
+def _run(problem: RefinementProblem, grasps: Grasp, optimizer, steps, seed, resample_every, chunk_size, progress,
+         time_budget=None):
+    """The step loop: every evaluated pose and its diagnostics as a `Trajectory`, and each step's wall time;
+    it stops early once the steps have taken ``time_budget`` seconds."""
     n, dtype = grasps.width.shape[0], problem.dtype
     state = initial_state(problem, grasps, optimizer)
     explore_key = jax.random.fold_in(jax.random.key(seed), _EXPLORE_STREAM)
@@ -666,6 +692,8 @@ def _run(problem: RefinementProblem, grasps: Grasp, optimizer, steps, seed, resa
     bar = tqdm(range(steps), desc=f"refining {n} grasps", unit="step", leave=False,
                disable=(progress is False) or (progress is None and steps <= 1))
     for k in bar:
+        if time_budget is not None and sum(times) >= time_budget:
+            break
         if resample_every and k and k % resample_every == 0:  # fresh draws: a stochastic gradient
             problem = problem.resampled(jax.random.fold_in(resample_key, k))
             # Shortfalls on other draws do not compare: every evaluated pose becomes the base.

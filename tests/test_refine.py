@@ -54,7 +54,7 @@ def test_gradients_of_the_whole_chain_pass_check_grads_in_float64(cup, sampled):
     Checked on the shortfall relative to its value at the start (holding grasps' shortfalls are ~1e-4, their
     gradients ~1e-5 per unit: an absolute tolerance on the quality itself would pass anything)."""
     grasps = jax.tree.map(lambda x: jnp.asarray(x[:3], jnp.float64), sampled)
-    f = jw.refinement_objective(cup, grasps, "lift", num_perturbations=2, dtype=jnp.float64)
+    f = jw.refinement_objective(cup, grasps, "lift", num_perturbations=2, dtype=jnp.float64, objective="work")
     deltas = jnp.zeros((3, 6), jnp.float64)
     values = jax.jit(f)(deltas)
     assert values.dtype == jnp.float64 and bool(jnp.all(jnp.isfinite(values)))
@@ -231,3 +231,26 @@ def test_applied_work_objective_counts_the_least_force(cup, sampled):
     stiffness = np.asarray(cup.stiffness.stiffness)
     least = 2 * 20.0 * (20.0 / stiffness.max() + 1e-4) / float(problem.setup.max_work)  # the stiffest spot's
     assert np.all(values["work"] - values["applied_work"] >= 0.9 * least)
+
+
+@pytest.mark.slow  # compiles the float64 objective twice
+def test_applied_work_gradient_without_the_solver_pass_is_exact_where_the_jaws_press_at_the_least_force(cup, sampled):
+    """The applied-work objective skips the solver's reverse pass (``solver_gradient=False``, its default): where
+    every draw holds and each jaw needs less than the gripper's 20 N (the cup weighs 0.1 kg), the forces it holds
+    fixed are the least force itself, so finite differences of the whole objective must agree with its gradient."""
+    from jaxwork.refinement import batch_shortfall
+
+    grasps = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), sampled)
+    problem = jw.refinement_problem(cup, "lift", dtype=jnp.float64, num_perturbations=2, max_approach_change=np.pi,
+                                    likelihood_ratio=False)
+    assert not problem.config.solver_gradient
+    deltas = jnp.zeros((N, 6), jnp.float64)
+    _, (values, aux) = jax.jit(lambda d: batch_shortfall(d, grasps, problem.setup, problem.config))(deltas)
+    held = np.flatnonzero(np.asarray(aux["resisted"]) == 1.0)[:3]
+    assert held.size >= 2
+    some = jax.tree.map(lambda x: x[held], grasps)
+    f = jw.refinement_objective(cup, some, "lift", num_perturbations=2, dtype=jnp.float64)
+    start = deltas[:held.size]
+    scale = 1.0 - jax.jit(f)(start)
+    relative = jax.jit(lambda d: (1.0 - f(d)) / scale)
+    check_grads(relative, (start,), order=1, modes=("rev",), eps=1e-5, atol=1e-3, rtol=1e-3)
