@@ -335,3 +335,38 @@ def test_command_line_help_documents_the_runner():
     bad = subprocess.run([sys.executable, "-m", "jaxwork.sim", "run", "/nonexistent/folder"], capture_output=True,
                          text=True)
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "Traceback" not in bad.stderr
+
+
+@pytest.mark.slow  # compiles a refinement step and jaxwork.score
+def test_the_refinement_check_plans_paired_trials_and_summarizes_them(tmp_path):
+    """Each start and its refinement share their execution errors; the summary's rates and paired difference
+    follow from the rows (a hand count)."""
+    import json
+
+    from jaxwork.evaluate import ORACLE_DATASET
+    from jaxwork.sim import refinement_check
+
+    n = refinement_check.plan_refinement_check(tmp_path, ORACLE_DATASET, ["spec_cup"], grasps=2, repeats=2,
+                                               tasks=("lift",), steps=2, progress=False)
+    rows = [json.loads(line) for line in (tmp_path / "plan.jsonl").read_text().splitlines()]
+    assert n == len(rows) == 8 and {r["variant"] for r in rows} == {"start", "refined"}
+    pairs = {}
+    for r in rows:
+        pairs.setdefault((r["grasp"], r["repeat"]), []).append(r)
+    for start, refined in pairs.values():
+        assert start["execution_twist"] == refined["execution_twist"] and start["variant"] != refined["variant"]
+    assert all(r["squeeze_force"] == 20.0 and r["arm"] == "floor" for r in rows)
+    # Grasp 0 succeeds 1 of 2 as a start and 2 of 2 refined; grasp 1 fails both ways: 1/4 against 2/4.
+    outcome = {(0, "start"): [True, False], (0, "refined"): [True, True], (1, "start"): [False, False],
+               (1, "refined"): [False, False]}
+    with (tmp_path / "trials.jsonl").open("w") as f:
+        for r in rows:
+            f.write(json.dumps({**r, "success": outcome[r["grasp"], r["variant"]][r["repeat"]]}) + "\n")
+    summary = refinement_check.summarize(tmp_path)
+    overall = summary[0]
+    assert (overall["start"]["successes"], overall["start"]["trials"]) == (1, 4)
+    assert (overall["refined"]["successes"], overall["refined"]["trials"]) == (2, 4)
+    assert overall["difference"] == pytest.approx(0.25)
+    low, high = overall["difference_interval"]
+    assert low <= 0.25 <= high and overall["start"]["interval"][0] < 0.25 < overall["start"]["interval"][1]
+    assert "spec_cup" in refinement_check.format_summary(summary)

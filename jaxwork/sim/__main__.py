@@ -4,6 +4,10 @@
     python -m jaxwork.sim plan DIR        sample grasps over each object, both tasks, into DIR/plan.jsonl
     python -m jaxwork.sim run DIR         run the planned trials not yet done, one process per core
     python -m jaxwork.sim all DIR         the three in turn
+    python -m jaxwork.sim refine-check DIR --source DATASET --objects NAME ...
+                                          the physics check of refinement: starting grasps and their refinements
+                                          on acquired objects, trials of both at 20 N, success rates
+                                          (`jaxwork.sim.refinement_check`)
     python -m jaxwork.sim build DIR --object SPEC [--object SPEC ...]
                                           the three for new objects given as parameter strings, e.g.
         --object "cup:radius_base=0.03,radius_rim=0.036,height=0.095,wall=0.0007,young=3e9,fill=0.25"
@@ -17,8 +21,10 @@ prints the Table I analogue.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
+from pathlib import Path
 
 from ..errors import JaxworkError
 
@@ -30,7 +36,7 @@ def _names(text: str) -> list[str]:
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m jaxwork.sim", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("command", choices=["objects", "plan", "run", "all", "build"])
+    parser.add_argument("command", choices=["objects", "plan", "run", "all", "build", "refine-check"])
     parser.add_argument("folder", help="dataset folder (created if absent)")
     parser.add_argument("--objects", nargs="+", default=None,
                         help="procedural cups to use (default: all of jaxwork.sim.procedural_cups())")
@@ -53,6 +59,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--execution-noise", type=float, nargs=2, default=None, metavar=("METRES", "RADIANS"),
                         help="std of the execution pose error per axis (default: the metrics' perturbations, "
                              "2 mm and 0.05 rad); 0 0 executes the planned poses")
+    parser.add_argument("--source", default=None,
+                        help="refine-check: the dataset whose acquired objects to use (default: the stored oracle "
+                             "dataset, jaxwork.evaluate.ORACLE_DATASET)")
+    parser.add_argument("--steps", type=int, default=30, help="refine-check: refinement steps (default 30)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--processes", type=int, default=None, help="worker processes (default: one per core)")
     parser.add_argument("--limit", type=int, default=None, help="run at most this many trials now")
@@ -87,6 +97,23 @@ def main(argv=None) -> int:
             n = runner.run_trials(args.folder, processes=args.processes, limit=args.limit,
                                   progress=not args.no_progress)
             print(f"ran {n} trials into {args.folder}/trials.jsonl in {time.perf_counter() - started:.0f} s")
+            return 0
+        if args.command == "refine-check":
+            from ..evaluate import ORACLE_DATASET
+            from . import refinement_check
+
+            if not args.objects:
+                raise JaxworkError("refine-check needs --objects NAME ... (acquired objects of --source).")
+            n = refinement_check.plan_refinement_check(
+                args.folder, args.source or ORACLE_DATASET, args.objects, grasps=args.grasps or 16,
+                repeats=5 if args.repeats is None else args.repeats, tasks=tasks, steps=args.steps,
+                squeeze_force=args.force, seed=args.seed, progress=not args.no_progress)
+            print(f"planned {n} trials in {args.folder}/plan.jsonl")
+            runner.run_trials(args.folder, processes=args.processes, limit=args.limit, progress=not args.no_progress)
+            summary = refinement_check.summarize(args.folder)
+            Path(args.folder, "summary.json").write_text(json.dumps(summary, indent=1))
+            print(refinement_check.format_summary(summary))
+            print(f"{time.perf_counter() - started:.0f} s; summary in {args.folder}/summary.json")
             return 0
         cups = procedural_cups()
         names = args.objects or list(cups)

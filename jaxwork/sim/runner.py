@@ -29,7 +29,7 @@ from .trials import START_OVERLAP
 TABLE_CLEARANCE = 0.003  # m: a planned grasp's pads stay this far above the table
 
 
-def _pose_to_params(T: np.ndarray) -> list[float]:
+def pose_to_params(T: np.ndarray) -> list[float]:
     """4x4 → jaxlie SE3 parameters (qw, qx, qy, qz, x, y, z)."""
     from scipy.spatial.transform import Rotation
 
@@ -152,7 +152,9 @@ def planned_forces(obj, poses: np.ndarray, widths: np.ndarray, task: str, fricti
     return np.where(held, np.clip(PLANNED_FACTOR * need, low, high), high)
 
 
-def _pads_clear_table(T: np.ndarray, width: float, corners: np.ndarray) -> bool:
+def pads_clear_table(T: np.ndarray, width: float, corners: np.ndarray) -> bool:
+    """Whether both pads (``corners`` ``(4, 3)`` of a pad face in the gripper frame, centred) of the grasp ``T``
+    opened ``width`` stay `TABLE_CLEARANCE` above the table."""
     pads = [(T[:3, :3] @ (corners + [side * width / 2, 0, 0]).T).T + T[:3, 3] for side in (-1, 1)]
     return bool(np.concatenate(pads)[:, 2].min() >= TABLE_CLEARANCE)
 
@@ -254,7 +256,7 @@ def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "l
         shell = load_shell(folder, name)
         poses, widths, _ = sample_antipodal_grasps(shell.mesh(), 8 * grasps_per_object, gripper, shell.friction, seed)
         clear = [(T, float(width)) for T, width in zip(poses, widths, strict=True)
-                 if _pads_clear_table(T, width, corners)]
+                 if pads_clear_table(T, width, corners)]
         chosen = select_by_region(clear, shell.regions(), grasps_per_object)
         if len(chosen) < grasps_per_object:
             raise JaxworkError(f"Only {len(chosen)} of {grasps_per_object} grasps on {name} clear the table.")
@@ -274,10 +276,10 @@ def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "l
                         label = "" if arm == "floor" else f"-{arm}"  # floor ids as in the stored dataset
                         rows.append({"id": f"{name}-{kept:03d}-{task}{label}-{r}", "object": name, "task": task,
                                      "grasp": kept, "region": region, "repeat": r, "arm": arm,
-                                     "T_object_gripper": _pose_to_params(T),
+                                     "T_object_gripper": pose_to_params(T),
                                      "width": width, "squeeze_force": float(forces[arm, task][kept]),
                                      "force_range": list(PLANNED_RANGE) if arm == "planned" else None,
-                                     "executed_T_object_gripper": _pose_to_params(executed),
+                                     "executed_T_object_gripper": pose_to_params(executed),
                                      "execution_twist": twist.tolist(),
                                      **({"redraws": redraws} if scene is not None else {})})
     path = Path(folder) / "plan.jsonl"
