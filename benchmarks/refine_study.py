@@ -16,6 +16,13 @@ Per object (the built-in cup and the paper's objects) and task, for each seed:
 - **refined grasps against their starts**: the ``--top`` starts and their refined poses on the same confirm
   draws: the fractions that improve and that get worse.
 
+For the first seed it also records the **equal-time curve** (``curve``): best quality against wall time for both
+strategies. Sampling alone: the best of its first ``i`` grasps at ``i`` grasps' share of its time. Sample then
+refine: the pool's best until the pool is scored, then after each refinement step (at the median step's pace) the
+best of the pool and of each refined grasp's best pose so far (by the run's own objective, passing the host
+checks, as ``refine(candidates=1)`` would return it), and last the grasp `search` returns, at its wall time. Every point is re-scored on the confirm
+draws after the timed runs, so the curve costs no time on its own clock.
+
 A case is ``refine_ahead`` when the finalists' difference, averaged over the seeds, is positive and larger than
 its spread (the sample standard deviation over the seeds).
 
@@ -79,15 +86,54 @@ def sampling_alone(obj, task, budget_s: float, per_grasp_s: float, seed: int):
     fit = max(1, min(len(scores), int(len(scores) * min(1.0, budget_s / spent))))
     q = np.nan_to_num(np.asarray(scores.q_w, np.float64)[:fit], nan=-np.inf)
     best = int(np.argmax(q))
-    return jax.tree.map(lambda x: x[best:best + 1], grasps), fit, spent * fit / len(scores), float(q[best])
+    kept = jax.tree.map(lambda x: x[:fit], grasps)
+    kept_scores = jax.tree.map(lambda x: x[:fit], scores)
+    return (jax.tree.map(lambda x: x[best:best + 1], grasps), fit, spent * fit / len(scores), float(q[best]),
+            kept, kept_scores)
 
 
-def one_seed(obj, task, seed: int, args) -> dict:
+def curve(obj, task, result, total_s, alone_grasps, alone_scores, alone_s, points: int = 16) -> dict:
+    """The equal-time curve (module docstring) on the confirm draws."""
+    import jaxlie
+
+    refinement = result.refinement
+    pool_s = result.sample_s + result.score_s
+    pool_best = jax.tree.map(lambda x: x[int(result.top[0]):int(result.top[0]) + 1], result.pool.grasps)
+    q_pool = float(confirm(obj, pool_best, task)[0])
+    objective = np.asarray(refinement.objective)  # (S + 1, k)
+    passed = np.asarray(refinement.collision_free)
+    masked = np.where(passed, objective, -np.inf)
+    masked[0] = objective[0]
+    steps = objective.shape[0] - 1
+    step_s = float(refinement.step_s) if np.isfinite(refinement.step_s) else result.refine_s / max(steps, 1)
+    times, best = [pool_s], [q_pool]
+    for s in range(1, steps + 1):  # each grasp's best pose so far at step s
+        chosen = np.argmax(masked[:s + 1], axis=0)
+        k = chosen.size
+        poses = np.asarray(refinement.trajectory)[chosen, np.arange(k)]
+        widths = np.asarray(refinement.widths)[chosen, np.arange(k)]
+        grasps = jw.Grasp(jaxlie.SE3(jnp.asarray(poses, jnp.float32)), jnp.asarray(widths, jnp.float32))
+        times.append(pool_s + s * step_s)
+        best.append(max(q_pool, float(confirm(obj, grasps, task).max())))
+    times.append(total_s)  # the grasp `search` returns, after its selection and re-scoring
+    best.append(float(confirm(obj, result.best, task)[0]))
+    q_alone = np.nan_to_num(np.asarray(alone_scores.q_w, np.float64), nan=-np.inf)
+    marks = np.unique(np.linspace(1, len(q_alone), points).astype(int))
+    prefix_best = [int(np.argmax(q_alone[:m])) for m in marks]
+    unique = sorted(set(prefix_best))
+    picked = jax.tree.map(lambda x: x[jnp.asarray(unique)], alone_grasps)
+    confirmed = dict(zip(unique, confirm(obj, picked, task), strict=True))
+    return {"search_s": [float(t) for t in times], "search_best": best,
+            "sampling_s": [float(alone_s * m / len(q_alone)) for m in marks],
+            "sampling_best": [float(confirmed[i]) for i in prefix_best], "search_total_s": total_s}
+
+
+def one_seed(obj, task, seed: int, args, with_curve: bool = False) -> dict:
     result, total_s = timed(jw.search, obj, task, pool=args.pool, top=args.top, steps=args.steps,
                             num_perturbations=PERTURBATIONS, seed=seed, progress=False)
     per_grasp_s = (result.sample_s + result.score_s) / len(result.pool)
-    alone, n_alone, alone_s, alone_own = sampling_alone(obj, task, total_s, per_grasp_s,
-                                                        seed + SAMPLING_SEED_OFFSET)
+    alone, n_alone, alone_s, alone_own, alone_grasps, alone_scores = sampling_alone(
+        obj, task, total_s, per_grasp_s, seed + SAMPLING_SEED_OFFSET)
     finalists = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), result.best, alone)
     q_refined, q_sampled = confirm(obj, finalists, task)
     refinement = result.refinement
@@ -100,6 +146,7 @@ def one_seed(obj, task, seed: int, args) -> dict:
         "sampled_alone_best_own": alone_own, "best_refined": float(q_refined), "best_sampled": float(q_sampled),
         "improved_fraction": float(np.mean(ends > starts)), "worse_fraction": float(np.mean(ends < starts)),
         "kept_start_fraction": float(np.mean(np.asarray(refinement.chosen_step) == 0)),
+        **({"curve": curve(obj, task, result, total_s, alone_grasps, alone_scores, alone_s)} if with_curve else {}),
     }
 
 
@@ -110,9 +157,9 @@ def study(name: str, task_name: str, args) -> dict:
     warm = one_seed(obj, task, args.seeds[0], args)  # compiles the search, the sampling alone and the confirm
     runs = []
     for seed in args.seeds:
-        runs.append(one_seed(obj, task, seed, args))
+        runs.append(one_seed(obj, task, seed, args, with_curve=seed == args.seeds[0]))
         print("  " + "  ".join(f"{k}={v:.6g}" if isinstance(v, float) else f"{k}={v}"
-                               for k, v in runs[-1].items()), flush=True)
+                               for k, v in runs[-1].items() if k != "curve"), flush=True)
     refined = np.array([r["best_refined"] for r in runs])
     sampled = np.array([r["best_sampled"] for r in runs])
     diff = refined - sampled
@@ -128,7 +175,8 @@ def study(name: str, task_name: str, args) -> dict:
         "improved_fraction": float(np.mean([r["improved_fraction"] for r in runs])),
         "worse_fraction": float(np.mean([r["worse_fraction"] for r in runs])),
         "search_s": float(np.mean([r["search_s"] for r in runs])),
-        "first_run_s": warm["search_s"], "runs": runs, "device": jax.devices()[0].device_kind,
+        "first_run_s": warm["search_s"], "curve": runs[0].get("curve"),
+        "runs": [{k: v for k, v in r.items() if k != "curve"} for r in runs], "device": jax.devices()[0].device_kind,
     }
 
 

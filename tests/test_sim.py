@@ -291,6 +291,21 @@ def test_an_off_centre_lift_of_a_full_cup_drops_and_a_centred_one_holds():
 
 
 @pytest.mark.sim
+def test_an_off_centre_lift_of_a_full_bottle_drops_and_a_centred_one_holds():
+    """The same for a sealed bottle with 0.5 kg resting on its bottom, closed on its body."""
+    from jaxwork.sim import parse_object_spec
+
+    scene = Scene(parse_object_spec("bottle:name=full,wall=0.0008,mass=0.05,fill=0.5,friction=0.3,rings=10"))
+    centred = side_grasp_pose(0.06, 0.0)
+    off_centre = centred.copy()
+    off_centre[1, 3] = 0.02
+    held = run_trial(scene, centred, 0.075, "lift")
+    dropped = run_trial(scene, off_centre, 0.075, "lift")
+    assert held["success"] and held["recovered"] and not held["spilled"], held
+    assert not dropped["held"] and dropped["intact"] and dropped["turn"] > 10, dropped
+
+
+@pytest.mark.sim
 def test_runner_plans_runs_and_resumes(tmp_path):
     """plan → run writes one row per planned trial (with the outcome and the executed pose); a rerun skips
     what is done, and the rows are what `jaxwork.evaluate.load_dataset` reads."""
