@@ -20,8 +20,8 @@ For the first seed it also records the **equal-time curve** (``curve``): best qu
 strategies. Sampling alone: the best of its first ``i`` grasps at ``i`` grasps' share of its time. Sample then
 refine: the pool's best until the pool is scored, then after each refinement step (at the median step's pace) the
 best of the pool and of each refined grasp's best pose so far (by the run's own objective, passing the host
-checks, as ``refine(candidates=1)`` would return it), and last the grasp `search` returns, at its wall time. Every point is re-scored on the confirm
-draws after the timed runs, so the curve costs no time on its own clock.
+checks, as ``refine(candidates=1)`` would return it), and last the grasp `search` returns, at its wall time.
+Every point is re-scored on the confirm draws after the timed runs, so the curve costs no time on its own clock.
 
 A case is ``refine_ahead`` when the finalists' difference, averaged over the seeds, is positive and larger than
 its spread (the sample standard deviation over the seeds).
