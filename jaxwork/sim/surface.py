@@ -127,14 +127,23 @@ class SurfaceShell(abc.ABC):
         return (self.mass * v.mean(axis=0) + self.fill * v[self.bottom_indices()].mean(axis=0)) / self.total_mass
 
     def outer_radius(self, z) -> np.ndarray:
-        """The largest distance from the axis of the mid-surface near height ``z``, plus half the wall (m)."""
-        v = self._placed[0]
+        """The largest distance from the axis of the mid-surface at height ``z`` over 16 directions (rays cast
+        from the axis), plus half the wall (m); where no ray meets it, the farthest vertex near that height."""
+        import trimesh
+
+        v, f, _ = self._placed
+        surface = trimesh.Trimesh(v, f, process=False)
+        angles = np.arange(16) * 2 * np.pi / 16
+        directions = np.column_stack([np.cos(angles), np.sin(angles), np.zeros(16)])
         radius = np.hypot(v[:, 0], v[:, 1])
-        band = max(0.004, 0.05 * self.height)
 
         def at(height):
-            near = np.abs(v[:, 2] - height) <= band
-            return (radius[near].max() if near.any() else radius.max()) + self.wall / 2
+            origins = np.tile([0.0, 0.0, height], (16, 1))
+            hits, _, _ = surface.ray.intersects_location(origins, directions)
+            if len(hits):
+                return float(np.hypot(hits[:, 0], hits[:, 1]).max()) + self.wall / 2
+            near = np.abs(v[:, 2] - height) <= max(0.004, 0.05 * self.height)
+            return float((radius[near].max() if near.any() else radius.max()) + self.wall / 2)
 
         return np.vectorize(at, otypes=[float])(np.asarray(z, dtype=float))
 
