@@ -6,13 +6,12 @@ Per object (the built-in cup and the paper's objects) and task, for each seed:
   ``--top`` for ``--steps`` steps on the applied-force work (`search`'s default objective); its wall time ``T``
   (sampling, scoring, refinement steps, selection, re-scoring; compilation apart: every case is run once first,
   untimed, with the same shapes);
-- **sampling alone**: sample and score grasps of another seed for the same time ``T``: ``N`` grasps, ``N`` from
-  the rate the search's own sampling and scoring ran at, then actually sampled, scored and timed (when they took
-  longer than ``T``, only the first grasps that fit in ``T`` count);
-- **the finalists**: the best grasp of each, by its own scores, re-scored on `CONFIRM_PERTURBATIONS` draws of
-  `CONFIRM_SEED` that neither saw (each "best" is the maximum of noisy 20-draw estimates; the pool's over many
-  more grasps, so the more inflated: the many-draw scores say which grasp is better). Quality: ``q_w`` over the
-  applied-force work (``score(..., work_forces="applied")``).
+- **sampling alone**: `search` without refinement (``top=0``) on grasps of another seed for about the same time
+  ``T``: ``N`` grasps from the rate the search's own sampling and scoring ran at; its own time is recorded
+  (``time_ratio``). Both pick their best the same way, on `search`'s final draws;
+- **the finalists**: the best grasp of each re-scored on `CONFIRM_PERTURBATIONS` draws of `CONFIRM_SEED` that
+  neither saw (each "best" is still the maximum of noisy estimates: the many-draw scores say which grasp is
+  better). Quality: ``q_w`` over the applied-force work (``score(..., work_forces="applied")``).
 - **refined grasps against their starts**: the ``--top`` starts and their refined poses on the same confirm
   draws: the fractions that improve and that get worse.
 
@@ -75,24 +74,15 @@ def confirm(obj, grasps, task) -> np.ndarray:
     return np.nan_to_num(np.asarray(scores.q_w, np.float64), nan=0.0)
 
 
-def sampling_alone(obj, task, budget_s: float, per_grasp_s: float, seed: int):
-    """Sample and score for ``budget_s`` seconds: the best grasp by its own scores, the grasps that fit, and the
-    seconds they took."""
-    n = max(1, int(budget_s / per_grasp_s))
-    grasps, sample_s = timed(jw.sample_grasps, obj, n, seed=seed)
-    scores, score_s = timed(jw.score, obj, grasps, task, num_perturbations=PERTURBATIONS, seed=seed,
-                            work_forces="applied", progress=False)
-    spent = sample_s + score_s
-    fit = max(1, min(len(scores), int(len(scores) * min(1.0, budget_s / spent))))
-    q = np.nan_to_num(np.asarray(scores.q_w, np.float64)[:fit], nan=-np.inf)
-    best = int(np.argmax(q))
-    kept = jax.tree.map(lambda x: x[:fit], grasps)
-    kept_scores = jax.tree.map(lambda x: x[:fit], scores)
-    return (jax.tree.map(lambda x: x[best:best + 1], grasps), fit, spent * fit / len(scores), float(q[best]),
-            kept, kept_scores)
+def sampling_alone(obj, task, budget_s: float, per_grasp_s: float, final_s: float, seed: int, args):
+    """`search` without refinement (``top=0``, the same final re-scoring of the pool's best) for about
+    ``budget_s`` seconds: ``N`` grasps at the search's own sampling and scoring rate, the final re-scoring (half
+    the search's candidates) apart; returns the result and its wall time."""
+    n = max(1, int((budget_s - final_s / 2) / per_grasp_s))
+    return timed(jw.search, obj, task, pool=n, top=0, num_perturbations=PERTURBATIONS, seed=seed, progress=False)
 
 
-def curve(obj, task, result, total_s, alone_grasps, alone_scores, alone_s, points: int = 16) -> dict:
+def curve(obj, task, result, total_s, alone, alone_s, points: int = 16) -> dict:
     """The equal-time curve (module docstring) on the confirm draws."""
     import jaxlie
 
@@ -117,36 +107,40 @@ def curve(obj, task, result, total_s, alone_grasps, alone_scores, alone_s, point
         best.append(max(q_pool, float(confirm(obj, grasps, task).max())))
     times.append(total_s)  # the grasp `search` returns, after its selection and re-scoring
     best.append(float(confirm(obj, result.best, task)[0]))
-    q_alone = np.nan_to_num(np.asarray(alone_scores.q_w, np.float64), nan=-np.inf)
+    q_alone = np.nan_to_num(np.asarray(alone.pool.q_w, np.float64), nan=-np.inf)
+    pool_alone_s = alone.sample_s + alone.score_s
     marks = np.unique(np.linspace(1, len(q_alone), points).astype(int))
     prefix_best = [int(np.argmax(q_alone[:m])) for m in marks]
     unique = sorted(set(prefix_best))
-    picked = jax.tree.map(lambda x: x[jnp.asarray(unique)], alone_grasps)
+    picked = jax.tree.map(lambda x: x[jnp.asarray(unique)], alone.pool.grasps)
     confirmed = dict(zip(unique, confirm(obj, picked, task), strict=True))
     return {"search_s": [float(t) for t in times], "search_best": best,
-            "sampling_s": [float(alone_s * m / len(q_alone)) for m in marks],
-            "sampling_best": [float(confirmed[i]) for i in prefix_best], "search_total_s": total_s}
+            "sampling_s": [float(pool_alone_s * m / len(q_alone)) for m in marks] + [alone_s],
+            "sampling_best": [float(confirmed[i]) for i in prefix_best] + [float(confirm(obj, alone.best, task)[0])],
+            "search_total_s": total_s}
 
 
 def one_seed(obj, task, seed: int, args, with_curve: bool = False) -> dict:
     result, total_s = timed(jw.search, obj, task, pool=args.pool, top=args.top, steps=args.steps,
                             num_perturbations=PERTURBATIONS, seed=seed, progress=False)
     per_grasp_s = (result.sample_s + result.score_s) / len(result.pool)
-    alone, n_alone, alone_s, alone_own, alone_grasps, alone_scores = sampling_alone(
-        obj, task, total_s, per_grasp_s, seed + SAMPLING_SEED_OFFSET)
-    finalists = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), result.best, alone)
+    alone, alone_s = sampling_alone(obj, task, total_s, per_grasp_s, result.final_s, seed + SAMPLING_SEED_OFFSET,
+                                    args)
+    finalists = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), result.best, alone.best)
     q_refined, q_sampled = confirm(obj, finalists, task)
     refinement = result.refinement
     starts, ends = confirm(obj, refinement.initial, task), confirm(obj, refinement.grasps, task)
     return {
         "seed": seed, "search_s": total_s, "sample_s": result.sample_s, "score_s": result.score_s,
         "refine_s": result.refine_s, "steps_taken": result.steps_taken, "pool": len(result.pool),
-        "best_from": result.best_from, "search_best_own": result.best_quality,
-        "pool_best_own": result.pool_best_quality, "sampled_alone_grasps": n_alone, "sampled_alone_s": alone_s,
-        "sampled_alone_best_own": alone_own, "best_refined": float(q_refined), "best_sampled": float(q_sampled),
+        "final_s": result.final_s, "best_from": result.best_from, "search_best_final": result.best_quality,
+        "pool_best_final": result.pool_best_quality, "sampled_alone_grasps": len(alone.pool),
+        "sampled_alone_s": alone_s, "time_ratio": alone_s / total_s,
+        "sampled_alone_best_final": alone.best_quality, "best_refined": float(q_refined),
+        "best_sampled": float(q_sampled),
         "improved_fraction": float(np.mean(ends > starts)), "worse_fraction": float(np.mean(ends < starts)),
         "kept_start_fraction": float(np.mean(np.asarray(refinement.chosen_step) == 0)),
-        **({"curve": curve(obj, task, result, total_s, alone_grasps, alone_scores, alone_s)} if with_curve else {}),
+        **({"curve": curve(obj, task, result, total_s, alone, alone_s)} if with_curve else {}),
     }
 
 

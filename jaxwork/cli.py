@@ -383,14 +383,14 @@ def search_command(args) -> int:
     result = search(obj, task, pool=args.pool, top=args.top, steps=args.steps, time_budget=args.time_budget,
                     objective=args.objective, num_perturbations=args.perturbations, friction=args.friction,
                     seed=args.seed, learning_rate=args.learning_rate, exploration=args.exploration)
-    print(f"pool: best q_w {result.pool_best_quality:.5f} after {result.sample_s + result.score_s:.1f} s "
-          f"(sampling {result.sample_s:.1f} s, scoring {result.score_s:.1f} s)")
+    print(f"pool: sampled in {result.sample_s:.1f} s, scored in {result.score_s:.1f} s")
     if result.refinement is not None:
         before = np.asarray(result.refinement.before.q_w, np.float64)
         after = result.refined_quality
         print(f"refined the best {before.size} for {result.steps_taken} steps in {result.refine_s:.1f} s: "
               f"{int(np.sum(after > before))} improved, best {before.max():.5f} -> {after.max():.5f}")
-    print(f"best grasp ({result.best_from}): q_w {result.best_quality:.5f}, {result.total_s:.1f} s in all")
+    print(f"on {result.final_quality.size} finalists' fresh draws: the pool's best q_w {result.pool_best_quality:.5f}, "
+          f"the best grasp ({result.best_from}) {result.best_quality:.5f}; {result.total_s:.1f} s in all")
     table = result.refinement.after if result.refinement is not None else result.pool
     _print_best(table, f"refined, {task.name}", count=min(10, len(table)))
     if args.out:

@@ -591,7 +591,8 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
 def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
            optimizer: optax.GradientTransformation | None = None, learning_rate: float = 2.0, seed: int = 0,
            dtype=None, candidates: int = 4, resample_every: int = 0, chunk_size: int = 64, rescore: bool = True,
-           progress: bool | None = None, time_budget: float | None = None, **options) -> RefineResult:
+           progress: bool | None = None, time_budget: float | None = None, validation_perturbations: int = 100,
+           **options) -> RefineResult:
     """Refine ``grasps`` (a batched `Grasp`, ``(n,)``) on ``obj`` for ``task`` by gradient ascent on the
     smoothed robust quality (module docstring), all grasps in one compiled step.
 
@@ -610,6 +611,8 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
         dtype: computation dtype (default the grasps'; float32 is the fast choice).
         candidates: trajectory poses (the start among them) scored on validation perturbations to pick the
             one returned (default 4; 1 returns the best by the run's own objective, with no extra scoring).
+        validation_perturbations: draws of that validation scoring (default 100: the candidates of a grasp
+            differ by less than a 20-draw estimate's noise, so fewer return poses that are worse than the start).
         resample_every: draw fresh perturbations every this many steps (default 0: fixed for the run, as the
             objective's smoothing assumes; at a resampling step the evaluated pose becomes the base, as
             shortfalls on different draws do not compare).
@@ -631,6 +634,8 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
         raise JaxworkError(f"steps must be non-negative, got {steps}.")
     if time_budget is not None and not time_budget >= 0:
         raise JaxworkError(f"time_budget must be a non-negative number of seconds, got {time_budget}.")
+    if validation_perturbations < 1:
+        raise JaxworkError(f"validation_perturbations must be at least 1, got {validation_perturbations}.")
     if candidates < 1 or resample_every < 0 or chunk_size < 1:
         raise JaxworkError(f"candidates and chunk_size must be at least 1 and resample_every non-negative, got "
                            f"{candidates}, {chunk_size} and {resample_every}.")
@@ -640,7 +645,7 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
 
     path, times = _run(problem, grasps, optimizer, steps, seed, resample_every, chunk_size, progress, time_budget)
     passed = _host_checks(problem, path)
-    chosen = _select(problem, path, passed, candidates, seed)
+    chosen = _select(problem, path, passed, candidates, seed, validation_perturbations)
     n = grasps.width.shape[0]
     pick = lambda x: x[chosen, np.arange(n)]  # noqa: E731
     refined = Grasp(jaxlie.SE3(jnp.asarray(pick(path.poses), problem.dtype)),
@@ -739,12 +744,13 @@ def _host_checks(problem: RefinementProblem, path: Trajectory) -> np.ndarray:
                         path.widths.reshape(-1)).passed.reshape(path.widths.shape)
 
 
-def _select(problem: RefinementProblem, path: Trajectory, passed, candidates: int, seed: int) -> np.ndarray:
+def _select(problem: RefinementProblem, path: Trajectory, passed, candidates: int, seed: int,
+            validation_perturbations: int) -> np.ndarray:
     """Which trajectory pose each grasp returns, ``(n,)``.
 
     Candidates: the start (returned if nothing else qualifies, even if it fails the host checks) and the
     ``candidates − 1`` distinct poses with the least shortfall on the run's perturbations among those that pass
-    `sampling.check_grasps`. The winner is the best by ``q_w`` on validation perturbations (a stream of
+    `sampling.check_grasps`. The winner is the best by ``q_w`` on ``validation_perturbations`` draws (a stream of
     ``seed`` that neither the optimiser nor the re-scoring sees; ties keep the start), so that a pose that only
     suits the run's fixed draws is not returned. ``candidates = 1``: the best passing pose by the run's
     shortfall, or the start.
@@ -769,16 +775,15 @@ def _select(problem: RefinementProblem, path: Trajectory, passed, candidates: in
     validation = int(jax.random.randint(jax.random.fold_in(jax.random.key(seed), _VALIDATION_STREAM), (), 0,
                                         2**31 - 1))
 
-    def quality(slot):
-        columns = np.arange(n)
-        grasps = Grasp(jaxlie.SE3(jnp.asarray(poses[slot, columns], problem.dtype)),
-                       jnp.asarray(path.widths[slot, columns], problem.dtype))
-        return np.asarray(score(problem.obj, grasps, problem.task, seed=validation, **problem.score_options).q_w,
-                          np.float64)
-
-    # One candidate slot at a time: n grasps, the batch shape of the before/after re-scoring, so all of
-    # refine's scoring shares one compiled program.
-    q = np.nan_to_num(np.stack([quality(slot) for slot in picks]), nan=-np.inf)
+    # Every candidate of every grasp in one scoring call, on more draws than the run's (`refine`'s
+    # validation_perturbations): the candidates differ by less than a 20-draw estimate's noise.
+    columns = np.tile(np.arange(n), len(picks))
+    rows = picks.reshape(-1)
+    grasps = Grasp(jaxlie.SE3(jnp.asarray(poses[rows, columns], problem.dtype)),
+                   jnp.asarray(path.widths[rows, columns], problem.dtype))
+    options = {**problem.score_options, "num_perturbations": validation_perturbations}
+    q = np.asarray(score(problem.obj, grasps, problem.task, seed=validation, **options).q_w, np.float64)
+    q = np.nan_to_num(q.reshape(len(picks), n), nan=-np.inf)
     return picks[np.argmax(q, axis=0), np.arange(n)]  # the first maximum: the start on ties
 
 

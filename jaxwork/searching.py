@@ -8,7 +8,8 @@ work varies with where the pads sit on the stiffness map, and it predicts the si
 ``objective="work"`` climbs the paper's ``q_w``, whose top grasps differ by ``W / W_max ~ 1e-5``.
 
 Qualities are the paper's ``q_w`` over the objective's work (``score(..., work_forces="applied")`` for the
-applied-force work), on ``seed``'s scoring perturbations for the pool and for the refined grasps alike.
+applied-force work), on ``seed``'s scoring perturbations for the pool and for the refined grasps alike; the best
+is picked on more, fresh draws (``final_perturbations``).
 """
 
 from __future__ import annotations
@@ -26,6 +27,10 @@ from .sampling import sample_grasps
 from .scoring import DEFAULT_PERTURBATIONS, Scores, score
 from .tasks import Task
 
+FINAL_STREAM = 4
+"""The final re-scoring's draws: ``score(seed=...)`` with a seed drawn from ``fold_in(key(seed), FINAL_STREAM)``,
+apart from the pool's and refinement's streams."""
+
 
 @dataclasses.dataclass(frozen=True)
 class SearchResult:
@@ -33,14 +38,17 @@ class SearchResult:
 
     Attributes:
         best: the best grasp found, a batched `Grasp` of one, ``(1,)``.
-        best_quality: its quality ``q_w`` (over the objective's work), ``()``.
-        best_from: ``"pool"`` (a sampled grasp that refinement did not beat) or ``"refined"``.
+        best_quality: its quality ``q_w`` (over the objective's work) on the final draws, ``()``.
+        best_from: ``"pool"`` (a sampled grasp) or ``"refined"``.
         pool: `scoring.Scores` of the sampled pool, ``(P,)``.
         top: indices of the refined grasps in the pool, best first, ``(k,)``.
-        refinement: the `refinement.RefineResult` of those grasps (``None`` when ``top=0`` or ``steps=0``).
-        pool_best_quality: the pool's best quality, ``()``: what sampling alone found.
-        sample_s, score_s, refine_s: wall time of sampling, scoring the pool and refining (its steps, selection and
-            re-scoring), s.
+        refinement: the `refinement.RefineResult` of those grasps (``None`` without refinement).
+        finalists: the candidates re-scored on the final draws: the pool's best ``finalists`` and the refined
+            grasps, a batched `Grasp` ``(m,)``, with their final qualities ``final_quality`` ``(m,)`` and whether
+            each is refined, ``final_refined`` ``(m,)``.
+        pool_best_quality: the pool's best quality on the final draws, ``()``: what sampling alone found.
+        sample_s, score_s, refine_s, final_s: wall time of sampling, scoring the pool, refining (its steps,
+            selection and re-scoring) and the final re-scoring, s.
         steps_taken: refinement steps taken (fewer than asked when the budget ran out).
     """
 
@@ -50,20 +58,24 @@ class SearchResult:
     pool: Scores
     top: np.ndarray
     refinement: RefineResult | None
+    finalists: Grasp
+    final_quality: np.ndarray
+    final_refined: np.ndarray
     pool_best_quality: float
     sample_s: float
     score_s: float
     refine_s: float
+    final_s: float
     steps_taken: int
 
     @property
     def total_s(self) -> float:
         """Wall time of the whole search (s)."""
-        return self.sample_s + self.score_s + self.refine_s
+        return self.sample_s + self.score_s + self.refine_s + self.final_s
 
     @property
     def refined_quality(self) -> np.ndarray:
-        """Quality of each refined grasp, ``(k,)`` (empty without refinement)."""
+        """Quality of each refined grasp on the seed's scoring draws (as the pool's), ``(k,)`` (empty without)."""
         if self.refinement is None:
             return np.zeros(0)
         return np.asarray(self.refinement.after.q_w, np.float64)
@@ -77,10 +89,15 @@ def _timed(fn, *args, **kwargs):
 
 
 def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, steps: int = 30,
-           time_budget: float | None = None, objective: str = "applied_work",
-           num_perturbations: int = DEFAULT_PERTURBATIONS, friction: float = 0.5, seed: int = 0, dtype=None,
-           progress: bool | None = None, **refine_options) -> SearchResult:
+           time_budget: float | None = None, objective: str = "applied_work", finalists: int = 8,
+           final_perturbations: int = 100, num_perturbations: int = DEFAULT_PERTURBATIONS, friction: float = 0.5,
+           seed: int = 0, dtype=None, progress: bool | None = None, **refine_options) -> SearchResult:
     """Sample ``pool`` grasps on ``obj``, score them for ``task``, refine the best ``top`` and return the best found.
+
+    The best is picked among the pool's best ``finalists`` and the refined grasps re-scored on
+    ``final_perturbations`` fresh draws: among the top grasps the quality differs by less than the noise of a
+    20-draw estimate, and the best of many such estimates is the most inflated (the winner's curse), so the last
+    choice is made on more draws (a few hundred grasp scorings, a few per cent of the search).
 
     Args:
         obj: an `objects.ObjectModel`.
@@ -89,8 +106,10 @@ def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, st
         top: how many of the pool's best to refine (default 8; 0: sampling alone).
         steps: at most this many refinement steps (default 30).
         time_budget: wall seconds for the whole search (default None: no limit); refinement stops stepping when
-            sampling, scoring and its steps have used it (its selection and re-scoring follow, a few per cent).
+            sampling, scoring and its steps have used it (its selection and the final re-scoring follow).
         objective: what to climb and rank by: ``"applied_work"`` (default) or any of `refinement.OBJECTIVES`.
+        finalists: how many of the pool's best join the refined grasps in the final re-scoring (default 8).
+        final_perturbations: draws of the final re-scoring (default 100; `FINAL_STREAM`).
         num_perturbations, friction, seed: as for `scoring.score` and `refinement.refine` (both use ``seed``'s
             scoring stream, so pool and refined grasps are scored on the same draws).
         dtype: computation dtype (default float32).
@@ -99,8 +118,9 @@ def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, st
     """
     import jax.numpy as jnp
 
-    if pool < 1 or top < 0 or steps < 0:
-        raise JaxworkError(f"pool must be at least 1 and top and steps non-negative, got {pool}, {top} and {steps}.")
+    if pool < 1 or top < 0 or steps < 0 or finalists < 1 or final_perturbations < 1:
+        raise JaxworkError(f"pool, finalists and final_perturbations must be at least 1 and top and steps "
+                           f"non-negative, got {pool}, {finalists}, {final_perturbations}, {top} and {steps}.")
     if time_budget is not None and not time_budget > 0:
         raise JaxworkError(f"time_budget must be a positive number of seconds, got {time_budget}.")
     task = Task.named(task) if isinstance(task, str) else task
@@ -110,10 +130,10 @@ def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, st
     scores, score_s = _timed(score, obj, grasps, task, num_perturbations=num_perturbations, friction=friction,
                              seed=seed, work_forces=work_forces, progress=progress)
     quality = np.nan_to_num(np.asarray(scores.q_w, np.float64), nan=-np.inf)
-    order = np.argsort(-quality, kind="stable")[:min(top, quality.size)]
-    pool_best = float(quality[order[0]]) if order.size else float(quality.max())
-    best_index, best_quality, best_grasps, best_from = int(np.argmax(quality)), pool_best, grasps, "pool"
+    ranked = np.argsort(-quality, kind="stable")
+    order = ranked[:min(top, quality.size)]
     refinement, refine_s, steps_taken = None, 0.0, 0
+    candidates = [jax.tree.map(lambda x: x[jnp.asarray(ranked[:finalists])], grasps)]
     if order.size and steps:
         remaining = None if time_budget is None else max(time_budget - sample_s - score_s, 0.0)
         chosen = jax.tree.map(lambda x: x[jnp.asarray(order)], grasps)
@@ -121,11 +141,17 @@ def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, st
                                       num_perturbations=num_perturbations, friction=friction, progress=progress,
                                       time_budget=remaining, **refine_options)
         steps_taken = int(np.asarray(refinement.objective).shape[0]) - 1
-        after = np.nan_to_num(np.asarray(refinement.after.q_w, np.float64), nan=-np.inf)
-        if after.max() > best_quality:
-            best_index, best_quality, best_grasps, best_from = int(np.argmax(after)), float(after.max()), \
-                refinement.grasps, "refined"
-    best = jax.tree.map(lambda x: x[best_index:best_index + 1], best_grasps)
-    return SearchResult(best=best, best_quality=best_quality, best_from=best_from, pool=scores, top=order,
-                        refinement=refinement, pool_best_quality=pool_best, sample_s=sample_s, score_s=score_s,
-                        refine_s=refine_s, steps_taken=steps_taken)
+        candidates.append(refinement.grasps)
+    final = jax.tree.map(lambda *xs: jnp.concatenate(xs), *candidates)
+    is_refined = np.arange(final.width.shape[0]) >= candidates[0].width.shape[0]
+    final_seed = int(jax.random.randint(jax.random.fold_in(jax.random.key(seed), FINAL_STREAM), (), 0, 2**31 - 1))
+    final_scores, final_s = _timed(score, obj, final, task, num_perturbations=final_perturbations,
+                                   friction=friction, seed=final_seed, work_forces=work_forces, progress=False)
+    final_quality = np.nan_to_num(np.asarray(final_scores.q_w, np.float64), nan=-np.inf)
+    best = int(np.argmax(final_quality))  # the first maximum: a pool grasp on ties
+    return SearchResult(best=jax.tree.map(lambda x: x[best:best + 1], final), best_quality=float(final_quality[best]),
+                        best_from="refined" if is_refined[best] else "pool", pool=scores, top=order,
+                        refinement=refinement, finalists=final, final_quality=final_quality,
+                        final_refined=is_refined, pool_best_quality=float(final_quality[~is_refined].max()),
+                        sample_s=sample_s, score_s=score_s, refine_s=refine_s, final_s=final_s,
+                        steps_taken=steps_taken)

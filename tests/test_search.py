@@ -25,12 +25,15 @@ def _check_search(result, pool: int, top: int):
     # The refined grasps are the pool's best, best first, and they start from the pool's own scores (the same draws).
     np.testing.assert_array_equal(np.sort(quality)[::-1][:top], quality[result.top])
     np.testing.assert_array_equal(np.asarray(result.refinement.before.q_w, np.float64), quality[result.top])
-    assert result.pool_best_quality == quality.max()
-    assert result.best_quality == max(quality.max(), result.refined_quality.max())
-    assert result.best_from == ("refined" if result.refined_quality.max() > quality.max() else "pool")
+    # The best is picked on the final draws among the pool's best and the refined grasps.
+    final = result.final_quality
+    assert final.shape == (min(8, pool) + top,) and result.final_refined.sum() == top
+    assert result.best_quality == final.max() and result.pool_best_quality == final[~result.final_refined].max()
+    assert result.best_from == ("refined" if result.final_refined[np.argmax(final)] else "pool")
+    np.testing.assert_array_equal(np.asarray(result.best.width), np.asarray(result.finalists.width)[[np.argmax(final)]])
     assert result.best.width.shape == (1,) and np.isfinite(result.best_quality)
-    assert min(result.sample_s, result.score_s, result.refine_s) > 0
-    assert result.total_s == pytest.approx(result.sample_s + result.score_s + result.refine_s)
+    assert min(result.sample_s, result.score_s, result.refine_s, result.final_s) > 0
+    assert result.total_s == pytest.approx(result.sample_s + result.score_s + result.refine_s + result.final_s)
 
 
 @pytest.mark.slow  # compiles a refinement step (the slow tier's test_refine shares it)
@@ -42,7 +45,8 @@ def test_search_refines_the_pools_best_and_keeps_the_best_found(cup):
 
 
 def test_bad_search_arguments_are_one_sentence(cup):
-    for kwargs, words in ((dict(pool=0), "pool"), (dict(top=-1), "top"), (dict(time_budget=0.0), "time_budget")):
+    for kwargs, words in ((dict(pool=0), "pool"), (dict(top=-1), "top"), (dict(time_budget=0.0), "time_budget"),
+                          (dict(finalists=0), "finalists")):
         with pytest.raises(jw.JaxworkError, match=words) as error:
             jw.search(cup, "lift", **kwargs)
         assert "\n" not in str(error.value)
@@ -70,7 +74,7 @@ def test_command_line_samples_scores_and_refines_a_pool(cup, tmp_path, capsys):
                  str(STEPS), "--perturbations", str(K), "--mass", "0.1", "--out", str(out)])
     assert code == 0
     printed = capsys.readouterr().out
-    assert "pool: best q_w" in printed and "best grasp (" in printed
+    assert "pool: sampled" in printed and "the best grasp (" in printed
     assert read_grasps(str(out)).width.shape == (N,)
     with pytest.raises(SystemExit) as exit_info:
         main(["refine", str(mesh), "--pool", "8", "--grasps-file", str(out)])
