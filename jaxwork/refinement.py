@@ -591,7 +591,7 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
 def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
            optimizer: optax.GradientTransformation | None = None, learning_rate: float = 2.0, seed: int = 0,
            dtype=None, candidates: int = 4, resample_every: int = 0, chunk_size: int = 64, rescore: bool = True,
-           progress: bool | None = None, time_budget: float | None = None, validation_perturbations: int = 100,
+           progress: bool | None = None, time_budget: float | None = None, validation_perturbations: int = 200,
            **options) -> RefineResult:
     """Refine ``grasps`` (a batched `Grasp`, ``(n,)``) on ``obj`` for ``task`` by gradient ascent on the
     smoothed robust quality (module docstring), all grasps in one compiled step.
@@ -611,8 +611,9 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
         dtype: computation dtype (default the grasps'; float32 is the fast choice).
         candidates: trajectory poses (the start among them) scored on validation perturbations to pick the
             one returned (default 4; 1 returns the best by the run's own objective, with no extra scoring).
-        validation_perturbations: draws of that validation scoring (default 100: the candidates of a grasp
-            differ by less than a 20-draw estimate's noise, so fewer return poses that are worse than the start).
+        validation_perturbations: draws of that validation scoring (default 200: a grasp's candidates differ by
+            less than a 20-draw estimate's noise, and one failing draw in ``N`` costs ``1 / N`` of ``q_w``, more
+            than their work differs, so fewer draws return more poses worse than the start).
         resample_every: draw fresh perturbations every this many steps (default 0: fixed for the run, as the
             objective's smoothing assumes; at a resampling step the evaluated pose becomes the base, as
             shortfalls on different draws do not compare).

@@ -90,14 +90,16 @@ def _timed(fn, *args, **kwargs):
 
 def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, steps: int = 30,
            time_budget: float | None = None, objective: str = "applied_work", finalists: int = 8,
-           final_perturbations: int = 100, num_perturbations: int = DEFAULT_PERTURBATIONS, friction: float = 0.5,
+           final_perturbations: int = 400, num_perturbations: int = DEFAULT_PERTURBATIONS, friction: float = 0.5,
            seed: int = 0, dtype=None, progress: bool | None = None, **refine_options) -> SearchResult:
     """Sample ``pool`` grasps on ``obj``, score them for ``task``, refine the best ``top`` and return the best found.
 
     The best is picked among the pool's best ``finalists`` and the refined grasps re-scored on
-    ``final_perturbations`` fresh draws: among the top grasps the quality differs by less than the noise of a
-    20-draw estimate, and the best of many such estimates is the most inflated (the winner's curse), so the last
-    choice is made on more draws (a few hundred grasp scorings, a few per cent of the search).
+    ``final_perturbations`` fresh draws: among the top grasps the work differs by about 1e-3 of ``q_w``, while a
+    grasp that fails on one draw in ``N`` loses ``1 / N``, so a 20-draw estimate cannot tell a robust grasp from a
+    fragile one, and the best of many such estimates is the most inflated (the winner's curse). Measured on the
+    built-in cup: a refined grasp at 0.9847 on 100 final draws scored 0.9798 on 200 others. So the last choice
+    is made on hundreds of draws (16 grasps × 400 draws, about 5 % of a default search).
 
     Args:
         obj: an `objects.ObjectModel`.
@@ -109,7 +111,7 @@ def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, st
             sampling, scoring and its steps have used it (its selection and the final re-scoring follow).
         objective: what to climb and rank by: ``"applied_work"`` (default) or any of `refinement.OBJECTIVES`.
         finalists: how many of the pool's best join the refined grasps in the final re-scoring (default 8).
-        final_perturbations: draws of the final re-scoring (default 100; `FINAL_STREAM`).
+        final_perturbations: draws of the final re-scoring (default 400; `FINAL_STREAM`).
         num_perturbations, friction, seed: as for `scoring.score` and `refinement.refine` (both use ``seed``'s
             scoring stream, so pool and refined grasps are scored on the same draws).
         dtype: computation dtype (default float32).
