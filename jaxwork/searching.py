@@ -129,6 +129,8 @@ def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, st
     dtype = jnp.float32 if dtype is None else dtype
     work_forces = "applied" if objective == "applied_work" else "minimal"
     grasps, sample_s = _timed(sample_grasps, obj, pool, seed=seed, friction=friction, dtype=dtype)
+    if grasps.width.shape[0] == 0:
+        raise JaxworkError(f"No antipodal grasp fits the gripper on {obj.name}.")
     scores, score_s = _timed(score, obj, grasps, task, num_perturbations=num_perturbations, friction=friction,
                              seed=seed, work_forces=work_forces, progress=progress)
     quality = np.nan_to_num(np.asarray(scores.q_w, np.float64), nan=-np.inf)
