@@ -75,9 +75,11 @@ def _parser() -> argparse.ArgumentParser:
     which.add_argument("--pool", type=positive(int), help="sample and score this many grasps, then refine the best "
                                                           "--top of them (the sample-then-refine search)")
     refine.add_argument("--top", type=non_negative_int, default=8,
-                        help="with --pool: how many of the pool's best to refine (default 8)")
+                        help="with --pool: how many of the pool's best to refine (default 8; ignored without "
+                             "--pool)")
     refine.add_argument("--time-budget", type=positive(float), metavar="SECONDS",
-                        help="stop refining once the whole run (sampling, scoring, steps) has taken this long")
+                        help="stop refining once this many seconds have gone (with --pool: into sampling, scoring "
+                             "and steps; without: into the steps)")
     refine.add_argument("--steps", type=non_negative_int, default=50, help="optimiser steps (default 50)")
     refine.add_argument("--learning-rate", type=positive(float), default=2.0,
                         help="step length in units of 1 mm and 0.02 rad (default 2)")
@@ -105,7 +107,7 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _add_object_and_grasps(parser, default_grasps: int) -> None:
+def _add_object_and_grasps(parser, default_grasps: int):
     parser.add_argument("mesh", help="mesh file (OBJ, STL, PLY, GLB)")
     parser.add_argument("--stiffness", help="stiffness map (.json as in the paper's data, or measurement .csv); "
                                             "default: uniform 2000 N/m")
@@ -392,7 +394,8 @@ def search_command(args) -> int:
     print(f"on {result.final_quality.size} finalists' fresh draws: the pool's best q_w {result.pool_best_quality:.5f}, "
           f"the best grasp ({result.best_from}) {result.best_quality:.5f}; {result.total_s:.1f} s in all")
     table = result.refinement.after if result.refinement is not None else result.pool
-    _print_best(table, f"refined, {task.name}", count=min(10, len(table)))
+    label = "refined" if result.refinement is not None else "pool"
+    _print_best(table, f"{label}, {task.name}", count=min(10, len(table)))
     if args.out:
         table.save(args.out)
         print(f"wrote {args.out}")

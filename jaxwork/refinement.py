@@ -624,7 +624,7 @@ def refine(obj, grasps: Grasp, task: Task | str = "lift", *, steps: int = 50,
         progress: show a progress bar (default: when there is more than one step).
         time_budget: stop stepping once this many seconds (wall time, the first step's compilation included)
             have gone into the steps, after at most ``steps`` (default None: all ``steps``); the selection and
-            re-scoring come after it. ``RefineResult.objective`` then has a row per step taken.
+            re-scoring come after it. ``RefineResult.objective`` then has a row per step taken, plus the start.
         **options: the objective's settings, as for `refinement_problem` (``num_perturbations``,
             ``objective``, ``exploration``, ``friction``, ``solver_options``, …).
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from .errors import JaxworkError
 from .gripper import Grasp
-from .refinement import RefineResult, refine
+from .refinement import OBJECTIVES, RefineResult, refine
 from .sampling import sample_grasps
 from .scoring import DEFAULT_PERTURBATIONS, Scores, score
 from .tasks import Task
@@ -41,7 +41,7 @@ class SearchResult:
         best_quality: its quality ``q_w`` (over the objective's work) on the final draws, ``()``.
         best_from: ``"pool"`` (a sampled grasp) or ``"refined"``.
         pool: `scoring.Scores` of the sampled pool, ``(P,)``.
-        top: indices of the refined grasps in the pool, best first, ``(k,)``.
+        top: indices of the pool's best ``top`` (those refined, when there was refinement), best first, ``(k,)``.
         refinement: the `refinement.RefineResult` of those grasps (``None`` without refinement).
         finalists: the candidates re-scored on the final draws: the pool's best ``finalists`` and the refined
             grasps, a batched `Grasp` ``(m,)``, with their final qualities ``final_quality`` ``(m,)`` and whether
@@ -109,7 +109,8 @@ def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, st
         steps: at most this many refinement steps (default 30).
         time_budget: wall seconds for the whole search (default None: no limit); refinement stops stepping when
             sampling, scoring and its steps have used it (its selection and the final re-scoring follow).
-        objective: what to climb and rank by: ``"applied_work"`` (default) or any of `refinement.OBJECTIVES`.
+        objective: what to climb: ``"applied_work"`` (default) or any of `refinement.OBJECTIVES`; grasps are ranked
+            by ``q_w`` over the applied work for ``"applied_work"``, over the minimal forces' work otherwise.
         finalists: how many of the pool's best join the refined grasps in the final re-scoring (default 8).
         final_perturbations: draws of the final re-scoring (default 400; `FINAL_STREAM`).
         num_perturbations, friction, seed: as for `scoring.score` and `refinement.refine` (both use ``seed``'s
@@ -125,6 +126,8 @@ def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, st
                            f"non-negative, got {pool}, {finalists}, {final_perturbations}, {top} and {steps}.")
     if time_budget is not None and not time_budget > 0:
         raise JaxworkError(f"time_budget must be a positive number of seconds, got {time_budget}.")
+    if objective not in OBJECTIVES:
+        raise JaxworkError(f"Unknown objective {objective!r}; choose from {', '.join(OBJECTIVES)}.")
     task = Task.named(task) if isinstance(task, str) else task
     dtype = jnp.float32 if dtype is None else dtype
     work_forces = "applied" if objective == "applied_work" else "minimal"
@@ -138,8 +141,8 @@ def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, st
     order = ranked[:min(top, quality.size)]
     refinement, refine_s, steps_taken = None, 0.0, 0
     candidates = [jax.tree.map(lambda x: x[jnp.asarray(ranked[:finalists])], grasps)]
-    if order.size and steps:
-        remaining = None if time_budget is None else max(time_budget - sample_s - score_s, 0.0)
+    remaining = None if time_budget is None else max(time_budget - sample_s - score_s, 0.0)
+    if order.size and steps and remaining != 0.0:
         chosen = jax.tree.map(lambda x: x[jnp.asarray(order)], grasps)
         refinement, refine_s = _timed(refine, obj, chosen, task, steps=steps, seed=seed, objective=objective,
                                       num_perturbations=num_perturbations, friction=friction, progress=progress,

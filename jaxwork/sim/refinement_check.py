@@ -159,15 +159,17 @@ def summarize(folder, *, resamples: int = 2000, seed: int = 0) -> list[dict]:
             diffs = sums[:, 1, 0] / sums[:, 1, 1] - sums[:, 0, 0] / sums[:, 0, 1]
         record["difference"] = record["refined"]["rate"] - record["start"]["rate"]
         record["difference_interval"] = [float(np.nanpercentile(diffs, 2.5)), float(np.nanpercentile(diffs, 97.5))]
-        record["moved"] = sum(bool(r.get("moved")) for r in part if r["variant"] == "refined")
-        record["reverted"] = sum(bool(r.get("reverted")) for r in part if r["variant"] == "refined")
+        refined = {(r["object"], r["task"], r["grasp"]): r for r in part if r["variant"] == "refined"}
+        record["grasps"] = len(refined)  # moved and reverted count grasps, not trials
+        record["moved"] = sum(bool(r.get("moved")) for r in refined.values())
+        record["reverted"] = sum(bool(r.get("reverted")) for r in refined.values())
         out.append(record)
     return out
 
 
 def format_summary(summary: list[dict]) -> str:
     """The `summarize` records as a table: success rates of starts and refined grasps, and their difference."""
-    lines = [f"{'object':<12} {'task':<12} {'start':>22} {'refined':>22} {'difference (95 %)':>26} moved"]
+    lines = [f"{'object':<12} {'task':<12} {'start':>22} {'refined':>22} {'difference (95 %)':>26} grasps moved"]
     for r in summary:
         cells = []
         for variant in VARIANTS:
@@ -176,5 +178,5 @@ def format_summary(summary: list[dict]) -> str:
                          f"{v['interval'][1]:.2f})")
         low, high = r["difference_interval"]
         lines.append(f"{r['object']:<12} {r['task']:<12} {cells[0]:>22} {cells[1]:>22} "
-                     f"{r['difference']:+.2f} ({low:+.2f} to {high:+.2f}) {r['moved']:>5}")
+                     f"{r['difference']:+.2f} ({low:+.2f} to {high:+.2f}) {r['moved']:>3}/{r['grasps']}")
     return "\n".join(lines)

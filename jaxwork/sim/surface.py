@@ -250,8 +250,8 @@ class BottleShell(_Material, SurfaceShell):
         steps = max(2, math.ceil((neck_top - neck_foot) / 0.008))  # about the body's ring spacing
         neck = list(np.linspace(neck_foot, neck_top, steps + 1)[1:])
         cut = self.height - self.cap  # a ring where the cap begins
-        if self.cap > 0:
-            neck = sorted([z for z in neck if abs(z - cut) > 0.002] + [cut])
+        if 0 < self.cap and cut < neck_top - 0.002:  # the top ring always stays
+            neck = sorted([z for z in neck[:-1] if abs(z - cut) > 0.002] + [cut, neck[-1]])
         return np.array(body + turn + [(self.neck_radius, z) for z in neck])
 
     def regions(self):
