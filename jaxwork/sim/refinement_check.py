@@ -48,7 +48,6 @@ def plan_refinement_check(folder, source, names, *, grasps: int = 16, repeats: i
 
     from ..gripper import Grasp, ParallelJawGripper
     from ..refinement import refine
-    from ..sampling import sample_antipodal_grasps
     from ..scoring import ROTATION_STD, TRANSLATION_STD
     from .scene import Scene
 
@@ -67,12 +66,7 @@ def plan_refinement_check(folder, source, names, *, grasps: int = 16, repeats: i
         _copy_object(source, folder, name)
         shell = runner.load_shell(folder, name)
         obj = runner.load_object_model(folder, name)
-        poses, widths, _ = sample_antipodal_grasps(shell.mesh(), 8 * grasps, gripper, shell.friction, seed)
-        clear = [(T, float(w)) for T, w in zip(poses, widths, strict=True)
-                 if runner.pads_clear_table(T, w, corners)]
-        starts = runner.select_by_region(clear, shell.regions(), grasps)
-        if len(starts) < grasps:
-            raise JaxworkError(f"Only {len(starts)} of {grasps} grasps on {name} clear the table.")
+        starts = runner.plan_grasps(shell, grasps, seed, gripper)
         start_T = np.array([s[0] for s in starts])
         start_w = np.array([s[1] for s in starts])
         batch = Grasp(jaxlie.SE3.from_matrix(jnp.asarray(start_T, jnp.float32)), jnp.asarray(start_w, jnp.float32))
@@ -89,9 +83,11 @@ def plan_refinement_check(folder, source, names, *, grasps: int = 16, repeats: i
                     T1, w1 = T0, w0
                 variants = {"start": (T0, w0, before[k]), "refined": (T1, w1, before[k] if reverted else after[k])}
                 for r in range(repeats):
-                    twist = _paired_execution(noise, variants, (TRANSLATION_STD, ROTATION_STD), scene)
-                    for variant, (T, width, quality) in variants.items():
-                        executed = T @ _exp(twist)
+                    twist, executed_poses, _ = runner.draw_execution(
+                        noise, [(T, width) for T, width, _ in variants.values()], (TRANSLATION_STD, ROTATION_STD),
+                        scene)
+                    for (variant, (T, width, quality)), executed in zip(variants.items(), executed_poses,
+                                                                         strict=True):
                         rows.append({"id": f"{name}-{k:03d}-{task}-{variant}-{r}", "object": name, "task": task,
                                      "grasp": k, "region": region, "variant": variant, "repeat": r, "arm": "floor",
                                      "T_object_gripper": runner.pose_to_params(T), "width": float(width),
@@ -105,22 +101,6 @@ def plan_refinement_check(folder, source, names, *, grasps: int = 16, repeats: i
     tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
     os.replace(tmp, path)
     return len(rows)
-
-
-def _exp(twist: np.ndarray) -> np.ndarray:
-    from ..sampling import se3_exp
-
-    return se3_exp(twist[None])[0]
-
-
-def _paired_execution(noise, variants: dict, stds, scene) -> np.ndarray:
-    """An execution error for both variants of a grasp, drawn again (up to `runner.MAX_REDRAWS` times) while a pad
-    of either starts inside the wall."""
-    for _ in range(runner.MAX_REDRAWS + 1):
-        twist = np.concatenate([noise.normal(0, stds[0], 3), noise.normal(0, stds[1], 3)])
-        if not any(runner.starts_inside_wall(scene, T @ _exp(twist), width) for T, width, _ in variants.values()):
-            break
-    return twist
 
 
 def _rate(successes: int, trials: int) -> dict:

@@ -193,18 +193,37 @@ def starts_inside_wall(scene, T_object_gripper: np.ndarray, width: float) -> boo
     return scene.penetration() > START_OVERLAP
 
 
-def _draw_execution(noise, T: np.ndarray, width: float, stds: tuple[float, float], scene):
-    """An execution error (twist) of the planned pose ``T`` and the executed pose, drawn again while the pads start
-    inside the wall of ``scene`` (None: never); returns ``(twist, executed, redraws)``."""
+def draw_execution(noise, grasps, stds: tuple[float, float], scene):
+    """An execution error (gripper-frame twist ``(6,)``, Gaussian with ``stds`` m and rad per axis) shared by the
+    planned grasps ``[(T, width), ...]``, drawn again up to `MAX_REDRAWS` times while a pad of any of them starts
+    inside the wall of ``scene`` (None: never); returns ``(twist, executed poses, redraws)``."""
     from ..sampling import se3_exp
 
     redraws = 0
     while True:
         twist = np.concatenate([noise.normal(0, stds[0], 3), noise.normal(0, stds[1], 3)])
-        executed = T @ se3_exp(twist[None])[0]
-        if scene is None or redraws == MAX_REDRAWS or not starts_inside_wall(scene, executed, width):
+        executed = [T @ se3_exp(twist[None])[0] for T, _ in grasps]
+        if scene is None or redraws == MAX_REDRAWS or not any(
+                starts_inside_wall(scene, E, width) for E, (_, width) in zip(executed, grasps, strict=True)):
             return twist, executed, redraws
         redraws += 1
+
+
+def plan_grasps(shell, count: int, seed: int, gripper=None) -> list[tuple[np.ndarray, float, str]]:
+    """``count`` antipodal grasps ``(T, width, region)`` on ``shell``: sampled area-uniformly (8× as many), kept
+    where both pads clear the table, taken from the shell's regions in turn (`select_by_region`)."""
+    from ..gripper import ParallelJawGripper
+    from ..sampling import sample_antipodal_grasps
+
+    gripper = gripper or ParallelJawGripper()
+    corners = np.array([[0, sy * gripper.pad_width / 2, sz * gripper.pad_height / 2]
+                        for sy in (-1, 1) for sz in (-1, 1)])
+    poses, widths, _ = sample_antipodal_grasps(shell.mesh(), 8 * count, gripper, shell.friction, seed)
+    clear = [(T, float(width)) for T, width in zip(poses, widths, strict=True) if pads_clear_table(T, width, corners)]
+    chosen = select_by_region(clear, shell.regions(), count)
+    if len(chosen) < count:
+        raise JaxworkError(f"Only {len(chosen)} of {count} grasps on {shell.name} clear the table.")
+    return chosen
 
 
 def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "lift-rotate"),
@@ -234,8 +253,6 @@ def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "l
 
     Returns the number of trials in the plan.
     """
-    from ..gripper import ParallelJawGripper
-    from ..sampling import sample_antipodal_grasps
     from ..scoring import ROTATION_STD, TRANSLATION_STD
     from .scene import Scene
 
@@ -248,18 +265,10 @@ def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "l
         raise JaxworkError(f"Unknown arms {unknown or list(arms)}; choose from {', '.join(ARMS)}.")
     noise = np.random.default_rng(seed)
 
-    gripper = ParallelJawGripper()
-    corners = np.array([[0, sy * gripper.pad_width / 2, sz * gripper.pad_height / 2]
-                        for sy in (-1, 1) for sz in (-1, 1)])
     rows = []
     for name in names:
         shell = load_shell(folder, name)
-        poses, widths, _ = sample_antipodal_grasps(shell.mesh(), 8 * grasps_per_object, gripper, shell.friction, seed)
-        clear = [(T, float(width)) for T, width in zip(poses, widths, strict=True)
-                 if pads_clear_table(T, width, corners)]
-        chosen = select_by_region(clear, shell.regions(), grasps_per_object)
-        if len(chosen) < grasps_per_object:
-            raise JaxworkError(f"Only {len(chosen)} of {grasps_per_object} grasps on {name} clear the table.")
+        chosen = plan_grasps(shell, grasps_per_object, seed)
         forces = {("floor", task): np.full(len(chosen), squeeze_force) for task in tasks}
         if "planned" in arms:
             obj = load_object_model(folder, name)
@@ -271,8 +280,8 @@ def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "l
             for task in tasks:
                 for arm in arms:
                     for r in range(repeats):
-                        twist, executed, redraws = _draw_execution(noise, T, width, (translation_std, rotation_std),
-                                                                   scene)
+                        twist, (executed,), redraws = draw_execution(noise, [(T, width)],
+                                                                     (translation_std, rotation_std), scene)
                         label = "" if arm == "floor" else f"-{arm}"  # floor ids as in the stored dataset
                         rows.append({"id": f"{name}-{kept:03d}-{task}{label}-{r}", "object": name, "task": task,
                                      "grasp": kept, "region": region, "repeat": r, "arm": arm,
