@@ -32,7 +32,7 @@ from .limit_surface import (
     linearize,
     patch_limit_surface,
 )
-from .metrics import Normalization, Qualities, grasp_qualities, work
+from .metrics import Normalization, Qualities, grasp_qualities, squeeze_fraction, work
 from .objects import ObjectModel, bottle, box, cup, load_object, paper_object
 from .refinement import RefinementProblem, RefineResult, refine, refinement_objective, refinement_problem
 from .sampling import perturbed_poses, sample_antipodal_grasps, sample_grasp_problems, sample_grasps
@@ -61,6 +61,6 @@ __all__ = [  # sorted
     "perturbed_poses", "read_measurements_csv", "read_stiffness_json", "reference", "refine", "refinement",
     "refinement_objective", "refinement_problem", "runtime", "sample_antipodal_grasps", "sample_grasp_problems",
     "sample_grasps", "sample_perturbations", "sample_screw_twists", "sampling", "score", "score_tasks", "scoring",
-    "search", "searching", "solve_min_force", "solve_min_work", "solver", "stiffness", "stiffness_from_measurement",
-    "tasks", "work", "write_stiffness_json",
+    "search", "searching", "solve_min_force", "solve_min_work", "solver", "squeeze_fraction", "stiffness",
+    "stiffness_from_measurement", "tasks", "work", "write_stiffness_json",
 ]

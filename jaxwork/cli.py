@@ -3,9 +3,11 @@
     jaxwork demo [--grasps N] [--figure FILE.png] [--seed S]
     jaxwork score MESH [--stiffness FILE] [--mass KG] [--task lift|lift-rotate] [--grasps N | --grasps-file FILE]
                   [--friction MU] [--perturbations K] [--seed S] [--work-forces minimal|applied]
+                  [--work-normalization max_work|squeeze]
                   [--out FILE.json|.csv|.npz] [--figure FILE.png]
     jaxwork refine MESH [--stiffness FILE] [--mass KG] [--task lift|lift-rotate] [--grasps N | --grasps-file FILE]
-                   [--steps S] [--learning-rate LR] [--objective work|force|exact_work|applied_work] [--friction MU]
+                   [--steps S] [--learning-rate LR] [--objective work|force|exact_work|applied_work|squeeze_work]
+                   [--friction MU]
                    [--perturbations K] [--seed S] [--out FILE.json|.csv|.npz] [--figure FILE.png]
     jaxwork patches [MESH] [--stiffness FILE] [--mass KG] [--grasps N] [--friction MU] [--seed S] [--out FILE]
     jaxwork batch MANIFEST --out DIR [--dtype float32|float64] [--ray ADDRESS|local] [--ray-workers N]
@@ -35,7 +37,7 @@ import numpy as np
 from ._io import atomic_open
 from .arguments import OneLineParser, non_negative_int, output_path, positive
 from .errors import JaxworkError
-from .metrics import WORK_FORCES
+from .metrics import WORK_FORCES, WORK_NORMALIZATIONS
 from .refinement import OBJECTIVES
 from .runtime import synchronous_cpu_dispatch, use_compilation_cache, use_cpu_cores
 
@@ -66,6 +68,9 @@ def _parser() -> argparse.ArgumentParser:
     score.add_argument("--work-forces", choices=WORK_FORCES, default="minimal",
                        help="whose work q_w measures: the minimal forces (the paper, default) or the forces the jaws "
                             "apply, each at least the gripper's least force (20 N)")
+    score.add_argument("--work-normalization", choices=WORK_NORMALIZATIONS, default="max_work",
+                       help="how q_w scales the work: 1 - W/W_max (the paper, default) or exp(-squeeze/0.1), the "
+                            "squeeze fraction of the object's width between the jaws")
     score.add_argument("--out", help="write the per-grasp table (.json, .csv or .npz)")
     score.add_argument("--figure", help="write the figure (.png)")
 
@@ -88,7 +93,8 @@ def _parser() -> argparse.ArgumentParser:
                              "0.1 rad per axis; default 1; 0: plain gradient steps)")
     refine.add_argument("--objective", choices=OBJECTIVES, default="applied_work",
                         help="what to minimise under the slack penalty (default applied_work, the work of the forces "
-                             "the jaws apply, at least the gripper's least force; work: the paper's q_w)")
+                             "the jaws apply, at least the gripper's least force; squeeze_work: that work over the "
+                             "squeeze fraction of the width; work: the paper's q_w)")
     refine.add_argument("--friction", type=positive(float), default=0.5, help="friction coefficient (0.5)")
     refine.add_argument("--perturbations", type=positive(int), default=20, help="pose perturbations K (20)")
     refine.add_argument("--seed", type=int, default=0, help="sampling and perturbation seed (default 0)")
@@ -327,7 +333,7 @@ def score_command(args) -> int:
 
     obj, grasps, task = _object_grasps_task(args)
     scores = score(obj, grasps, task, friction=args.friction, num_perturbations=args.perturbations, seed=args.seed,
-                   work_forces=args.work_forces)
+                   work_forces=args.work_forces, work_normalization=args.work_normalization)
     _print_best(scores, f"{obj.name}, {task.name}")
     if args.out:
         scores.save(args.out)

@@ -64,10 +64,11 @@ grasp, task and arm, with the release (``recovered``) and the spill proxy (``spi
 METRICS = ("q_r", "q_f", "q_w")
 """The paper's quality metrics, in its column order."""
 
-VARIANTS = ("q_w_applied", "applied_work")
+VARIANTS = ("q_w_applied", "q_w_squeeze", "applied_work")
 """Predictors beside the paper's: ``q_w_applied``, q_w over the applied-force work ``W_a``
-(``score(..., work_forces="applied")``, `metrics.applied_forces`); ``applied_work``, ``1 / E[W_a]`` (1/J) over
-the resisted perturbations alone (less work predicts success)."""
+(``score(..., work_forces="applied")``, `metrics.applied_forces`); ``q_w_squeeze``, q_w over ``W_a`` with the
+squeeze normalisation (``work_normalization="squeeze"``: ``mean_k r_k exp(−δ_k / δ_0)``, `metrics`);
+``applied_work``, ``1 / E[W_a]`` (1/J) over the resisted perturbations alone (less work predicts success)."""
 
 BASELINES = ("stiffness", "intact")
 """``stiffness``: the harmonic mean of the map's stiffness at the two nominal contacts (N/m), no mechanics;
@@ -253,12 +254,13 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 
     instead (235 N: the 2F-85's rated maximum). The gripper's least force (for ``W_a``) is 20 N, or the squeeze
     force where that is lower. A row with ``force_range`` ``[least, most]`` (N per jaw; the planned-force arm's
     gripper, `jaxwork.sim.runner.PLANNED_RANGE`) is scored with that gripper instead. The variants come from a
-    second scoring with ``work_forces="applied"`` (the same perturbations, so the same contacts and verdicts).
+    second scoring with ``work_forces="applied"`` (the same perturbations, so the same contacts and verdicts),
+    ``q_w_squeeze`` from its outcomes with the squeeze normalisation (`scoring.chunk_qualities`).
     """
     import jaxlie
 
     from .gripper import Grasp, ParallelJawGripper
-    from .scoring import score_tasks
+    from .scoring import OUTCOMES, chunk_qualities, score_tasks
     from .tasks import Task
 
     if max_force is not None and not (np.isfinite(max_force) and max_force > 0):
@@ -294,6 +296,9 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 
             for metric in METRICS:
                 out[metric][rows] = np.asarray(getattr(scores, metric), np.float64)[at]
             out["q_w_applied"][rows] = np.asarray(applied[task].q_w, np.float64)[at]
+            squeezed = chunk_qualities(*(getattr(applied[task], k) for k in OUTCOMES),
+                                       norm=applied[task].normalization.with_squeeze())
+            out["q_w_squeeze"][rows] = np.asarray(squeezed.q_w, np.float64)[at]
             out["applied_work"][rows] = 1.0 / np.asarray(applied[task].expected_work, np.float64)[at]
             out["expected_work"][rows] = np.asarray(scores.expected_work, np.float64)[at]
             stiffness = np.asarray(scores.contact_stiffness, np.float64)[at]
@@ -673,7 +678,7 @@ def plot_roc(dataset: Dataset, scores: dict, path=None, *, dpi: int = 120) -> ma
 
     fig = new_figure(figsize=(4.0 * len(panels), 4.0), dpi=dpi)
     colors = {"q_r": "tab:gray", "q_f": "tab:blue", "q_w": "tab:red", "q_w_applied": "tab:orange",
-              "applied_work": "tab:green", "stiffness": "tab:purple"}
+              "q_w_squeeze": "tab:brown", "applied_work": "tab:green", "stiffness": "tab:purple"}
     for k, (name, mask) in enumerate(panels):
         ax = fig.add_subplot(1, len(panels), k + 1)
         ax.set_label(f"roc:{name}")

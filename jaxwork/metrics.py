@@ -22,6 +22,16 @@ object deformations and false positives" (Discussion). The **applied-force work*
 gripper's least force or the minimal force, whichever is larger, and ``W_a = Σ_j F_a (F_a / s_j + ε)``; ``q_w``
 is then taken over ``W_a``.
 
+The paper's ``W_max`` makes the softest measured point of every object the edge of failure, so ``W / W_max`` is
+relative to each object's own map and says nothing of how far a squeeze is from crushing *this* object. The
+**squeeze normalisation** (``work_normalization="squeeze"``) compares the work with the work of flattening
+the object between the jaws instead: the squeeze fraction ``δ_k = W_k / (F̄_k L_k)``, with ``F̄_k`` the jaws'
+mean force and ``L_k`` the distance between their centres of pressure, is (for equal jaw forces) the part of
+the object's width the jaws press away, ``Σ_j (F_j / s_j + ε) / L``. The quality is then
+``q_w = (1/K) Σ_k r_k exp(−δ_k / δ_0)``: the chance of holding times a wall that survives a squeeze of ``δ``
+with an exponential tolerance ``δ_0`` (`SQUEEZE_SCALE`), a number in ``[0, 1]`` on the same scale as ``q_r``
+for every object.
+
 A perturbation that cannot resist the disturbance contributes 0 to all three. A task with several poses takes
 the lowest quality over its poses (the paper, "Simulation results"). Everything here is per grasp, batched
 with ``vmap``.
@@ -45,6 +55,24 @@ ACQUISITION_FORCE = 20.0
 """``F_c`` (N): the closing force of the stiffness measurements (the published maps: a Robotiq 2F-85 at 20 N)."""
 
 
+SQUEEZE_SCALE = 0.1
+"""``δ_0`` of the squeeze normalisation: a squeeze of a tenth of the object's width costs a factor ``1/e``. Fixed,
+not fitted per object; on the oracle's 20 N arm the balanced accuracy of ``q_w`` so normalised changes little
+for ``δ_0`` from 0.02 to 0.3 (`jaxwork.evaluate`'s ``q_w_squeeze``)."""
+
+WORK_NORMALIZATIONS = ("max_work", "squeeze")
+"""How ``q_w`` scales the work: by the paper's ``W_max`` (``1 − W / W_max``) or by the squeeze fraction
+(``exp(−δ / δ_0)``)."""
+
+
+def check_work_normalization(work_normalization: str) -> str:
+    """``work_normalization`` if it names one of `WORK_NORMALIZATIONS`, else a `JaxworkError` in one sentence."""
+    if work_normalization not in WORK_NORMALIZATIONS:
+        raise JaxworkError(f"Unknown work_normalization {work_normalization!r}; choose one of "
+                           f"{', '.join(WORK_NORMALIZATIONS)}.")
+    return work_normalization
+
+
 @dataclasses.dataclass(frozen=True)
 class Normalization:
     """The scales of ``q_f`` and ``q_w`` for one object and gripper (host side, plain floats).
@@ -54,12 +82,16 @@ class Normalization:
         max_work: ``W_max = F_max (d_max + ε)`` (J).
         max_deformation: ``d_max = F_c / min s`` (m), the largest deformation in the stiffness data.
         epsilon: ``ε`` (m).
+        work_normalization: ``"max_work"`` (the paper's) or ``"squeeze"`` (`WORK_NORMALIZATIONS`).
+        squeeze_scale: ``δ_0`` of the squeeze normalisation.
     """
 
     max_total_force: float
     max_work: float
     max_deformation: float
     epsilon: float
+    work_normalization: str = "max_work"
+    squeeze_scale: float = SQUEEZE_SCALE
 
     @staticmethod
     def for_object(stiffness_values, max_force: float, num_contacts: int = 2, epsilon: float = DEFAULT_EPSILON,
@@ -76,11 +108,28 @@ class Normalization:
         d_max = acquisition_force / float(values.min())
         return Normalization(total, total * (d_max + epsilon), d_max, float(epsilon))
 
+    def with_squeeze(self, squeeze_scale: float = SQUEEZE_SCALE) -> Normalization:
+        """The same scales, with ``q_w`` normalised by the squeeze fraction (``exp(−δ / squeeze_scale)``)."""
+        if not (np.isfinite(squeeze_scale) and squeeze_scale > 0):
+            raise JaxworkError(f"The squeeze scale must be a positive fraction of the width, got {squeeze_scale}.")
+        return dataclasses.replace(self, work_normalization="squeeze", squeeze_scale=float(squeeze_scale))
+
 
 def work(forces: jax.Array, compliance: jax.Array, epsilon: float | jax.Array = DEFAULT_EPSILON) -> jax.Array:
     """``W = Σ_j F_j (F_j / s_j + ε)`` (J) over the last axis: ``forces (*, N)`` (N) and the compliance
     ``1 / s_j`` ``(*, N)`` (m/N; 0 for a rigid contact, so no division by a huge stiffness)."""
     return jnp.sum(forces * (forces * compliance + epsilon), axis=-1)
+
+
+def squeeze_fraction(work_done: jax.Array, forces: jax.Array, separation: jax.Array) -> jax.Array:
+    """``δ = W / (F̄ L)`` ``(*,)``: the work ``(*,)`` (J) over the jaws' mean force ``F̄`` (of ``forces (*, N)``,
+    N) times the distance ``L`` ``(*,)`` (m) between their centres of pressure; for equal jaw forces the part
+    of the width the jaws press away. 0 where no force presses or the jaws meet nothing (``L = 0``, a missed
+    grasp), with zero gradients there rather than NaN."""
+    scale = jnp.mean(forces, axis=-1) * separation
+    tiny = jnp.finfo(work_done.dtype).tiny
+    pressing = scale > 1e6 * tiny
+    return jnp.where(pressing, work_done / jnp.where(pressing, scale, 1.0), 0.0)
 
 
 WORK_FORCES = ("minimal", "applied")
@@ -125,14 +174,20 @@ class Qualities:
 
 
 def grasp_qualities(total_force: jax.Array, work_done: jax.Array, resisted: jax.Array,
-                    norm: Normalization) -> Qualities:
+                    norm: Normalization, squeeze: jax.Array | None = None) -> Qualities:
     """Qualities from one grasp's outcomes under ``K`` perturbations at ``T`` poses: ``total_force (K, T)``
-    (N), ``work_done (K, T)`` (J), ``resisted (K, T)`` bool."""
+    (N), ``work_done (K, T)`` (J), ``resisted (K, T)`` bool, and for ``norm.work_normalization == "squeeze"``
+    the squeeze fractions ``squeeze (K, T)`` (`squeeze_fraction`)."""
     if total_force.ndim != 2:
         raise ValueError(f"grasp_qualities takes one grasp's (K, T) outcomes, got {total_force.shape} (vmap).")
     r = resisted.astype(total_force.dtype)
     f_k = r * (1.0 - total_force / norm.max_total_force)
-    w_k = r * jnp.maximum(0.0, 1.0 - work_done / norm.max_work)
+    if norm.work_normalization == "squeeze":
+        if squeeze is None:
+            raise ValueError("The squeeze normalisation needs the squeeze fractions (K, T).")
+        w_k = r * jnp.exp(-squeeze / norm.squeeze_scale)
+    else:
+        w_k = r * jnp.maximum(0.0, 1.0 - work_done / norm.max_work)
     pose_r, pose_f, pose_w = (jnp.mean(q, axis=0) for q in (r, f_k, w_k))
     count = jnp.sum(r)
     any_held = count > 0

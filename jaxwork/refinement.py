@@ -70,21 +70,40 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
+from ._numerics import safe_norm
 from .batching import as_grasp_batch, flat_problems, map_in_chunks, solve_flat
 from .contact import baked_geometry, grasp_patches
 from .errors import JaxworkError
 from .friction import sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper, sample_perturbations
 from .limit_surface import grasp_limit_surfaces
-from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, applied_forces, work
+from .metrics import (
+    ACQUISITION_FORCE,
+    DEFAULT_EPSILON,
+    SQUEEZE_SCALE,
+    Normalization,
+    applied_forces,
+    squeeze_fraction,
+    work,
+)
 from .runtime import CPU_COMPILER_OPTIONS
 from .sampling import check_grasps
 from .scoring import DEFAULT_PERTURBATIONS, ROTATION_STD, TRANSLATION_STD, Scores, score
 from .solver import SolverOptions
 from .tasks import Task
 
-OBJECTIVES = ("work", "force", "exact_work", "applied_work")
+OBJECTIVES = ("work", "force", "exact_work", "applied_work", "squeeze_work")
 POSE_REDUCTIONS = ("min", "softmin", "mean")
+
+APPLIED_OBJECTIVES = ("applied_work", "squeeze_work")
+"""The objectives over the forces the jaws apply (`metrics.applied_forces`)."""
+
+
+def scoring_options(objective: str) -> dict:
+    """The `scoring.score` options whose ``q_w`` is the quality ``objective`` climbs: the applied forces'
+    work for `APPLIED_OBJECTIVES`, the squeeze normalisation for ``"squeeze_work"``, the paper's otherwise."""
+    return dict(work_forces="applied" if objective in APPLIED_OBJECTIVES else "minimal",
+                work_normalization="squeeze" if objective == "squeeze_work" else "max_work")
 
 TRANSLATION_UNIT = 1e-3
 """m per unit of the optimised twist's translation (a step of length 1 moves up to 1 mm, or turns 0.02 rad)."""
@@ -254,9 +273,9 @@ def solve_all(patches, surfaces, compliance, setup: RefineSetup, config: RefineC
     return jax.tree.map(lambda x: x.reshape(batch + x.shape[1:]), result)
 
 
-def grasp_shortfall(delta, result, compliance, setup: RefineSetup, config: RefineConfig):
-    """``1 − objective`` of one grasp moved by ``delta: (6,)`` from its solver results ``(K, T)`` and
-    compliance ``(K, 2)``, and diagnostics.
+def grasp_shortfall(delta, result, compliance, separation, setup: RefineSetup, config: RefineConfig):
+    """``1 − objective`` of one grasp moved by ``delta: (6,)`` from its solver results ``(K, T)``, compliance
+    ``(K, 2)`` and the jaws' separation ``(K,)`` (m), and diagnostics.
 
     Kept as the shortfall, not the quality: holding grasps differ by ``W / W_max ~ 1e-5``, which float32
     resolves as a shortfall but not next to 1.
@@ -265,9 +284,13 @@ def grasp_shortfall(delta, result, compliance, setup: RefineSetup, config: Refin
         cost = result.total_force / setup.max_total_force
     else:
         forces = result.forces
-        if config.objective == "applied_work":
+        if config.objective in ("applied_work", "squeeze_work"):
             forces = applied_forces(forces, config.gripper.min_force)
-        cost = work(forces, compliance[:, None, :], setup.epsilon) / setup.max_work
+        work_done = work(forces, compliance[:, None, :], setup.epsilon)
+        if config.objective == "squeeze_work":  # 1 − exp(−δ / δ_0), as expm1 so small shortfalls keep their digits
+            cost = -jnp.expm1(-squeeze_fraction(work_done, forces, separation[:, None]) / SQUEEZE_SCALE)
+        else:
+            cost = work_done / setup.max_work
     # Only slack beyond the solver's "resisted" tolerance counts: below it the barrier leaves a residue of
     # about the smoothing (~1e-4 in float32) that would drown the work differences of holding grasps.
     tolerance = config.solver_options.resisted_tolerance_for(cost.dtype)
@@ -303,7 +326,9 @@ def batch_shortfall(deltas, grasps: Grasp, setup: RefineSetup, config: RefineCon
     result = solve_all(patches, surfaces, compliance, setup, config)
     if not config.solver_gradient:  # forces and slack as constants: no reverse pass through the solver
         result = jax.lax.stop_gradient(result)
-    values, aux = jax.vmap(lambda d, r, c: grasp_shortfall(d, r, c, setup, config))(deltas, result, compliance)
+    separation = safe_norm(surfaces.center[..., 0, :] - surfaces.center[..., 1, :])  # (n, K)
+    values, aux = jax.vmap(lambda d, r, c, l: grasp_shortfall(d, r, c, l, setup, config))(
+        deltas, result, compliance, separation)
     return jnp.sum(values), (values, aux)
 
 
@@ -507,11 +532,12 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
             ``translation_std``, ``rotation_std``) and fixed for the run.
         objective: ``"applied_work"`` (default: the work of the forces the jaws apply, each at least
             ``gripper.min_force``, `metrics.applied_forces`; the grasps are then re-scored with
-            ``work_forces="applied"``, and ``q_w`` is over that work), ``"work"`` (the paper's work of the minimal
-            forces), ``"force"`` (minimal total force) or ``"exact_work"`` (`solver.solve_min_work`, minimal work
-            itself). The default climbs what predicts the simulated oracle best (issue 24: 0.81 balanced accuracy
-            on the 20 N arm against q_w's 0.62) and has room to: the paper's ``W / W_max`` differs by about 1e-5
-            among the best grasps, the applied work by about 1e-3.
+            ``work_forces="applied"``, and ``q_w`` is over that work), ``"squeeze_work"`` (that work with the
+            squeeze normalisation, ``1 − exp(−δ / δ_0)`` per draw; re-scored with ``work_normalization="squeeze"``),
+            ``"work"`` (the paper's work of the minimal forces), ``"force"`` (minimal total force) or
+            ``"exact_work"`` (`solver.solve_min_work`, minimal work itself). The applied objectives have room to
+            climb: the paper's ``W / W_max`` differs by about 1e-5 among the best grasps, the applied work by about
+            1e-3; the squeeze-normalised ``q_w`` predicts the oracle's 20 N arm best (`jaxwork.evaluate`).
         pose_reduction: ``"min"`` (default, as ``q_w``), ``"softmin"`` (with ``temperature``) or ``"mean"``
             over the task poses.
         slack_weight: price of the unbalanced fraction of the disturbance (default 1: a perturbation that
@@ -558,7 +584,7 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
                           slack_weight=float(slack_weight), clearance=CLEARANCE,
                           min_approach_cos=float(np.cos(max_approach_change)), backtracking=bool(backtracking),
                           explore=exploration > 0, likelihood_ratio=bool(likelihood_ratio),
-                          solver_gradient=(objective != "applied_work") if solver_gradient is None
+                          solver_gradient=(objective not in APPLIED_OBJECTIVES) if solver_gradient is None
                           else bool(solver_gradient))
     norm = Normalization.for_object(np.asarray(obj.stiffness.stiffness), gripper.max_force, 2, epsilon,
                                     acquisition_force)
@@ -583,7 +609,7 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
     score_options = dict(gripper=gripper, friction=friction, num_perturbations=num_perturbations,
                          translation_std=translation_std, rotation_std=rotation_std, solver_options=options,
                          epsilon=epsilon, acquisition_force=acquisition_force, progress=False,
-                         work_forces="applied" if objective == "applied_work" else "minimal")
+                         **scoring_options(objective))
     return RefinementProblem(obj=obj, task=task, config=config, setup=setup, exploration=float(exploration),
                              score_options=score_options)
 

@@ -22,6 +22,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ._io import atomic_open
+from ._numerics import safe_norm
 from .arguments import output_path
 from .batching import (
     as_grasp_batch,
@@ -47,7 +48,9 @@ from .metrics import (
     Qualities,
     applied_forces,
     check_work_forces,
+    check_work_normalization,
     grasp_qualities,
+    squeeze_fraction,
     work,
 )
 from .runtime import CPU_COMPILER_OPTIONS
@@ -66,6 +69,9 @@ ROTATION_STD = 0.05
 FIRST_PASS_ITERATIONS = 20
 """Newton steps every problem of a chunk gets before the unconverged few are solved again with the full
 `SolverOptions.max_iterations` (most lanes converge well within it)."""
+
+OUTCOMES = ("total_force", "work", "resisted", "squeeze")
+"""The per-perturbation outcomes `chunk_qualities` takes, in its argument order."""
 
 TRUSTED_BIAS = 0.01
 """A float32 lane that ends without converging can report "resisted" with a loose duality gap; the verdict is
@@ -88,6 +94,7 @@ class Scores:
         forces: minimal jaw forces (N), ``(n, K, T, 2)``.
         total_force: their sum (N), ``(n, K, T)``.
         work: ``W`` of those forces (J), ``(n, K, T)``.
+        squeeze: the squeeze fraction ``δ = W / (F̄ L)`` (`metrics.squeeze_fraction`), ``(n, K, T)``.
         resisted: the disturbance is held within the gripper's force, ``(n, K, T)``.
         solver_result: `solver` result code per problem, ``(n, K, T)``.
         task_name: the task's name.
@@ -109,6 +116,7 @@ class Scores:
     forces: jax.Array
     total_force: jax.Array
     work: jax.Array
+    squeeze: jax.Array
     resisted: jax.Array
     solver_result: jax.Array
     task_name: str = dataclasses.field(default="", metadata=dict(static=True))
@@ -160,7 +168,7 @@ class Scores:
                 writer.writerows(zip(*(v.tolist() for v in table.values()), strict=True))
             else:
                 extra = {k: np.asarray(getattr(self, k)) for k in
-                         ("forces", "total_force", "work", "resisted", "pose_q_r", "pose_q_f", "pose_q_w")}
+                         ("forces", "total_force", "work", "squeeze", "resisted", "pose_q_r", "pose_q_f", "pose_q_w")}
                 np.savez(f, **table, **extra)
 
 
@@ -213,7 +221,8 @@ def _local_contacts(geometry, twists, stiffness_map, grasps, flat, friction, hit
     nominal = jax.vmap(lambda g, h: grasp_patches(geometry, gripper, g, h).center_of_pressure)(
         grasps, nominal_hits)  # (G, 2, 3)
     return dict(patches=patches, surfaces=surfaces, compliance=_compliance_at(stiffness_map, surfaces.center),
-                contact_points=nominal, contact_stiffness=jax.vmap(jax.vmap(stiffness_map.stiffness_at))(nominal))
+                separation=safe_norm(surfaces.center[:, 0] - surfaces.center[:, 1]), contact_points=nominal,
+                contact_stiffness=jax.vmap(jax.vmap(stiffness_map.stiffness_at))(nominal))
 
 
 def _host_hits(geometry, gripper, flat: Grasp, nominal: Grasp):
@@ -264,10 +273,11 @@ def _verdict(result):
 
 
 @jax.jit
-def _outcomes(result, compliance, epsilon, work_result=None, least_force=None):
-    """Forces, work and verdicts ``(G·K, T, …)`` from the flat results and the compliance ``(G·K, 2)``; the
-    work is that of the minimal forces (the paper), or of ``work_result`` (`solve_min_work`) when given, each
-    jaw's force raised to ``least_force`` (N) where given (`metrics.applied_forces`)."""
+def _outcomes(result, compliance, separation, epsilon, work_result=None, least_force=None):
+    """Forces, work, squeeze fractions and verdicts ``(G·K, T, …)`` from the flat results, the compliance
+    ``(G·K, 2)`` and the jaws' separation ``(G·K,)``; the work is that of the minimal forces (the paper), or of
+    ``work_result`` (`solve_min_work`) when given, each jaw's force raised to ``least_force`` (N) where given
+    (`metrics.applied_forces`)."""
     def per_pair(tree):
         return jax.tree.map(lambda x: x.reshape((compliance.shape[0], -1) + x.shape[1:]), tree)
 
@@ -275,15 +285,17 @@ def _outcomes(result, compliance, epsilon, work_result=None, least_force=None):
     work_forces = result.forces if work_result is None else per_pair(work_result).forces
     if least_force is not None:
         work_forces = applied_forces(work_forces, least_force)
-    return dict(forces=result.forces, total_force=result.total_force,
-                work=work(work_forces, compliance[:, None, :], epsilon),
+    work_done = work(work_forces, compliance[:, None, :], epsilon)
+    return dict(forces=result.forces, total_force=result.total_force, work=work_done,
+                squeeze=squeeze_fraction(work_done, work_forces, separation[:, None]),
                 resisted=_verdict(result), solver_result=result.result)
 
 
 @partial(jax.jit, static_argnames=("norm",))
-def _chunk_qualities(total_force, work_done, resisted, *, norm: Normalization) -> Qualities:
-    """`metrics.grasp_qualities` of every grasp of a chunk, from its ``(G, K, T)`` outcomes."""
-    return jax.vmap(lambda f, w, r: grasp_qualities(f, w, r, norm))(total_force, work_done, resisted)
+def chunk_qualities(total_force, work_done, resisted, squeeze, *, norm: Normalization) -> Qualities:
+    """`metrics.grasp_qualities` of every grasp of a batch, from its ``(G, K, T)`` outcomes (``squeeze``: the
+    squeeze fractions, used by ``norm.work_normalization == "squeeze"``)."""
+    return jax.vmap(lambda f, w, r, d: grasp_qualities(f, w, r, norm, d))(total_force, work_done, resisted, squeeze)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -296,7 +308,8 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
                 num_twists: int = 128, solver_options: SolverOptions | None = None,
                 epsilon: float = DEFAULT_EPSILON, acquisition_force: float = ACQUISITION_FORCE, dtype=None,
                 chunk_size: int = 1024, progress: bool | None = None, exact_work: bool = False,
-                work_forces: str = "minimal", devices=None) -> dict[str, Scores]:
+                work_forces: str = "minimal", work_normalization: str = "max_work",
+                devices=None) -> dict[str, Scores]:
     """`score` for several tasks at once: the perturbed contacts are computed once and shared by all task
     poses (identical poses are solved once). Returns ``{task.name: Scores}`` in the order given (names must
     differ)."""
@@ -321,6 +334,8 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
 
     norm = Normalization.for_object(np.asarray(obj.stiffness.stiffness), gripper.max_force, 2, epsilon,
                                     acquisition_force)
+    if check_work_normalization(work_normalization) == "squeeze":
+        norm = norm.with_squeeze()
     if num_perturbations == 0:
         tangents = jnp.zeros((1, 6), dtype)
     else:
@@ -383,14 +398,14 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
         if exact_work:  # the convex minimal-work problem itself, per contact pair and task pose
             flat_compliance = jnp.repeat(contacts["compliance"], disturbances.shape[0], axis=0)
             work_result = _solve_in_two_passes(problems, options, flat_compliance, epsilon_)
-        out = _outcomes(_solve_in_two_passes(problems, options), contacts["compliance"], epsilon_, work_result,
-                        least_force)
+        out = _outcomes(_solve_in_two_passes(problems, options), contacts["compliance"], contacts["separation"],
+                        epsilon_, work_result, least_force)
         keep = per_chunk - short
         out = {k: v.reshape((per_chunk, K) + v.shape[1:]) for k, v in out.items()}
         # Each task's qualities per chunk, in the chunk's compiled shape (not once over all n, which would
         # compile a program per batch size).
-        qualities = {task.name: _chunk_qualities(*(out[k][:, :, poses] for k in ("total_force", "work", "resisted")),
-                                                 norm=norm) for task, poses in zip(tasks, task_poses, strict=True)}
+        qualities = {task.name: chunk_qualities(*(out[k][:, :, poses] for k in OUTCOMES), norm=norm)
+                     for task, poses in zip(tasks, task_poses, strict=True)}
         out = {k: np.asarray(v)[:keep] for k, v in out.items()}
         out.update({k: np.asarray(contacts[k])[:keep] for k in ("contact_points", "contact_stiffness")})
         out["qualities"] = jax.tree.map(lambda x, keep=keep: np.asarray(x)[:keep], qualities)
@@ -403,14 +418,15 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
         def pick(x, poses=poses):
             return jnp.asarray(x[:, :, poses])
 
-        total, work_done, resisted = (pick(merged[k]) for k in ("total_force", "work", "resisted"))
+        total, work_done, resisted, squeeze = (pick(merged[k]) for k in OUTCOMES)
         q: Qualities = jax.tree.map(jnp.asarray, merged["qualities"][task.name])
         results[task.name] = Scores(
             grasps=grasps, q_r=q.q_r, q_f=q.q_f, q_w=q.q_w, pose_q_r=q.pose_q_r, pose_q_f=q.pose_q_f,
             pose_q_w=q.pose_q_w, resisted_fraction=q.resisted_fraction, expected_force=q.expected_force,
             expected_work=q.expected_work, contact_points=jnp.asarray(merged["contact_points"]),
             contact_stiffness=jnp.asarray(merged["contact_stiffness"]), forces=pick(merged["forces"]),
-            total_force=total, work=work_done, resisted=resisted, solver_result=pick(merged["solver_result"]),
+            total_force=total, work=work_done, squeeze=squeeze, resisted=resisted,
+            solver_result=pick(merged["solver_result"]),
             task_name=task.name, normalization=norm)
     return results
 
@@ -429,6 +445,9 @@ def score(obj, grasps: Grasp, task: Task | str = "lift", **kwargs) -> Scores:
     ``work_forces="applied"`` takes the work of the forces the jaws apply, each at least the gripper's least
     force ``gripper.min_force`` (`metrics.applied_forces`; the paper's robot squeezed at 20 N whatever the plan),
     for ``work``, ``expected_work`` and ``q_w``; the default ``"minimal"`` is the paper's.
+    ``work_normalization="squeeze"`` takes ``q_w = mean_k r_k exp(−δ_k / δ_0)`` over the squeeze fraction ``δ``
+    of that work (`metrics.squeeze_fraction`, `metrics.SQUEEZE_SCALE`) instead of the paper's ``1 − W / W_max``
+    (the default ``"max_work"``).
 
     Runs in chunks of about ``chunk_size`` grasp-perturbations (memory is bounded by the chunk, not by
     ``n``), in the grasps' dtype unless ``dtype`` is given (float32 is the fast choice; float64 needs

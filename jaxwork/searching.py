@@ -4,12 +4,13 @@
 them (`refinement.refine`) for at most ``steps`` steps or until a wall-time budget is spent, and returns the best
 grasp found, with when each stage ended, so that a caller can weigh what each second bought. By default it climbs
 the applied-force work (``objective="applied_work"``: the jaws squeeze at least the gripper's least force, so the
-work varies with where the pads sit on the stiffness map, and it predicts the simulated oracle best, issue 24);
+work varies with where the pads sit on the stiffness map); ``objective="squeeze_work"`` climbs that work with
+the squeeze normalisation, the ``q_w`` that predicts the simulated oracle's 20 N arm best (issue 24);
 ``objective="work"`` climbs the paper's ``q_w``, whose top grasps differ by ``W / W_max ~ 1e-5``.
 
-Qualities are the paper's ``q_w`` over the objective's work (``score(..., work_forces="applied")`` for the
-applied-force work), on ``seed``'s scoring perturbations for the pool and for the refined grasps alike; the best
-is picked on more, fresh draws (``final_perturbations``).
+Qualities are ``q_w`` over the objective's work and normalisation (`refinement.scoring_options`), on ``seed``'s
+scoring perturbations for the pool and for the refined grasps alike; the best is picked on more, fresh draws
+(``final_perturbations``).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 
 from .errors import JaxworkError
 from .gripper import Grasp
-from .refinement import OBJECTIVES, RefineResult, refine
+from .refinement import OBJECTIVES, RefineResult, refine, scoring_options
 from .sampling import sample_grasps
 from .scoring import DEFAULT_PERTURBATIONS, Scores, score
 from .tasks import Task
@@ -130,12 +131,12 @@ def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, st
         raise JaxworkError(f"Unknown objective {objective!r}; choose from {', '.join(OBJECTIVES)}.")
     task = Task.named(task) if isinstance(task, str) else task
     dtype = jnp.float32 if dtype is None else dtype
-    work_forces = "applied" if objective == "applied_work" else "minimal"
+    quality_options = scoring_options(objective)
     grasps, sample_s = _timed(sample_grasps, obj, pool, seed=seed, friction=friction, dtype=dtype)
     if grasps.width.shape[0] == 0:
         raise JaxworkError(f"No antipodal grasp fits the gripper on {obj.name}.")
     scores, score_s = _timed(score, obj, grasps, task, num_perturbations=num_perturbations, friction=friction,
-                             seed=seed, work_forces=work_forces, progress=progress)
+                             seed=seed, progress=progress, **quality_options)
     quality = np.nan_to_num(np.asarray(scores.q_w, np.float64), nan=-np.inf)
     ranked = np.argsort(-quality, kind="stable")
     order = ranked[:min(top, quality.size)]
@@ -153,7 +154,8 @@ def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, st
     is_refined = np.arange(final.width.shape[0]) >= candidates[0].width.shape[0]
     final_seed = int(jax.random.randint(jax.random.fold_in(jax.random.key(seed), FINAL_STREAM), (), 0, 2**31 - 1))
     final_scores, final_s = _timed(score, obj, final, task, num_perturbations=final_perturbations,
-                                   friction=friction, seed=final_seed, work_forces=work_forces, progress=False)
+                                   friction=friction, seed=final_seed, progress=False,
+                                   **quality_options)
     final_quality = np.nan_to_num(np.asarray(final_scores.q_w, np.float64), nan=-np.inf)
     best = int(np.argmax(final_quality))  # the first maximum: a pool grasp on ties
     return SearchResult(best=jax.tree.map(lambda x: x[best:best + 1], final), best_quality=float(final_quality[best]),

@@ -102,7 +102,7 @@ def test_score_writes_a_table_that_reads_back(tmp_path, capsys):
     header, *rows = out.read_text().splitlines()
     assert len(rows) >= 1 and "q_w" in header.split(",")
     assert main(["score", str(mesh), "--mass", "0.2", "--grasps-file", str(out), "--perturbations", "2",
-                 "--task", "lift-rotate"]) == 0
+                 "--task", "lift-rotate", "--work-forces", "applied", "--work-normalization", "squeeze"]) == 0
 
 
 @pytest.mark.parametrize("args, needle", [

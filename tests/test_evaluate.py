@@ -427,6 +427,9 @@ def test_score_dataset_scatters_each_object_groups_scores_back_to_its_rows(score
         np.testing.assert_allclose(scores["applied_work"][k::2], 1 / np.asarray(applied.expected_work, np.float64),
                                    rtol=1e-5)
         assert np.all(np.asarray(applied.work) >= np.asarray(direct.work))
+        squeezed = jaxwork.score(dataset.objects[name], g, "lift", friction=friction, num_perturbations=2, seed=0,
+                                 gripper=gripper, progress=False, work_forces="applied", work_normalization="squeeze")
+        np.testing.assert_allclose(scores["q_w_squeeze"][k::2], np.asarray(squeezed.q_w), atol=1e-6)
         harmonic = 2 / np.sum(1 / np.asarray(direct.contact_stiffness, np.float64), axis=1)
         np.testing.assert_allclose(scores["stiffness"][k::2], harmonic, rtol=1e-6)
     # The heavier, more slippery object needs more force: never a higher q_f.

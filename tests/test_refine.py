@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import jaxlie
 import numpy as np
 import pytest
+from helpers import stack
 from jax.test_util import check_grads
 
 import jaxwork as jw
@@ -254,3 +255,20 @@ def test_applied_work_gradient_without_the_solver_pass_is_exact_where_the_jaws_p
     scale = 1.0 - jax.jit(f)(start)
     relative = jax.jit(lambda d: (1.0 - f(d)) / scale)
     check_grads(relative, (start,), order=1, modes=("rev",), eps=1e-5, atol=1e-3, rtol=1e-3)
+
+
+@pytest.mark.slow  # compiles the float64 objective
+def test_squeeze_work_objective_on_the_box_is_the_analytic_squeeze():
+    """``objective="squeeze_work"`` with no perturbation spread: the box's pads sit on faces 41 mm apart and press
+    with the gripper's 20 N each, so the objective is ``exp(−δ / δ_0)`` with ``δ = Σ_j (20 / s_j + ε) / 0.041``."""
+    from jaxwork.metrics import SQUEEZE_SCALE
+
+    box = jw.box()
+    c = jnp.asarray(box.center_of_mass, jnp.float64)
+    grasps = stack([jw.Grasp.from_axis(c, jnp.array([0.0, 1.0, 0.0], jnp.float64), a, 0.051) for a in (0.0, 0.7)])
+    f = jw.refinement_objective(box, grasps, "lift", num_perturbations=2, dtype=jnp.float64,
+                                objective="squeeze_work", translation_std=0.0, rotation_std=0.0, friction=0.5)
+    value = np.asarray(jax.jit(f)(jnp.zeros((2, 6), jnp.float64)))
+    s = np.asarray(jw.score(box, grasps, "lift", num_perturbations=0, progress=False).contact_stiffness, np.float64)
+    delta = np.sum(20.0 / s + 1e-4, axis=1) / 0.041
+    np.testing.assert_allclose(value, np.exp(-delta / SQUEEZE_SCALE), rtol=1e-4)

@@ -11,6 +11,7 @@ from helpers import stack, take
 
 import jaxwork as jw
 from jaxwork.errors import JaxworkError
+from jaxwork.metrics import SQUEEZE_SCALE
 from jaxwork.scoring import score_tasks
 from jaxwork.stiffness import StiffnessMap
 from jaxwork.tasks import GRAVITY, Task
@@ -55,6 +56,14 @@ def test_box_held_at_its_centre_needs_mg_over_mu(dtype):
     np.testing.assert_allclose(np.asarray(applied.work, np.float64)[:, 0, 0], W_a, rtol=1e-5)
     np.testing.assert_allclose(applied.q_w, 1 - W_a / norm.max_work, rtol=1e-5)
     np.testing.assert_array_equal(applied.q_f, s.q_f)
+    # The squeeze normalisation: the pads' centres of pressure lie on the faces 41 mm apart, so the jaws press
+    # away δ = Σ_j (20 / s_j + ε) / 0.041 of the width, and q_w = exp(−δ / δ_0).
+    squeezed = jw.score(box, box_grasps(box, dtype), "lift", num_perturbations=0, friction=0.5, chunk_size=8,
+                        progress=False, work_forces="applied", work_normalization="squeeze")
+    delta = np.sum(20.0 / stiffness + 1e-4, axis=1) / 0.041
+    np.testing.assert_allclose(np.asarray(squeezed.squeeze, np.float64)[:, 0, 0], delta, rtol=1e-4)
+    np.testing.assert_allclose(squeezed.q_w, np.exp(-delta / SQUEEZE_SCALE), rtol=1e-4)
+    assert squeezed.q_w.dtype == dtype
 
 
 def test_a_grasp_that_misses_scores_zero_without_nan(cup, cup_grasps):
@@ -62,7 +71,7 @@ def test_a_grasp_that_misses_scores_zero_without_nan(cup, cup_grasps):
     far = jw.Grasp.from_axis(jnp.array([1.0, 1.0, 1.0]), jnp.array([1.0, 0.0, 0.0]))
     closed = jw.Grasp.from_axis(jnp.zeros(3), jnp.array([1.0, 0.0, 0.0]), width=0.0001)  # jaws inside the cup
     g = stack([far, closed, take(grasps, 0)])
-    s = jw.score(cup, g, "lift-rotate", **SMALL)
+    s = jw.score(cup, g, "lift-rotate", work_forces="applied", work_normalization="squeeze", **SMALL)
     for leaf in jax.tree.leaves(s):
         assert np.all(np.isfinite(np.asarray(leaf, np.float64)))
     assert float(s.q_r[0]) == float(s.q_f[0]) == float(s.q_w[0]) == 0.0
@@ -124,6 +133,8 @@ def test_nominal_only_and_bad_input(cup, cup_grasps):
         jw.score(cup, jw.Grasp(grasps.T_object_gripper, grasps.width.at[0].set(jnp.nan)), "lift")
     with pytest.raises(JaxworkError, match="work_forces"):
         jw.score(cup, grasps, "lift", work_forces="planned")
+    with pytest.raises(JaxworkError, match="work_normalization"):
+        jw.score(cup, grasps, "lift", work_normalization="relative")
 
 
 @pytest.mark.parametrize("suffix", [".json", ".csv", ".npz"])

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from jaxwork.errors import JaxworkError
-from jaxwork.metrics import Normalization, grasp_qualities, work
+from jaxwork.metrics import Normalization, grasp_qualities, squeeze_fraction, work
 from jaxwork.tasks import GRAVITY, Task
 
 
@@ -96,3 +96,37 @@ def test_work_beyond_w_max_clips_to_zero():
     norm = Normalization(10.0, 2.0, 0.1, 1e-4)
     q = grasp_qualities(jnp.array([[1.0]]), jnp.array([[3.0]]), jnp.array([[True]]), norm)
     assert float(q.q_w) == 0.0 and float(q.q_f) == pytest.approx(0.9)
+
+
+def test_squeeze_fraction_is_the_width_pressed_away():
+    """Equal jaw forces F on stiffness s_j, L apart: δ = Σ_j (F / s_j + ε) / L."""
+    forces = jnp.array([[20.0, 20.0]])
+    compliance = jnp.array([[1 / 2000.0, 1 / 4000.0]])
+    W = work(forces, compliance, 1e-4)
+    delta = jax.jit(squeeze_fraction)(W, forces, jnp.array([0.06]))
+    assert float(delta[0]) == pytest.approx((20 / 2000 + 20 / 4000 + 2e-4) / 0.06, rel=1e-6)
+
+
+def test_squeeze_normalised_qualities_by_hand():
+    norm = Normalization(10.0, 2.0, 0.1, 1e-4).with_squeeze(0.1)
+    resisted = jnp.array([[True], [False]])
+    squeeze = jnp.array([[0.05], [0.0]])
+    q = jax.jit(lambda r, d: grasp_qualities(jnp.ones((2, 1)), jnp.ones((2, 1)), r, norm, d))(resisted, squeeze)
+    assert float(q.q_w) == pytest.approx(np.exp(-0.5) / 2)
+    assert float(q.q_r) == 0.5
+    with pytest.raises(JaxworkError, match="squeeze scale"):
+        norm.with_squeeze(0.0)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_missed_jaws_give_zero_squeeze_and_finite_gradients(dtype):
+    """A grasp that touches nothing has no force and no separation: δ = 0, and no NaN in the gradient."""
+    zero = jnp.zeros((2,), dtype)
+
+    def f(forces, separation):
+        return squeeze_fraction(jnp.sum(forces * forces), forces, separation)
+
+    value = f(zero, jnp.zeros((), dtype))
+    grads = jax.grad(f, argnums=(0, 1))(zero, jnp.zeros((), dtype))
+    assert float(value) == 0.0 and value.dtype == dtype
+    assert all(np.all(np.isfinite(np.asarray(g))) for g in grads)
