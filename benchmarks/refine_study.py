@@ -3,7 +3,7 @@
 Per object (the built-in cup and the paper's objects) and task, for each seed:
 
 - **sample then refine** (`jaxwork.search`): sample and score a pool of ``--pool`` grasps, refine its best
-  ``--top`` for ``--steps`` steps on the applied-force work (`search`'s default objective); its wall time ``T``
+  ``--top`` for ``--steps`` steps on ``--objective`` (default: the applied-force work); its wall time ``T``
   (sampling, scoring, refinement steps, selection, re-scoring; compilation apart: every case is run once first,
   untimed, with the same shapes);
 - **sampling alone**: `search` without refinement (``top=0``) on grasps of another seed for about the same time
@@ -11,7 +11,8 @@ Per object (the built-in cup and the paper's objects) and task, for each seed:
   (``time_ratio``). Both pick their best the same way, on `search`'s final draws;
 - **the finalists**: the best grasp of each re-scored on `CONFIRM_PERTURBATIONS` draws of `CONFIRM_SEED` that
   neither saw (each "best" is still the maximum of noisy estimates: the many-draw scores say which grasp is
-  better). Quality: ``q_w`` over the applied-force work (``score(..., work_forces="applied")``).
+  better). Quality: the objective's ``q_w`` (`refinement.scoring_options`: for the applied-force work
+  ``score(..., work_forces="applied")``).
 - **refined grasps against their starts**: the ``--top`` starts and their refined poses on the same confirm
   draws: the fractions that improve and that get worse.
 
@@ -50,6 +51,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402
 
 import jaxwork as jw  # noqa: E402
+from jaxwork.refinement import OBJECTIVES, scoring_options  # noqa: E402
 
 PERTURBATIONS = 20
 CONFIRM_PERTURBATIONS, CONFIRM_SEED = 200, 1000
@@ -67,10 +69,13 @@ def timed(fn, *args, **kwargs):
     return out, time.perf_counter() - start
 
 
+OBJECTIVE = "applied_work"  # set from --objective: what the search climbs and the confirm draws measure
+
+
 def confirm(obj, grasps, task) -> np.ndarray:
-    """``q_w`` over the applied-force work on the confirm draws, float64 ``(n,)``."""
+    """``q_w`` of the objective (`refinement.scoring_options`) on the confirm draws, float64 ``(n,)``."""
     scores = jw.score(obj, grasps, task, num_perturbations=CONFIRM_PERTURBATIONS, seed=CONFIRM_SEED,
-                      work_forces="applied", progress=False)
+                      progress=False, **scoring_options(OBJECTIVE))
     return np.nan_to_num(np.asarray(scores.q_w, np.float64), nan=0.0)
 
 
@@ -79,7 +84,8 @@ def sampling_alone(obj, task, budget_s: float, per_grasp_s: float, final_s: floa
     ``budget_s`` seconds: ``N`` grasps at the search's own sampling and scoring rate, the final re-scoring (half
     the search's candidates) apart; returns the result and its wall time."""
     n = max(1, int((budget_s - final_s / 2) / per_grasp_s))
-    return timed(jw.search, obj, task, pool=n, top=0, num_perturbations=PERTURBATIONS, seed=seed, progress=False)
+    return timed(jw.search, obj, task, pool=n, top=0, num_perturbations=PERTURBATIONS, seed=seed, progress=False,
+                 objective=OBJECTIVE)
 
 
 def curve(obj, task, result, total_s, alone, alone_s, points: int = 16) -> dict:
@@ -122,7 +128,7 @@ def curve(obj, task, result, total_s, alone, alone_s, points: int = 16) -> dict:
 
 def one_seed(obj, task, seed: int, args, with_curve: bool = False) -> dict:
     result, total_s = timed(jw.search, obj, task, pool=args.pool, top=args.top, steps=args.steps,
-                            num_perturbations=PERTURBATIONS, seed=seed, progress=False)
+                            num_perturbations=PERTURBATIONS, seed=seed, progress=False, objective=OBJECTIVE)
     per_grasp_s = (result.sample_s + result.score_s) / len(result.pool)
     alone, alone_s = sampling_alone(obj, task, total_s, per_grasp_s, result.final_s, seed + SAMPLING_SEED_OFFSET,
                                     args)
@@ -161,7 +167,7 @@ def study(name: str, task_name: str, args) -> dict:
     return {
         "object": name, "task": task_name, "seeds": list(args.seeds), "pool": args.pool, "top": args.top,
         "steps": args.steps, "perturbations": PERTURBATIONS, "confirm_perturbations": CONFIRM_PERTURBATIONS,
-        "quality": "q_w over the applied-force work", "dtype": "float32",
+        "objective": OBJECTIVE, "quality": f"q_w of {OBJECTIVE} ({scoring_options(OBJECTIVE)})", "dtype": "float32",
         "best_refined": float(refined.mean()), "best_sampled": float(sampled.mean()),
         "difference": float(diff.mean()), "difference_spread": spread,
         "refine_ahead": bool(diff.mean() > 0 and diff.mean() > spread),
@@ -182,9 +188,13 @@ def main(argv=None):
     parser.add_argument("--pool", type=int, default=1024)
     parser.add_argument("--top", type=int, default=8)
     parser.add_argument("--steps", type=int, default=30)
+    parser.add_argument("--objective", choices=OBJECTIVES, default="applied_work",
+                        help="what the search climbs and the confirm draws score (default applied_work)")
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--note", default="")
     args = parser.parse_args(argv)
+    global OBJECTIVE
+    OBJECTIVE = args.objective
     records = []
     for name in args.objects:
         for task_name in args.tasks:

@@ -108,8 +108,11 @@ class Normalization:
         d_max = acquisition_force / float(values.min())
         return Normalization(total, total * (d_max + epsilon), d_max, float(epsilon))
 
-    def with_squeeze(self, squeeze_scale: float = SQUEEZE_SCALE) -> Normalization:
-        """The same scales, with ``q_w`` normalised by the squeeze fraction (``exp(−δ / squeeze_scale)``)."""
+    def with_squeeze(self, squeeze_scale: float | None = None) -> Normalization:
+        """The same scales, with ``q_w`` normalised by the squeeze fraction (``exp(−δ / squeeze_scale)``;
+        default `SQUEEZE_SCALE`, read when called)."""
+        if squeeze_scale is None:
+            squeeze_scale = SQUEEZE_SCALE
         if not (np.isfinite(squeeze_scale) and squeeze_scale > 0):
             raise JaxworkError(f"The squeeze scale must be a positive fraction of the width, got {squeeze_scale}.")
         return dataclasses.replace(self, work_normalization="squeeze", squeeze_scale=float(squeeze_scale))
