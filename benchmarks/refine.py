@@ -6,8 +6,8 @@ re-scored mean q_w before and after those steps (fresh perturbations). For the f
 splits one step into its parts, each compiled apart and timed as a median of three: the contacts alone
 (perturbed REACH patches, friction wrenches and limit-surface fits), the whole objective forward (contacts,
 stiffness, minimal-force solves, work), and its gradient (the step's main cost), as the step takes it (the
-default applied-force work: no reverse pass through the solver) and through the solver (``solver_gradient=True``,
-as the other objectives take it).
+default squeeze-normalised applied-force work: no reverse pass through the solver) and through the solver
+(``solver_gradient=True``, as the objectives over the minimal forces take it).
 
 Run:  python benchmarks/refine.py [--json] [--steps 3] [--large-steps 2] [--skip-large]
 The last line with --json is one JSON object with a record per configuration.
@@ -38,7 +38,7 @@ def load(name):
     return jw.cup() if name == "cup" else jw.paper_object(name)
 
 
-def run(name, task_name, grasps_n, model, steps, dtype=jnp.float32, objective="applied_work") -> dict:
+def run(name, task_name, grasps_n, model, steps, dtype=jnp.float32, objective="squeeze_work") -> dict:
     obj = load(name)
     grasps = jw.sample_grasps(obj, grasps_n, seed=0, dtype=dtype)
     options = jw.SolverOptions(model=model)
@@ -110,6 +110,7 @@ def main(argv=None):
     # The 64 × 20 step on the paper's objects and for lifting-and-rotating is also measured, 50 steps each, by
     # refine_study.py (its step_s).
     configs = [] if args.large_only else [("cup", "lift", 64, "ellipsoid", args.steps),
+                                          ("cup", "lift", 64, "ellipsoid", args.steps, jnp.float32, "applied_work"),
                                           ("cup", "lift", 64, "ellipsoid", args.steps, jnp.float32, "work")]
     if not (args.skip_linearized or args.large_only):
         configs.append(("cup", "lift", 64, "linearized", args.steps))

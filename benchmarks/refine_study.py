@@ -3,7 +3,8 @@
 Per object (the built-in cup and the paper's objects) and task, for each seed:
 
 - **sample then refine** (`jaxwork.search`): sample and score a pool of ``--pool`` grasps, refine its best
-  ``--top`` for ``--steps`` steps on ``--objective`` (default: the applied-force work); its wall time ``T``
+  ``--top`` for ``--steps`` steps on ``--objective`` (default `search`'s, the squeeze-normalised applied-force
+  work); its wall time ``T``
   (sampling, scoring, refinement steps, selection, re-scoring; compilation apart: every case is run once first,
   untimed, with the same shapes);
 - **sampling alone**: `search` without refinement (``top=0``) on grasps of another seed for about the same time
@@ -11,8 +12,8 @@ Per object (the built-in cup and the paper's objects) and task, for each seed:
   (``time_ratio``). Both pick their best the same way, on `search`'s final draws;
 - **the finalists**: the best grasp of each re-scored on `CONFIRM_PERTURBATIONS` draws of `CONFIRM_SEED` that
   neither saw (each "best" is still the maximum of noisy estimates: the many-draw scores say which grasp is
-  better). Quality: the objective's ``q_w`` (`refinement.scoring_options`: for the applied-force work
-  ``score(..., work_forces="applied")``).
+  better). Quality: the objective's ``q_w`` (`refinement.scoring_options`: by default
+  ``score(..., work_forces="applied", work_normalization="squeeze")``).
 - **refined grasps against their starts**: the ``--top`` starts and their refined poses on the same confirm
   draws: the fractions that improve and that get worse.
 
@@ -69,7 +70,7 @@ def timed(fn, *args, **kwargs):
     return out, time.perf_counter() - start
 
 
-OBJECTIVE = "applied_work"  # set from --objective: what the search climbs and the confirm draws measure
+OBJECTIVE = "squeeze_work"  # set from --objective: what the search climbs and the confirm draws measure
 
 
 def confirm(obj, grasps, task) -> np.ndarray:
@@ -188,8 +189,8 @@ def main(argv=None):
     parser.add_argument("--pool", type=int, default=1024)
     parser.add_argument("--top", type=int, default=8)
     parser.add_argument("--steps", type=int, default=30)
-    parser.add_argument("--objective", choices=OBJECTIVES, default="applied_work",
-                        help="what the search climbs and the confirm draws score (default applied_work)")
+    parser.add_argument("--objective", choices=OBJECTIVES, default="squeeze_work",
+                        help="what the search climbs and the confirm draws score (default squeeze_work, search's)")
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--note", default="")
     args = parser.parse_args(argv)

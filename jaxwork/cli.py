@@ -91,10 +91,10 @@ def _parser() -> argparse.ArgumentParser:
     refine.add_argument("--exploration", type=positive(float, zero_allowed=True), default=1.0,
                         help="exploration noise added to each step, in units of refine.EXPLORATION_STD (6 mm and "
                              "0.1 rad per axis; default 1; 0: plain gradient steps)")
-    refine.add_argument("--objective", choices=OBJECTIVES, default="applied_work",
-                        help="what to minimise under the slack penalty (default applied_work, the work of the forces "
-                             "the jaws apply, at least the gripper's least force; squeeze_work: that work over the "
-                             "squeeze fraction of the width; work: the paper's q_w)")
+    refine.add_argument("--objective", choices=OBJECTIVES, default="squeeze_work",
+                        help="what to minimise under the slack penalty (default squeeze_work: the work of the forces "
+                             "the jaws apply, at least the gripper's least force, over the squeeze fraction of the "
+                             "width; applied_work: that work over W_max; work: the paper's q_w)")
     refine.add_argument("--friction", type=positive(float), default=0.5, help="friction coefficient (0.5)")
     refine.add_argument("--perturbations", type=positive(int), default=20, help="pose perturbations K (20)")
     refine.add_argument("--seed", type=int, default=0, help="sampling and perturbation seed (default 0)")

@@ -20,10 +20,12 @@ plus the room each grasp started with.
 The objective (to maximise) is the smoothed robust quality of a grasp: for perturbation ``k`` (``K``
 reparameterised twists ``exp(τ_k)``, drawn once per run) and task pose ``t``,
 
-    q̃_kt = 1 − W_kt / W_max − slack_weight · max(σ_kt − σ_tol, 0),
+    q̃_kt = c_kt − slack_weight · max(σ_kt − σ_tol, 0),
 
-where ``W_kt`` is, by default (``objective="applied_work"``), the work of the forces the jaws apply (each at
-least the gripper's least force, `metrics.applied_forces`); ``"work"`` takes the minimal grasp forces' (the
+where, by default (``objective="squeeze_work"``), ``c_kt = exp(−δ_kt / δ_0)`` with ``δ_kt`` the squeeze
+fraction of the work ``W_kt`` of the forces the jaws apply (each at least the gripper's least force,
+`metrics.applied_forces`, `metrics.squeeze_fraction`); ``"applied_work"`` takes ``c_kt = 1 − W_kt / W_max`` of
+that work, ``"work"`` takes the minimal grasp forces' (the
 paper's ``q_w`` numerator), ``"force"`` ``ΣF / F_max`` and ``"exact_work"`` the minimal work of
 `solver.solve_min_work`; ``σ_kt`` is the solver's
 elastic slack (`solver.SolverResult.slack_fraction`, the unbalanced part of the disturbance; ``σ_tol`` its
@@ -512,7 +514,7 @@ def _check_choice(name, value, allowed):
 
 def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
                        num_perturbations: int = DEFAULT_PERTURBATIONS, seed: int = 0,
-                       objective: str = "applied_work",
+                       objective: str = "squeeze_work",
                        pose_reduction: str = "min", temperature: float = 0.01, slack_weight: float = 1.0,
                        max_approach_change: float = math.pi / 2, gripper: ParallelJawGripper | None = None,
                        friction: float = 0.5, translation_std: float = TRANSLATION_STD,
@@ -530,10 +532,11 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
         dtype: computation dtype (default float32, the fast choice; float64 needs ``jax_enable_x64``).
         num_perturbations: ``K``, the perturbations averaged over (default 20), drawn once from ``seed`` (with
             ``translation_std``, ``rotation_std``) and fixed for the run.
-        objective: ``"applied_work"`` (default: the work of the forces the jaws apply, each at least
-            ``gripper.min_force``, `metrics.applied_forces`; the grasps are then re-scored with
-            ``work_forces="applied"``, and ``q_w`` is over that work), ``"squeeze_work"`` (that work with the
-            squeeze normalisation, ``1 − exp(−δ / δ_0)`` per draw; re-scored with ``work_normalization="squeeze"``),
+        objective: ``"squeeze_work"`` (default: the work of the forces the jaws apply, each at least
+            ``gripper.min_force``, `metrics.applied_forces`, with the squeeze normalisation, a shortfall
+            ``1 − exp(−δ / δ_0)`` per draw; the grasps are re-scored with ``work_forces="applied"`` and
+            ``work_normalization="squeeze"``), ``"applied_work"`` (that work over ``W_max``, re-scored with
+            ``work_forces="applied"``),
             ``"work"`` (the paper's work of the minimal forces), ``"force"`` (minimal total force) or
             ``"exact_work"`` (`solver.solve_min_work`, minimal work itself). The applied objectives have room to
             climb: the paper's ``W / W_max`` differs by about 1e-5 among the best grasps, the applied work by about
@@ -555,12 +558,12 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
             the Gaussian-smoothed objective's gradient to the pathwise one (default True; `jump_gradient_term`):
             it sees the hold/no-hold jumps, which have no pathwise derivative.
         solver_gradient: differentiate through the solver (the forces' and the slack's dependence on the pose).
-            Default: not for ``"applied_work"``, whose jaws press with the gripper's least force wherever the
-            grasp needs less (20 N against the ~1 N lifting a cup takes), so that the work's gradient is the
-            pathwise one through the contacts and the stiffness map with the forces fixed, exact there; the slack
-            then moves the step only through the likelihood-ratio estimate. Measured on the built-in cup (64
-            grasps × 20 perturbations, float32, 2 cores), the solver's reverse pass is about four fifths of the
-            gradient's cost; the gradients agree (cosine 1.0) on the median grasp, not on failing ones.
+            Default: not for ``"squeeze_work"`` and ``"applied_work"``, whose jaws press with the gripper's least force
+            wherever the grasp needs less (20 N against the ~1 N lifting a cup takes), so that the work's gradient is
+            the pathwise one through the contacts and the stiffness map with the forces fixed, exact there; the slack
+            then moves the step only through the likelihood-ratio estimate. Measured on the built-in cup (64 grasps × 20
+            perturbations, float32, 2 cores), the solver's reverse pass is about four fifths of the gradient's cost; the
+            gradients agree (cosine 1.0) on the median grasp, not on failing ones.
             True for the other objectives, whose work moves with the forces.
     """
     task = Task.named(task) if isinstance(task, str) else task

@@ -3,9 +3,10 @@
 `search` samples a pool of antipodal grasps, scores it (`scoring.score`), takes its best ``top`` grasps and refines
 them (`refinement.refine`) for at most ``steps`` steps or until a wall-time budget is spent, and returns the best
 grasp found, with when each stage ended, so that a caller can weigh what each second bought. By default it climbs
-the applied-force work (``objective="applied_work"``: the jaws squeeze at least the gripper's least force, so the
-work varies with where the pads sit on the stiffness map); ``objective="squeeze_work"`` climbs that work with
-the squeeze normalisation, the ``q_w`` that predicts the simulated oracle's 20 N arm best (issue 24);
+the squeeze-normalised applied-force work (``objective="squeeze_work"``: the jaws squeeze at least the gripper's
+least force, so the work varies with where the pads sit on the stiffness map, and ``q_w = mean r exp(−δ / δ_0)``
+over the part of the width they press away has room to climb; it is the ``q_w`` that predicts the simulated
+oracle best, issue 24); ``objective="applied_work"`` takes that work over the paper's ``W_max``;
 ``objective="work"`` climbs the paper's ``q_w``, whose top grasps differ by ``W / W_max ~ 1e-5``.
 
 Qualities are ``q_w`` over the objective's work and normalisation (`refinement.scoring_options`), on ``seed``'s
@@ -90,7 +91,7 @@ def _timed(fn, *args, **kwargs):
 
 
 def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, steps: int = 30,
-           time_budget: float | None = None, objective: str = "applied_work", finalists: int = 8,
+           time_budget: float | None = None, objective: str = "squeeze_work", finalists: int = 8,
            final_perturbations: int = 400, num_perturbations: int = DEFAULT_PERTURBATIONS, friction: float = 0.5,
            seed: int = 0, dtype=None, progress: bool | None = None, **refine_options) -> SearchResult:
     """Sample ``pool`` grasps on ``obj``, score them for ``task``, refine the best ``top`` and return the best found.
@@ -110,8 +111,9 @@ def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, st
         steps: at most this many refinement steps (default 30).
         time_budget: wall seconds for the whole search (default None: no limit); refinement stops stepping when
             sampling, scoring and its steps have used it (its selection and the final re-scoring follow).
-        objective: what to climb: ``"applied_work"`` (default) or any of `refinement.OBJECTIVES`; grasps are ranked
-            by ``q_w`` over the applied work for ``"applied_work"``, over the minimal forces' work otherwise.
+        objective: what to climb: ``"squeeze_work"`` (default) or any of `refinement.OBJECTIVES`; grasps are ranked
+            by the ``q_w`` of `refinement.scoring_options` (over the applied forces' work for the applied objectives,
+            squeeze-normalised for ``"squeeze_work"``; over the minimal forces' work otherwise).
         finalists: how many of the pool's best join the refined grasps in the final re-scoring (default 8).
         final_perturbations: draws of the final re-scoring (default 400; `FINAL_STREAM`).
         num_perturbations, friction, seed: as for `scoring.score` and `refinement.refine` (both use ``seed``'s

@@ -2,10 +2,11 @@
 
 For each object (acquired, in a dataset's ``objects/``) it samples starting grasps as the trial plan does (antipodal,
 clear of the table, from the shell's regions in turn), refines them for each task on the object's jaxwork model
-(`jaxwork.refine` on the applied-force work, the objective the squeeze at the gripper's 20 N makes right), and
-plans trials of both, at the 20 N of the paper's robot, each grasp executed ``repeats`` times with the same pose
-errors for a start and its refined grasp (paired; an error is drawn again while either pad starts inside the
-wall). The trials run with `runner.run_trials`; `summarize` gives the success rates with 95 % intervals.
+(`jaxwork.refine` on its default objective, the squeeze-normalised applied-force work, which the squeeze at the
+gripper's 20 N makes right), and plans trials of both, at the 20 N of the paper's robot, each grasp executed
+``repeats`` times with the same pose errors for a start and its refined grasp (paired; an error is drawn again
+while either pad starts inside the wall). The trials run with `runner.run_trials`; `summarize` gives the success
+rates with 95 % intervals.
 
 A refined pose whose pads would touch the table (the jaxwork model has none) is replaced by its start, and the
 rows say so (``reverted``).
