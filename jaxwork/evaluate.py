@@ -654,8 +654,8 @@ def format_failures(records: list[dict]) -> str:
 
 
 def plot_roc(dataset: Dataset, scores: dict, path=None, *, dpi: int = 120) -> matplotlib.figure.Figure:
-    """ROC curves of q_r, q_f and q_w over all trials (and of ``applied_work``, ``q_w_applied`` and ``stiffness``
-    where ``scores`` hold them), and a panel per task when there are several tasks; the AUC of each curve is in
+    """ROC curves of q_r, q_f and q_w over all trials (and of the `VARIANTS` and ``stiffness`` where ``scores``
+    hold them), and a panel per task when there are several tasks; the AUC of each curve is in
     the legend. A panel whose trials lack a class says so instead of drawing.
 
     Axes carry labels ``"roc:all"`` and ``"roc:<task>"`` (`ax.get_label()`). The figure is on an Agg canvas

@@ -58,7 +58,7 @@ ACQUISITION_FORCE = 20.0
 SQUEEZE_SCALE = 0.1
 """``δ_0`` of the squeeze normalisation: a squeeze of a tenth of the object's width costs a factor ``1/e``. Fixed,
 not fitted per object; on the oracle's 20 N arm the balanced accuracy of ``q_w`` so normalised changes little
-for ``δ_0`` from 0.02 to 0.3 (`jaxwork.evaluate`'s ``q_w_squeeze``)."""
+for ``δ_0`` from 0.02 to 0.2 (`jaxwork.evaluate`'s ``q_w_squeeze``)."""
 
 WORK_NORMALIZATIONS = ("max_work", "squeeze")
 """How ``q_w`` scales the work: by the paper's ``W_max`` (``1 − W / W_max``) or by the squeeze fraction
@@ -127,8 +127,9 @@ def work(forces: jax.Array, compliance: jax.Array, epsilon: float | jax.Array = 
 def squeeze_fraction(work_done: jax.Array, forces: jax.Array, separation: jax.Array) -> jax.Array:
     """``δ = W / (F̄ L)`` ``(*,)``: the work ``(*,)`` (J) over the jaws' mean force ``F̄`` (of ``forces (*, N)``,
     N) times the distance ``L`` ``(*,)`` (m) between their centres of pressure; for equal jaw forces the part
-    of the width the jaws press away. 0 where no force presses or the jaws meet nothing (``L = 0``, a missed
-    grasp), with zero gradients there rather than NaN."""
+    of the width the jaws press away. 0 where no force presses or the centres coincide (``F̄ L = 0``), with zero
+    gradients there rather than NaN. (A jaw that meets nothing still has a centre, on its pad, so ``L > 0``
+    there; such a perturbation does not resist, and its ``δ`` never counts.)"""
     scale = jnp.mean(forces, axis=-1) * separation
     tiny = jnp.finfo(work_done.dtype).tiny
     pressing = scale > 1e6 * tiny

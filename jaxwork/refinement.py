@@ -82,7 +82,6 @@ from .limit_surface import grasp_limit_surfaces
 from .metrics import (
     ACQUISITION_FORCE,
     DEFAULT_EPSILON,
-    SQUEEZE_SCALE,
     Normalization,
     applied_forces,
     squeeze_fraction,
@@ -102,8 +101,10 @@ APPLIED_OBJECTIVES = ("applied_work", "squeeze_work")
 
 
 def scoring_options(objective: str) -> dict:
-    """The `scoring.score` options whose ``q_w`` is the quality ``objective`` climbs: the applied forces'
-    work for `APPLIED_OBJECTIVES`, the squeeze normalisation for ``"squeeze_work"``, the paper's otherwise."""
+    """The `scoring.score` options that re-score grasps refined on ``objective`` (``work_forces`` and
+    ``work_normalization``): the applied forces' work for `APPLIED_OBJECTIVES`, with the squeeze normalisation
+    for ``"squeeze_work"``; the paper's ``q_w`` otherwise (for ``"force"`` and ``"exact_work"`` too, which climb
+    the minimal force and the minimal work but are judged, like every objective, by a ``q_w``)."""
     return dict(work_forces="applied" if objective in APPLIED_OBJECTIVES else "minimal",
                 work_normalization="squeeze" if objective == "squeeze_work" else "max_work")
 
@@ -179,6 +180,7 @@ class RefineSetup(NamedTuple):
     epsilon: jax.Array  # ()
     max_work: jax.Array  # () W_max
     max_total_force: jax.Array  # () F_max of all jaws
+    squeeze_scale: jax.Array  # () δ_0 of the squeeze normalisation (`metrics.SQUEEZE_SCALE` when built)
     twist_unit: jax.Array  # (6,) m and rad per unit of the optimised twist
     perturbation_std: jax.Array  # (6,) m and rad, of the perturbation twists' Gaussian
     mesh_index: jax.Array  # () int32: the object's mesh for the host checks (`_mesh_index`)
@@ -279,18 +281,18 @@ def grasp_shortfall(delta, result, compliance, separation, setup: RefineSetup, c
     """``1 − objective`` of one grasp moved by ``delta: (6,)`` from its solver results ``(K, T)``, compliance
     ``(K, 2)`` and the jaws' separation ``(K,)`` (m), and diagnostics.
 
-    Kept as the shortfall, not the quality: holding grasps differ by ``W / W_max ~ 1e-5``, which float32
-    resolves as a shortfall but not next to 1.
+    Kept as the shortfall, not the quality: under the paper's normalisation holding grasps differ by
+    ``W / W_max ~ 1e-5``, which float32 resolves as a shortfall but not next to 1.
     """
     if config.objective == "force":
         cost = result.total_force / setup.max_total_force
     else:
         forces = result.forces
-        if config.objective in ("applied_work", "squeeze_work"):
+        if config.objective in APPLIED_OBJECTIVES:
             forces = applied_forces(forces, config.gripper.min_force)
         work_done = work(forces, compliance[:, None, :], setup.epsilon)
         if config.objective == "squeeze_work":  # 1 − exp(−δ / δ_0), as expm1 so small shortfalls keep their digits
-            cost = -jnp.expm1(-squeeze_fraction(work_done, forces, separation[:, None]) / SQUEEZE_SCALE)
+            cost = -jnp.expm1(-squeeze_fraction(work_done, forces, separation[:, None]) / setup.squeeze_scale)
         else:
             cost = work_done / setup.max_work
     # Only slack beyond the solver's "resisted" tolerance counts: below it the barrier leaves a residue of
@@ -538,9 +540,10 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
             ``work_normalization="squeeze"``), ``"applied_work"`` (that work over ``W_max``, re-scored with
             ``work_forces="applied"``),
             ``"work"`` (the paper's work of the minimal forces), ``"force"`` (minimal total force) or
-            ``"exact_work"`` (`solver.solve_min_work`, minimal work itself). The applied objectives have room to
-            climb: the paper's ``W / W_max`` differs by about 1e-5 among the best grasps, the applied work by about
-            1e-3; the squeeze-normalised ``q_w`` predicts the oracle's 20 N arm best (`jaxwork.evaluate`).
+            ``"exact_work"`` (`solver.solve_min_work`, minimal work itself). The paper's ``W / W_max`` differs by
+            about 1e-5 among the best grasps and the applied work over ``W_max`` by about 1e-3; the squeeze
+            normalisation leaves room to climb (`benchmarks/refine_study.py`: refinement raises the best of a
+            sampled pool by 2–24 %) and predicts the oracle best (`jaxwork.evaluate`).
         pose_reduction: ``"min"`` (default, as ``q_w``), ``"softmin"`` (with ``temperature``) or ``"mean"``
             over the task poses.
         slack_weight: price of the unbalanced fraction of the disturbance (default 1: a perturbation that
@@ -605,6 +608,7 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
         epsilon=jnp.asarray(epsilon, dtype),
         max_work=jnp.asarray(norm.max_work, dtype),
         max_total_force=jnp.asarray(norm.max_total_force, dtype),
+        squeeze_scale=jnp.asarray(norm.with_squeeze().squeeze_scale, dtype),
         twist_unit=jnp.asarray([TRANSLATION_UNIT] * 3 + [ROTATION_UNIT] * 3, dtype),
         perturbation_std=jnp.asarray([translation_std] * 3 + [rotation_std] * 3, dtype),
         mesh_index=jnp.asarray(_mesh_index(obj.mesh), jnp.int32),

@@ -103,6 +103,7 @@ def test_score_writes_a_table_that_reads_back(tmp_path, capsys):
     assert len(rows) >= 1 and "q_w" in header.split(",")
     assert main(["score", str(mesh), "--mass", "0.2", "--grasps-file", str(out), "--perturbations", "2",
                  "--task", "lift-rotate", "--work-forces", "applied", "--work-normalization", "squeeze"]) == 0
+    assert "by q_w" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("args, needle", [

@@ -66,12 +66,13 @@ def test_box_held_at_its_centre_needs_mg_over_mu(dtype):
     assert squeezed.q_w.dtype == dtype
 
 
-def test_a_grasp_that_misses_scores_zero_without_nan(cup, cup_grasps):
+@pytest.mark.parametrize("normalization", [dict(), dict(work_forces="applied", work_normalization="squeeze")])
+def test_a_grasp_that_misses_scores_zero_without_nan(cup, cup_grasps, normalization):
     grasps = cup_grasps
     far = jw.Grasp.from_axis(jnp.array([1.0, 1.0, 1.0]), jnp.array([1.0, 0.0, 0.0]))
     closed = jw.Grasp.from_axis(jnp.zeros(3), jnp.array([1.0, 0.0, 0.0]), width=0.0001)  # jaws inside the cup
     g = stack([far, closed, take(grasps, 0)])
-    s = jw.score(cup, g, "lift-rotate", work_forces="applied", work_normalization="squeeze", **SMALL)
+    s = jw.score(cup, g, "lift-rotate", **normalization, **SMALL)
     for leaf in jax.tree.leaves(s):
         assert np.all(np.isfinite(np.asarray(leaf, np.float64)))
     assert float(s.q_r[0]) == float(s.q_f[0]) == float(s.q_w[0]) == 0.0

@@ -119,14 +119,16 @@ def test_squeeze_normalised_qualities_by_hand():
 
 
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
-def test_missed_jaws_give_zero_squeeze_and_finite_gradients(dtype):
-    """A grasp that touches nothing has no force and no separation: δ = 0, and no NaN in the gradient."""
-    zero = jnp.zeros((2,), dtype)
+@pytest.mark.parametrize("forces, separation", [((0.0, 0.0), 0.05), ((20.0, 20.0), 0.0)],
+                         ids=["no-force", "centres-coincide"])
+def test_no_force_or_no_separation_gives_zero_squeeze_and_finite_gradients(dtype, forces, separation):
+    """Nothing pressing (a jaw that meets nothing) or jaws whose centres coincide: δ = 0, no NaN in the gradient."""
+    forces, separation = jnp.asarray(forces, dtype), jnp.asarray(separation, dtype)
 
     def f(forces, separation):
-        return squeeze_fraction(jnp.sum(forces * forces), forces, separation)
+        return squeeze_fraction(jnp.sum(forces * (forces / 2000.0 + 1e-4)), forces, separation)
 
-    value = f(zero, jnp.zeros((), dtype))
-    grads = jax.grad(f, argnums=(0, 1))(zero, jnp.zeros((), dtype))
+    value = f(forces, separation)
+    grads = jax.grad(f, argnums=(0, 1))(forces, separation)
     assert float(value) == 0.0 and value.dtype == dtype
     assert all(np.all(np.isfinite(np.asarray(g))) for g in grads)

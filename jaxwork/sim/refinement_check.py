@@ -94,7 +94,7 @@ def plan_refinement_check(folder, source, names, *, grasps: int = 16, repeats: i
                                      "T_object_gripper": runner.pose_to_params(T), "width": float(width),
                                      "squeeze_force": float(squeeze_force), "force_range": None,
                                      "executed_T_object_gripper": runner.pose_to_params(executed),
-                                     "execution_twist": twist.tolist(), "q_w_applied": float(quality),
+                                     "execution_twist": twist.tolist(), "q_w": float(quality),
                                      "moved": bool(int(np.asarray(result.chosen_step)[k]) > 0 and not reverted),
                                      "reverted": bool(reverted)})
     path = folder / "plan.jsonl"
