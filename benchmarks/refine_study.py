@@ -70,13 +70,10 @@ def timed(fn, *args, **kwargs):
     return out, time.perf_counter() - start
 
 
-OBJECTIVE = "squeeze_work"  # set from --objective: what the search climbs and the confirm draws measure
-
-
-def confirm(obj, grasps, task) -> np.ndarray:
-    """``q_w`` of the objective (`refinement.scoring_options`) on the confirm draws, float64 ``(n,)``."""
+def confirm(obj, grasps, task, objective: str) -> np.ndarray:
+    """``q_w`` of ``objective`` (`refinement.scoring_options`) on the confirm draws, float64 ``(n,)``."""
     scores = jw.score(obj, grasps, task, num_perturbations=CONFIRM_PERTURBATIONS, seed=CONFIRM_SEED,
-                      progress=False, **scoring_options(OBJECTIVE))
+                      progress=False, **scoring_options(objective))
     return np.nan_to_num(np.asarray(scores.q_w, np.float64), nan=0.0)
 
 
@@ -86,17 +83,17 @@ def sampling_alone(obj, task, budget_s: float, per_grasp_s: float, final_s: floa
     the search's candidates) apart; returns the result and its wall time."""
     n = max(1, int((budget_s - final_s / 2) / per_grasp_s))
     return timed(jw.search, obj, task, pool=n, top=0, num_perturbations=PERTURBATIONS, seed=seed, progress=False,
-                 objective=OBJECTIVE)
+                 objective=args.objective)
 
 
-def curve(obj, task, result, total_s, alone, alone_s, points: int = 16) -> dict:
-    """The equal-time curve (module docstring) on the confirm draws."""
+def curve(obj, task, name, result, total_s, alone, alone_s, points: int = 16) -> dict:
+    """The equal-time curve (module docstring) on the confirm draws, with the quality of objective ``name``."""
     import jaxlie
 
     refinement = result.refinement
     pool_s = result.sample_s + result.score_s
     pool_best = jax.tree.map(lambda x: x[int(result.top[0]):int(result.top[0]) + 1], result.pool.grasps)
-    q_pool = float(confirm(obj, pool_best, task)[0])
+    q_pool = float(confirm(obj, pool_best, task, name)[0])
     objective = np.asarray(refinement.objective)  # (S + 1, k)
     passed = np.asarray(refinement.collision_free)
     masked = np.where(passed, objective, -np.inf)
@@ -111,32 +108,34 @@ def curve(obj, task, result, total_s, alone, alone_s, points: int = 16) -> dict:
         widths = np.asarray(refinement.widths)[chosen, np.arange(k)]
         grasps = jw.Grasp(jaxlie.SE3(jnp.asarray(poses, jnp.float32)), jnp.asarray(widths, jnp.float32))
         times.append(pool_s + s * step_s)
-        best.append(max(q_pool, float(confirm(obj, grasps, task).max())))
+        best.append(max(q_pool, float(confirm(obj, grasps, task, name).max())))
     times.append(total_s)  # the grasp `search` returns, after its selection and re-scoring
-    best.append(float(confirm(obj, result.best, task)[0]))
+    best.append(float(confirm(obj, result.best, task, name)[0]))
     q_alone = np.nan_to_num(np.asarray(alone.pool.q_w, np.float64), nan=-np.inf)
     pool_alone_s = alone.sample_s + alone.score_s
     marks = np.unique(np.linspace(1, len(q_alone), points).astype(int))
     prefix_best = [int(np.argmax(q_alone[:m])) for m in marks]
     unique = sorted(set(prefix_best))
     picked = jax.tree.map(lambda x: x[jnp.asarray(unique)], alone.pool.grasps)
-    confirmed = dict(zip(unique, confirm(obj, picked, task), strict=True))
+    confirmed = dict(zip(unique, confirm(obj, picked, task, name), strict=True))
     return {"search_s": [float(t) for t in times], "search_best": best,
             "sampling_s": [float(pool_alone_s * m / len(q_alone)) for m in marks] + [alone_s],
-            "sampling_best": [float(confirmed[i]) for i in prefix_best] + [float(confirm(obj, alone.best, task)[0])],
+            "sampling_best": [float(confirmed[i]) for i in prefix_best]
+            + [float(confirm(obj, alone.best, task, name)[0])],
             "search_total_s": total_s}
 
 
 def one_seed(obj, task, seed: int, args, with_curve: bool = False) -> dict:
     result, total_s = timed(jw.search, obj, task, pool=args.pool, top=args.top, steps=args.steps,
-                            num_perturbations=PERTURBATIONS, seed=seed, progress=False, objective=OBJECTIVE)
+                            num_perturbations=PERTURBATIONS, seed=seed, progress=False,
+                            objective=args.objective)
     per_grasp_s = (result.sample_s + result.score_s) / len(result.pool)
     alone, alone_s = sampling_alone(obj, task, total_s, per_grasp_s, result.final_s, seed + SAMPLING_SEED_OFFSET,
                                     args)
     finalists = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), result.best, alone.best)
-    q_refined, q_sampled = confirm(obj, finalists, task)
+    q_refined, q_sampled = confirm(obj, finalists, task, args.objective)
     refinement = result.refinement
-    starts, ends = confirm(obj, refinement.initial, task), confirm(obj, refinement.grasps, task)
+    starts, ends = (confirm(obj, g, task, args.objective) for g in (refinement.initial, refinement.grasps))
     return {
         "seed": seed, "search_s": total_s, "sample_s": result.sample_s, "score_s": result.score_s,
         "refine_s": result.refine_s, "steps_taken": result.steps_taken, "pool": len(result.pool),
@@ -147,7 +146,7 @@ def one_seed(obj, task, seed: int, args, with_curve: bool = False) -> dict:
         "best_sampled": float(q_sampled),
         "improved_fraction": float(np.mean(ends > starts)), "worse_fraction": float(np.mean(ends < starts)),
         "kept_start_fraction": float(np.mean(np.asarray(refinement.chosen_step) == 0)),
-        **({"curve": curve(obj, task, result, total_s, alone, alone_s)} if with_curve else {}),
+        **({"curve": curve(obj, task, args.objective, result, total_s, alone, alone_s)} if with_curve else {}),
     }
 
 
@@ -168,7 +167,8 @@ def study(name: str, task_name: str, args) -> dict:
     return {
         "object": name, "task": task_name, "seeds": list(args.seeds), "pool": args.pool, "top": args.top,
         "steps": args.steps, "perturbations": PERTURBATIONS, "confirm_perturbations": CONFIRM_PERTURBATIONS,
-        "objective": OBJECTIVE, "quality": f"q_w of {OBJECTIVE} ({scoring_options(OBJECTIVE)})", "dtype": "float32",
+        "objective": args.objective, "quality": f"q_w of {args.objective} ({scoring_options(args.objective)})",
+        "dtype": "float32",
         "best_refined": float(refined.mean()), "best_sampled": float(sampled.mean()),
         "difference": float(diff.mean()), "difference_spread": spread,
         "refine_ahead": bool(diff.mean() > 0 and diff.mean() > spread),
@@ -194,8 +194,6 @@ def main(argv=None):
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--note", default="")
     args = parser.parse_args(argv)
-    global OBJECTIVE
-    OBJECTIVE = args.objective
     records = []
     for name in args.objects:
         for task_name in args.tasks:

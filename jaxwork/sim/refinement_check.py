@@ -59,8 +59,6 @@ def plan_refinement_check(folder, source, names, *, grasps: int = 16, repeats: i
     if unknown:
         raise JaxworkError(f"Unknown tasks {unknown}; choose from {', '.join(TASKS)}.")
     gripper = ParallelJawGripper()
-    corners = np.array([[0, sy * gripper.pad_width / 2, sz * gripper.pad_height / 2]
-                        for sy in (-1, 1) for sz in (-1, 1)])
     noise = np.random.default_rng(seed)
     rows = []
     for name in names:
@@ -79,7 +77,7 @@ def plan_refinement_check(folder, source, names, *, grasps: int = 16, repeats: i
             before, after = (np.asarray(s.q_w, np.float64) for s in (result.before, result.after))
             for k, (T0, w0, region) in enumerate(starts):
                 T1, w1 = refined_T[k], float(refined_w[k])
-                reverted = not runner.pads_clear_table(T1, w1, corners)
+                reverted = not runner.pads_clear_table(T1, w1, gripper)
                 if reverted:
                     T1, w1 = T0, w0
                 variants = {"start": (T0, w0, before[k]), "refined": (T1, w1, before[k] if reverted else after[k])}

@@ -152,9 +152,11 @@ def planned_forces(obj, poses: np.ndarray, widths: np.ndarray, task: str, fricti
     return np.where(held, np.clip(PLANNED_FACTOR * need, low, high), high)
 
 
-def pads_clear_table(T: np.ndarray, width: float, corners: np.ndarray) -> bool:
-    """Whether both pads (``corners`` ``(4, 3)`` of a pad face in the gripper frame, centred) of the grasp ``T``
-    opened ``width`` stay `TABLE_CLEARANCE` above the table."""
+def pads_clear_table(T: np.ndarray, width: float, gripper) -> bool:
+    """Whether both pads (the corners of ``gripper``'s pad faces, a `jaxwork.ParallelJawGripper`) of the grasp
+    ``T`` opened ``width`` stay `TABLE_CLEARANCE` above the table."""
+    corners = np.array([[0, sy * gripper.pad_width / 2, sz * gripper.pad_height / 2]
+                        for sy in (-1, 1) for sz in (-1, 1)])
     pads = [(T[:3, :3] @ (corners + [side * width / 2, 0, 0]).T).T + T[:3, 3] for side in (-1, 1)]
     return bool(np.concatenate(pads)[:, 2].min() >= TABLE_CLEARANCE)
 
@@ -216,10 +218,8 @@ def plan_grasps(shell, count: int, seed: int, gripper=None) -> list[tuple[np.nda
     from ..sampling import sample_antipodal_grasps
 
     gripper = gripper or ParallelJawGripper()
-    corners = np.array([[0, sy * gripper.pad_width / 2, sz * gripper.pad_height / 2]
-                        for sy in (-1, 1) for sz in (-1, 1)])
     poses, widths, _ = sample_antipodal_grasps(shell.mesh(), 8 * count, gripper, shell.friction, seed)
-    clear = [(T, float(width)) for T, width in zip(poses, widths, strict=True) if pads_clear_table(T, width, corners)]
+    clear = [(T, float(width)) for T, width in zip(poses, widths, strict=True) if pads_clear_table(T, width, gripper)]
     chosen = select_by_region(clear, shell.regions(), count)
     if len(chosen) < count:
         raise JaxworkError(f"Only {len(chosen)} of {count} grasps on {shell.name} clear the table.")
