@@ -1,0 +1,37 @@
+"""Write tests/data/golden_plastic_cup.npz: 48 fixed plastic_cup grasps (the paper's map) and their qualities.
+
+    python scripts/golden_scores.py
+
+The grasps are stored with the values, so the test (`tests/test_golden.py`) does not depend on the sampler.
+Lift and lift-rotate, float64, 20 perturbations (seed 0): the paper's q_r, q_f, q_w (minimal forces, W_max) and
+the squeeze variant (applied forces, exp(−δ/δ0)). Run once on the code before a refactor; the test then holds
+every later version to the same numbers (≤ 1e-9).
+"""
+
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("JAXWORK_CACHE", "off")
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import jaxwork as jw  # noqa: E402
+
+data = Path(os.environ.get("JAXWORK_DATA") or Path(__file__).resolve().parents[2] / "shared/data/paper-objects")
+obj = jw.paper_object("plastic_cup", data_dir=data)
+grasps = jw.sample_grasps(obj, 48, seed=3, dtype=jnp.float64)
+out = {"pose": np.asarray(grasps.T_object_gripper.wxyz_xyz), "width": np.asarray(grasps.width)}
+for task in ("lift", "lift-rotate"):
+    for label, options in (("paper", {}), ("squeeze", dict(work_forces="applied", work_normalization="squeeze"))):
+        s = jw.score(obj, grasps, task, progress=False, **options)
+        for q in ("q_r", "q_f", "q_w"):
+            out[f"{task}/{label}/{q}"] = np.asarray(s[q] if isinstance(s, dict) else getattr(s, q))
+        out[f"{task}/{label}/squeeze"] = np.asarray(s.squeeze)
+        out[f"{task}/{label}/work"] = np.asarray(s.work)
+target = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parents[1] / "tests/data/golden_plastic_cup.npz"
+np.savez(target, **out)
+print({k: float(np.mean(v)) for k, v in out.items() if "/q_" in k})
