@@ -13,6 +13,13 @@ import sys
 from pathlib import Path
 
 os.environ.setdefault("JAXWORK_CACHE", "off")
+# The test suite's XLA:CPU flags (tests/conftest.py): float64 solves at the edge of a verdict differ by rounding
+# between compiler settings, so the values are made under the ones the test runs with.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+if "xla_cpu_use_fusion_emitters" not in os.environ.get("XLA_FLAGS", ""):
+    from conftest import BACKEND_LEVEL_0, FUSION_EMITTERS_OFF  # noqa: E402
+
+    os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", ""), FUSION_EMITTERS_OFF, BACKEND_LEVEL_0])
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)

@@ -21,9 +21,8 @@ def test_qualities_equal_the_stored_ones(label):
     golden = np.load(GOLDEN)
     obj = object_named("plastic_cup")
     grasps = jw.Grasp(jaxlie.SE3(jnp.asarray(golden["pose"])), jnp.asarray(golden["width"]))
-    scores = jw.score_tasks(obj, grasps, [jw.Task.named("lift"), jw.Task.named("lift-rotate")],
-                            quality=SPECS[label], progress=False)
-    for task, s in scores.items():
+    for task in ("lift", "lift-rotate"):  # one call per task, as the values were made
+        s = jw.score(obj, grasps, task, quality=SPECS[label], progress=False)
         for name in ("q_r", "q_f", "q_w", "squeeze", "work"):
             np.testing.assert_allclose(np.asarray(getattr(s, name)), golden[f"{task}/{label}/{name}"], rtol=0,
                                        atol=1e-9, err_msg=f"{task} {label} {name}")
