@@ -9,6 +9,7 @@ from . import (
     limit_surface,
     metrics,
     objects,
+    pipeline,
     reference,
     refinement,
     runtime,
@@ -32,7 +33,7 @@ from .limit_surface import (
     linearize,
     patch_limit_surface,
 )
-from .metrics import Normalization, Qualities, grasp_qualities, squeeze_fraction, work
+from .metrics import Normalization, Qualities, QualitySpec, grasp_qualities, squeeze_fraction, work
 from .objects import ObjectModel, bottle, box, cup, load_object, paper_object
 from .refinement import RefinementProblem, RefineResult, refine, refinement_objective, refinement_problem
 from .sampling import perturbed_poses, sample_antipodal_grasps, sample_grasp_problems, sample_grasps
@@ -52,13 +53,13 @@ __version__ = "0.1.0"
 
 __all__ = [  # sorted
     "ContactPatch", "Grasp", "GraspProblem", "JaxworkError", "LimitSurface", "MeshGeometry", "Normalization",
-    "ObjectModel", "ParallelJawGripper", "Qualities", "RefineResult", "RefinementProblem", "Scores", "ScrewTwists",
+    "ObjectModel", "ParallelJawGripper", "Qualities", "QualitySpec", "RefineResult", "RefinementProblem", "Scores", "ScrewTwists",
     "SearchResult", "SolverOptions", "SolverResult", "StiffnessMap", "Task", "arguments", "bake_mesh",
     "baked_geometry", "batch_friction_wrenches", "batch_limit_surfaces", "batching", "bottle", "box", "contact",
     "contact_patch", "cup", "ellipsoid_directions", "fit_limit_surface", "friction", "friction_wrenches",
     "grasp_limit_surfaces", "grasp_patches", "grasp_problem", "grasp_qualities", "gripper", "limit_surface",
     "linearize", "load_object", "metrics", "objects", "paper_object", "patch_length", "patch_limit_surface",
-    "perturbed_poses", "read_measurements_csv", "read_stiffness_json", "reference", "refine", "refinement",
+    "perturbed_poses", "pipeline", "read_measurements_csv", "read_stiffness_json", "reference", "refine", "refinement",
     "refinement_objective", "refinement_problem", "runtime", "sample_antipodal_grasps", "sample_grasp_problems",
     "sample_grasps", "sample_perturbations", "sample_screw_twists", "sampling", "score", "score_tasks", "scoring",
     "search", "searching", "solve_min_force", "solve_min_work", "solver", "squeeze_fraction", "stiffness",

@@ -60,38 +60,23 @@ SQUEEZE_SCALE = 0.1
 not fitted per object; on the oracle's 20 N arm the balanced accuracy of ``q_w`` so normalised changes little
 for ``δ_0`` from 0.02 to 0.2 (`jaxwork.evaluate`'s ``q_w_squeeze``)."""
 
-WORK_NORMALIZATIONS = ("max_work", "squeeze")
-"""How ``q_w`` scales the work: by the paper's ``W_max`` (``1 − W / W_max``) or by the squeeze fraction
-(``exp(−δ / δ_0)``)."""
-
-
-def check_work_normalization(work_normalization: str) -> str:
-    """``work_normalization`` if it names one of `WORK_NORMALIZATIONS`, else a `JaxworkError` in one sentence."""
-    if work_normalization not in WORK_NORMALIZATIONS:
-        raise JaxworkError(f"Unknown work_normalization {work_normalization!r}; choose one of "
-                           f"{', '.join(WORK_NORMALIZATIONS)}.")
-    return work_normalization
-
 
 @dataclasses.dataclass(frozen=True)
 class Normalization:
-    """The scales of ``q_f`` and ``q_w`` for one object and gripper (host side, plain floats).
+    """The scales of ``q_f`` and ``q_w`` for one object and gripper (plain floats on the host, arrays when traced;
+    a pytree).
 
     Attributes:
         max_total_force: ``F_max = N · gripper.max_force`` (N).
         max_work: ``W_max = F_max (d_max + ε)`` (J).
         max_deformation: ``d_max = F_c / min s`` (m), the largest deformation in the stiffness data.
         epsilon: ``ε`` (m).
-        work_normalization: ``"max_work"`` (the paper's) or ``"squeeze"`` (`WORK_NORMALIZATIONS`).
-        squeeze_scale: ``δ_0`` of the squeeze normalisation.
     """
 
     max_total_force: float
     max_work: float
     max_deformation: float
     epsilon: float
-    work_normalization: str = "max_work"
-    squeeze_scale: float = SQUEEZE_SCALE
 
     @staticmethod
     def for_object(stiffness_values, max_force: float, num_contacts: int = 2, epsilon: float = DEFAULT_EPSILON,
@@ -108,14 +93,104 @@ class Normalization:
         d_max = acquisition_force / float(values.min())
         return Normalization(total, total * (d_max + epsilon), d_max, float(epsilon))
 
-    def with_squeeze(self, squeeze_scale: float | None = None) -> Normalization:
-        """The same scales, with ``q_w`` normalised by the squeeze fraction (``exp(−δ / squeeze_scale)``;
-        default `SQUEEZE_SCALE`, read when called)."""
-        if squeeze_scale is None:
-            squeeze_scale = SQUEEZE_SCALE
-        if not (np.isfinite(squeeze_scale) and squeeze_scale > 0):
-            raise JaxworkError(f"The squeeze scale must be a positive fraction of the width, got {squeeze_scale}.")
-        return dataclasses.replace(self, work_normalization="squeeze", squeeze_scale=float(squeeze_scale))
+    def astype(self, dtype) -> Normalization:
+        """The same scales as ``dtype`` arrays (for a compiled step, where they are data, not constants)."""
+        return jax.tree.map(lambda x: jnp.asarray(x, dtype), self)
+
+
+jax.tree_util.register_dataclass(Normalization, data_fields=[f.name for f in dataclasses.fields(Normalization)],
+                                 meta_fields=[])
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Which work, normalised how: the quality spec. A new variant of q_w is one entry of `WORK_COSTS` (and, for new
+# forces, of `WORK_FORCES`); the command line, refinement and evaluation take their choices from here.
+
+
+def max_work_cost(work_done: jax.Array, squeeze: jax.Array, norm: Normalization, spec: QualitySpec) -> jax.Array:
+    """The paper's (Eq. 3): ``W / W_max``."""
+    return work_done / norm.max_work
+
+
+def squeeze_cost(work_done: jax.Array, squeeze: jax.Array, norm: Normalization, spec: QualitySpec) -> jax.Array:
+    """The squeeze normalisation: ``1 − exp(−δ / δ_0)`` (as ``expm1``, so that small costs keep their digits)."""
+    return -jnp.expm1(-squeeze / spec.squeeze_scale)
+
+
+WORK_COSTS = {"max_work": max_work_cost, "squeeze": squeeze_cost}
+"""Normalisation name → the per-perturbation cost ``c`` of the work, ``q_w = (1/K) Σ_k r_k max(0, 1 − c_k)``; each
+function takes the work ``W`` (J), the squeeze fraction ``δ`` (`squeeze_fraction`), the `Normalization` and the
+`QualitySpec`, all ``(*,)`` but the last two."""
+
+WORK_NORMALIZATIONS = tuple(WORK_COSTS)
+"""How ``q_w`` scales the work: by the paper's ``W_max`` (``1 − W / W_max``) or by the squeeze fraction
+(``exp(−δ / δ_0)``)."""
+
+WORK_FORCES = ("minimal", "applied")
+"""Whose work ``W`` is: the minimal forces' (the paper's Eq. 2) or the forces the jaws apply (`applied_forces`)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class QualitySpec:
+    """Which minimal work ``q_w`` measures (hashable; a static setting of every compiled step).
+
+    Attributes:
+        forces: whose work: ``"minimal"`` (the paper: the minimal grasp forces) or ``"applied"`` (each jaw at
+            least the gripper's least force, `applied_forces`), one of `WORK_FORCES`.
+        normalization: ``"max_work"`` (the paper's ``1 − W / W_max``) or ``"squeeze"`` (``exp(−δ / δ_0)``), one of
+            `WORK_NORMALIZATIONS` (`WORK_COSTS`).
+        exact: minimise the work itself (`solver.solve_min_work`, a second convex solve per problem) instead of
+            taking the work of the minimal forces; with ``forces="minimal"`` only. ``q_f`` is that of the
+            minimal force either way.
+        squeeze_scale: ``δ_0`` of the squeeze normalisation (default `SQUEEZE_SCALE`).
+
+    ``QualitySpec()`` is the paper's ``q_w``; `QUALITY_VARIANTS` names the others by their column names.
+    """
+
+    forces: str = "minimal"
+    normalization: str = "max_work"
+    exact: bool = False
+    squeeze_scale: float = SQUEEZE_SCALE
+
+    def __post_init__(self):
+        if self.forces not in WORK_FORCES:
+            raise JaxworkError(f"Unknown work forces {self.forces!r}; choose one of {', '.join(WORK_FORCES)}.")
+        if self.normalization not in WORK_COSTS:
+            raise JaxworkError(f"Unknown work normalisation {self.normalization!r}; choose one of "
+                               f"{', '.join(WORK_NORMALIZATIONS)}.")
+        if self.exact and self.forces != "minimal":
+            raise JaxworkError("The exact minimal work is that of the minimal forces (forces='minimal').")
+        if not (np.isfinite(self.squeeze_scale) and self.squeeze_scale > 0):
+            raise JaxworkError(f"The squeeze scale must be a positive fraction of the width, got {self.squeeze_scale}.")
+
+    @property
+    def name(self) -> str:
+        """The column name of this ``q_w``: ``"q_w"`` for the paper's, else the key in `QUALITY_VARIANTS` or a
+        name built from the fields (``"q_w_applied_squeeze"``)."""
+        for name, spec in QUALITY_VARIANTS.items():
+            if spec == self:
+                return name
+        parts = (["exact"] if self.exact else []) + ([self.forces] if self.forces != "minimal" else []) + (
+            [self.normalization] if self.normalization != "max_work" else [])
+        return "_".join(["q_w", *parts])
+
+    def cost(self, work_done: jax.Array, squeeze: jax.Array, norm: Normalization) -> jax.Array:
+        """The per-perturbation cost ``c`` (`WORK_COSTS`) of work ``W`` with squeeze fraction ``δ``, ``(*,)``."""
+        return WORK_COSTS[self.normalization](work_done, squeeze, norm, self)
+
+    def work_forces(self, forces: jax.Array, least_force: jax.Array) -> jax.Array:
+        """The jaw forces ``(*, N)`` whose work counts: ``forces`` or `applied_forces` of them."""
+        return applied_forces(forces, least_force) if self.forces == "applied" else forces
+
+
+QUALITY_VARIANTS = {
+    "q_w": QualitySpec(),
+    "q_w_applied": QualitySpec(forces="applied"),
+    "q_w_squeeze": QualitySpec(forces="applied", normalization="squeeze"),
+    "q_w_exact": QualitySpec(exact=True),
+}
+"""The named kinds of ``q_w``: the paper's; over the applied forces' work (``W_a``); that work with the squeeze
+normalisation; the exact minimal work (`solver.solve_min_work`)."""
 
 
 def work(forces: jax.Array, compliance: jax.Array, epsilon: float | jax.Array = DEFAULT_EPSILON) -> jax.Array:
@@ -136,21 +211,10 @@ def squeeze_fraction(work_done: jax.Array, forces: jax.Array, separation: jax.Ar
     return jnp.where(pressing, work_done / jnp.where(pressing, scale, 1.0), 0.0)
 
 
-WORK_FORCES = ("minimal", "applied")
-"""Whose work ``W`` is: the minimal forces' (the paper's Eq. 2) or the forces the jaws apply (`applied_forces`)."""
-
-
 def applied_forces(forces: jax.Array, least_force: float | jax.Array) -> jax.Array:
     """``F_a = max(F_min, F_j)`` ``(*, N)``: what each jaw presses with when the gripper cannot squeeze below its
     least force ``F_min`` (N; `gripper.ParallelJawGripper.min_force`, 20 N for the 2F-85)."""
     return jnp.maximum(forces, least_force)
-
-
-def check_work_forces(work_forces: str) -> str:
-    """``work_forces`` if it names one of `WORK_FORCES`, else a `JaxworkError` in one sentence."""
-    if work_forces not in WORK_FORCES:
-        raise JaxworkError(f"Unknown work_forces {work_forces!r}; choose one of {', '.join(WORK_FORCES)}.")
-    return work_forces
 
 
 @jax.tree_util.register_dataclass
@@ -177,21 +241,20 @@ class Qualities:
     expected_work: jax.Array
 
 
-def grasp_qualities(total_force: jax.Array, work_done: jax.Array, resisted: jax.Array,
-                    norm: Normalization, squeeze: jax.Array | None = None) -> Qualities:
+def grasp_qualities(total_force: jax.Array, work_done: jax.Array, resisted: jax.Array, norm: Normalization,
+                    squeeze: jax.Array | None = None, spec: QualitySpec = QualitySpec()) -> Qualities:
     """Qualities from one grasp's outcomes under ``K`` perturbations at ``T`` poses: ``total_force (K, T)``
-    (N), ``work_done (K, T)`` (J), ``resisted (K, T)`` bool, and for ``norm.work_normalization == "squeeze"``
-    the squeeze fractions ``squeeze (K, T)`` (`squeeze_fraction`)."""
+    (N), ``work_done (K, T)`` (J), ``resisted (K, T)`` bool, and the squeeze fractions ``squeeze (K, T)``
+    (`squeeze_fraction`; needed by the squeeze normalisation), with ``q_w`` as ``spec`` says (`QualitySpec`)."""
     if total_force.ndim != 2:
         raise ValueError(f"grasp_qualities takes one grasp's (K, T) outcomes, got {total_force.shape} (vmap).")
+    if squeeze is None:
+        if spec.normalization != "max_work":
+            raise ValueError("The squeeze normalisation needs the squeeze fractions (K, T).")
+        squeeze = jnp.zeros_like(work_done)
     r = resisted.astype(total_force.dtype)
     f_k = r * (1.0 - total_force / norm.max_total_force)
-    if norm.work_normalization == "squeeze":
-        if squeeze is None:
-            raise ValueError("The squeeze normalisation needs the squeeze fractions (K, T).")
-        w_k = r * jnp.exp(-squeeze / norm.squeeze_scale)
-    else:
-        w_k = r * jnp.maximum(0.0, 1.0 - work_done / norm.max_work)
+    w_k = r * jnp.maximum(0.0, 1.0 - spec.cost(work_done, squeeze, norm))
     pose_r, pose_f, pose_w = (jnp.mean(q, axis=0) for q in (r, f_k, w_k))
     count = jnp.sum(r)
     any_held = count > 0

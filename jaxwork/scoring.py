@@ -21,15 +21,14 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
+from . import pipeline
 from ._io import atomic_open
-from ._numerics import safe_norm
 from .arguments import output_path
 from .batching import (
     as_grasp_batch,
     pad_rows,
     per_device,
     prefetched,
-    problem_batch,
     row_devices,
     row_mesh,
     shard_rows,
@@ -38,23 +37,10 @@ from .batching import (
 )
 from .contact import baked_geometry, grasp_hits, grasp_patches
 from .errors import JaxworkError
-from .friction import sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper, sample_perturbations
-from .limit_surface import batch_limit_surfaces
-from .metrics import (
-    ACQUISITION_FORCE,
-    DEFAULT_EPSILON,
-    Normalization,
-    Qualities,
-    applied_forces,
-    check_work_forces,
-    check_work_normalization,
-    grasp_qualities,
-    squeeze_fraction,
-    work,
-)
+from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, Qualities, QualitySpec, grasp_qualities
 from .runtime import CPU_COMPILER_OPTIONS
-from .solver import CONVERGED, MAX_ITERATIONS, SolverOptions
+from .solver import MAX_ITERATIONS, SolverOptions
 from .tasks import Task
 
 DEFAULT_PERTURBATIONS = 20
@@ -73,10 +59,26 @@ FIRST_PASS_ITERATIONS = 20
 OUTCOMES = ("total_force", "work", "resisted", "squeeze")
 """The per-perturbation outcomes `chunk_qualities` takes, in its argument order."""
 
-TRUSTED_BIAS = 0.01
-"""A float32 lane that ends without converging can report "resisted" with a loose duality gap; the verdict is
-trusted only when the bias bound is below this fraction of the force (plus disturbance scale)."""
 
+def solve_problems(problems, options: SolverOptions, compliance=None, epsilon=None):  # TEMP: solver package
+    if options.resolved_method == "dual" and compliance is None:
+        return solve_with_second_tries(problems, options)
+    first = dataclasses.replace(options, max_iterations=min(FIRST_PASS_ITERATIONS, options.max_iterations))
+    result = solve_batch(problems, compliance, epsilon, first)
+    if first.max_iterations == options.max_iterations:
+        return result
+    redo = np.flatnonzero(np.asarray(result.result) == MAX_ITERATIONS)
+    if redo.size == 0:
+        return result
+    total = result.result.shape[0]
+    size = min(total, max(64, 1 << int(-(-total // 8) - 1).bit_length()))
+    for start in range(0, redo.size, size):
+        part = redo[start:start + size]
+        index = np.concatenate([part, np.full(size - part.size, part[-1])])
+        again = solve_batch(jax.tree.map(lambda x, i=index: x[i], problems),
+                            None if compliance is None else compliance[index], epsilon, options)
+        result = jax.tree.map(lambda a, b, i=index: a.at[i].set(b), result, again)
+    return result
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -99,6 +101,7 @@ class Scores:
         solver_result: `solver` result code per problem, ``(n, K, T)``.
         task_name: the task's name.
         normalization: the `metrics.Normalization` (``F_max``, ``W_max``) used.
+        quality: the `metrics.QualitySpec` of ``q_w``.
     """
 
     grasps: Grasp
@@ -121,9 +124,21 @@ class Scores:
     solver_result: jax.Array
     task_name: str = dataclasses.field(default="", metadata=dict(static=True))
     normalization: Normalization | None = dataclasses.field(default=None, metadata=dict(static=True))
+    quality: QualitySpec = dataclasses.field(default=QualitySpec(), metadata=dict(static=True))
 
     def __len__(self) -> int:
         return int(self.q_w.shape[0])
+
+    def with_quality(self, spec: QualitySpec) -> Scores:
+        """These scores with ``q_w`` (and its per-pose values) recomputed as ``spec`` says, from the stored
+        outcomes: for a ``spec`` over the same forces (the work is that of ``self.quality.forces``), e.g. the
+        squeeze normalisation of an applied-forces scoring."""
+        if (spec.forces, spec.exact) != (self.quality.forces, self.quality.exact):
+            raise JaxworkError(f"These scores hold the work of the {self.quality.forces} forces; score again for "
+                               f"{spec.name}.")
+        q = chunk_qualities(self.total_force, self.work, self.resisted, self.squeeze,
+                            self.normalization.astype(self.work.dtype), spec=spec)
+        return dataclasses.replace(self, q_w=q.q_w, pose_q_w=q.pose_q_w, quality=spec)
 
     def table(self) -> dict[str, np.ndarray]:
         """One row per grasp as columns of numpy arrays (``pandas.DataFrame(scores.table())`` makes a frame)."""
@@ -160,7 +175,9 @@ class Scores:
         with atomic_open(path, binary=suffix == ".npz", what="output file") as f:
             if suffix == ".json":
                 rows = [{k: _plain(v[i]) for k, v in table.items()} for i in range(len(self))]
-                meta = {"task": self.task_name, **dataclasses.asdict(self.normalization or _no_norm())}
+                meta = {"task": self.task_name, **dataclasses.asdict(self.normalization or _no_norm()),
+                        "work_forces": self.quality.forces, "work_normalization": self.quality.normalization,
+                        "exact_work": self.quality.exact, "squeeze_scale": self.quality.squeeze_scale}
                 json.dump({"meta": meta, "grasps": rows}, f, indent=1)
             elif suffix == ".csv":
                 writer = csv.writer(f)
@@ -181,48 +198,42 @@ def _no_norm() -> Normalization:
 
 
 # ---------------------------------------------------------------------------------------------------------
-# The compiled step: a chunk of grasps × K perturbations × T poses
+# The compiled stages over a chunk: grasps × K perturbations × T poses (`pipeline`'s chain). Separate programs,
+# so that changing the task (T), the solver options or the object's mass and stiffness recompiles only what
+# depends on them.
+
+_perturbed = jax.jit(pipeline.perturbed)
 
 
-def _compliance_at(stiffness_map, points: jax.Array) -> jax.Array:
-    return jax.vmap(stiffness_map.compliance_at)(points.reshape(-1, 3)).reshape(points.shape[:-1])
-
-
-# Two compiled stages, so that changing the task (T), the solver options or the object's mass and stiffness
-# recompiles only what depends on them: contacts per perturbed pose, then one solve per pose and task pose.
-
-
-@jax.jit
-def _perturbed(grasps: Grasp, tangents) -> Grasp:
-    """Grasps ``(G,)`` under tangents ``(K, 6)``, flattened to ``(G·K,)`` (grasp-major)."""
-    G, K = grasps.width.shape[0], tangents.shape[0]
-    perturbed = jax.vmap(lambda g: jax.vmap(g.perturbed)(tangents))(grasps)  # (G, K)
-    return jax.tree.map(lambda x: x.reshape((G * K,) + x.shape[2:]), perturbed)
-
-
-@partial(jax.jit, static_argnames=("gripper", "mesh"), compiler_options=CPU_COMPILER_OPTIONS)
-def _contacts(geometry, twists, stiffness_map, grasps: Grasp, flat: Grasp, friction, hits=None, nominal_hits=None,
-              *, gripper: ParallelJawGripper, mesh=None):
-    """Patches and limit surfaces of the perturbed grasps ``flat`` ``(G·K,)`` (`_perturbed`), ``(G·K, 2)``, the
-    compliance at their centres of pressure, and the nominal grasps' ``(G,)`` contacts and stiffness; ``hits``
-    and ``nominal_hits`` from `contact.grasp_hits` where the host finds them (else ``None``). With a ``mesh``
-    (`batching.row_mesh`) each device computes its own rows' contacts on its own: the friction stage groups a
-    batch's patches by size (`friction.batch_friction_wrenches`), which partitioned as one global program
+@partial(jax.jit, static_argnames=("mesh",), compiler_options=CPU_COMPILER_OPTIONS)
+def _contacts(setup: pipeline.Setup, grasps: Grasp, flat: Grasp, hits=None, nominal_hits=None, *, mesh=None):
+    """`pipeline.contacts` of the perturbed grasps ``flat`` ``(G·K,)``, and the nominal grasps' ``(G,)`` centres
+    of pressure and stiffness. With a ``mesh`` (`batching.row_mesh`) each device computes its own rows' contacts
+    on its own: the friction stage groups a batch's patches by size, which partitioned as one global program
     would exchange data between the devices."""
-    local = per_device(partial(_local_contacts, gripper=gripper), mesh,
-                       split=(False, False, False, True, True, False, True, True))
-    return local(geometry, twists, stiffness_map, grasps, flat, friction, hits, nominal_hits)
+    local = per_device(_local_contacts, mesh, split=(False, True, True, True, True))
+    return local(setup, grasps, flat, hits, nominal_hits)
 
 
-def _local_contacts(geometry, twists, stiffness_map, grasps, flat, friction, hits, nominal_hits, *, gripper):
-    patches = jax.vmap(lambda g, h: grasp_patches(geometry, gripper, g, h))(flat, hits)
-    surfaces = batch_limit_surfaces(patches, twists, friction)
+def _local_contacts(setup, grasps, flat, hits, nominal_hits):
     # The nominal pose is not among the perturbations: its patches alone (no friction fit) give the contacts.
-    nominal = jax.vmap(lambda g, h: grasp_patches(geometry, gripper, g, h).center_of_pressure)(
+    nominal = jax.vmap(lambda g, h: grasp_patches(setup.geometry, setup.gripper, g, h).center_of_pressure)(
         grasps, nominal_hits)  # (G, 2, 3)
-    return dict(patches=patches, surfaces=surfaces, compliance=_compliance_at(stiffness_map, surfaces.center),
-                separation=safe_norm(surfaces.center[:, 0] - surfaces.center[:, 1]), contact_points=nominal,
-                contact_stiffness=jax.vmap(jax.vmap(stiffness_map.stiffness_at))(nominal))
+    return pipeline.contacts(setup, flat, hits), dict(
+        contact_points=nominal, contact_stiffness=jax.vmap(jax.vmap(setup.stiffness_map.stiffness_at))(nominal))
+
+
+_problems = jax.jit(pipeline.problems)
+_outcomes = jax.jit(pipeline.outcomes)
+
+
+@partial(jax.jit, static_argnames=("spec",))
+def chunk_qualities(total_force, work_done, resisted, squeeze, norm: Normalization, *, spec: QualitySpec
+                    ) -> Qualities:
+    """`metrics.grasp_qualities` of every grasp of a batch from its ``(G, K, T)`` outcomes, ``q_w`` as ``spec``
+    says (``squeeze``: the squeeze fractions of the work, for the squeeze normalisation)."""
+    return jax.vmap(lambda f, w, r, d: grasp_qualities(f, w, r, norm, d, spec))(total_force, work_done, resisted,
+                                                                                squeeze)
 
 
 def _host_hits(geometry, gripper, flat: Grasp, nominal: Grasp):
@@ -233,69 +244,17 @@ def _host_hits(geometry, gripper, flat: Grasp, nominal: Grasp):
     return jax.tree.map(lambda x: x[:split], hits), jax.tree.map(lambda x: x[split:], hits)
 
 
-def _solve_in_two_passes(problems, options: SolverOptions, compliance=None, epsilon=None):
-    """`solve_min_force` over a flat batch, as one call with ``options`` would give it, but faster.
-
-    Under ``vmap`` a batch iterates as long as its slowest lane; most lanes converge in 10–20 Newton steps and a
-    few take 50. So all lanes run to `FIRST_PASS_ITERATIONS`, and only those that stopped there unconverged are
-    solved again from the start with the full budget, gathered into smaller batches. Every lane follows the same
-    steps as in a single call, and the batch no longer waits on its slowest lanes. The dual method runs a fixed
-    number of steps; its uncertified lanes get a second try instead (`batching.solve_with_second_tries`).
-    """
-    if options.resolved_method == "dual" and compliance is None:
-        return solve_with_second_tries(problems, options)
-    first = dataclasses.replace(options, max_iterations=min(FIRST_PASS_ITERATIONS, options.max_iterations))
-    result = solve_batch(problems, compliance, epsilon, first)
-    if first.max_iterations == options.max_iterations:
-        return result
-    redo = np.flatnonzero(np.asarray(result.result) == MAX_ITERATIONS)
-    if redo.size == 0:
-        return result
-    # Sub-batches of one fixed size per chunk shape (an eighth of it, a power of two), so the compiled shapes do
-    # not depend on how many lanes need the second pass; padding repeats a lane, whose result it rewrites.
-    total = result.result.shape[0]
-    size = min(total, max(64, 1 << int(-(-total // 8) - 1).bit_length()))
-    for start in range(0, redo.size, size):
-        part = redo[start:start + size]
-        index = np.concatenate([part, np.full(size - part.size, part[-1])])
-        again = solve_batch(jax.tree.map(lambda x, i=index: x[i], problems),
-                       None if compliance is None else compliance[index], epsilon, options)
-        result = jax.tree.map(lambda a, b, i=index: a.at[i].set(b), result, again)
-    return result
-
-
-def _verdict(result):
-    # An unconverged primal–dual lane is trusted where its gap is small; an uncertified dual lane is never
-    # resisted in the first place.
-    trusted = (result.result == CONVERGED) | (
-        result.bias_bound <= TRUSTED_BIAS * (result.total_force + result.disturbance_scale))
-    return result.resisted & trusted
-
-
-@jax.jit
-def _outcomes(result, compliance, separation, epsilon, work_result=None, least_force=None):
-    """Forces, work, squeeze fractions and verdicts ``(G·K, T, …)`` from the flat results, the compliance
-    ``(G·K, 2)`` and the jaws' separation ``(G·K,)``; the work is that of the minimal forces (the paper), or of
-    ``work_result`` (`solve_min_work`) when given, each jaw's force raised to ``least_force`` (N) where given
-    (`metrics.applied_forces`)."""
-    def per_pair(tree):
-        return jax.tree.map(lambda x: x.reshape((compliance.shape[0], -1) + x.shape[1:]), tree)
-
-    result = per_pair(result)
-    work_forces = result.forces if work_result is None else per_pair(work_result).forces
-    if least_force is not None:
-        work_forces = applied_forces(work_forces, least_force)
-    work_done = work(work_forces, compliance[:, None, :], epsilon)
-    return dict(forces=result.forces, total_force=result.total_force, work=work_done,
-                squeeze=squeeze_fraction(work_done, work_forces, separation[:, None]),
-                resisted=_verdict(result), solver_result=result.result)
-
-
-@partial(jax.jit, static_argnames=("norm",))
-def chunk_qualities(total_force, work_done, resisted, squeeze, *, norm: Normalization) -> Qualities:
-    """`metrics.grasp_qualities` of every grasp of a batch, from its ``(G, K, T)`` outcomes (``squeeze``: the
-    squeeze fractions, used by ``norm.work_normalization == "squeeze"``)."""
-    return jax.vmap(lambda f, w, r, d: grasp_qualities(f, w, r, norm, d))(total_force, work_done, resisted, squeeze)
+def perturbation_tangents(num_perturbations: int, seed: int, translation_std: float = TRANSLATION_STD,
+                          rotation_std: float = ROTATION_STD, dtype=jnp.float32, stream: int | None = None):
+    """The ``K`` gripper-frame perturbation twists ``(K, 6)`` scoring uses for ``seed`` (``key(seed)``, or
+    ``fold_in(key(seed), stream)``), drawn in float32 whatever the dtype so that float32 and float64 runs meet
+    the same perturbations; ``K = 0`` gives the nominal pose alone, one zero twist."""
+    if num_perturbations < 0:
+        raise JaxworkError(f"num_perturbations must be non-negative, got {num_perturbations}.")
+    if num_perturbations == 0:
+        return jnp.zeros((1, 6), dtype)
+    key = jax.random.key(seed) if stream is None else jax.random.fold_in(jax.random.key(seed), stream)
+    return sample_perturbations(key, num_perturbations, translation_std, rotation_std, jnp.float32).astype(dtype)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -306,10 +265,9 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
                 friction: float = 0.5, num_perturbations: int = DEFAULT_PERTURBATIONS,
                 translation_std: float = TRANSLATION_STD, rotation_std: float = ROTATION_STD, seed: int = 0,
                 num_twists: int = 128, solver_options: SolverOptions | None = None,
-                epsilon: float = DEFAULT_EPSILON, acquisition_force: float = ACQUISITION_FORCE, dtype=None,
-                chunk_size: int = 1024, progress: bool | None = None, exact_work: bool = False,
-                work_forces: str = "minimal", work_normalization: str = "max_work",
-                devices=None) -> dict[str, Scores]:
+                quality: QualitySpec | None = None, epsilon: float = DEFAULT_EPSILON,
+                acquisition_force: float = ACQUISITION_FORCE, dtype=None, chunk_size: int = 1024,
+                progress: bool | None = None, devices=None) -> dict[str, Scores]:
     """`score` for several tasks at once: the perturbed contacts are computed once and shared by all task
     poses (identical poses are solved once). Returns ``{task.name: Scores}`` in the order given (names must
     differ)."""
@@ -319,44 +277,21 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
     names = [t.name for t in tasks]
     if len(set(names)) != len(names):
         raise JaxworkError(f"Task names must differ, got {names}.")
-    if not (np.isfinite(friction) and friction > 0):
-        raise JaxworkError(f"The friction coefficient must be positive, got {friction}.")
-    if num_perturbations < 0:
-        raise JaxworkError(f"num_perturbations must be non-negative, got {num_perturbations}.")
     if chunk_size < 1:
         raise JaxworkError(f"chunk_size must be positive, got {chunk_size}.")
-    applied = check_work_forces(work_forces) == "applied"
-    gripper = gripper or ParallelJawGripper()
-    options = solver_options or SolverOptions()
     grasps = as_grasp_batch(grasps, dtype)
     dtype = grasps.width.dtype
     n = grasps.width.shape[0]
-
-    norm = Normalization.for_object(np.asarray(obj.stiffness.stiffness), gripper.max_force, 2, epsilon,
-                                    acquisition_force)
-    if check_work_normalization(work_normalization) == "squeeze":
-        norm = norm.with_squeeze()
-    if num_perturbations == 0:
-        tangents = jnp.zeros((1, 6), dtype)
-    else:
-        # Drawn in float32 whatever the dtype, so float32 and float64 runs meet the same perturbations.
-        tangents = sample_perturbations(jax.random.key(seed), num_perturbations, translation_std, rotation_std,
-                                        jnp.float32).astype(dtype)
+    tangents = perturbation_tangents(num_perturbations, seed, translation_std, rotation_std, dtype)
     K = tangents.shape[0]
     # Tasks often share poses (lifting is the first pose of lifting-and-rotating): solve each wrench once.
     wanted = np.concatenate([t.disturbances(obj.mass) for t in tasks])
     unique, pose_index = np.unique(wanted, axis=0, return_inverse=True)
-    disturbances = jnp.asarray(unique, dtype)
-    geometry = baked_geometry(obj, gripper).astype(dtype)
-    # The compiled step gets the host's hits, not its Embree scene: a static field that compares by identity,
-    # which made every new object (even of the same mesh) compile the contacts again (~9 s each, measured).
-    device_geometry = dataclasses.replace(geometry, host_scene=None) if geometry.uses_host else geometry
-    twists = sample_screw_twists(num_twists, dtype=dtype)
-    stiffness_map = jax.tree.map(lambda x: jnp.asarray(x, dtype), obj.stiffness)
-    com = jnp.asarray(obj.center_of_mass, dtype)
-    mu = jnp.asarray(friction, dtype)
-    max_force, epsilon_ = jnp.asarray(gripper.max_force, dtype), jnp.asarray(epsilon, dtype)
-    least_force = jnp.asarray(gripper.min_force, dtype) if applied else None
+    setup = pipeline.build_setup(obj, unique, tangents, gripper=gripper, friction=friction, num_twists=num_twists,
+                                 quality=quality, solver_options=solver_options, epsilon=epsilon,
+                                 acquisition_force=acquisition_force, dtype=dtype)
+    gripper, quality = setup.gripper, setup.quality
+    geometry = baked_geometry(obj, gripper).astype(dtype)  # with the host scene, for the hits
 
     pose_index = np.ravel(pose_index)
     task_poses = np.split(pose_index, np.cumsum([t.num_poses for t in tasks])[:-1])  # each task's columns
@@ -382,7 +317,7 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
         # Padded with copies of the last grasp, so that every chunk has one compiled shape.
         part = pad_rows(jax.tree.map(lambda x: x[start:start + per_chunk], host_grasps), per_chunk)
         part = shard_rows(part, devices)
-        flat = _perturbed(part, tangents)
+        flat = _perturbed(part, setup.tangents)
         # The host's share (which triangles the pads meet) outside the compiled step, which the persistent
         # compilation cache can then keep; the next chunk's while this one's compiled steps run.
         hits, nominal_hits = _host_hits(geometry, gripper, flat, part) if geometry.uses_host else (None, None)
@@ -390,44 +325,41 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
         return start, part, flat, hits, nominal_hits
 
     for start, part, flat, hits, nominal_hits in prefetched(prepare, bar):
-        short = per_chunk - min(per_chunk, n - start)
-        contacts = _contacts(device_geometry, twists, stiffness_map, part, flat, mu, hits, nominal_hits,
-                             gripper=gripper, mesh=mesh)
-        problems = problem_batch(contacts["patches"], contacts["surfaces"], disturbances, com, max_force)
+        keep = min(per_chunk, n - start)
+        contacts, nominal = _contacts(setup, part, flat, hits, nominal_hits, mesh=mesh)
+        problems = _problems(setup, contacts)
         work_result = None
-        if exact_work:  # the convex minimal-work problem itself, per contact pair and task pose
-            flat_compliance = jnp.repeat(contacts["compliance"], disturbances.shape[0], axis=0)
-            work_result = _solve_in_two_passes(problems, options, flat_compliance, epsilon_)
-        out = _outcomes(_solve_in_two_passes(problems, options), contacts["compliance"], contacts["separation"],
-                        epsilon_, work_result, least_force)
-        keep = per_chunk - short
-        out = {k: v.reshape((per_chunk, K) + v.shape[1:]) for k, v in out.items()}
+        if quality.exact:  # the convex minimal-work problem itself, per contact pair and task pose
+            work_result = solve_problems(problems, setup.solver_options,
+                                         compliance=pipeline.problem_compliance(setup, contacts),
+                                         epsilon=setup.epsilon)
+        out = _outcomes(setup, contacts, solve_problems(problems, setup.solver_options), work_result)
+        out = out.per_grasp(K)
         # Each task's qualities per chunk, in the chunk's compiled shape (not once over all n, which would
         # compile a program per batch size).
-        qualities = {task.name: chunk_qualities(*(out[k][:, :, poses] for k in OUTCOMES), norm=norm)
+        qualities = {task.name: chunk_qualities(*(getattr(out, k)[:, :, poses] for k in OUTCOMES), setup.norm,
+                                                spec=quality)
                      for task, poses in zip(tasks, task_poses, strict=True)}
-        out = {k: np.asarray(v)[:keep] for k, v in out.items()}
-        out.update({k: np.asarray(contacts[k])[:keep] for k in ("contact_points", "contact_stiffness")})
-        out["qualities"] = jax.tree.map(lambda x, keep=keep: np.asarray(x)[:keep], qualities)
-        outs.append(out)
+        outs.append(jax.tree.map(lambda x, keep=keep: np.asarray(x)[:keep], (out, nominal, qualities)))
     bar.close()
-    merged = jax.tree.map(lambda *xs: np.concatenate(xs), *outs)
+    out, nominal, qualities = jax.tree.map(lambda *xs: np.concatenate(xs), *outs)
 
+    norm = Normalization.for_object(np.asarray(obj.stiffness.stiffness), gripper.max_force, 2, epsilon,
+                                    acquisition_force)
     results = {}
     for task, poses in zip(tasks, task_poses, strict=True):
         def pick(x, poses=poses):
             return jnp.asarray(x[:, :, poses])
 
-        total, work_done, resisted, squeeze = (pick(merged[k]) for k in OUTCOMES)
-        q: Qualities = jax.tree.map(jnp.asarray, merged["qualities"][task.name])
+        q: Qualities = jax.tree.map(jnp.asarray, qualities[task.name])
         results[task.name] = Scores(
             grasps=grasps, q_r=q.q_r, q_f=q.q_f, q_w=q.q_w, pose_q_r=q.pose_q_r, pose_q_f=q.pose_q_f,
             pose_q_w=q.pose_q_w, resisted_fraction=q.resisted_fraction, expected_force=q.expected_force,
-            expected_work=q.expected_work, contact_points=jnp.asarray(merged["contact_points"]),
-            contact_stiffness=jnp.asarray(merged["contact_stiffness"]), forces=pick(merged["forces"]),
-            total_force=total, work=work_done, squeeze=squeeze, resisted=resisted,
-            solver_result=pick(merged["solver_result"]),
-            task_name=task.name, normalization=norm)
+            expected_work=q.expected_work, contact_points=jnp.asarray(nominal["contact_points"]),
+            contact_stiffness=jnp.asarray(nominal["contact_stiffness"]), forces=pick(out.forces),
+            total_force=pick(out.total_force), work=pick(out.work), squeeze=pick(out.squeeze),
+            resisted=pick(out.resisted), solver_result=pick(out.solver_result),
+            task_name=task.name, normalization=norm, quality=quality)
     return results
 
 
@@ -439,15 +371,13 @@ def score(obj, grasps: Grasp, task: Task | str = "lift", **kwargs) -> Scores:
     ``num_perturbations=0`` scores the nominal poses alone. Per perturbed pose the REACH patches and limit
     surfaces of both jaws (``num_twists`` screw twists, Coulomb ``friction``) feed one minimal-force problem
     per task pose (`solver.solve_min_force` with ``solver_options``, default exact ellipsoid), then the work
-    and the qualities of `metrics` (``epsilon``, ``acquisition_force``). The work is that of the minimal-force
-    solution, as in the paper; ``exact_work=True`` instead minimises the work itself (`solver.solve_min_work`,
-    a second convex solve per problem, never more work), while ``q_f`` stays that of the minimal force.
-    ``work_forces="applied"`` takes the work of the forces the jaws apply, each at least the gripper's least
-    force ``gripper.min_force`` (`metrics.applied_forces`; the paper's robot squeezed at 20 N whatever the plan),
-    for ``work``, ``expected_work`` and ``q_w``; the default ``"minimal"`` is the paper's.
-    ``work_normalization="squeeze"`` takes ``q_w = mean_k r_k exp(−δ_k / δ_0)`` over the squeeze fraction ``δ``
-    of that work (`metrics.squeeze_fraction`, `metrics.SQUEEZE_SCALE`) instead of the paper's ``1 − W / W_max``
-    (the default ``"max_work"``).
+    and the qualities of `metrics` (``epsilon``, ``acquisition_force``). ``quality`` (a `metrics.QualitySpec`,
+    default the paper's) says which work ``q_w`` measures and how it is normalised: ``QualitySpec(forces=
+    "applied")`` the work of the forces the jaws apply (each at least ``gripper.min_force``; the paper's robot
+    squeezed at 20 N whatever the plan), ``normalization="squeeze"`` ``q_w = mean_k r_k exp(−δ_k / δ_0)`` over
+    the squeeze fraction ``δ`` (`metrics.squeeze_fraction`), ``exact=True`` the minimal work itself
+    (`solver.solve_min_work`, a second convex solve per problem, never more work; ``q_f`` stays that of the
+    minimal force). `metrics.QUALITY_VARIANTS` names the usual ones.
 
     Runs in chunks of about ``chunk_size`` grasp-perturbations (memory is bounded by the chunk, not by
     ``n``), in the grasps' dtype unless ``dtype`` is given (float32 is the fast choice; float64 needs
