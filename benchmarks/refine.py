@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxwork as jw
-from jaxwork import refinement
+from jaxwork import pipeline, refinement
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402
@@ -69,7 +69,8 @@ def breakdown(name, task_name, grasps_n, dtype=jnp.float32) -> dict:
     deltas = jnp.zeros((grasps.width.shape[0], 6), dtype)
 
     def contacts(d):
-        return jax.vmap(lambda delta, g: refinement.perturbed_contacts(delta, g, setup, config))(d, grasps)
+        moved = jax.vmap(lambda delta, g: g.perturbed(delta * setup.twist_unit))(d, grasps)
+        return pipeline.contacts(setup.model, pipeline.perturbed(moved, setup.model.tangents))
 
     def forward(d):
         return refinement.batch_shortfall(d, grasps, setup, config)[0]

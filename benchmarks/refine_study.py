@@ -12,8 +12,8 @@ Per object (the built-in cup and the paper's objects) and task, for each seed:
   (``time_ratio``). Both pick their best the same way, on `search`'s final draws;
 - **the finalists**: the best grasp of each re-scored on `CONFIRM_PERTURBATIONS` draws of `CONFIRM_SEED` that
   neither saw (each "best" is still the maximum of noisy estimates: the many-draw scores say which grasp is
-  better). Quality: the objective's ``q_w`` (`refinement.scoring_options`: by default
-  ``score(..., work_forces="applied", work_normalization="squeeze")``).
+  better). Quality: the objective's ``q_w`` (`refinement.objective_quality`: by default
+  ``QualitySpec(forces="applied", normalization="squeeze")``).
 - **refined grasps against their starts**: the ``--top`` starts and their refined poses on the same confirm
   draws: the fractions that improve and that get worse.
 
@@ -52,7 +52,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402
 
 import jaxwork as jw  # noqa: E402
-from jaxwork.refinement import OBJECTIVES, scoring_options  # noqa: E402
+from jaxwork.refinement import OBJECTIVES, objective_quality  # noqa: E402
 
 PERTURBATIONS = 20
 CONFIRM_PERTURBATIONS, CONFIRM_SEED = 200, 1000
@@ -71,9 +71,9 @@ def timed(fn, *args, **kwargs):
 
 
 def confirm(obj, grasps, task, objective: str) -> np.ndarray:
-    """``q_w`` of ``objective`` (`refinement.scoring_options`) on the confirm draws, float64 ``(n,)``."""
+    """``q_w`` of ``objective`` (`refinement.objective_quality`) on the confirm draws, float64 ``(n,)``."""
     scores = jw.score(obj, grasps, task, num_perturbations=CONFIRM_PERTURBATIONS, seed=CONFIRM_SEED,
-                      progress=False, **scoring_options(objective))
+                      progress=False, quality=objective_quality(objective))
     return np.nan_to_num(np.asarray(scores.q_w, np.float64), nan=0.0)
 
 
@@ -167,7 +167,7 @@ def study(name: str, task_name: str, args) -> dict:
     return {
         "object": name, "task": task_name, "seeds": list(args.seeds), "pool": args.pool, "top": args.top,
         "steps": args.steps, "perturbations": PERTURBATIONS, "confirm_perturbations": CONFIRM_PERTURBATIONS,
-        "objective": args.objective, "quality": f"q_w of {args.objective} ({scoring_options(args.objective)})",
+        "objective": args.objective, "quality": f"q_w of {args.objective} ({objective_quality(args.objective).name})",
         "dtype": "float32",
         "best_refined": float(refined.mean()), "best_sampled": float(sampled.mean()),
         "difference": float(diff.mean()), "difference_spread": spread,

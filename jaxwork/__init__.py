@@ -53,7 +53,8 @@ __version__ = "0.1.0"
 
 __all__ = [  # sorted
     "ContactPatch", "Grasp", "GraspProblem", "JaxworkError", "LimitSurface", "MeshGeometry", "Normalization",
-    "ObjectModel", "ParallelJawGripper", "Qualities", "QualitySpec", "RefineResult", "RefinementProblem", "Scores", "ScrewTwists",
+    "ObjectModel", "ParallelJawGripper", "Qualities", "QualitySpec", "RefineResult", "RefinementProblem", "Scores",
+    "ScrewTwists",
     "SearchResult", "SolverOptions", "SolverResult", "StiffnessMap", "Task", "arguments", "bake_mesh",
     "baked_geometry", "batch_friction_wrenches", "batch_limit_surfaces", "batching", "bottle", "box", "contact",
     "contact_patch", "cup", "ellipsoid_directions", "fit_limit_surface", "friction", "friction_wrenches",

@@ -37,7 +37,7 @@ import numpy as np
 from ._io import atomic_open
 from .arguments import OneLineParser, non_negative_int, output_path, positive
 from .errors import JaxworkError
-from .metrics import WORK_FORCES, WORK_NORMALIZATIONS
+from .metrics import WORK_FORCES, WORK_NORMALIZATIONS, QualitySpec
 from .refinement import OBJECTIVES
 from .runtime import synchronous_cpu_dispatch, use_compilation_cache, use_cpu_cores
 
@@ -333,7 +333,7 @@ def score_command(args) -> int:
 
     obj, grasps, task = _object_grasps_task(args)
     scores = score(obj, grasps, task, friction=args.friction, num_perturbations=args.perturbations, seed=args.seed,
-                   work_forces=args.work_forces, work_normalization=args.work_normalization)
+                   quality=QualitySpec(forces=args.work_forces, normalization=args.work_normalization))
     _print_best(scores, f"{obj.name}, {task.name}")
     if args.out:
         scores.save(args.out)

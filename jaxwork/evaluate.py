@@ -260,7 +260,8 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 
     import jaxlie
 
     from .gripper import Grasp, ParallelJawGripper
-    from .scoring import OUTCOMES, chunk_qualities, score_tasks
+    from .metrics import QUALITY_VARIANTS
+    from .scoring import score_tasks
     from .tasks import Task
 
     if max_force is not None and not (np.isfinite(max_force) and max_force > 0):
@@ -288,16 +289,15 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 
         scored, applied = (score_tasks(dataset.objects[name], grasps, [Task.named(t) for t in tasks],
                                        friction=dataset.friction[name], gripper=gripper,
                                        num_perturbations=num_perturbations, seed=seed, dtype=dtype,
-                                       progress=progress, work_forces=forces)
-                           for forces in ("minimal", "applied"))
+                                       progress=progress, quality=QUALITY_VARIANTS[spec])
+                           for spec in ("q_w", "q_w_applied"))
         for task, scores in scored.items():
             rows = [i for i in index if dataset.rows[i]["task"] == task]
             at = np.array([where[keys[i]] for i in rows])
             for metric in METRICS:
                 out[metric][rows] = np.asarray(getattr(scores, metric), np.float64)[at]
             out["q_w_applied"][rows] = np.asarray(applied[task].q_w, np.float64)[at]
-            squeezed = chunk_qualities(*(getattr(applied[task], k) for k in OUTCOMES),
-                                       norm=applied[task].normalization.with_squeeze())
+            squeezed = applied[task].with_quality(QUALITY_VARIANTS["q_w_squeeze"])
             out["q_w_squeeze"][rows] = np.asarray(squeezed.q_w, np.float64)[at]
             out["applied_work"][rows] = 1.0 / np.asarray(applied[task].expected_work, np.float64)[at]
             out["expected_work"][rows] = np.asarray(scores.expected_work, np.float64)[at]

@@ -166,12 +166,13 @@ class QualitySpec:
     @property
     def name(self) -> str:
         """The column name of this ``q_w``: ``"q_w"`` for the paper's, else the key in `QUALITY_VARIANTS` or a
-        name built from the fields (``"q_w_applied_squeeze"``)."""
+        name built from every field (``"q_w_minimal_squeeze"``)."""
         for name, spec in QUALITY_VARIANTS.items():
             if spec == self:
                 return name
-        parts = (["exact"] if self.exact else []) + ([self.forces] if self.forces != "minimal" else []) + (
-            [self.normalization] if self.normalization != "max_work" else [])
+        parts = (["exact"] if self.exact else []) + [self.forces, self.normalization]
+        if self.squeeze_scale != SQUEEZE_SCALE:
+            parts.append(f"{self.squeeze_scale:g}")
         return "_".join(["q_w", *parts])
 
     def cost(self, work_done: jax.Array, squeeze: jax.Array, norm: Normalization) -> jax.Array:

@@ -27,8 +27,8 @@ from .metrics import (
     ACQUISITION_FORCE,
     DEFAULT_EPSILON,
     Normalization,
-    QualitySpec,
     Qualities,
+    QualitySpec,
     grasp_qualities,
     squeeze_fraction,
     work,
@@ -95,9 +95,12 @@ def check_friction(friction) -> float:
 def build_setup(obj, disturbances, tangents, *, gripper: ParallelJawGripper | None = None, friction: float = 0.5,
                 num_twists: int = 128, quality: QualitySpec | None = None,
                 solver_options: SolverOptions | None = None, epsilon: float = DEFAULT_EPSILON,
-                acquisition_force: float = ACQUISITION_FORCE, dtype=jnp.float32) -> Setup:
+                acquisition_force: float = ACQUISITION_FORCE, dtype=jnp.float32, hits_as_data: bool = True) -> Setup:
     """The `Setup` of ``obj`` (an `objects.ObjectModel`) for the task wrenches ``disturbances`` ``(T, 6)`` and the
-    perturbation twists ``tangents`` ``(K, 6)``, in ``dtype`` (host side, once per object and settings)."""
+    perturbation twists ``tangents`` ``(K, 6)``, in ``dtype`` (host side, once per object and settings).
+    ``hits_as_data``: the caller computes the host's pad hits itself (`contact.grasp_hits`) and passes them to
+    `contacts` (scoring); ``False`` keeps the host scene, whose hits the compiled stage then asks the host for
+    (refinement, whose poses are only known inside its step)."""
     gripper = gripper or ParallelJawGripper()
     quality = quality or QualitySpec()
     if not isinstance(quality, QualitySpec):
@@ -108,7 +111,7 @@ def build_setup(obj, disturbances, tangents, *, gripper: ParallelJawGripper | No
     geometry = baked_geometry(obj, gripper).astype(dtype)
     # The compiled stages get the host's hits, not its Embree scene: a static field that compares by identity,
     # which made every new object (even of the same mesh) compile the contacts again.
-    if geometry.uses_host:
+    if hits_as_data and geometry.uses_host:
         geometry = dataclasses.replace(geometry, host_scene=None)
 
     def array(x):

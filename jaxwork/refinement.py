@@ -72,41 +72,31 @@ import numpy as np
 import optax
 from tqdm import tqdm
 
-from ._numerics import safe_norm
-from .batching import as_grasp_batch, flat_problems, map_in_chunks, solve_flat
-from .contact import baked_geometry, grasp_patches
+from . import pipeline
+from .batching import as_grasp_batch, map_in_chunks, solve_flat
+from .contact import grasp_patches
 from .errors import JaxworkError
-from .friction import sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper, sample_perturbations
-from .limit_surface import grasp_limit_surfaces
-from .metrics import (
-    ACQUISITION_FORCE,
-    DEFAULT_EPSILON,
-    Normalization,
-    applied_forces,
-    squeeze_fraction,
-    work,
-)
+from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, QUALITY_VARIANTS, QualitySpec
 from .runtime import CPU_COMPILER_OPTIONS
 from .sampling import check_grasps
 from .scoring import DEFAULT_PERTURBATIONS, ROTATION_STD, TRANSLATION_STD, Scores, score
 from .solver import SolverOptions
 from .tasks import Task
 
-OBJECTIVES = ("work", "force", "exact_work", "applied_work", "squeeze_work")
+OBJECTIVES = {"squeeze_work": "q_w_squeeze", "applied_work": "q_w_applied", "work": "q_w", "exact_work": "q_w_exact",
+              "force": "q_w"}
+"""What refinement can climb → the `metrics.QUALITY_VARIANTS` ``q_w`` it climbs and is judged by (``"force"``
+climbs the minimal total force and is judged by the paper's ``q_w``)."""
+
 POSE_REDUCTIONS = ("min", "softmin", "mean")
 
-APPLIED_OBJECTIVES = ("applied_work", "squeeze_work")
-"""The objectives over the forces the jaws apply (`metrics.applied_forces`)."""
 
-
-def scoring_options(objective: str) -> dict:
-    """The `scoring.score` options that re-score grasps refined on ``objective`` (``work_forces`` and
-    ``work_normalization``): the applied forces' work for `APPLIED_OBJECTIVES`, with the squeeze normalisation
-    for ``"squeeze_work"``; the paper's ``q_w`` otherwise (for ``"force"`` and ``"exact_work"`` too, which climb
-    the minimal force and the minimal work but are judged, like every objective, by a ``q_w``)."""
-    return dict(work_forces="applied" if objective in APPLIED_OBJECTIVES else "minimal",
-                work_normalization="squeeze" if objective == "squeeze_work" else "max_work")
+def objective_quality(objective: str) -> QualitySpec:
+    """The `metrics.QualitySpec` of ``objective`` (`OBJECTIVES`): what it climbs, and what validation,
+    re-scoring and search rank by."""
+    _check_choice("objective", objective, tuple(OBJECTIVES))
+    return QUALITY_VARIANTS[OBJECTIVES[objective]]
 
 TRANSLATION_UNIT = 1e-3
 """m per unit of the optimised twist's translation (a step of length 1 moves up to 1 mm, or turns 0.02 rad)."""
@@ -152,8 +142,6 @@ def default_optimizer(steps: int, learning_rate: float = 2.0) -> optax.GradientT
 class RefineConfig:
     """Static settings of the objective and the compiled step (hashable; see `refinement_problem`)."""
 
-    gripper: ParallelJawGripper
-    solver_options: SolverOptions
     objective: str
     pose_reduction: str
     temperature: float
@@ -169,18 +157,7 @@ class RefineConfig:
 class RefineSetup(NamedTuple):
     """Arrays the step needs besides the grasps (a pytree; shapes for ``K`` perturbations, ``T`` poses)."""
 
-    geometry: object  # contact.MeshGeometry
-    twists: object  # friction.ScrewTwists
-    stiffness_map: object  # stiffness.StiffnessMap
-    tangents: jax.Array  # (K, 6) perturbation twists
-    disturbances: jax.Array  # (T, 6)
-    center_of_mass: jax.Array  # (3,)
-    friction: jax.Array  # ()
-    max_force: jax.Array  # ()
-    epsilon: jax.Array  # ()
-    max_work: jax.Array  # () W_max
-    max_total_force: jax.Array  # () F_max of all jaws
-    squeeze_scale: jax.Array  # () δ_0 of the squeeze normalisation (`metrics.SQUEEZE_SCALE` when built)
+    model: pipeline.Setup  # the object, gripper, the run's K perturbations, the task poses and the quality
     twist_unit: jax.Array  # (6,) m and rad per unit of the optimised twist
     perturbation_std: jax.Array  # (6,) m and rad, of the perturbation twists' Gaussian
     mesh_index: jax.Array  # () int32: the object's mesh for the host checks (`_mesh_index`)
@@ -209,14 +186,15 @@ class RefinementProblem:
 
     @property
     def dtype(self):
-        return self.setup.tangents.dtype
+        return self.setup.model.dtype
 
     def resampled(self, key) -> RefinementProblem:
         """The same problem with fresh perturbations drawn from ``key``."""
         options = self.score_options
         tangents = sample_perturbations(key, options["num_perturbations"], options["translation_std"],
                                         options["rotation_std"], jnp.float32).astype(self.dtype)
-        return dataclasses.replace(self, setup=self.setup._replace(tangents=tangents))
+        model = dataclasses.replace(self.setup.model, tangents=tangents)
+        return dataclasses.replace(self, setup=self.setup._replace(model=model))
 
 
 class RefineState(NamedTuple):
@@ -250,62 +228,29 @@ def _reduce_poses(per_pose: jax.Array, config: RefineConfig) -> jax.Array:
     return tau * jax.nn.logsumexp(per_pose / tau, axis=-1)
 
 
-def perturbed_contacts(delta, grasp: Grasp, setup: RefineSetup, config: RefineConfig):
-    """Patches, limit surfaces and compliance ``(K, 2)`` of one grasp moved by the scaled twist ``delta: (6,)``
-    under the run's ``K`` perturbations."""
-    moved = grasp.perturbed(delta * setup.twist_unit)
-    perturbed = jax.vmap(moved.perturbed)(setup.tangents)  # (K,)
-    patches, surfaces = jax.vmap(
-        lambda g: grasp_limit_surfaces(setup.geometry, config.gripper, g, setup.twists, setup.friction))(perturbed)
-    compliance = jax.vmap(jax.vmap(setup.stiffness_map.compliance_at))(surfaces.center)  # (K, 2)
-    return patches, surfaces, compliance
-
-
-def solve_all(patches, surfaces, compliance, setup: RefineSetup, config: RefineConfig):
-    """The solver over every grasp, perturbation and task pose, ``(n, K)`` contacts → ``(n, K, T)`` results.
-
-    The problems are built and solved as one flat batch (`batching`), as `scoring` does: the solver's batched
-    while loop nested in three ``vmap`` (grasps, perturbations, poses) runs slower than the same problems flat.
-    """
-    batch = compliance.shape[:2] + setup.disturbances.shape[:1]  # (n, K, T)
-    patches, surfaces, compliance = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]),
-                                                 (patches, surfaces, compliance))  # (n·K, …)
-    problems = flat_problems(patches, surfaces, setup.disturbances, setup.center_of_mass, setup.max_force)  # (n·K·T,)
-    # Poses vary fastest in `flat_problems`' order, so each contact pair's compliance repeats T times.
-    per_problem = jnp.repeat(compliance, batch[2], axis=0) if config.objective == "exact_work" else None
-    result = solve_flat(problems, per_problem, setup.epsilon, config.solver_options)
-    return jax.tree.map(lambda x: x.reshape(batch + x.shape[1:]), result)
-
-
-def grasp_shortfall(delta, result, compliance, separation, setup: RefineSetup, config: RefineConfig):
-    """``1 − objective`` of one grasp moved by ``delta: (6,)`` from its solver results ``(K, T)``, compliance
-    ``(K, 2)`` and the jaws' separation ``(K,)`` (m), and diagnostics.
+def grasp_shortfall(delta, out: pipeline.Outcomes, setup: RefineSetup, config: RefineConfig):
+    """``1 − objective`` of one grasp moved by ``delta: (6,)`` from its `pipeline.Outcomes` ``(K, T)``, and
+    diagnostics.
 
     Kept as the shortfall, not the quality: under the paper's normalisation holding grasps differ by
     ``W / W_max ~ 1e-5``, which float32 resolves as a shortfall but not next to 1.
     """
+    model = setup.model
     if config.objective == "force":
-        cost = result.total_force / setup.max_total_force
-    else:
-        forces = result.forces
-        if config.objective in APPLIED_OBJECTIVES:
-            forces = applied_forces(forces, config.gripper.min_force)
-        work_done = work(forces, compliance[:, None, :], setup.epsilon)
-        if config.objective == "squeeze_work":  # 1 − exp(−δ / δ_0), as expm1 so small shortfalls keep their digits
-            cost = -jnp.expm1(-squeeze_fraction(work_done, forces, separation[:, None]) / setup.squeeze_scale)
-        else:
-            cost = work_done / setup.max_work
+        cost = out.total_force / model.norm.max_total_force
+    else:  # the per-draw cost of the quality's work (`metrics.WORK_COSTS`)
+        cost = model.quality.cost(out.work, out.squeeze, model.norm)
     # Only slack beyond the solver's "resisted" tolerance counts: below it the barrier leaves a residue of
     # about the smoothing (~1e-4 in float32) that would drown the work differences of holding grasps.
-    tolerance = config.solver_options.resisted_tolerance_for(cost.dtype)
-    unbalanced = jnp.maximum(result.slack_fraction - tolerance, 0.0)
+    tolerance = model.solver_options.resisted_tolerance_for(cost.dtype)
+    unbalanced = jnp.maximum(out.slack_fraction - tolerance, 0.0)
     shortfall = cost + config.slack_weight * unbalanced  # (K, T): 1 − q̃
     per_pose = jnp.mean(shortfall, axis=0)
     value = _reduce_poses(per_pose, config)
     if config.likelihood_ratio:
-        value = value + jump_gradient_term(delta, shortfall, per_pose, result.resisted, setup, config)
-    return value, dict(resisted=jnp.mean(result.resisted.astype(cost.dtype)), cost=jnp.mean(cost),
-                       slack=jnp.mean(result.slack_fraction))
+        value = value + jump_gradient_term(delta, shortfall, per_pose, out.resisted, setup, config)
+    return value, dict(resisted=jnp.mean(out.resisted.astype(cost.dtype)), cost=jnp.mean(cost),
+                       slack=jnp.mean(out.slack_fraction))
 
 
 def jump_gradient_term(delta, shortfall, per_pose, resisted, setup: RefineSetup, config: RefineConfig):
@@ -319,20 +264,25 @@ def jump_gradient_term(delta, shortfall, per_pose, resisted, setup: RefineSetup,
     weights = jax.grad(lambda m: _reduce_poses(m, config))(per_pose)  # (T,) how each pose enters the value
     per_draw = jax.lax.stop_gradient(shortfall @ weights)  # (K,)
     centred = per_draw - jnp.mean(per_draw)  # the mean as baseline: same expectation, less variance
-    precision_tangents = setup.tangents / setup.perturbation_std**2 * setup.twist_unit  # (K, 6): Σ⁻¹τ, scaled
+    precision_tangents = setup.model.tangents / setup.perturbation_std**2 * setup.twist_unit  # (K, 6): Σ⁻¹τ, scaled
     estimate = jnp.mean(centred[:, None] * precision_tangents, axis=0)  # (6,)
     linear = jnp.where(jnp.any(~resisted), estimate @ delta, 0.0)
     return linear - jax.lax.stop_gradient(linear)
 
 
 def batch_shortfall(deltas, grasps: Grasp, setup: RefineSetup, config: RefineConfig):
-    patches, surfaces, compliance = jax.vmap(lambda d, g: perturbed_contacts(d, g, setup, config))(deltas, grasps)
-    result = solve_all(patches, surfaces, compliance, setup, config)
+    """The shortfalls of grasps ``(n,)`` moved by the scaled twists ``deltas`` ``(n, 6)``, through the pipeline's
+    chain on the flat batch of their ``n·K`` perturbed poses (as `scoring` runs it), and their sum (what the
+    step differentiates)."""
+    model = setup.model
+    moved = jax.vmap(lambda d, g: g.perturbed(d * setup.twist_unit))(deltas, grasps)
+    contacts = pipeline.contacts(model, pipeline.perturbed(moved, model.tangents))
+    compliance = pipeline.problem_compliance(model, contacts) if model.quality.exact else None
+    result = solve_flat(pipeline.problems(model, contacts), compliance, model.epsilon, model.solver_options)
     if not config.solver_gradient:  # forces and slack as constants: no reverse pass through the solver
         result = jax.lax.stop_gradient(result)
-    separation = safe_norm(surfaces.center[..., 0, :] - surfaces.center[..., 1, :])  # (n, K)
-    values, aux = jax.vmap(lambda d, r, c, l: grasp_shortfall(d, r, c, l, setup, config))(
-        deltas, result, compliance, separation)
+    out = pipeline.outcomes(model, contacts, result).per_grasp(model.tangents.shape[0])
+    values, aux = jax.vmap(lambda d, o: grasp_shortfall(d, o, setup, config))(deltas, out)
     return jnp.sum(values), (values, aux)
 
 
@@ -349,10 +299,10 @@ def _physical(grasp: Grasp, approach0, setup: RefineSetup, config: RefineConfig)
     sampled grasps from moving at all (their widths are set on the grasp axis, not at the pads), so it is left
     to `sampling.check_grasps` (`_project`), which tests the pads at the actual opening.
     """
-    gripper = config.gripper
+    gripper = setup.model.gripper
     # Look with a wider opening than the current one, so that a step onto a wider part is seen as such.
     probe = Grasp(grasp.T_object_gripper, jnp.minimum(grasp.width + 2 * config.clearance, gripper.max_opening))
-    patches = grasp_patches(setup.geometry, gripper, probe)
+    patches = grasp_patches(setup.model.geometry, gripper, probe)
     extent = probe.width - jnp.sum(patches.travel)
     approach = grasp.axes[:, 2]
     ok = (jnp.all(patches.touches) & ~jnp.any(patches.too_wide) & (extent + 2 * MIN_CLEARANCE <= gripper.max_opening)
@@ -391,8 +341,8 @@ def _project(grasp: Grasp, update, approach0, margin, setup: RefineSetup, config
     # The fractions as one batch: a single copy of the contact code in the compiled step, not one per fraction.
     moved = jax.vmap(lambda f: grasp.perturbed(f * update * setup.twist_unit))(fractions)
     ok, extent = jax.vmap(lambda g: _physical(g, approach0, setup, config))(moved)
-    widths = jnp.minimum(extent + margin, config.gripper.max_opening).astype(grasp.width.dtype)  # (F,)
-    ok &= jax.pure_callback(functools.partial(_host_check, gripper=config.gripper),
+    widths = jnp.minimum(extent + margin, setup.model.gripper.max_opening).astype(grasp.width.dtype)  # (F,)
+    ok &= jax.pure_callback(functools.partial(_host_check, gripper=setup.model.gripper),
                             jax.ShapeDtypeStruct(ok.shape, jnp.bool_), setup.mesh_index,
                             moved.T_object_gripper.as_matrix(), widths, vmap_method="expand_dims")
     first = jnp.argmax(ok)  # the longest that is physical (index 0 if none is, masked below)
@@ -574,49 +524,35 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
         raise JaxworkError(f"task must be a jaxwork Task or a task name, got {type(task).__name__}.")
     if num_perturbations < 1:
         raise JaxworkError(f"num_perturbations must be at least 1, got {num_perturbations}.")
-    _check_choice("objective", objective, OBJECTIVES)
     _check_choice("pose_reduction", pose_reduction, POSE_REDUCTIONS)
     if not (temperature > 0 and slack_weight >= 0 and 0 <= max_approach_change <= math.pi):
         raise JaxworkError("temperature must be positive, slack_weight non-negative and max_approach_change in "
                            f"[0, π]; got {temperature}, {slack_weight}, {max_approach_change}.")
-    if not (np.isfinite(friction) and friction > 0):
-        raise JaxworkError(f"The friction coefficient must be positive, got {friction}.")
     if not (np.isfinite(exploration) and exploration >= 0):
         raise JaxworkError(f"exploration must be non-negative, got {exploration}.")
-    gripper = gripper or ParallelJawGripper()
-    options = solver_options or SolverOptions()
-    config = RefineConfig(gripper=gripper, solver_options=options, objective=objective,
-                          pose_reduction=pose_reduction, temperature=float(temperature),
+    quality = objective_quality(objective)
+    config = RefineConfig(objective=objective, pose_reduction=pose_reduction, temperature=float(temperature),
                           slack_weight=float(slack_weight), clearance=CLEARANCE,
                           min_approach_cos=float(np.cos(max_approach_change)), backtracking=bool(backtracking),
                           explore=exploration > 0, likelihood_ratio=bool(likelihood_ratio),
-                          solver_gradient=(objective not in APPLIED_OBJECTIVES) if solver_gradient is None
+                          solver_gradient=(quality.forces != "applied") if solver_gradient is None
                           else bool(solver_gradient))
-    norm = Normalization.for_object(np.asarray(obj.stiffness.stiffness), gripper.max_force, 2, epsilon,
-                                    acquisition_force)
     key = jax.random.fold_in(jax.random.key(seed), _NOISE_STREAM)
     tangents = sample_perturbations(key, num_perturbations, translation_std, rotation_std, jnp.float32)
+    model = pipeline.build_setup(obj, task.disturbances(obj.mass), tangents, gripper=gripper, friction=friction,
+                                 num_twists=num_twists, quality=quality, solver_options=solver_options,
+                                 epsilon=epsilon, acquisition_force=acquisition_force, dtype=dtype,
+                                 hits_as_data=False)
     setup = RefineSetup(
-        geometry=baked_geometry(obj, gripper).astype(dtype),
-        twists=sample_screw_twists(num_twists, dtype=dtype),
-        stiffness_map=jax.tree.map(lambda x: jnp.asarray(x, dtype), obj.stiffness),
-        tangents=tangents.astype(dtype),
-        disturbances=jnp.asarray(task.disturbances(obj.mass), dtype),
-        center_of_mass=jnp.asarray(obj.center_of_mass, dtype),
-        friction=jnp.asarray(friction, dtype),
-        max_force=jnp.asarray(gripper.max_force, dtype),
-        epsilon=jnp.asarray(epsilon, dtype),
-        max_work=jnp.asarray(norm.max_work, dtype),
-        max_total_force=jnp.asarray(norm.max_total_force, dtype),
-        squeeze_scale=jnp.asarray(norm.with_squeeze().squeeze_scale, dtype),
+        model=model,
         twist_unit=jnp.asarray([TRANSLATION_UNIT] * 3 + [ROTATION_UNIT] * 3, dtype),
         perturbation_std=jnp.asarray([translation_std] * 3 + [rotation_std] * 3, dtype),
         mesh_index=jnp.asarray(_mesh_index(obj.mesh), jnp.int32),
     )
-    score_options = dict(gripper=gripper, friction=friction, num_perturbations=num_perturbations,
-                         translation_std=translation_std, rotation_std=rotation_std, solver_options=options,
-                         epsilon=epsilon, acquisition_force=acquisition_force, progress=False,
-                         **scoring_options(objective))
+    score_options = dict(gripper=model.gripper, friction=friction, num_perturbations=num_perturbations,
+                         translation_std=translation_std, rotation_std=rotation_std,
+                         solver_options=model.solver_options, quality=quality, epsilon=epsilon,
+                         acquisition_force=acquisition_force, progress=False)
     return RefinementProblem(obj=obj, task=task, config=config, setup=setup, exploration=float(exploration),
                              score_options=score_options)
 
@@ -774,7 +710,7 @@ def _host_checks(problem: RefinementProblem, path: Trajectory) -> np.ndarray:
     else qualifies)."""
     dtype = jnp.float64 if problem.dtype == jnp.float64 else jnp.float32
     matrices = np.asarray(jaxlie.SE3(jnp.asarray(path.poses.reshape(-1, 7), dtype)).as_matrix(), np.float64)
-    return check_grasps(problem.obj.mesh, problem.config.gripper, matrices,
+    return check_grasps(problem.obj.mesh, problem.setup.model.gripper, matrices,
                         path.widths.reshape(-1)).passed.reshape(path.widths.shape)
 
 

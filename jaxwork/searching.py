@@ -9,7 +9,7 @@ over the part of the width they press away has room to climb; it is the ``q_w`` 
 oracle best, issue 24); ``objective="applied_work"`` takes that work over the paper's ``W_max``;
 ``objective="work"`` climbs the paper's ``q_w``, whose top grasps differ by ``W / W_max ~ 1e-5``.
 
-Qualities are ``q_w`` over the objective's work and normalisation (`refinement.scoring_options`), on ``seed``'s
+Qualities are ``q_w`` over the objective's work and normalisation (`refinement.objective_quality`), on ``seed``'s
 scoring perturbations for the pool and for the refined grasps alike; the best is picked on more, fresh draws
 (``final_perturbations``).
 """
@@ -24,7 +24,7 @@ import numpy as np
 
 from .errors import JaxworkError
 from .gripper import Grasp
-from .refinement import OBJECTIVES, RefineResult, refine, scoring_options
+from .refinement import RefineResult, objective_quality, refine
 from .sampling import sample_grasps
 from .scoring import DEFAULT_PERTURBATIONS, Scores, score
 from .tasks import Task
@@ -112,7 +112,7 @@ def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, st
         time_budget: wall seconds for the whole search (default None: no limit); refinement stops stepping when
             sampling, scoring and its steps have used it (its selection and the final re-scoring follow).
         objective: what to climb: ``"squeeze_work"`` (default) or any of `refinement.OBJECTIVES`; grasps are ranked
-            by the ``q_w`` of `refinement.scoring_options` (over the applied forces' work for the applied objectives,
+            by the ``q_w`` of `refinement.objective_quality` (over the applied forces' work for the applied objectives,
             squeeze-normalised for ``"squeeze_work"``; over the minimal forces' work otherwise).
         finalists: how many of the pool's best join the refined grasps in the final re-scoring (default 8).
         final_perturbations: draws of the final re-scoring (default 400; `FINAL_STREAM`).
@@ -129,11 +129,9 @@ def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, st
                            f"non-negative, got {pool}, {finalists}, {final_perturbations}, {top} and {steps}.")
     if time_budget is not None and not time_budget > 0:
         raise JaxworkError(f"time_budget must be a positive number of seconds, got {time_budget}.")
-    if objective not in OBJECTIVES:
-        raise JaxworkError(f"Unknown objective {objective!r}; choose from {', '.join(OBJECTIVES)}.")
     task = Task.named(task) if isinstance(task, str) else task
     dtype = jnp.float32 if dtype is None else dtype
-    quality_options = scoring_options(objective)
+    quality_options = dict(quality=objective_quality(objective))
     grasps, sample_s = _timed(sample_grasps, obj, pool, seed=seed, friction=friction, dtype=dtype)
     if grasps.width.shape[0] == 0:
         raise JaxworkError(f"No antipodal grasp fits the gripper on {obj.name}.")

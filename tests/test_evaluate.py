@@ -422,13 +422,14 @@ def test_score_dataset_scatters_each_object_groups_scores_back_to_its_rows(score
         assert direct.forces.dtype == direct.total_force.dtype == jnp.float32
         # The variants: q_w over the applied-force work (a jaw presses with at least 20 N), and 1 / E[W_a].
         applied = jaxwork.score(dataset.objects[name], g, "lift", friction=friction, num_perturbations=2, seed=0,
-                                gripper=gripper, progress=False, work_forces="applied")
+                                gripper=gripper, progress=False, quality=jaxwork.QualitySpec(forces="applied"))
         np.testing.assert_allclose(scores["q_w_applied"][k::2], np.asarray(applied.q_w), atol=1e-6)
         np.testing.assert_allclose(scores["applied_work"][k::2], 1 / np.asarray(applied.expected_work, np.float64),
                                    rtol=1e-5)
         assert np.all(np.asarray(applied.work) >= np.asarray(direct.work))
         squeezed = jaxwork.score(dataset.objects[name], g, "lift", friction=friction, num_perturbations=2, seed=0,
-                                 gripper=gripper, progress=False, work_forces="applied", work_normalization="squeeze")
+                                 gripper=gripper, progress=False,
+                                 quality=jaxwork.QualitySpec(forces="applied", normalization="squeeze"))
         np.testing.assert_allclose(scores["q_w_squeeze"][k::2], np.asarray(squeezed.q_w), atol=1e-6)
         harmonic = 2 / np.sum(1 / np.asarray(direct.contact_stiffness, np.float64), axis=1)
         np.testing.assert_allclose(scores["stiffness"][k::2], harmonic, rtol=1e-6)

@@ -73,7 +73,7 @@ def test_jump_gradient_is_the_smoothed_step_derivative():
     std = jnp.asarray([0.002] * 3 + [0.05] * 3, jnp.float64)
     unit = jnp.asarray([1e-3] * 3 + [0.02] * 3, jnp.float64)
     tangents = jax.random.normal(jax.random.key(0), (draws, 6), jnp.float64) * std
-    setup = SimpleNamespace(tangents=tangents, perturbation_std=std, twist_unit=unit)
+    setup = SimpleNamespace(model=SimpleNamespace(tangents=tangents), perturbation_std=std, twist_unit=unit)
     config = SimpleNamespace(pose_reduction="min", temperature=0.01)
     step = (tangents[:, 0] > 0).astype(jnp.float64)
     shortfall = jnp.stack([0.1 * jnp.ones(draws), step], axis=1)  # (K, T): pose 1 is the worse, on average
@@ -179,34 +179,41 @@ def test_results_with_different_timings_combine_as_pytrees():
 @pytest.mark.slow
 @pytest.mark.parametrize("objective", ["work", "exact_work"])
 def test_flat_solve_keeps_each_grasp_perturbation_and_task_pose_apart(cup, sampled, objective):
-    """The objective solves (grasps × perturbations × task poses) as one flat batch: each result must be the
-    one problem of its grasp, perturbation and pose, solved alone."""
+    """The objective runs the pipeline's chain on (grasps × perturbations × task poses) as one flat batch: each
+    result must be the one problem of its grasp, perturbation and pose, solved alone."""
+    from jaxwork import pipeline
+    from jaxwork.batching import solve_flat
     from jaxwork.solver import grasp_problem, solve_min_force, solve_min_work
 
     grasps = jax.tree.map(lambda x: jnp.asarray(x[:2], jnp.float64), sampled)
-    refinement = jw.refinement
     problem = jw.refinement_problem(cup, "lift-rotate", dtype=jnp.float64, num_perturbations=2, objective=objective,
                                     translation_std=4e-3, rotation_std=0.1, epsilon=1e-3, acquisition_force=5.0)
-    setup, config = problem.setup, problem.config
-    assert setup.disturbances.shape[0] == 3  # distinct poses, so a mixed-up axis shows
-    deltas = jnp.zeros((2, 6), jnp.float64)
-    patches, surfaces, compliance = jax.vmap(
-        lambda d, g: refinement.perturbed_contacts(d, g, setup, config))(deltas, grasps)
-    result = jax.jit(lambda p, s, c: refinement.solve_all(p, s, c, setup, config))(patches, surfaces, compliance)
-    assert result.total_force.shape == (2, 2, 3)
+    model = problem.setup.model
+    assert model.disturbances.shape[0] == 3  # distinct poses, so a mixed-up axis shows
+
+    @jax.jit
+    def chain(grasps):
+        contacts = pipeline.contacts(model, pipeline.perturbed(grasps, model.tangents))
+        compliance = pipeline.problem_compliance(model, contacts) if model.quality.exact else None
+        result = solve_flat(pipeline.problems(model, contacts), compliance, model.epsilon, model.solver_options)
+        return contacts, jax.tree.map(lambda x: x.reshape((2, 2, 3) + x.shape[1:]), result)
+
+    contacts, result = chain(grasps)
+    patches, surfaces, compliance = jax.tree.map(lambda x: x.reshape((2, 2) + x.shape[1:]),
+                                                 (contacts.patches, contacts.surfaces, contacts.compliance))
 
     @jax.jit
     def alone(patch, surface, c, t):
-        problem = grasp_problem(patch, surface, setup.center_of_mass, t, setup.max_force)
+        problem = grasp_problem(patch, surface, model.center_of_mass, t, model.max_force)
         if objective == "exact_work":
-            return solve_min_work(problem, c, setup.epsilon, config.solver_options)
-        return solve_min_force(problem, config.solver_options)
+            return solve_min_work(problem, c, model.epsilon, model.solver_options)
+        return solve_min_force(problem, model.solver_options)
 
     for i in range(2):
         for k in range(2):
             for t in range(3):
                 pick = jax.tree.map(lambda x, i=i, k=k: x[i, k], (patches, surfaces, compliance))
-                one = alone(*pick, setup.disturbances[t])
+                one = alone(*pick, model.disturbances[t])
                 # A mixed-up axis shows as O(1) differences. A held wrench's answer is exact (the dual method's
                 # polish); an unheld one's is the barrier's, centred to a decrement of 1e-3, where a batch and a
                 # single call round differently.
@@ -230,7 +237,7 @@ def test_applied_work_objective_counts_the_least_force(cup, sampled):
     assert np.all(np.isfinite(values["applied_work"]))
     problem = jw.refinement_problem(cup, "lift", dtype=jnp.float64, num_perturbations=2)
     stiffness = np.asarray(cup.stiffness.stiffness)
-    least = 2 * 20.0 * (20.0 / stiffness.max() + 1e-4) / float(problem.setup.max_work)  # the stiffest spot's
+    least = 2 * 20.0 * (20.0 / stiffness.max() + 1e-4) / float(problem.setup.model.norm.max_work)  # the stiffest spot's
     assert np.all(values["work"] - values["applied_work"] >= 0.9 * least)
 
 

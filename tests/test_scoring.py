@@ -49,7 +49,7 @@ def test_box_held_at_its_centre_needs_mg_over_mu(dtype):
     # The applied-force work: each jaw presses with at least the gripper's least force (20 N here, far above
     # m g / 2μ), the same solves otherwise.
     applied = jw.score(box, box_grasps(box, dtype), "lift", num_perturbations=0, friction=0.5, chunk_size=8,
-                       progress=False, work_forces="applied")
+                       progress=False, quality=jw.QualitySpec(forces="applied"))
     np.testing.assert_array_equal(applied.forces, s.forces)
     assert np.all(forces < 20.0)
     W_a = np.sum(20.0 * (20.0 / stiffness + 1e-4), axis=1)
@@ -59,14 +59,15 @@ def test_box_held_at_its_centre_needs_mg_over_mu(dtype):
     # The squeeze normalisation: the pads' centres of pressure lie on the faces 41 mm apart, so the jaws press
     # away δ = Σ_j (20 / s_j + ε) / 0.041 of the width, and q_w = exp(−δ / δ_0).
     squeezed = jw.score(box, box_grasps(box, dtype), "lift", num_perturbations=0, friction=0.5, chunk_size=8,
-                        progress=False, work_forces="applied", work_normalization="squeeze")
+                        progress=False, quality=jw.QualitySpec(forces="applied", normalization="squeeze"))
     delta = np.sum(20.0 / stiffness + 1e-4, axis=1) / 0.041
     np.testing.assert_allclose(np.asarray(squeezed.squeeze, np.float64)[:, 0, 0], delta, rtol=1e-4)
     np.testing.assert_allclose(squeezed.q_w, np.exp(-delta / SQUEEZE_SCALE), rtol=1e-4)
     assert squeezed.q_w.dtype == dtype
 
 
-@pytest.mark.parametrize("normalization", [dict(), dict(work_forces="applied", work_normalization="squeeze")])
+@pytest.mark.parametrize("normalization", [dict(), dict(quality=jw.QualitySpec(forces="applied",
+                                                                               normalization="squeeze"))])
 def test_a_grasp_that_misses_scores_zero_without_nan(cup, cup_grasps, normalization):
     grasps = cup_grasps
     far = jw.Grasp.from_axis(jnp.array([1.0, 1.0, 1.0]), jnp.array([1.0, 0.0, 0.0]))
@@ -132,10 +133,10 @@ def test_nominal_only_and_bad_input(cup, cup_grasps):
         jw.score(cup, jax.tree.map(lambda x: x[:0], grasps), "lift")
     with pytest.raises(JaxworkError, match="NaN"):
         jw.score(cup, jw.Grasp(grasps.T_object_gripper, grasps.width.at[0].set(jnp.nan)), "lift")
-    with pytest.raises(JaxworkError, match="work_forces"):
-        jw.score(cup, grasps, "lift", work_forces="planned")
-    with pytest.raises(JaxworkError, match="work_normalization"):
-        jw.score(cup, grasps, "lift", work_normalization="relative")
+    with pytest.raises(JaxworkError, match="work forces"):
+        jw.score(cup, grasps, "lift", quality=jw.QualitySpec(forces="planned"))
+    with pytest.raises(JaxworkError, match="work normalisation"):
+        jw.score(cup, grasps, "lift", quality=jw.QualitySpec(normalization="relative"))
 
 
 @pytest.mark.parametrize("suffix", [".json", ".csv", ".npz"])

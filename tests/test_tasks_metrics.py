@@ -6,9 +6,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import assert_one_sentence
 
 from jaxwork.errors import JaxworkError
-from jaxwork.metrics import Normalization, grasp_qualities, squeeze_fraction, work
+from jaxwork.metrics import Normalization, QualitySpec, grasp_qualities, squeeze_fraction, work
 from jaxwork.tasks import GRAVITY, Task
 
 
@@ -108,14 +109,30 @@ def test_squeeze_fraction_is_the_width_pressed_away():
 
 
 def test_squeeze_normalised_qualities_by_hand():
-    norm = Normalization(10.0, 2.0, 0.1, 1e-4).with_squeeze(0.1)
+    norm = Normalization(10.0, 2.0, 0.1, 1e-4)
+    spec = QualitySpec(forces="applied", normalization="squeeze", squeeze_scale=0.1)
     resisted = jnp.array([[True], [False]])
     squeeze = jnp.array([[0.05], [0.0]])
-    q = jax.jit(lambda r, d: grasp_qualities(jnp.ones((2, 1)), jnp.ones((2, 1)), r, norm, d))(resisted, squeeze)
+    q = jax.jit(lambda r, d: grasp_qualities(jnp.ones((2, 1)), jnp.ones((2, 1)), r, norm, d, spec))(resisted, squeeze)
     assert float(q.q_w) == pytest.approx(np.exp(-0.5) / 2)
     assert float(q.q_r) == 0.5
     with pytest.raises(JaxworkError, match="squeeze scale"):
-        norm.with_squeeze(0.0)
+        QualitySpec(normalization="squeeze", squeeze_scale=0.0)
+
+
+def test_quality_spec_names_and_bad_choices():
+    """Every named variant is its own spec and names itself; a bad choice is one sentence."""
+    from jaxwork.metrics import QUALITY_VARIANTS
+
+    assert {spec.name for spec in QUALITY_VARIANTS.values()} == set(QUALITY_VARIANTS)
+    assert QualitySpec() == QUALITY_VARIANTS["q_w"] and hash(QualitySpec()) == hash(QUALITY_VARIANTS["q_w"])
+    assert QualitySpec(normalization="squeeze").name == "q_w_minimal_squeeze"
+    assert QualitySpec(forces="applied", normalization="squeeze", squeeze_scale=0.2).name == "q_w_applied_squeeze_0.2"
+    for bad, word in ((dict(forces="planned"), "planned"), (dict(normalization="relative"), "relative"),
+                      (dict(forces="applied", exact=True), "exact")):
+        with pytest.raises(JaxworkError) as error:
+            QualitySpec(**bad)
+        assert_one_sentence(error, word)
 
 
 @pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
