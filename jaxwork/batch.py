@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ._io import atomic_open
 from .errors import JaxworkError
+from .io import atomic_open
 
 MANIFEST_COLUMNS = ("mesh", "name", "stiffness", "mass", "friction", "tasks", "grasps", "perturbations", "seed")
 """Columns a manifest may have (others are an error, so that a misspelt one is not silently ignored)."""
@@ -56,7 +56,7 @@ class ObjectJob:
     mass: float
     friction: float
     tasks: tuple[str, ...]
-    grasps: int | str  # a count to sample, or a grasps file (`cli.read_grasps`)
+    grasps: int | str  # a count to sample, or a grasps file (`io.read_grasps`)
     perturbations: int
     seed: int
     row: int  # the manifest row (1-based), for messages
@@ -242,7 +242,7 @@ def score_object(job: ObjectJob, out_dir, *, dtype: str = "float32", progress: b
     import pyarrow.parquet as pq
 
     from . import objects
-    from .cli import read_grasps
+    from .io import read_grasps
     from .sampling import sample_grasps
     from .scoring import score_tasks
     from .tasks import Task

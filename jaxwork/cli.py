@@ -28,15 +28,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 
 import numpy as np
 
-from ._io import atomic_open
 from .arguments import OneLineParser, non_negative_int, output_path, positive
 from .errors import JaxworkError
+from .io import atomic_open, read_grasps
 from .metrics import WORK_FORCES, WORK_NORMALIZATIONS
 from .refinement import OBJECTIVES
 from .runtime import synchronous_cpu_dispatch, use_compilation_cache, use_cpu_cores
@@ -206,63 +205,6 @@ def _sampled(obj, num, friction, seed):
     if grasps.width.shape[0] == 0:
         raise JaxworkError(f"No antipodal grasp fits the gripper on {obj.name}.")
     return grasps
-
-
-def read_grasps(path):
-    """Grasps from a file: the table `Scores.save` writes (.json or .csv: columns ``pose_qw … pose_z`` and
-    ``width``), or .npz with ``poses (n, 4, 4)`` and ``widths (n,)``. Returns a float32 `Grasp` ``(n,)``."""
-    import csv
-
-    import jax.numpy as jnp
-    import jaxlie
-
-    from .gripper import Grasp
-
-    columns = ("pose_qw", "pose_qx", "pose_qy", "pose_qz", "pose_x", "pose_y", "pose_z", "width")
-    suffix = os.path.splitext(path)[1].lower()
-    if not os.path.isfile(path):
-        raise JaxworkError(f"Grasp file {path} does not exist.")
-    try:
-        if suffix == ".npz":
-            with np.load(path) as data:
-                if "poses" not in data or "widths" not in data:
-                    raise JaxworkError(f"Grasp file {path} must hold the arrays poses (n, 4, 4) and widths (n,).")
-                poses, widths = np.asarray(data["poses"], np.float64), np.asarray(data["widths"], np.float64)
-            if poses.ndim != 3 or poses.shape[1:] != (4, 4) or widths.shape != (len(poses),):
-                raise JaxworkError(f"Grasp file {path} must hold poses (n, 4, 4) and widths (n,), got "
-                                   f"{poses.shape} and {widths.shape}.")
-            params = None
-        elif suffix in (".json", ".csv"):
-            with open(path, newline="") as f:
-                if suffix == ".json":
-                    data = json.load(f)
-                    rows = data.get("grasps", []) if isinstance(data, dict) else data
-                else:
-                    rows = list(csv.DictReader(f))
-            if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
-                raise JaxworkError(f"Grasp file {path} must list one record per grasp.")
-            missing = [c for c in columns if rows and c not in rows[0]]
-            if missing:
-                raise JaxworkError(f"Grasp file {path} lacks the column(s) {', '.join(missing)}.")
-            table = np.array([[float(r[c]) for c in columns] for r in rows], np.float64).reshape(-1, 8)
-            params, widths = table[:, :7], table[:, 7]
-        else:
-            raise JaxworkError(f"Grasp file {path} must end in .json, .csv or .npz.")
-    except (OSError, ValueError, KeyError, json.JSONDecodeError) as e:
-        raise JaxworkError(f"Grasp file {path} could not be read ({type(e).__name__}).") from None
-    if len(widths) == 0:
-        raise JaxworkError(f"Grasp file {path} holds no grasps.")
-    if not (np.all(np.isfinite(widths)) and (params is None or np.all(np.isfinite(params)))
-            and (params is not None or np.all(np.isfinite(poses)))):
-        raise JaxworkError(f"Grasp file {path} holds NaN or inf.")
-    if np.any(widths <= 0):
-        raise JaxworkError(f"Grasp file {path} holds a non-positive width.")
-    if params is None:
-        pose = jaxlie.SE3.from_matrix(jnp.asarray(poses, jnp.float32))
-    else:
-        params[:, :4] /= np.linalg.norm(params[:, :4], axis=1, keepdims=True).clip(1e-12)
-        pose = jaxlie.SE3(jnp.asarray(params, jnp.float32))
-    return Grasp(pose, jnp.asarray(widths, jnp.float32))
 
 
 def _print_best(scores, label: str, count: int = 10) -> None:

@@ -21,7 +21,6 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from ._io import atomic_open
 from ._numerics import safe_norm
 from .arguments import output_path
 from .batching import (
@@ -40,6 +39,7 @@ from .contact import baked_geometry, grasp_hits, grasp_patches
 from .errors import JaxworkError
 from .friction import sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper, sample_perturbations
+from .io import atomic_open
 from .limit_surface import batch_limit_surfaces
 from .metrics import (
     ACQUISITION_FORCE,

@@ -30,9 +30,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._io import atomic_open
 from ._numerics import safe_div, safe_norm
 from .errors import JaxworkError
+from .io import atomic_open
 
 RIGID_THRESHOLD = 1e9
 """Stiffness (N/m) at or above which a location counts as rigid."""

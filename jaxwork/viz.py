@@ -20,9 +20,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ._io import atomic_open
 from .arguments import checked_int, output_path
 from .errors import JaxworkError
+from .io import atomic_open
 from .stiffness import RIGID_THRESHOLD
 
 if TYPE_CHECKING:  # matplotlib is imported lazily at run time

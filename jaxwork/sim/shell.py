@@ -16,23 +16,7 @@ import dataclasses
 import numpy as np
 
 from ..errors import JaxworkError
-
-
-def check_material(shell, *lengths: str) -> None:
-    """Raise a one-sentence `JaxworkError` unless ``shell``'s material (``wall``, ``young``, ``poisson``, ``mass``,
-    ``friction``, ``fill``, ``fill_level``, ``yield_strain``: the fields of `CupShell` and of every `surface` shell)
-    and the fields ``lengths`` (each a positive length) are in range."""
-    what = type(shell).__name__
-    for field in (*lengths, "wall", "young", "mass", "friction", "yield_strain"):
-        value = getattr(shell, field)
-        if not (np.isfinite(value) and value > 0):
-            raise JaxworkError(f"{what} {field} must be a positive finite number, got {value}.")
-    if not (np.isfinite(shell.fill) and shell.fill >= 0):
-        raise JaxworkError(f"{what} fill must be a non-negative mass (kg), got {shell.fill}.")
-    if not 0 < shell.fill_level <= 1:
-        raise JaxworkError(f"{what} fill_level must lie in (0, 1], got {shell.fill_level}.")
-    if not 0 <= shell.poisson < 0.5:
-        raise JaxworkError(f"{what} poisson must lie in [0, 0.5), got {shell.poisson}.")
+from .material import PET_YOUNG, check_material
 
 
 @dataclasses.dataclass(frozen=True)
@@ -66,7 +50,7 @@ class CupShell:
     radius_rim: float = 0.037
     height: float = 0.11
     wall: float = 0.0005
-    young: float = 2.5e9
+    young: float = PET_YOUNG
     poisson: float = 0.35
     mass: float = 0.1
     friction: float = 0.5
@@ -238,6 +222,3 @@ def procedural_cups() -> dict[str, CupShell]:
         "sim_tall_cup": CupShell("sim_tall_cup", 0.024, 0.031, 0.13, 0.0006, PET_YOUNG, mass=0.12),
     }
 
-
-PET_YOUNG = 2.5e9
-"""Young's modulus of PET (Pa), the usual material of clear plastic cups."""

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import JaxworkError
-from .shell import check_material
+from .material import PET_YOUNG, check_material
 
 MAX_VERTICES = 1500
 """The most mid-surface vertices a shell may have: each is a MuJoCo body with 3 degrees of freedom, and a trial's
@@ -46,7 +46,7 @@ class _Material:
     """The material fields every surface shell shares with `CupShell` (SI units; see `CupShell` for each)."""
 
     wall: float = 0.0007
-    young: float = 2.5e9
+    young: float = PET_YOUNG
     poisson: float = 0.35
     mass: float = 0.1
     friction: float = 0.5
