@@ -31,16 +31,16 @@ from pathlib import Path
 import numpy as np
 
 from .errors import JaxworkError
+from .friction import DEFAULT_FRICTION
 from .io import atomic_open
+from .tasks import TASK_NAMES
 
 MANIFEST_COLUMNS = ("mesh", "name", "stiffness", "mass", "friction", "tasks", "grasps", "perturbations", "seed")
 """Columns a manifest may have (others are an error, so that a misspelt one is not silently ignored)."""
 
-DEFAULTS = dict(mass=0.2, friction=0.5, tasks=("lift",), grasps=100, perturbations=20, seed=0)
-"""A manifest's defaults, as the ``score`` command's: 0.2 kg, friction 0.5, lifting, 100 sampled grasps,
-K = 20 perturbations, seed 0 (and a uniform 2000 N/m stiffness map when none is given)."""
-
-TASK_NAMES = ("lift", "lift-rotate")
+DEFAULTS = dict(mass=0.2, friction=DEFAULT_FRICTION, tasks=("lift",), grasps=100, perturbations=20, seed=0)
+"""A manifest's defaults, as the ``score`` command's: 0.2 kg, friction `friction.DEFAULT_FRICTION`, lifting,
+100 sampled grasps, K = 20 perturbations, seed 0 (and a uniform 2000 N/m stiffness map when none is given)."""
 
 FORMAT = 1
 """The layout of an object's file; a change makes earlier files count as other settings."""

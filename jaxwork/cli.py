@@ -35,10 +35,12 @@ import numpy as np
 
 from .arguments import OneLineParser, non_negative_int, output_path, positive
 from .errors import JaxworkError
+from .friction import DEFAULT_FRICTION
 from .io import atomic_open, read_grasps
 from .metrics import WORK_FORCES, WORK_NORMALIZATIONS
 from .refinement import OBJECTIVES
 from .runtime import synchronous_cpu_dispatch, use_compilation_cache, use_cpu_cores
+from .tasks import TASK_NAMES
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -49,7 +51,8 @@ def _parser() -> argparse.ArgumentParser:
     patches.add_argument("--stiffness", help="stiffness map (.json as in the paper's data, or measurement .csv)")
     patches.add_argument("--mass", type=positive(float), help="object mass in kg (default 0.2 for a mesh file)")
     patches.add_argument("--grasps", type=positive(int), default=5, help="antipodal grasps to sample (default 5)")
-    patches.add_argument("--friction", type=positive(float), default=0.5, help="friction coefficient (0.5)")
+    patches.add_argument("--friction", type=positive(float), default=DEFAULT_FRICTION,
+                         help=f"friction coefficient ({DEFAULT_FRICTION:g})")
     patches.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
     patches.add_argument("--out", help="also write the results as JSON to this file")
 
@@ -61,7 +64,8 @@ def _parser() -> argparse.ArgumentParser:
 
     score = commands.add_parser("score", help="score grasps on a mesh for a task")
     _add_object_and_grasps(score, default_grasps=100)
-    score.add_argument("--friction", type=positive(float), default=0.5, help="friction coefficient (0.5)")
+    score.add_argument("--friction", type=positive(float), default=DEFAULT_FRICTION,
+                         help=f"friction coefficient ({DEFAULT_FRICTION:g})")
     score.add_argument("--perturbations", type=non_negative_int, default=20, help="pose perturbations K (20)")
     score.add_argument("--seed", type=int, default=0, help="sampling and perturbation seed (default 0)")
     score.add_argument("--work-forces", choices=WORK_FORCES, default="minimal",
@@ -94,7 +98,8 @@ def _parser() -> argparse.ArgumentParser:
                         help="what to minimise under the slack penalty (default squeeze_work: the work of the forces "
                              "the jaws apply, at least the gripper's least force, over the squeeze fraction of the "
                              "width; applied_work: that work over W_max; work: the paper's q_w)")
-    refine.add_argument("--friction", type=positive(float), default=0.5, help="friction coefficient (0.5)")
+    refine.add_argument("--friction", type=positive(float), default=DEFAULT_FRICTION,
+                         help=f"friction coefficient ({DEFAULT_FRICTION:g})")
     refine.add_argument("--perturbations", type=positive(int), default=20, help="pose perturbations K (20)")
     refine.add_argument("--seed", type=int, default=0, help="sampling and perturbation seed (default 0)")
     refine.add_argument("--out", help="write the refined grasps' re-scored table (.json, .csv or .npz); it "
@@ -117,7 +122,7 @@ def _add_object_and_grasps(parser, default_grasps: int):
     parser.add_argument("--stiffness", help="stiffness map (.json as in the paper's data, or measurement .csv); "
                                             "default: uniform 2000 N/m")
     parser.add_argument("--mass", type=positive(float), default=0.2, help="object mass in kg (default 0.2)")
-    parser.add_argument("--task", choices=("lift", "lift-rotate"), default="lift", help="task (default lift)")
+    parser.add_argument("--task", choices=TASK_NAMES, default="lift", help="task (default lift)")
     which = parser.add_mutually_exclusive_group()
     which.add_argument("--grasps", type=positive(int), default=default_grasps,
                        help=f"antipodal grasps to sample ({default_grasps})")
@@ -242,7 +247,7 @@ def demo_command(args) -> int:
         output_path(args.figure, (".png",), "figure")
     start = time.perf_counter()
     cup = objects.cup()
-    grasps = _sampled(cup, args.grasps, 0.5, args.seed)
+    grasps = _sampled(cup, args.grasps, DEFAULT_FRICTION, args.seed)
     print(f"{cup.name}: {len(cup.mesh.faces)} faces, mass {cup.mass:g} kg; {grasps.width.shape[0]} antipodal grasps "
           f"x {args.perturbations} perturbations, tasks lift and lift-rotate (3 poses)")
     results = score_tasks(cup, grasps, [Task.lift(), Task.lift_and_rotate()], num_perturbations=args.perturbations,

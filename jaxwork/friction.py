@@ -23,6 +23,11 @@ import numpy as np
 from ._numerics import compact_positions, eps
 from .contact import ContactPatch
 
+DEFAULT_FRICTION = 0.5
+"""The Coulomb friction coefficient ``μ`` between the gripper's pads and the object when none is given: the
+default of every function, command and manifest that takes a ``friction``, and of the simulator's shells. It
+stands for rubber-like pads on a plastic wall, the usual value in grasp analysis (not a measured one)."""
+
 MIN_PATCH_LENGTH = 1e-4  # m; keeps the torque scale positive for single-point patches
 
 
@@ -123,7 +128,8 @@ def patch_length(patch: ContactPatch) -> jax.Array:
     return jnp.sqrt(jnp.sum(patch.weights * jnp.sum(arm**2, axis=-1), axis=-1) + MIN_PATCH_LENGTH**2)
 
 
-def friction_wrenches(patch: ContactPatch, twists: ScrewTwists, friction: float | jax.Array = 0.5) -> jax.Array:
+def friction_wrenches(patch: ContactPatch, twists: ScrewTwists,
+                      friction: float | jax.Array = DEFAULT_FRICTION) -> jax.Array:
     """Friction wrenches ``(T, 6)`` of one patch (unit normal force), scaled: ``(force, torque / L)``.
 
     Torques are about the pressure centre; multiply the last three entries by `patch_length` for N·m.
@@ -158,7 +164,7 @@ SAMPLE_BUDGETS = (16, 32, 48, 64)
 GROUP_SIZE = 128  # patches per group in `batch_friction_wrenches`
 
 
-def batch_friction_wrenches(patches: ContactPatch, twists: ScrewTwists, friction: float | jax.Array = 0.5,
+def batch_friction_wrenches(patches: ContactPatch, twists: ScrewTwists, friction: float | jax.Array = DEFAULT_FRICTION,
                             group_size: int = GROUP_SIZE) -> jax.Array:
     """`friction_wrenches` of a flat batch of patches ``(N,)``, ``(N, T, 6)``: the same values and gradients,
     at the cost of the samples in contact rather than all ``P``.

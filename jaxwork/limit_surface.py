@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._numerics import eps, jacobi_eigh, safe_div, spd_solve
+from .friction import DEFAULT_FRICTION
 
 NULL_SEMI_AXIS = {"float32": 1e-3, "float64": 1e-3}  # unspanned directions' semi-axis, relative to the largest
 
@@ -167,7 +168,7 @@ def linearize(surface: LimitSurface, directions: jax.Array) -> tuple[jax.Array, 
     return points, normals
 
 
-def patch_limit_surface(patch, twists, friction: float | jax.Array = 0.5) -> LimitSurface:
+def patch_limit_surface(patch, twists, friction: float | jax.Array = DEFAULT_FRICTION) -> LimitSurface:
     """Friction wrenches of one patch for ``twists`` and the ellipsoid fitted to them (unit normal force).
 
     ``patch`` is a single `contact.ContactPatch` (no batch axes); ``vmap`` over jaws and grasps.
@@ -178,7 +179,7 @@ def patch_limit_surface(patch, twists, friction: float | jax.Array = 0.5) -> Lim
     return fit_limit_surface(wrenches, patch_length(patch), patch.center_of_pressure, patch.touches)
 
 
-def grasp_limit_surfaces(geometry, gripper, grasp, twists, friction: float | jax.Array = 0.5, hits=None):
+def grasp_limit_surfaces(geometry, gripper, grasp, twists, friction: float | jax.Array = DEFAULT_FRICTION, hits=None):
     """Both jaws' REACH patches and fitted limit surfaces for one grasp: ``(ContactPatch, LimitSurface)``,
     each with a leading jaw axis of 2; ``hits`` as for `contact.grasp_patches`. ``vmap`` over grasps."""
     from .contact import grasp_patches
@@ -187,7 +188,7 @@ def grasp_limit_surfaces(geometry, gripper, grasp, twists, friction: float | jax
     return patches, jax.vmap(lambda p: patch_limit_surface(p, twists, friction))(patches)
 
 
-def batch_limit_surfaces(patches, twists, friction: float | jax.Array = 0.5) -> LimitSurface:
+def batch_limit_surfaces(patches, twists, friction: float | jax.Array = DEFAULT_FRICTION) -> LimitSurface:
     """`patch_limit_surface` of every patch of a batch (``contact.ContactPatch`` with any leading axes, e.g.
     ``(n, 2)``), with the friction wrenches of `friction.batch_friction_wrenches`: the same surfaces, at the
     cost of the samples in contact. For a whole batch under ``jit``; under ``vmap`` use `patch_limit_surface`."""

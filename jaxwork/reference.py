@@ -31,6 +31,7 @@ import numpy as np
 import trimesh
 from scipy.optimize import linprog
 
+from .friction import DEFAULT_FRICTION
 from .gripper import JAW_SIDES, ParallelJawGripper
 
 INSIDE_REACH = 0.01  # m, as in contact.py: how far behind each pad a surface is looked for
@@ -186,7 +187,7 @@ def reference_patch_length(points: np.ndarray, weights: np.ndarray) -> float:
     return float(np.sqrt(weights @ np.sum((points - c) ** 2, axis=1) + MIN_PATCH_LENGTH**2))
 
 
-def reference_friction_wrenches(points, normals, weights, directions, offsets, pitch_angles, mu=0.5,
+def reference_friction_wrenches(points, normals, weights, directions, offsets, pitch_angles, mu=DEFAULT_FRICTION,
                                 loop_points: bool = False) -> tuple[np.ndarray, float]:
     """Friction wrenches of one patch for ``T`` screw twists, unit normal force, scaled torques.
 
@@ -305,7 +306,7 @@ def _twist_arrays(twists):
 
 
 def reference_grasp(mesh: trimesh.Trimesh, gripper: ParallelJawGripper, T_object_gripper: np.ndarray,
-                    width: float, twists, mu: float = 0.5) -> ReferenceGrasp:
+                    width: float, twists, mu: float = DEFAULT_FRICTION) -> ReferenceGrasp:
     """Patches, friction wrenches and limit surfaces of both jaws of one grasp.
 
     ``twists``: ``(directions (T, 3), offsets (T, 3), pitch_angles (T,))`` as numpy arrays, or anything with
@@ -566,7 +567,7 @@ class ReferenceScores:
 
 
 def reference_score(obj, poses, widths, tangents, disturbances, gripper: ParallelJawGripper,
-                    friction: float = 0.5, twists=None, directions=None, epsilon: float = 1e-4,
+                    friction: float = DEFAULT_FRICTION, twists=None, directions=None, epsilon: float = 1e-4,
                     acquisition_force: float = 20.0, progress: bool = False) -> ReferenceScores:
     """The whole scoring pipeline by the slow exact references, one perturbed grasp and one task pose at a time.
 

@@ -24,7 +24,7 @@ from scipy.spatial.transform import Rotation
 from .batching import map_in_chunks, problem_batch
 from .contact import INSIDE_REACH, baked_geometry
 from .errors import JaxworkError
-from .friction import sample_screw_twists
+from .friction import DEFAULT_FRICTION, sample_screw_twists
 from .gripper import JAW_SIDES, Grasp, ParallelJawGripper
 from .limit_surface import grasp_limit_surfaces
 from .runtime import CPU_COMPILER_OPTIONS
@@ -225,7 +225,7 @@ def _check_grasps(mesh, gripper, poses, widths, checks, cascade):
 
 
 def sample_antipodal_grasps(mesh: trimesh.Trimesh, num: int, gripper: ParallelJawGripper | None = None,
-                            friction: float = 0.5, seed: int = 0, max_attempts_factor: int = 20,
+                            friction: float = DEFAULT_FRICTION, seed: int = 0, max_attempts_factor: int = 20,
                             clearance: float = 0.005, checks: CollisionChecks | None = DEFAULT_CHECKS,
                             approach_tries: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Up to ``num`` antipodal parallel-jaw grasps on ``mesh`` (host side, deterministic in ``seed``).
@@ -328,8 +328,8 @@ def sample_antipodal_grasps(mesh: trimesh.Trimesh, num: int, gripper: ParallelJa
     return poses, widths, np.stack([p1, p2], axis=1)
 
 
-def sample_grasps(obj, num: int, seed: int = 0, gripper: ParallelJawGripper | None = None, friction: float = 0.5,
-                  dtype=jnp.float32) -> Grasp:
+def sample_grasps(obj, num: int, seed: int = 0, gripper: ParallelJawGripper | None = None,
+                  friction: float = DEFAULT_FRICTION, dtype=jnp.float32) -> Grasp:
     """Up to ``num`` collision-checked antipodal grasps on ``obj`` (an `objects.ObjectModel`), as one batched
     `gripper.Grasp`: `sample_antipodal_grasps` on ``obj.mesh`` with the default `CollisionChecks`.
 
@@ -403,8 +403,8 @@ def _limit_surfaces(geometry, twists, grasps: Grasp, friction, *, gripper: Paral
 
 
 def sample_grasp_problems(obj, num_grasps: int, perturbations: int = 4, gravity_directions=((0.0, 0.0, -1.0),),
-                          gripper: ParallelJawGripper | None = None, friction: float = 0.5, num_twists: int = 128,
-                          seed: int = 0, dtype=jnp.float64, chunk: int = 1000) -> GraspProblem:
+                          gripper: ParallelJawGripper | None = None, friction: float = DEFAULT_FRICTION,
+                          num_twists: int = 128, seed: int = 0, dtype=jnp.float64, chunk: int = 1000) -> GraspProblem:
     """Minimal-force problems of perturbed antipodal grasps on ``obj`` (an `objects.ObjectModel`).
 
     `sample_antipodal_grasps` draws up to ``num_grasps`` grasps (``seed``); each gets ``perturbations``

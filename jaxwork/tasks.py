@@ -117,11 +117,18 @@ class Task:
 
     @staticmethod
     def named(name: str) -> Task:
-        """``"lift"`` or ``"lift-rotate"`` (as the command line spells them)."""
-        tasks = {"lift": Task.lift, "lift-rotate": Task.lift_and_rotate}
-        if name not in tasks:
-            raise JaxworkError(f"Unknown task {name!r}; choose one of {', '.join(tasks)}.")
-        return tasks[name]()
+        """The task ``name`` (one of `TASK_NAMES`: ``"lift"`` or ``"lift-rotate"``, as the command line, the
+        manifests and the datasets spell them), with its default poses."""
+        if name not in _NAMED:
+            raise JaxworkError(f"Unknown task {name!r}; choose one of {', '.join(TASK_NAMES)}.")
+        return _NAMED[name]()
+
+
+_NAMED = {"lift": Task.lift, "lift-rotate": Task.lift_and_rotate}
+
+TASK_NAMES = tuple(_NAMED)
+"""The names `Task.named` accepts, in this order (``("lift", "lift-rotate")``): the one tuple of task names that
+the command line, the batch manifests, the datasets and the simulator check against."""
 
 
 def _finite(value, what: str) -> np.ndarray:

@@ -191,7 +191,7 @@ def test_every_fold_is_predicted_by_a_threshold_fitted_on_the_other_folds(monkey
         calls.append((np.asarray(s).copy(), fit(s, y)))
         return calls[-1][1]
 
-    monkeypatch.setattr(evaluate, "best_threshold", spy)
+    monkeypatch.setattr(evaluate.statistics, "best_threshold", spy)
     predicted = evaluate.cross_validated_predictions(scores, labels, folds=5, seed=11)
     fold = evaluate.stratified_folds(labels, 5, seed=11)
     assert len(calls) == 5
@@ -276,7 +276,7 @@ def test_load_dataset_names_the_bad_line(tmp_path, cup, grasps, bad_line, needle
 def test_load_dataset_says_when_the_folder_or_the_default_is_missing(tmp_path, monkeypatch):
     with pytest.raises(JaxworkError, match="does not exist"):
         evaluate.load_dataset(tmp_path / "nowhere")
-    monkeypatch.setattr(evaluate, "DEFAULT_DATASET", tmp_path / "sim_trials")
+    monkeypatch.setattr(evaluate.dataset, "DEFAULT_DATASET", tmp_path / "sim_trials")
     with pytest.raises(JaxworkError, match="default dataset .* does not exist yet"):
         evaluate.load_dataset()
 
@@ -473,7 +473,7 @@ def test_evaluate_command_rejects_bad_options_in_one_line(capsys, monkeypatch, t
     assert exit_.value.code == 2 and "at least 2" in capsys.readouterr().err
     assert evaluate.main([str(tmp_path), "--roc", str(tmp_path / "roc.svg")]) == 2
     assert "must end in .png" in capsys.readouterr().err
-    monkeypatch.setattr(evaluate, "DEFAULT_DATASET", tmp_path / "sim_trials")
+    monkeypatch.setattr(evaluate.dataset, "DEFAULT_DATASET", tmp_path / "sim_trials")
     assert evaluate.main([]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "default dataset" in err[0]

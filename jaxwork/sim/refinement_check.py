@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import JaxworkError
+from ..tasks import TASK_NAMES
 from . import runner
-from .trials import TASKS
 
 VARIANTS = ("start", "refined")
 
@@ -39,7 +39,7 @@ def _copy_object(source: Path, folder: Path, name: str) -> None:
             shutil.copyfile(path, objects / path.name)
 
 
-def plan_refinement_check(folder, source, names, *, grasps: int = 16, repeats: int = 5, tasks=TASKS,
+def plan_refinement_check(folder, source, names, *, grasps: int = 16, repeats: int = 5, tasks=TASK_NAMES,
                           steps: int = 30, squeeze_force: float = 20.0, seed: int = 0,
                           progress: bool = True) -> int:
     """Plan the trials of ``grasps`` starting grasps per object of ``source`` (a dataset folder) and their
@@ -55,9 +55,9 @@ def plan_refinement_check(folder, source, names, *, grasps: int = 16, repeats: i
     folder, source = Path(folder), Path(source)
     if grasps < 1 or repeats < 1:
         raise JaxworkError(f"grasps and repeats must be at least 1, got {grasps} and {repeats}.")
-    unknown = [t for t in tasks if t not in TASKS]
+    unknown = [t for t in tasks if t not in TASK_NAMES]
     if unknown:
-        raise JaxworkError(f"Unknown tasks {unknown}; choose from {', '.join(TASKS)}.")
+        raise JaxworkError(f"Unknown tasks {unknown}; choose from {', '.join(TASK_NAMES)}.")
     gripper = ParallelJawGripper()
     noise = np.random.default_rng(seed)
     rows = []

@@ -23,6 +23,7 @@ import numpy as np
 
 from ..errors import JaxworkError
 from ..stiffness import write_stiffness_json
+from ..tasks import TASK_NAMES
 from .shell import CupShell, shell_from_dict
 from .trials import START_OVERLAP
 
@@ -226,7 +227,7 @@ def plan_grasps(shell, count: int, seed: int, gripper=None) -> list[tuple[np.nda
     return chosen
 
 
-def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=("lift", "lift-rotate"),
+def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=TASK_NAMES,
                 squeeze_force: float = 20.0, repeats: int = 2, translation_std: float | None = None,
                 rotation_std: float | None = None, seed: int = 0, arms=("floor",), append: bool = False,
                 redraw_overlaps: bool = False) -> int:

@@ -16,6 +16,7 @@ import dataclasses
 import numpy as np
 
 from ..errors import JaxworkError
+from ..friction import DEFAULT_FRICTION
 from .material import PET_YOUNG, check_material
 
 
@@ -53,7 +54,7 @@ class CupShell:
     young: float = PET_YOUNG
     poisson: float = 0.35
     mass: float = 0.1
-    friction: float = 0.5
+    friction: float = DEFAULT_FRICTION
     sections: int = 20
     rings: int = 12
     fill: float = 0.0

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import JaxworkError
+from ..friction import DEFAULT_FRICTION
 from .material import PET_YOUNG, check_material
 
 MAX_VERTICES = 1500
@@ -49,7 +50,7 @@ class _Material:
     young: float = PET_YOUNG
     poisson: float = 0.35
     mass: float = 0.1
-    friction: float = 0.5
+    friction: float = DEFAULT_FRICTION
     fill: float = 0.0
     fill_level: float = 0.9
     yield_strain: float = 0.04

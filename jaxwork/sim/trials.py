@@ -36,6 +36,7 @@ import time
 import numpy as np
 
 from ..errors import JaxworkError
+from ..tasks import TASK_NAMES
 from . import scene as scene_module
 from .acquisition import squeeze
 from .scene import Scene
@@ -48,7 +49,6 @@ RELEASE_TIME = 0.2  # s: long enough for a crushed wall to spring back (it takes
 OPEN_FORCE = 5.0  # N: opening the jaws
 START_OVERLAP = 1e-4  # m: a pad overlapping the wall this deep with the jaws open starts inside it
 LIFT_HEIGHT = 0.05  # m
-TASKS = ("lift", "lift-rotate")
 
 
 def _smooth(u: float) -> float:
@@ -98,8 +98,8 @@ def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: st
     wall before closing), ``healthy`` (no NaN or runaway), ``sim_time``, ``wall_s``, ``solver_warnings``
     (MuJoCo warnings raised, e.g. an ill-conditioned solve on a crushed wall).
     """
-    if task not in TASKS:
-        raise JaxworkError(f"Unknown task {task!r}; choose one of {', '.join(TASKS)}.")
+    if task not in TASK_NAMES:
+        raise JaxworkError(f"Unknown task {task!r}; choose one of {', '.join(TASK_NAMES)}.")
     started = time.perf_counter()
     warnings_before = len(scene_module.WARNINGS)
     T0 = np.asarray(T_object_gripper, dtype=float)

@@ -1,0 +1,7 @@
+"""``python -m jaxwork.evaluate``: see `jaxwork.evaluate.cli`."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())
