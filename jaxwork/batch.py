@@ -243,7 +243,7 @@ def score_object(job: ObjectJob, out_dir, *, dtype: str = "float32", progress: b
 
     from . import objects
     from .io import read_grasps
-    from .sampling import sample_grasps
+    from .sampling import no_grasp_fits, sample_grasps
     from .scoring import score_tasks
     from .tasks import Task
 
@@ -257,7 +257,7 @@ def score_object(job: ObjectJob, out_dir, *, dtype: str = "float32", progress: b
         else:
             grasps = sample_grasps(obj, job.grasps, seed=job.seed, friction=job.friction)
             if grasps.width.shape[0] == 0:
-                raise JaxworkError(f"No antipodal grasp fits the gripper on {job.name}.")
+                raise no_grasp_fits(job.name)
         tasks = [Task.named(t) for t in job.tasks]
         results = score_tasks(obj, grasps, tasks, friction=job.friction, num_perturbations=job.perturbations,
                               seed=job.seed, dtype=jnp.dtype(dtype), progress=progress)

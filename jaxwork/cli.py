@@ -146,7 +146,7 @@ def patches_command(args) -> int:
     from .friction import sample_screw_twists
     from .gripper import Grasp, ParallelJawGripper
     from .limit_surface import grasp_limit_surfaces
-    from .sampling import sample_antipodal_grasps
+    from .sampling import no_grasp_fits, sample_antipodal_grasps
 
     if args.mesh is None:
         obj = objects.cup() if args.mass is None else objects.cup(mass=args.mass)
@@ -159,7 +159,7 @@ def patches_command(args) -> int:
     poses, widths, _ = sample_antipodal_grasps(obj.mesh, args.grasps, gripper, friction=args.friction,
                                                seed=args.seed)
     if len(poses) == 0:
-        raise JaxworkError(f"No antipodal grasp fits the gripper on {obj.name}.")
+        raise no_grasp_fits(obj.name)
     grasps = Grasp(jaxlie.SE3.from_matrix(jnp.asarray(poses, jnp.float32)), jnp.asarray(widths, jnp.float32))
     twists = sample_screw_twists(128)
     chain = jax.jit(jax.vmap(lambda g: grasp_limit_surfaces(geometry, gripper, g, twists, args.friction)))
@@ -204,11 +204,11 @@ def patches_command(args) -> int:
 
 
 def _sampled(obj, num, friction, seed):
-    from .sampling import sample_grasps
+    from .sampling import no_grasp_fits, sample_grasps
 
     grasps = sample_grasps(obj, num, seed=seed, friction=friction)
     if grasps.width.shape[0] == 0:
-        raise JaxworkError(f"No antipodal grasp fits the gripper on {obj.name}.")
+        raise no_grasp_fits(obj.name)
     return grasps
 
 

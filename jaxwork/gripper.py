@@ -143,7 +143,18 @@ class Grasp:
         return Grasp(jaxlie.SE3(moved.wxyz_xyz.astype(self.width.dtype)), self.width)
 
 
-def sample_perturbations(key, num, translation_std=0.002, rotation_std=0.05, dtype=jnp.float32) -> jax.Array:
+DEFAULT_PERTURBATIONS = 20
+"""``K``, as in the paper ("Simulation results": "20 perturbations of grasp poses for each object pose of the task")."""
+
+TRANSLATION_STD = 0.002
+"""Perturbation spread (m per gripper axis, Gaussian): 2 mm, about the repeatability of arm and camera."""
+
+ROTATION_STD = 0.05
+"""Perturbation spread (rad per gripper axis, Gaussian): ~3°."""
+
+
+def sample_perturbations(key, num, translation_std=TRANSLATION_STD, rotation_std=ROTATION_STD,
+                         dtype=jnp.float32) -> jax.Array:
     """``num`` gripper-frame tangent perturbations ``(num, 6)``: Gaussian, ``translation_std`` in m per axis and
     ``rotation_std`` in rad per axis. Draws depend only on ``key``, so every grasp can share them."""
     noise = jax.random.normal(key, (num, 6), dtype=dtype)

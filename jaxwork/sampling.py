@@ -25,10 +25,11 @@ from .batching import map_in_chunks, problem_batch
 from .contact import INSIDE_REACH, baked_geometry
 from .errors import JaxworkError
 from .friction import DEFAULT_FRICTION, sample_screw_twists
-from .gripper import JAW_SIDES, Grasp, ParallelJawGripper
+from .gripper import JAW_SIDES, ROTATION_STD, TRANSLATION_STD, Grasp, ParallelJawGripper
 from .limit_surface import grasp_limit_surfaces
 from .runtime import CPU_COMPILER_OPTIONS
 from .solver import GraspProblem
+from .tasks import GRAVITY
 
 _INSET = 1e-5  # m; the exit ray starts this far inside the first contact
 _OUTSIDE_TOLERANCE = 5e-4  # m; a contact counts as the first surface from outside within this distance
@@ -328,6 +329,12 @@ def sample_antipodal_grasps(mesh: trimesh.Trimesh, num: int, gripper: ParallelJa
     return poses, widths, np.stack([p1, p2], axis=1)
 
 
+def no_grasp_fits(name: str) -> JaxworkError:
+    """The error (one sentence) when sampling finds no antipodal grasp that fits the gripper on the object
+    ``name``: ``raise no_grasp_fits(obj.name)`` where an empty sample cannot go on."""
+    return JaxworkError(f"No antipodal grasp fits the gripper on {name}.")
+
+
 def sample_grasps(obj, num: int, seed: int = 0, gripper: ParallelJawGripper | None = None,
                   friction: float = DEFAULT_FRICTION, dtype=jnp.float32) -> Grasp:
     """Up to ``num`` collision-checked antipodal grasps on ``obj`` (an `objects.ObjectModel`), as one batched
@@ -371,8 +378,9 @@ def se3_exp(tangents: np.ndarray) -> np.ndarray:
     return out
 
 
-def perturbed_poses(poses: np.ndarray, num: int, translation_std: float = 0.002, rotation_std: float = 0.05,
-                    seed: int = 0, widths: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+def perturbed_poses(poses: np.ndarray, num: int, translation_std: float = TRANSLATION_STD,
+                    rotation_std: float = ROTATION_STD, seed: int = 0,
+                    widths: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
     """``num`` perturbations of each pose ``(n, 4, 4)``: ``T · exp(ξ_k)`` for gripper-frame twists ``ξ_k``
     (Gaussian, ``translation_std`` m and ``rotation_std`` rad per axis), as `Grasp.perturbed`.
 
@@ -411,8 +419,8 @@ def sample_grasp_problems(obj, num_grasps: int, perturbations: int = 4, gravity_
     pose perturbations (`perturbed_poses`, seed ``seed + 1``); the JAX chain (`limit_surface.
     grasp_limit_surfaces` with ``num_twists`` screw twists) gives both jaws' patches and limit surfaces, in
     host-loop chunks of ``chunk`` poses (the last one padded, so one compiled shape); each pose then gets one
-    problem per gravity direction, with disturbance ``(m · 9.81 · ĝ, 0, 0, 0)`` (gravity acts at the centre
-    of mass, so no torque about it) and ``F_max = gripper.max_force``.
+    problem per gravity direction, with disturbance ``(m g ĝ, 0, 0, 0)`` (``g`` = `tasks.GRAVITY`; gravity
+    acts at the centre of mass, so no torque about it) and ``F_max = gripper.max_force``.
 
     Returns a `solver.GraspProblem` with leading axis ``n · perturbations · G`` (``G`` gravity directions),
     row ``(i · perturbations + k) · G + j`` for grasp ``i``, perturbation ``k``, direction ``j``; ``n ≤
@@ -436,7 +444,7 @@ def sample_grasp_problems(obj, num_grasps: int, perturbations: int = 4, gravity_
     patches, surfaces = map_in_chunks(lambda part: _limit_surfaces(geometry, twists, part, mu, gripper=gripper),
                                       grasps, len(poses), chunk, pad_single=True)
 
-    weights = obj.mass * 9.81 * gravity / norms[:, None]  # (G, 3)
+    weights = obj.mass * GRAVITY * gravity / norms[:, None]  # (G, 3)
     disturbances = jnp.asarray(np.concatenate([weights, np.zeros_like(weights)], axis=1), dtype)  # (G, 6)
     return problem_batch(patches, surfaces, disturbances, jnp.asarray(obj.center_of_mass, dtype),
                          jnp.asarray(gripper.max_force, dtype))

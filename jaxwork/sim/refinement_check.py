@@ -47,9 +47,8 @@ def plan_refinement_check(folder, source, names, *, grasps: int = 16, repeats: i
     import jax.numpy as jnp
     import jaxlie
 
-    from ..gripper import Grasp, ParallelJawGripper
+    from ..gripper import ROTATION_STD, TRANSLATION_STD, Grasp, ParallelJawGripper
     from ..refinement import refine
-    from ..scoring import ROTATION_STD, TRANSLATION_STD
     from .scene import Scene
 
     folder, source = Path(folder), Path(source)

@@ -241,7 +241,7 @@ def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=TASK_NAMES,
     Each trial executes its grasp with a pose error, as a robot does (the paper repeated each real grasp 5
     times): a gripper-frame twist with Gaussian translation and rotation of ``translation_std`` m and
     ``rotation_std`` rad per axis, by default the perturbations the metrics assume
-    (`scoring.TRANSLATION_STD`, `scoring.ROTATION_STD`); 0 executes the planned pose. A row holds the planned
+    (`gripper.TRANSLATION_STD`, `gripper.ROTATION_STD`); 0 executes the planned pose. A row holds the planned
     pose (``T_object_gripper``, what the metrics score) and the executed one.
 
     With ``redraw_overlaps`` an execution error whose pads start inside the wall (`starts_inside_wall`) is
@@ -254,7 +254,7 @@ def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=TASK_NAMES,
 
     Returns the number of trials in the plan.
     """
-    from ..scoring import ROTATION_STD, TRANSLATION_STD
+    from ..gripper import ROTATION_STD, TRANSLATION_STD
     from .scene import Scene
 
     translation_std = TRANSLATION_STD if translation_std is None else translation_std
