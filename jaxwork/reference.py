@@ -1,10 +1,11 @@
 """Slow, simple numpy/scipy/trimesh versions of the JAX pipeline, one grasp at a time, to check it.
 
-This module is independent of `contact`, `friction`, `limit_surface`, `solver` and the stiffness
+This module computes independently of `contact`, `friction`, `limit_surface`, `solver` and the stiffness
 interpolation: it shares only the gripper's parameters (`gripper.ParallelJawGripper`, its `pad_samples`,
-`JAW_SIDES`), the stiffness map's constants, `sampling.se3_exp` and the written conventions
-(`reference_score` takes its default twists and linearisation directions, inputs, from `friction` and
-`limit_surface`).
+`JAW_SIDES`), the model's constants (`contact.INSIDE_REACH`, `contact.GRAZING_COS`, `friction.MIN_PATCH_LENGTH`,
+`friction.DEFAULT_FRICTION`, `limit_surface.NULL_SEMI_AXIS`, the stiffness map's), `sampling.se3_exp` and the
+written conventions (`reference_score` takes its default twists and linearisation directions, inputs, from
+`friction` and `limit_surface`).
 
 - `reference_patch`: REACH contact patch of one jaw from exact Embree ray casts on the original mesh
   (``mesh.ray.intersects_location`` with every hit along each pad ray).
@@ -31,17 +32,10 @@ import numpy as np
 import trimesh
 from scipy.optimize import linprog
 
-from .friction import DEFAULT_FRICTION
+from .contact import GRAZING_COS, INSIDE_REACH
+from .friction import DEFAULT_FRICTION, MIN_PATCH_LENGTH
 from .gripper import JAW_SIDES, ParallelJawGripper
-
-INSIDE_REACH = 0.01  # m, as in contact.py: how far behind each pad a surface is looked for
-GRAZING_COS = 0.05
-"""Cap on the surface-area stretch ``1/|cos θ|`` of a pad cell meeting the surface at a grazing angle."""
-
-MIN_PATCH_LENGTH = 1e-4
-"""m; floor of the characteristic patch length ``L``."""
-
-"""Semi-axis of the limit-surface directions the wrench samples do not span, relative to the largest."""
+from .limit_surface import NULL_SEMI_AXIS
 
 _MIN_TANGENTIAL = 1e-12  # a sample whose tangential velocity is below this gets no friction
 
@@ -233,7 +227,8 @@ def reference_friction_wrenches(points, normals, weights, directions, offsets, p
     return out, length
 
 
-def reference_limit_surface(wrenches_scaled: np.ndarray, return_shift: bool = False, null_semi_axis=1e-3):
+def reference_limit_surface(wrenches_scaled: np.ndarray, return_shift: bool = False,
+                            null_semi_axis=NULL_SEMI_AXIS["float64"]):
     """Least-squares ellipsoid ``A_scaled (6, 6)`` with ``fᵀ A f ≈ 1`` on the wrench rows ``(T, 6)`` (float64).
 
     In the eigenbasis of ``M = WᵀW / T``, directions with eigenvalue ``≤ ν² · max`` are null (``ν`` =
