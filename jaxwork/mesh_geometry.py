@@ -174,7 +174,8 @@ class HostScene:
 
     def _cast(self, origins, directions, dists):
         """Embree's first-hit triangle per ray (−1: none), the rays split over `host_threads` threads (Embree
-        runs without the GIL, so two threads nearly halve the time on two cores)."""
+        runs without the GIL, so the threads run at once)."""
+        # What the threads save on two cores: benchmarks/results/contact-cpu-2core.json (the host backend).
         scene, parts = self._embree(), min(host_threads(), -(-len(dists) // MIN_RAYS_PER_THREAD))
         if parts <= 1:
             return scene.run(origins, directions, dists=dists)

@@ -82,8 +82,8 @@ def plot_grasp_qualities(
         path: if given, the PNG is written there atomically (a temp file in the same folder, then
             `os.replace`), so a failure never leaves a partial file.
         top: how many of the best grasps of each panel to highlight.
-        max_faces: meshes with more faces are decimated for drawing (vertex clustering), which keeps a
-            30,000-face mesh to a few seconds.
+        max_faces: meshes with more faces are decimated for drawing (vertex clustering), which keeps large
+            meshes quick to draw.
         title: the figure title; defaults to the object's name.
         dpi: resolution of the PNG; the figure is (3.0 x columns) by (3.1 x rows) inches.
         scale: the quality colour scale over each panel's min-max: ``"rank"`` (default) spreads the colours

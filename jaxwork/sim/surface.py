@@ -14,11 +14,14 @@ Each also names its regions (`SurfaceShell.regions`: bands of height such as the
 and base), which the trial plan draws its grasps from in turn.
 
 Not modelled: a cap of another material (the flex has one: a bottle's cap is its narrow neck's top, in the wall's
-material, which at a 12 mm radius measures about 7 times the body's stiffness). Pinning the cap's vertices to a
-rigid parent body made it rigid but every step 2.7 times slower (all vertices become that body's children), and
-stiff ``connect`` ties to a light body stayed as soft as the wall (their stiffness scales with the bodies' mass).
-Nor threads and labels.
+material, stiffer than the body for its small radius); pinning the cap's vertices to a rigid parent body, or stiff
+``connect`` ties to a light body, did not serve (see below). Nor threads and labels.
 """
+
+# The cap, as measured when it was tried: at a 12 mm radius the neck's top measures about 7 times the body's
+# stiffness. Pinning the cap's vertices to a rigid parent body made it rigid but every step 2.7 times slower (all
+# vertices become that body's children), and stiff ``connect`` ties to a light body stayed as soft as the wall
+# (their stiffness scales with the bodies' mass).
 
 from __future__ import annotations
 

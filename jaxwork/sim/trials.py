@@ -12,11 +12,11 @@ Success (the label) needs all of:
 - **held**: at the end of the task the cup has slipped less than `MAX_SLIP` (10 mm) and `MAX_TURN` (15°)
   relative to the hand since the squeeze settled, and it is off the table;
 - **intact**: the volume enclosed by the wall and its rim never shrank by more than `MAX_VOLUME_LOSS`
-  (10 %) during the trial: a wall pressed that far is near buckling (our cups buckle at about a quarter);
+  (10 %) during the trial: a wall pressed that far is near buckling (see the note below);
 - **recovered**: the released wall springs back to within `MAX_RESIDUAL` of its rest shape (after the best
   rigid fit) and its peak strain (`Scene.wall_strain`) stayed below the shell's ``yield_strain``. MuJoCo's wall
-  is elastic and always springs back (measured: within 0.2 mm in 0.2 s even from a 40 % crush), so a dent
-  that stays is the yield proxy: PET creases for good past its yield strain;
+  is elastic and always springs back (see the note below), so a dent that stays is the yield proxy: PET creases
+  for good past its yield strain;
 - **not spilled**: the content (the shell's ``fill_level``, a fraction of the cup's volume) stayed inside:
   the squeeze never took more than ``1 - fill_level`` of the volume (the content is the paper's wet towels,
   which do not pour when the cup tilts, so the tilt is not counted). With the default 0.9 this is the
@@ -27,6 +27,9 @@ The stored dataset's trials predate the release and carry only ``held`` and ``in
 
 Everything measured is returned, not just the label.
 """
+
+# As measured in the simulator: the procedural cups buckle at about a quarter of their volume; the released wall
+# springs back to within 0.2 mm in 0.2 s even from a 40 % crush.
 
 from __future__ import annotations
 
