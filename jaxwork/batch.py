@@ -30,17 +30,17 @@ from pathlib import Path
 
 import numpy as np
 
-from ._io import atomic_open
 from .errors import JaxworkError
+from .friction import DEFAULT_FRICTION
+from .io import atomic_open
+from .tasks import TASK_NAMES
 
 MANIFEST_COLUMNS = ("mesh", "name", "stiffness", "mass", "friction", "tasks", "grasps", "perturbations", "seed")
 """Columns a manifest may have (others are an error, so that a misspelt one is not silently ignored)."""
 
-DEFAULTS = dict(mass=0.2, friction=0.5, tasks=("lift",), grasps=100, perturbations=20, seed=0)
-"""A manifest's defaults, as the ``score`` command's: 0.2 kg, friction 0.5, lifting, 100 sampled grasps,
-K = 20 perturbations, seed 0 (and a uniform 2000 N/m stiffness map when none is given)."""
-
-TASK_NAMES = ("lift", "lift-rotate")
+DEFAULTS = dict(mass=0.2, friction=DEFAULT_FRICTION, tasks=("lift",), grasps=100, perturbations=20, seed=0)
+"""A manifest's defaults, as the ``score`` command's: 0.2 kg, friction `friction.DEFAULT_FRICTION`, lifting,
+100 sampled grasps, K = 20 perturbations, seed 0 (and a uniform 2000 N/m stiffness map when none is given)."""
 
 FORMAT = 1
 """The layout of an object's file; a change makes earlier files count as other settings."""
@@ -56,7 +56,7 @@ class ObjectJob:
     mass: float
     friction: float
     tasks: tuple[str, ...]
-    grasps: int | str  # a count to sample, or a grasps file (`cli.read_grasps`)
+    grasps: int | str  # a count to sample, or a grasps file (`io.read_grasps`)
     perturbations: int
     seed: int
     row: int  # the manifest row (1-based), for messages
@@ -242,8 +242,8 @@ def score_object(job: ObjectJob, out_dir, *, dtype: str = "float32", progress: b
     import pyarrow.parquet as pq
 
     from . import objects
-    from .cli import read_grasps
-    from .sampling import sample_grasps
+    from .io import read_grasps
+    from .sampling import no_grasp_fits, sample_grasps
     from .scoring import score_tasks
     from .tasks import Task
 
@@ -257,7 +257,7 @@ def score_object(job: ObjectJob, out_dir, *, dtype: str = "float32", progress: b
         else:
             grasps = sample_grasps(obj, job.grasps, seed=job.seed, friction=job.friction)
             if grasps.width.shape[0] == 0:
-                raise JaxworkError(f"No antipodal grasp fits the gripper on {job.name}.")
+                raise no_grasp_fits(job.name)
         tasks = [Task.named(t) for t in job.tasks]
         results = score_tasks(obj, grasps, tasks, friction=job.friction, num_perturbations=job.perturbations,
                               seed=job.seed, dtype=jnp.dtype(dtype), progress=progress)

@@ -28,18 +28,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 
 import numpy as np
 
-from ._io import atomic_open
 from .arguments import OneLineParser, non_negative_int, output_path, positive
 from .errors import JaxworkError
+from .friction import DEFAULT_FRICTION
+from .io import atomic_open, read_grasps
 from .metrics import WORK_FORCES, WORK_NORMALIZATIONS, QualitySpec
 from .refinement import OBJECTIVES
 from .runtime import synchronous_cpu_dispatch, use_compilation_cache, use_cpu_cores
+from .tasks import TASK_NAMES
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -50,7 +51,8 @@ def _parser() -> argparse.ArgumentParser:
     patches.add_argument("--stiffness", help="stiffness map (.json as in the paper's data, or measurement .csv)")
     patches.add_argument("--mass", type=positive(float), help="object mass in kg (default 0.2 for a mesh file)")
     patches.add_argument("--grasps", type=positive(int), default=5, help="antipodal grasps to sample (default 5)")
-    patches.add_argument("--friction", type=positive(float), default=0.5, help="friction coefficient (0.5)")
+    patches.add_argument("--friction", type=positive(float), default=DEFAULT_FRICTION,
+                         help=f"friction coefficient ({DEFAULT_FRICTION:g})")
     patches.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
     patches.add_argument("--out", help="also write the results as JSON to this file")
 
@@ -62,7 +64,8 @@ def _parser() -> argparse.ArgumentParser:
 
     score = commands.add_parser("score", help="score grasps on a mesh for a task")
     _add_object_and_grasps(score, default_grasps=100)
-    score.add_argument("--friction", type=positive(float), default=0.5, help="friction coefficient (0.5)")
+    score.add_argument("--friction", type=positive(float), default=DEFAULT_FRICTION,
+                         help=f"friction coefficient ({DEFAULT_FRICTION:g})")
     score.add_argument("--perturbations", type=non_negative_int, default=20, help="pose perturbations K (20)")
     score.add_argument("--seed", type=int, default=0, help="sampling and perturbation seed (default 0)")
     score.add_argument("--work-forces", choices=WORK_FORCES, default="minimal",
@@ -95,7 +98,8 @@ def _parser() -> argparse.ArgumentParser:
                         help="what to minimise under the slack penalty (default squeeze_work: the work of the forces "
                              "the jaws apply, at least the gripper's least force, over the squeeze fraction of the "
                              "width; applied_work: that work over W_max; work: the paper's q_w)")
-    refine.add_argument("--friction", type=positive(float), default=0.5, help="friction coefficient (0.5)")
+    refine.add_argument("--friction", type=positive(float), default=DEFAULT_FRICTION,
+                         help=f"friction coefficient ({DEFAULT_FRICTION:g})")
     refine.add_argument("--perturbations", type=positive(int), default=20, help="pose perturbations K (20)")
     refine.add_argument("--seed", type=int, default=0, help="sampling and perturbation seed (default 0)")
     refine.add_argument("--out", help="write the refined grasps' re-scored table (.json, .csv or .npz); it "
@@ -118,7 +122,7 @@ def _add_object_and_grasps(parser, default_grasps: int):
     parser.add_argument("--stiffness", help="stiffness map (.json as in the paper's data, or measurement .csv); "
                                             "default: uniform 2000 N/m")
     parser.add_argument("--mass", type=positive(float), default=0.2, help="object mass in kg (default 0.2)")
-    parser.add_argument("--task", choices=("lift", "lift-rotate"), default="lift", help="task (default lift)")
+    parser.add_argument("--task", choices=TASK_NAMES, default="lift", help="task (default lift)")
     which = parser.add_mutually_exclusive_group()
     which.add_argument("--grasps", type=positive(int), default=default_grasps,
                        help=f"antipodal grasps to sample ({default_grasps})")
@@ -142,7 +146,7 @@ def patches_command(args) -> int:
     from .friction import sample_screw_twists
     from .gripper import Grasp, ParallelJawGripper
     from .limit_surface import grasp_limit_surfaces
-    from .sampling import sample_antipodal_grasps
+    from .sampling import no_grasp_fits, sample_antipodal_grasps
 
     if args.mesh is None:
         obj = objects.cup() if args.mass is None else objects.cup(mass=args.mass)
@@ -155,7 +159,7 @@ def patches_command(args) -> int:
     poses, widths, _ = sample_antipodal_grasps(obj.mesh, args.grasps, gripper, friction=args.friction,
                                                seed=args.seed)
     if len(poses) == 0:
-        raise JaxworkError(f"No antipodal grasp fits the gripper on {obj.name}.")
+        raise no_grasp_fits(obj.name)
     grasps = Grasp(jaxlie.SE3.from_matrix(jnp.asarray(poses, jnp.float32)), jnp.asarray(widths, jnp.float32))
     twists = sample_screw_twists(128)
     chain = jax.jit(jax.vmap(lambda g: grasp_limit_surfaces(geometry, gripper, g, twists, args.friction)))
@@ -200,69 +204,12 @@ def patches_command(args) -> int:
 
 
 def _sampled(obj, num, friction, seed):
-    from .sampling import sample_grasps
+    from .sampling import no_grasp_fits, sample_grasps
 
     grasps = sample_grasps(obj, num, seed=seed, friction=friction)
     if grasps.width.shape[0] == 0:
-        raise JaxworkError(f"No antipodal grasp fits the gripper on {obj.name}.")
+        raise no_grasp_fits(obj.name)
     return grasps
-
-
-def read_grasps(path):
-    """Grasps from a file: the table `Scores.save` writes (.json or .csv: columns ``pose_qw … pose_z`` and
-    ``width``), or .npz with ``poses (n, 4, 4)`` and ``widths (n,)``. Returns a float32 `Grasp` ``(n,)``."""
-    import csv
-
-    import jax.numpy as jnp
-    import jaxlie
-
-    from .gripper import Grasp
-
-    columns = ("pose_qw", "pose_qx", "pose_qy", "pose_qz", "pose_x", "pose_y", "pose_z", "width")
-    suffix = os.path.splitext(path)[1].lower()
-    if not os.path.isfile(path):
-        raise JaxworkError(f"Grasp file {path} does not exist.")
-    try:
-        if suffix == ".npz":
-            with np.load(path) as data:
-                if "poses" not in data or "widths" not in data:
-                    raise JaxworkError(f"Grasp file {path} must hold the arrays poses (n, 4, 4) and widths (n,).")
-                poses, widths = np.asarray(data["poses"], np.float64), np.asarray(data["widths"], np.float64)
-            if poses.ndim != 3 or poses.shape[1:] != (4, 4) or widths.shape != (len(poses),):
-                raise JaxworkError(f"Grasp file {path} must hold poses (n, 4, 4) and widths (n,), got "
-                                   f"{poses.shape} and {widths.shape}.")
-            params = None
-        elif suffix in (".json", ".csv"):
-            with open(path, newline="") as f:
-                if suffix == ".json":
-                    data = json.load(f)
-                    rows = data.get("grasps", []) if isinstance(data, dict) else data
-                else:
-                    rows = list(csv.DictReader(f))
-            if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
-                raise JaxworkError(f"Grasp file {path} must list one record per grasp.")
-            missing = [c for c in columns if rows and c not in rows[0]]
-            if missing:
-                raise JaxworkError(f"Grasp file {path} lacks the column(s) {', '.join(missing)}.")
-            table = np.array([[float(r[c]) for c in columns] for r in rows], np.float64).reshape(-1, 8)
-            params, widths = table[:, :7], table[:, 7]
-        else:
-            raise JaxworkError(f"Grasp file {path} must end in .json, .csv or .npz.")
-    except (OSError, ValueError, KeyError, json.JSONDecodeError) as e:
-        raise JaxworkError(f"Grasp file {path} could not be read ({type(e).__name__}).") from None
-    if len(widths) == 0:
-        raise JaxworkError(f"Grasp file {path} holds no grasps.")
-    if not (np.all(np.isfinite(widths)) and (params is None or np.all(np.isfinite(params)))
-            and (params is not None or np.all(np.isfinite(poses)))):
-        raise JaxworkError(f"Grasp file {path} holds NaN or inf.")
-    if np.any(widths <= 0):
-        raise JaxworkError(f"Grasp file {path} holds a non-positive width.")
-    if params is None:
-        pose = jaxlie.SE3.from_matrix(jnp.asarray(poses, jnp.float32))
-    else:
-        params[:, :4] /= np.linalg.norm(params[:, :4], axis=1, keepdims=True).clip(1e-12)
-        pose = jaxlie.SE3(jnp.asarray(params, jnp.float32))
-    return Grasp(pose, jnp.asarray(widths, jnp.float32))
 
 
 def _print_best(scores, label: str, count: int = 10) -> None:
@@ -300,7 +247,7 @@ def demo_command(args) -> int:
         output_path(args.figure, (".png",), "figure")
     start = time.perf_counter()
     cup = objects.cup()
-    grasps = _sampled(cup, args.grasps, 0.5, args.seed)
+    grasps = _sampled(cup, args.grasps, DEFAULT_FRICTION, args.seed)
     print(f"{cup.name}: {len(cup.mesh.faces)} faces, mass {cup.mass:g} kg; {grasps.width.shape[0]} antipodal grasps "
           f"x {args.perturbations} perturbations, tasks lift and lift-rotate (3 poses)")
     results = score_tasks(cup, grasps, [Task.lift(), Task.lift_and_rotate()], num_perturbations=args.perturbations,

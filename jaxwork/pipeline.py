@@ -20,7 +20,7 @@ import numpy as np
 from ._numerics import safe_norm
 from .contact import ContactPatch, MeshGeometry, baked_geometry, grasp_patches
 from .errors import JaxworkError
-from .friction import ScrewTwists, sample_screw_twists
+from .friction import DEFAULT_FRICTION, ScrewTwists, sample_screw_twists
 from .gripper import Grasp, ParallelJawGripper
 from .limit_surface import LimitSurface, batch_limit_surfaces
 from .metrics import (
@@ -92,8 +92,8 @@ def check_friction(friction) -> float:
     return float(friction)
 
 
-def build_setup(obj, disturbances, tangents, *, gripper: ParallelJawGripper | None = None, friction: float = 0.5,
-                num_twists: int = 128, quality: QualitySpec | None = None,
+def build_setup(obj, disturbances, tangents, *, gripper: ParallelJawGripper | None = None,
+                friction: float = DEFAULT_FRICTION, num_twists: int = 128, quality: QualitySpec | None = None,
                 solver_options: SolverOptions | None = None, epsilon: float = DEFAULT_EPSILON,
                 acquisition_force: float = ACQUISITION_FORCE, dtype=jnp.float32, hits_as_data: bool = True) -> Setup:
     """The `Setup` of ``obj`` (an `objects.ObjectModel`) for the task wrenches ``disturbances`` ``(T, 6)`` and the

@@ -76,11 +76,19 @@ from . import pipeline
 from .batching import as_grasp_batch, map_in_chunks, solve_flat
 from .contact import grasp_patches
 from .errors import JaxworkError
-from .gripper import Grasp, ParallelJawGripper, sample_perturbations
+from .friction import DEFAULT_FRICTION
+from .gripper import (
+    DEFAULT_PERTURBATIONS,
+    ROTATION_STD,
+    TRANSLATION_STD,
+    Grasp,
+    ParallelJawGripper,
+    sample_perturbations,
+)
 from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, QUALITY_VARIANTS, QualitySpec
 from .runtime import CPU_COMPILER_OPTIONS
 from .sampling import check_grasps
-from .scoring import DEFAULT_PERTURBATIONS, ROTATION_STD, TRANSLATION_STD, Scores, score
+from .scoring import Scores, score
 from .solver import SolverOptions
 from .tasks import Task
 
@@ -469,7 +477,7 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
                        objective: str = "squeeze_work",
                        pose_reduction: str = "min", temperature: float = 0.01, slack_weight: float = 1.0,
                        max_approach_change: float = math.pi / 2, gripper: ParallelJawGripper | None = None,
-                       friction: float = 0.5, translation_std: float = TRANSLATION_STD,
+                       friction: float = DEFAULT_FRICTION, translation_std: float = TRANSLATION_STD,
                        rotation_std: float = ROTATION_STD, num_twists: int = 64,
                        solver_options: SolverOptions | None = None, epsilon: float = DEFAULT_EPSILON,
                        acquisition_force: float = ACQUISITION_FORCE, exploration: float = 1.0,

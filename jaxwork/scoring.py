@@ -9,9 +9,7 @@ whatever ``N`` is, and shows a progress bar on runs longer than a couple of seco
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import json
 import math
 from collections.abc import Sequence
 from functools import partial
@@ -22,8 +20,6 @@ import numpy as np
 from tqdm import tqdm
 
 from . import pipeline
-from ._io import atomic_open
-from .arguments import output_path
 from .batching import (
     as_grasp_batch,
     pad_rows,
@@ -37,20 +33,20 @@ from .batching import (
 )
 from .contact import baked_geometry, grasp_hits, grasp_patches
 from .errors import JaxworkError
-from .gripper import Grasp, ParallelJawGripper, sample_perturbations
+from .friction import DEFAULT_FRICTION
+from .gripper import (
+    DEFAULT_PERTURBATIONS,
+    ROTATION_STD,
+    TRANSLATION_STD,
+    Grasp,
+    ParallelJawGripper,
+    sample_perturbations,
+)
+from .io import write_table
 from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, Qualities, QualitySpec, grasp_qualities
 from .runtime import CPU_COMPILER_OPTIONS
 from .solver import MAX_ITERATIONS, SolverOptions
 from .tasks import Task
-
-DEFAULT_PERTURBATIONS = 20
-"""``K``, as in the paper ("Simulation results": "20 perturbations of grasp poses for each object pose of the task")."""
-
-TRANSLATION_STD = 0.002
-"""Perturbation spread (m per gripper axis, Gaussian): 2 mm, about the repeatability of arm and camera."""
-
-ROTATION_STD = 0.05
-"""Perturbation spread (rad per gripper axis, Gaussian): ~3°."""
 
 FIRST_PASS_ITERATIONS = 20
 """Newton steps every problem of a chunk gets before the unconverged few are solved again with the full
@@ -166,31 +162,14 @@ class Scores:
         return np.lexsort((-np.asarray(self.q_w, np.float64), -primary))[:count]
 
     def save(self, path) -> None:
-        """Write the table to ``path``: ``.json`` (records plus the task and normalisation), ``.csv`` or
-        ``.npz`` (also the per-perturbation arrays). Written to a temporary file first and moved into place,
-        so a failure never leaves a half-written file."""
-        path = output_path(path, (".json", ".csv", ".npz"))
-        suffix = path.suffix.lower()
-        table = self.table()
-        with atomic_open(path, binary=suffix == ".npz", what="output file") as f:
-            if suffix == ".json":
-                rows = [{k: _plain(v[i]) for k, v in table.items()} for i in range(len(self))]
-                meta = {"task": self.task_name, **dataclasses.asdict(self.normalization or _no_norm()),
-                        "work_forces": self.quality.forces, "work_normalization": self.quality.normalization,
-                        "exact_work": self.quality.exact, "squeeze_scale": self.quality.squeeze_scale}
-                json.dump({"meta": meta, "grasps": rows}, f, indent=1)
-            elif suffix == ".csv":
-                writer = csv.writer(f)
-                writer.writerow(table)
-                writer.writerows(zip(*(v.tolist() for v in table.values()), strict=True))
-            else:
-                extra = {k: np.asarray(getattr(self, k)) for k in
-                         ("forces", "total_force", "work", "squeeze", "resisted", "pose_q_r", "pose_q_f", "pose_q_w")}
-                np.savez(f, **table, **extra)
-
-
-def _plain(x):
-    return x.item() if hasattr(x, "item") else x
+        """Write the table to ``path`` (`io.write_table`): ``.json`` (records plus the task, normalisation and
+        quality spec), ``.csv`` or ``.npz`` (also the per-perturbation arrays); whole or not at all."""
+        meta = {"task": self.task_name, **dataclasses.asdict(self.normalization or _no_norm()),
+                "work_forces": self.quality.forces, "work_normalization": self.quality.normalization,
+                "exact_work": self.quality.exact, "squeeze_scale": self.quality.squeeze_scale}
+        extra = {k: np.asarray(getattr(self, k)) for k in
+                 ("forces", "total_force", "work", "squeeze", "resisted", "pose_q_r", "pose_q_f", "pose_q_w")}
+        write_table(path, self.table(), meta, extra)
 
 
 def _no_norm() -> Normalization:
@@ -262,7 +241,7 @@ def perturbation_tangents(num_perturbations: int, seed: int, translation_std: fl
 
 
 def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJawGripper | None = None,
-                friction: float = 0.5, num_perturbations: int = DEFAULT_PERTURBATIONS,
+                friction: float = DEFAULT_FRICTION, num_perturbations: int = DEFAULT_PERTURBATIONS,
                 translation_std: float = TRANSLATION_STD, rotation_std: float = ROTATION_STD, seed: int = 0,
                 num_twists: int = 128, solver_options: SolverOptions | None = None,
                 quality: QualitySpec | None = None, epsilon: float = DEFAULT_EPSILON,

@@ -23,10 +23,11 @@ import jax
 import numpy as np
 
 from .errors import JaxworkError
-from .gripper import Grasp
+from .friction import DEFAULT_FRICTION
+from .gripper import DEFAULT_PERTURBATIONS, Grasp
 from .refinement import RefineResult, objective_quality, refine
-from .sampling import sample_grasps
-from .scoring import DEFAULT_PERTURBATIONS, Scores, score
+from .sampling import no_grasp_fits, sample_grasps
+from .scoring import Scores, score
 from .tasks import Task
 
 FINAL_STREAM = 4
@@ -92,8 +93,8 @@ def _timed(fn, *args, **kwargs):
 
 def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, steps: int = 30,
            time_budget: float | None = None, objective: str = "squeeze_work", finalists: int = 8,
-           final_perturbations: int = 400, num_perturbations: int = DEFAULT_PERTURBATIONS, friction: float = 0.5,
-           seed: int = 0, dtype=None, progress: bool | None = None, **refine_options) -> SearchResult:
+           final_perturbations: int = 400, num_perturbations: int = DEFAULT_PERTURBATIONS,
+           friction: float = DEFAULT_FRICTION, seed: int = 0, dtype=None, progress: bool | None = None, **refine_options) -> SearchResult:
     """Sample ``pool`` grasps on ``obj``, score them for ``task``, refine the best ``top`` and return the best found.
 
     The best is picked among the pool's best ``finalists`` and the refined grasps re-scored on
@@ -134,7 +135,7 @@ def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, st
     quality_options = dict(quality=objective_quality(objective))
     grasps, sample_s = _timed(sample_grasps, obj, pool, seed=seed, friction=friction, dtype=dtype)
     if grasps.width.shape[0] == 0:
-        raise JaxworkError(f"No antipodal grasp fits the gripper on {obj.name}.")
+        raise no_grasp_fits(obj.name)
     scores, score_s = _timed(score, obj, grasps, task, num_perturbations=num_perturbations, friction=friction,
                              seed=seed, progress=progress, **quality_options)
     quality = np.nan_to_num(np.asarray(scores.q_w, np.float64), nan=-np.inf)

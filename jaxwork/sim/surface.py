@@ -14,11 +14,14 @@ Each also names its regions (`SurfaceShell.regions`: bands of height such as the
 and base), which the trial plan draws its grasps from in turn.
 
 Not modelled: a cap of another material (the flex has one: a bottle's cap is its narrow neck's top, in the wall's
-material, which at a 12 mm radius measures about 7 times the body's stiffness). Pinning the cap's vertices to a
-rigid parent body made it rigid but every step 2.7 times slower (all vertices become that body's children), and
-stiff ``connect`` ties to a light body stayed as soft as the wall (their stiffness scales with the bodies' mass).
-Nor threads and labels.
+material, stiffer than the body for its small radius); pinning the cap's vertices to a rigid parent body, or stiff
+``connect`` ties to a light body, did not serve (see below). Nor threads and labels.
 """
+
+# The cap, as measured when it was tried: at a 12 mm radius the neck's top measures about 7 times the body's
+# stiffness. Pinning the cap's vertices to a rigid parent body made it rigid but every step 2.7 times slower (all
+# vertices become that body's children), and stiff ``connect`` ties to a light body stayed as soft as the wall
+# (their stiffness scales with the bodies' mass).
 
 from __future__ import annotations
 
@@ -31,7 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import JaxworkError
-from .shell import check_material
+from ..friction import DEFAULT_FRICTION
+from .material import PET_YOUNG, check_material
 
 MAX_VERTICES = 1500
 """The most mid-surface vertices a shell may have: each is a MuJoCo body with 3 degrees of freedom, and a trial's
@@ -46,10 +50,10 @@ class _Material:
     """The material fields every surface shell shares with `CupShell` (SI units; see `CupShell` for each)."""
 
     wall: float = 0.0007
-    young: float = 2.5e9
+    young: float = PET_YOUNG
     poisson: float = 0.35
     mass: float = 0.1
-    friction: float = 0.5
+    friction: float = DEFAULT_FRICTION
     fill: float = 0.0
     fill_level: float = 0.9
     yield_strain: float = 0.04

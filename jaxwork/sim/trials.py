@@ -12,11 +12,11 @@ Success (the label) needs all of:
 - **held**: at the end of the task the cup has slipped less than `MAX_SLIP` (10 mm) and `MAX_TURN` (15°)
   relative to the hand since the squeeze settled, and it is off the table;
 - **intact**: the volume enclosed by the wall and its rim never shrank by more than `MAX_VOLUME_LOSS`
-  (10 %) during the trial: a wall pressed that far is near buckling (our cups buckle at about a quarter);
+  (10 %) during the trial: a wall pressed that far is near buckling (see the note below);
 - **recovered**: the released wall springs back to within `MAX_RESIDUAL` of its rest shape (after the best
   rigid fit) and its peak strain (`Scene.wall_strain`) stayed below the shell's ``yield_strain``. MuJoCo's wall
-  is elastic and always springs back (measured: within 0.2 mm in 0.2 s even from a 40 % crush), so a dent
-  that stays is the yield proxy: PET creases for good past its yield strain;
+  is elastic and always springs back (see the note below), so a dent that stays is the yield proxy: PET creases
+  for good past its yield strain;
 - **not spilled**: the content (the shell's ``fill_level``, a fraction of the cup's volume) stayed inside:
   the squeeze never took more than ``1 - fill_level`` of the volume (the content is the paper's wet towels,
   which do not pour when the cup tilts, so the tilt is not counted). With the default 0.9 this is the
@@ -28,6 +28,9 @@ The stored dataset's trials predate the release and carry only ``held`` and ``in
 Everything measured is returned, not just the label.
 """
 
+# As measured in the simulator: the procedural cups buckle at about a quarter of their volume; the released wall
+# springs back to within 0.2 mm in 0.2 s even from a 40 % crush.
+
 from __future__ import annotations
 
 import math
@@ -36,6 +39,7 @@ import time
 import numpy as np
 
 from ..errors import JaxworkError
+from ..tasks import TASK_NAMES
 from . import scene as scene_module
 from .acquisition import squeeze
 from .scene import Scene
@@ -48,7 +52,6 @@ RELEASE_TIME = 0.2  # s: long enough for a crushed wall to spring back (it takes
 OPEN_FORCE = 5.0  # N: opening the jaws
 START_OVERLAP = 1e-4  # m: a pad overlapping the wall this deep with the jaws open starts inside it
 LIFT_HEIGHT = 0.05  # m
-TASKS = ("lift", "lift-rotate")
 
 
 def _smooth(u: float) -> float:
@@ -98,8 +101,8 @@ def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: st
     wall before closing), ``healthy`` (no NaN or runaway), ``sim_time``, ``wall_s``, ``solver_warnings``
     (MuJoCo warnings raised, e.g. an ill-conditioned solve on a crushed wall).
     """
-    if task not in TASKS:
-        raise JaxworkError(f"Unknown task {task!r}; choose one of {', '.join(TASKS)}.")
+    if task not in TASK_NAMES:
+        raise JaxworkError(f"Unknown task {task!r}; choose one of {', '.join(TASK_NAMES)}.")
     started = time.perf_counter()
     warnings_before = len(scene_module.WARNINGS)
     T0 = np.asarray(T_object_gripper, dtype=float)
