@@ -94,7 +94,8 @@ def _timed(fn, *args, **kwargs):
 def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, steps: int = 30,
            time_budget: float | None = None, objective: str = "squeeze_work", finalists: int = 8,
            final_perturbations: int = 400, num_perturbations: int = DEFAULT_PERTURBATIONS,
-           friction: float = DEFAULT_FRICTION, seed: int = 0, dtype=None, progress: bool | None = None, **refine_options) -> SearchResult:
+           friction: float = DEFAULT_FRICTION, seed: int = 0, dtype=None, progress: bool | None = None,
+           **refine_options) -> SearchResult:
     """Sample ``pool`` grasps on ``obj``, score them for ``task``, refine the best ``top`` and return the best found.
 
     The best is picked among the pool's best ``finalists`` and the refined grasps re-scored on
