@@ -21,7 +21,7 @@ from ._numerics import safe_norm
 from .contact import ContactPatch, MeshGeometry, baked_geometry, grasp_patches
 from .errors import JaxworkError
 from .friction import DEFAULT_FRICTION, ScrewTwists, sample_screw_twists
-from .gripper import Grasp, ParallelJawGripper
+from .gripper import ROTATION_STD, TRANSLATION_STD, Grasp, ParallelJawGripper, sample_perturbations
 from .limit_surface import LimitSurface, batch_limit_surfaces
 from .metrics import (
     ACQUISITION_FORCE,
@@ -123,6 +123,18 @@ def build_setup(obj, disturbances, tangents, *, gripper: ParallelJawGripper | No
                  max_force=array(gripper.max_force), least_force=array(gripper.min_force), epsilon=array(epsilon),
                  norm=norm.astype(dtype), gripper=gripper, quality=quality,
                  solver_options=solver_options or SolverOptions())
+
+
+def perturbation_tangents(key, num_perturbations: int, translation_std: float = TRANSLATION_STD,
+                          rotation_std: float = ROTATION_STD, dtype=jnp.float32) -> jax.Array:
+    """``K`` gripper-frame perturbation twists ``(K, 6)`` drawn from ``key`` (`gripper.sample_perturbations`), in
+    float32 whatever the dtype so that float32 and float64 runs meet the same perturbations; ``K = 0`` gives
+    the nominal pose alone, one zero twist."""
+    if num_perturbations < 0:
+        raise JaxworkError(f"num_perturbations must be non-negative, got {num_perturbations}.")
+    if num_perturbations == 0:
+        return jnp.zeros((1, 6), dtype)
+    return sample_perturbations(key, num_perturbations, translation_std, rotation_std, jnp.float32).astype(dtype)
 
 
 # ---------------------------------------------------------------------------------------------------------

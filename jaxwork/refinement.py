@@ -77,14 +77,7 @@ from .batching import as_grasp_batch, map_in_chunks, solve_flat
 from .contact import grasp_patches
 from .errors import JaxworkError
 from .friction import DEFAULT_FRICTION
-from .gripper import (
-    DEFAULT_PERTURBATIONS,
-    ROTATION_STD,
-    TRANSLATION_STD,
-    Grasp,
-    ParallelJawGripper,
-    sample_perturbations,
-)
+from .gripper import DEFAULT_PERTURBATIONS, ROTATION_STD, TRANSLATION_STD, Grasp, ParallelJawGripper
 from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, QUALITY_VARIANTS, QualitySpec
 from .runtime import CPU_COMPILER_OPTIONS
 from .sampling import check_grasps
@@ -199,8 +192,8 @@ class RefinementProblem:
     def resampled(self, key) -> RefinementProblem:
         """The same problem with fresh perturbations drawn from ``key``."""
         options = self.score_options
-        tangents = sample_perturbations(key, options["num_perturbations"], options["translation_std"],
-                                        options["rotation_std"], jnp.float32).astype(self.dtype)
+        tangents = pipeline.perturbation_tangents(key, options["num_perturbations"], options["translation_std"],
+                                                  options["rotation_std"], self.dtype)
         model = dataclasses.replace(self.setup.model, tangents=tangents)
         return dataclasses.replace(self, setup=self.setup._replace(model=model))
 
@@ -546,7 +539,7 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
                           solver_gradient=(quality.forces != "applied") if solver_gradient is None
                           else bool(solver_gradient))
     key = jax.random.fold_in(jax.random.key(seed), _NOISE_STREAM)
-    tangents = sample_perturbations(key, num_perturbations, translation_std, rotation_std, jnp.float32)
+    tangents = pipeline.perturbation_tangents(key, num_perturbations, translation_std, rotation_std, dtype)
     model = pipeline.build_setup(obj, task.disturbances(obj.mass), tangents, gripper=gripper, friction=friction,
                                  num_twists=num_twists, quality=quality, solver_options=solver_options,
                                  epsilon=epsilon, acquisition_force=acquisition_force, dtype=dtype,

@@ -40,7 +40,6 @@ from .gripper import (
     TRANSLATION_STD,
     Grasp,
     ParallelJawGripper,
-    sample_perturbations,
 )
 from .io import write_table
 from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, Qualities, QualitySpec, grasp_qualities
@@ -223,19 +222,6 @@ def _host_hits(geometry, gripper, flat: Grasp, nominal: Grasp):
     return jax.tree.map(lambda x: x[:split], hits), jax.tree.map(lambda x: x[split:], hits)
 
 
-def perturbation_tangents(num_perturbations: int, seed: int, translation_std: float = TRANSLATION_STD,
-                          rotation_std: float = ROTATION_STD, dtype=jnp.float32, stream: int | None = None):
-    """The ``K`` gripper-frame perturbation twists ``(K, 6)`` scoring uses for ``seed`` (``key(seed)``, or
-    ``fold_in(key(seed), stream)``), drawn in float32 whatever the dtype so that float32 and float64 runs meet
-    the same perturbations; ``K = 0`` gives the nominal pose alone, one zero twist."""
-    if num_perturbations < 0:
-        raise JaxworkError(f"num_perturbations must be non-negative, got {num_perturbations}.")
-    if num_perturbations == 0:
-        return jnp.zeros((1, 6), dtype)
-    key = jax.random.key(seed) if stream is None else jax.random.fold_in(jax.random.key(seed), stream)
-    return sample_perturbations(key, num_perturbations, translation_std, rotation_std, jnp.float32).astype(dtype)
-
-
 # ---------------------------------------------------------------------------------------------------------
 # Host side: validation, chunking, progress
 
@@ -261,7 +247,8 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
     grasps = as_grasp_batch(grasps, dtype)
     dtype = grasps.width.dtype
     n = grasps.width.shape[0]
-    tangents = perturbation_tangents(num_perturbations, seed, translation_std, rotation_std, dtype)
+    tangents = pipeline.perturbation_tangents(jax.random.key(seed), num_perturbations, translation_std, rotation_std,
+                                              dtype)
     K = tangents.shape[0]
     # Tasks often share poses (lifting is the first pose of lifting-and-rotating): solve each wrench once.
     wanted = np.concatenate([t.disturbances(obj.mass) for t in tasks])
