@@ -17,14 +17,14 @@ jaw forces ``F_{k,t,j}`` and whether the disturbance is resisted, ``r_{k,t}``. W
   the paper's regime, where ``W ≪ W_max``).
 
 The paper's robot could squeeze no lighter than 20 N, "much larger than the planned force", which "causes large
-object deformations and false positives" (Discussion). The **applied-force work** (``work_forces="applied"`` in
+object deformations and false positives" (Discussion). The **applied-force work** (``QualitySpec(forces="applied")`` in
 `scoring.score`) measures what the object then feels: each jaw presses with ``F_a = max(F_min, F_j)``, the
 gripper's least force or the minimal force, whichever is larger, and ``W_a = Σ_j F_a (F_a / s_j + ε)``; ``q_w``
 is then taken over ``W_a``.
 
 The paper's ``W_max`` makes the softest measured point of every object the edge of failure, so ``W / W_max`` is
 relative to each object's own map and says nothing of how far a squeeze is from crushing *this* object. The
-**squeeze normalisation** (``work_normalization="squeeze"``) compares the work with the work of flattening
+**squeeze normalisation** (``QualitySpec(normalization="squeeze")``) compares the work with the work of flattening
 the object between the jaws instead: the squeeze fraction ``δ_k = W_k / (F̄_k L_k)``, with ``F̄_k`` the jaws'
 mean force and ``L_k`` the distance between their centres of pressure, is (for equal jaw forces) the part of
 the object's width the jaws press away, ``Σ_j (F_j / s_j + ε) / L``. The quality is then

@@ -485,16 +485,14 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
         dtype: computation dtype (default float32, the fast choice; float64 needs ``jax_enable_x64``).
         num_perturbations: ``K``, the perturbations averaged over (default 20), drawn once from ``seed`` (with
             ``translation_std``, ``rotation_std``) and fixed for the run.
-        objective: ``"squeeze_work"`` (default: the work of the forces the jaws apply, each at least
-            ``gripper.min_force``, `metrics.applied_forces`, with the squeeze normalisation, a shortfall
-            ``1 − exp(−δ / δ_0)`` per draw; the grasps are re-scored with ``work_forces="applied"`` and
-            ``work_normalization="squeeze"``), ``"applied_work"`` (that work over ``W_max``, re-scored with
-            ``work_forces="applied"``),
-            ``"work"`` (the paper's work of the minimal forces), ``"force"`` (minimal total force) or
-            ``"exact_work"`` (`solver.solve_min_work`, minimal work itself). The paper's ``W / W_max`` differs by
-            about 1e-5 among the best grasps and the applied work over ``W_max`` by about 1e-3; the squeeze
-            normalisation leaves room to climb (`benchmarks/refine_study.py`: refinement raises the best of a
-            sampled pool by 2–24 %) and predicts the oracle best (`jaxwork.evaluate`).
+        objective: what to climb, one of `OBJECTIVES`, each with the `metrics.QualitySpec` it climbs and is
+            re-scored by (`objective_quality`): ``"squeeze_work"`` (default: ``q_w_squeeze``, the work of the forces
+            the jaws apply, each at least ``gripper.min_force``, with the squeeze normalisation, a shortfall
+            ``1 − exp(−δ / δ_0)`` per draw), ``"applied_work"`` (``q_w_applied``: that work over ``W_max``),
+            ``"work"`` (the paper's ``q_w``), ``"exact_work"`` (``q_w_exact``, `solver.solve_min_work`) or
+            ``"force"`` (the minimal total force, judged by the paper's ``q_w``). Among the best grasps the
+            paper's ``W / W_max`` differs far less than the squeeze-normalised work, which leaves room to climb
+            (`benchmarks/refine_study.py` and its record in `benchmarks/results/`).
         pose_reduction: ``"min"`` (default, as ``q_w``), ``"softmin"`` (with ``temperature``) or ``"mean"``
             over the task poses.
         slack_weight: price of the unbalanced fraction of the disturbance (default 1: a perturbation that
@@ -515,10 +513,8 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
             Default: not for ``"squeeze_work"`` and ``"applied_work"``, whose jaws press with the gripper's least force
             wherever the grasp needs less (20 N against the ~1 N lifting a cup takes), so that the work's gradient is
             the pathwise one through the contacts and the stiffness map with the forces fixed, exact there; the slack
-            then moves the step only through the likelihood-ratio estimate. Measured on the built-in cup (64 grasps × 20
-            perturbations, float32, 2 cores), the solver's reverse pass is about four fifths of the gradient's cost; the
-            gradients agree (cosine 1.0) on the median grasp, not on failing ones.
-            True for the other objectives, whose work moves with the forces.
+            then moves the step only through the likelihood-ratio estimate (the solver's reverse pass is most of the
+            gradient's cost: `benchmarks/refine.py`). True for the other objectives, whose work moves with the forces.
     """
     task = Task.named(task) if isinstance(task, str) else task
     if not isinstance(task, Task):

@@ -101,9 +101,8 @@ def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, st
     The best is picked among the pool's best ``finalists`` and the refined grasps re-scored on
     ``final_perturbations`` fresh draws: among the top grasps the work differs by about 1e-3 of ``q_w``, while a
     grasp that fails on one draw in ``N`` loses ``1 / N``, so a 20-draw estimate cannot tell a robust grasp from a
-    fragile one, and the best of many such estimates is the most inflated (the winner's curse). Measured on the
-    built-in cup: a refined grasp at 0.9847 on 100 final draws scored 0.9798 on 200 others. So the last choice
-    is made on hundreds of draws (16 grasps × 400 draws, about 5 % of a default search).
+    fragile one, and the best of many such estimates is the most inflated (the winner's curse). So the last choice
+    is made on hundreds of draws (16 grasps × 400 draws, a small part of a default search).
 
     Args:
         obj: an `objects.ObjectModel`.

@@ -44,8 +44,8 @@ METRICS = ("q_r", "q_f", "q_w")
 
 VARIANTS = ("q_w_applied", "q_w_squeeze", "applied_work")
 """Predictors beside the paper's: ``q_w_applied``, q_w over the applied-force work ``W_a``
-(``score(..., work_forces="applied")``, `metrics.applied_forces`); ``q_w_squeeze``, q_w over ``W_a`` with the
-squeeze normalisation (``work_normalization="squeeze"``: ``mean_k r_k exp(−δ_k / δ_0)``, `metrics`);
+(``QualitySpec(forces="applied")``, `metrics.applied_forces`); ``q_w_squeeze``, q_w over ``W_a`` with the
+squeeze normalisation (``normalization="squeeze"``: ``mean_k r_k exp(−δ_k / δ_0)``, `metrics`);
 ``applied_work``, ``1 / E[W_a]`` (1/J) over the resisted perturbations alone (less work predicts success)."""
 
 BASELINES = ("stiffness", "intact")
