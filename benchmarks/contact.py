@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import add_device_argument, emit, environment, time_compiled, use_device  # noqa: E402
 
 from jaxwork import objects, runtime  # noqa: E402
-from jaxwork.batching import per_device, row_mesh, shard_rows  # noqa: E402
+from jaxwork.chunking import per_device, row_mesh, shard_rows  # noqa: E402
 from jaxwork.contact import BACKENDS, baked_geometry, grasp_hits, grasp_patches  # noqa: E402
 from jaxwork.friction import sample_screw_twists  # noqa: E402
 from jaxwork.gripper import Grasp, ParallelJawGripper  # noqa: E402

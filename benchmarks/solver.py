@@ -10,7 +10,7 @@ pipeline; the float32 runs solve problems built by the float32 pipeline (``dtype
 same grasps), so float32 is float32 end to end. Every configuration solves the same instances.
 
 JAX: for each model (``ellipsoid``; ``linearized`` with ``--directions`` hyperplanes) and dtype,
-`batching.solve_with_second_tries` (``jit(vmap(solve_min_force))`` and, for the dual method, second tries for
+`solver.solve_with_second_tries` (``jit(vmap(solve_min_force))`` and, for the dual method, second tries for
 the lanes left uncertified) over the batch in host-loop chunks of ``--chunk`` (one compiled shape; the last
 chunk padded; each chunk's rows spread over every device, one per CPU core), compile time apart, median of
 ``--repeats`` -> ``jax_per_s``.
@@ -28,7 +28,7 @@ Agreement (``compared_with`` names the reference of each record):
     errors include the float32 contact pipeline; ``cast_*`` fields give the same measures for the float64
     problems cast to float32 (the solver's part alone). ``*_well_posed`` fields restrict to the problems whose
     valid limit surfaces have condition number at most 1e8 (as tests/test_solver_reference.py does).
-  - ellipsoid, each ``method`` (``dual``: the default, `jaxwork.dual` + `jaxwork.polish`; ``primal-dual``):
+  - ellipsoid, each ``method`` (``dual``: the default, `solver.Dual`; ``primal-dual``):
     float64 against the JAX linearized float64 result on all instances (a model gap, not an error: the polytope
     of M planes contains the ellipsoid, so the ellipsoid needs at least as much force); the float64 dual also
     ``vs_primal_dual_*``. float32 against the float64 dual on all instances (exact and certified) over the
@@ -65,12 +65,19 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import add_device_argument, code_version, emit, environment, time_compiled, use_device  # noqa: E402
 
 from jaxwork import objects, runtime  # noqa: E402
-from jaxwork.batching import shard_rows, solve_with_second_tries  # noqa: E402
+from jaxwork.chunking import shard_rows  # noqa: E402
 from jaxwork.limit_surface import ellipsoid_directions  # noqa: E402
 from jaxwork.reference import reference_min_force_cone, reference_min_force_lp  # noqa: E402
 from jaxwork.runtime import synchronous_cpu_dispatch  # noqa: E402
 from jaxwork.sampling import sample_grasp_problems  # noqa: E402
-from jaxwork.solver import CONVERGED, MAX_ITERATIONS, STALLED, UNCERTIFIED, SolverOptions  # noqa: E402
+from jaxwork.solver import (  # noqa: E402
+    CONVERGED,
+    MAX_ITERATIONS,
+    STALLED,
+    UNCERTIFIED,
+    SolverOptions,
+    solve_with_second_tries,
+)
 
 GRAVITY = ((0.0, 0.0, -1.0), (0.0, -0.7071, -0.7071))  # lift, and gravity with the object tilted 45°
 SEED = 0
@@ -119,7 +126,7 @@ def cast(problems, dtype):
 
 
 def chunked(solve_one, chunk: int, *, batch=None):
-    """``problems -> results`` by ``jit(vmap(solve_one))`` (compiled with the options `batching.solve_batch`
+    """``problems -> results`` by ``jit(vmap(solve_one))`` (compiled with the options `solver.solve_batch`
     has, `runtime.CPU_COMPILER_OPTIONS`), or by ``batch`` (a host function of a whole batch), over host-loop
     chunks, the last one padded."""
     batched = batch or jax.jit(jax.vmap(solve_one), compiler_options=runtime.CPU_COMPILER_OPTIONS)
@@ -457,7 +464,7 @@ def main(argv=None) -> dict:
 
     def ellipsoid(key, dname):  # the default method's records (SolverOptions(method="auto"))
         values = [r[key] for r in records if r["solver"] == "jaxwork" and r["model"] == "ellipsoid"
-                  and r["method"] == SolverOptions().resolved_method and r["dtype"] == dname]
+                  and r["method"] == SolverOptions().solver.name and r["dtype"] == dname]
         return min(values)
 
     values = {"ellipsoid_float64_per_s": ellipsoid("jax_per_s", "float64"),

@@ -2,7 +2,7 @@
 
 from . import (
     arguments,
-    batching,
+    chunking,
     contact,
     friction,
     gripper,
@@ -19,6 +19,7 @@ from . import (
     stiffness,
     tasks,
 )
+from . import chunking as batching  # the old name of `chunking`, for old code
 from .contact import ContactPatch, MeshGeometry, bake_mesh, baked_geometry, contact_patch, grasp_patches
 from .errors import JaxworkError
 from .friction import ScrewTwists, batch_friction_wrenches, friction_wrenches, patch_length, sample_screw_twists
@@ -54,8 +55,8 @@ __all__ = [  # sorted
     "ContactPatch", "Grasp", "GraspProblem", "JaxworkError", "LimitSurface", "MeshGeometry", "Normalization",
     "ObjectModel", "ParallelJawGripper", "Qualities", "RefineResult", "RefinementProblem", "Scores", "ScrewTwists",
     "SearchResult", "SolverOptions", "SolverResult", "StiffnessMap", "Task", "arguments", "bake_mesh",
-    "baked_geometry", "batch_friction_wrenches", "batch_limit_surfaces", "batching", "bottle", "box", "contact",
-    "contact_patch", "cup", "ellipsoid_directions", "fit_limit_surface", "friction", "friction_wrenches",
+    "baked_geometry", "batch_friction_wrenches", "batch_limit_surfaces", "batching", "bottle", "box", "chunking",
+    "contact", "contact_patch", "cup", "ellipsoid_directions", "fit_limit_surface", "friction", "friction_wrenches",
     "grasp_limit_surfaces", "grasp_patches", "grasp_problem", "grasp_qualities", "gripper", "limit_surface",
     "linearize", "load_object", "metrics", "objects", "paper_object", "patch_length", "patch_limit_surface",
     "perturbed_poses", "read_measurements_csv", "read_stiffness_json", "reference", "refine", "refinement",

@@ -16,6 +16,7 @@ import jaxlie
 import numpy as np
 
 from ._numerics import safe_normalize
+from .errors import JaxworkError
 
 JAW_SIDES = (-1.0, 1.0)  # jaw j sits at JAW_SIDES[j] * width / 2 along x
 
@@ -141,6 +142,23 @@ class Grasp:
         # jaxlie promotes float32 to float64 when x64 is enabled: keep the grasp's dtype.
         moved = self.T_object_gripper @ jaxlie.SE3.exp(tangent)
         return Grasp(jaxlie.SE3(moved.wxyz_xyz.astype(self.width.dtype)), self.width)
+
+
+def as_grasp_batch(grasps, dtype=None) -> Grasp:
+    """``grasps`` checked to be a batched `Grasp` ``(n,)`` with ``n ≥ 1`` and finite poses and widths, in
+    ``dtype`` (default the grasps' own floating dtype, else float32)."""
+    if not isinstance(grasps, Grasp):
+        raise JaxworkError(f"grasps must be a jaxwork Grasp (batched), got {type(grasps).__name__}.")
+    width = jnp.asarray(grasps.width)
+    params = jnp.asarray(grasps.T_object_gripper.wxyz_xyz)
+    if width.ndim != 1 or params.shape != width.shape + (7,):
+        raise JaxworkError(f"grasps must be a batch (n,) of grasps; got poses {params.shape} and widths {width.shape}.")
+    if width.shape[0] == 0:
+        raise JaxworkError("There are no grasps to score.")
+    if not (np.all(np.isfinite(np.asarray(params))) and np.all(np.isfinite(np.asarray(width)))):  # on the host
+        raise JaxworkError("The grasps hold NaN or inf in their poses or widths.")
+    dtype = dtype or (params.dtype if jnp.issubdtype(params.dtype, jnp.floating) else jnp.float32)
+    return Grasp(jaxlie.SE3(params.astype(dtype)), width.astype(dtype))
 
 
 def sample_perturbations(key, num, translation_std=0.002, rotation_std=0.05, dtype=jnp.float32) -> jax.Array:

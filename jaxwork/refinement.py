@@ -73,11 +73,11 @@ import optax
 from tqdm import tqdm
 
 from ._numerics import safe_norm
-from .batching import as_grasp_batch, flat_problems, map_in_chunks, solve_flat
+from .chunking import map_in_chunks
 from .contact import baked_geometry, grasp_patches
 from .errors import JaxworkError
 from .friction import sample_screw_twists
-from .gripper import Grasp, ParallelJawGripper, sample_perturbations
+from .gripper import Grasp, ParallelJawGripper, as_grasp_batch, sample_perturbations
 from .limit_surface import grasp_limit_surfaces
 from .metrics import (
     ACQUISITION_FORCE,
@@ -90,7 +90,7 @@ from .metrics import (
 from .runtime import CPU_COMPILER_OPTIONS
 from .sampling import check_grasps
 from .scoring import DEFAULT_PERTURBATIONS, ROTATION_STD, TRANSLATION_STD, Scores, score
-from .solver import SolverOptions
+from .solver import SolverOptions, flat_problems, solve_flat
 from .tasks import Task
 
 OBJECTIVES = ("work", "force", "exact_work", "applied_work", "squeeze_work")

@@ -9,7 +9,7 @@ benchmarks, the tests and the notebooks call it once at start; a user's long CPU
 `CPU_COMPILER_OPTIONS`: per-program XLA options the library's hot programs compile with (not a global setting).
 
 `use_cpu_cores`: one JAX CPU device per core. XLA:CPU runs one program on one core, so a batch spread over
-the devices (`jaxwork.batching.shard_rows`, which `score` uses on every chunk) uses every core. The command
+the devices (`jaxwork.chunking.shard_rows`, which `score` uses on every chunk) uses every core. The command
 line and the benchmarks turn it on; a user's script may, right after ``import jax``.
 
 `use_compilation_cache`: JAX's persistent compilation cache, so that a second run with the same shapes loads
@@ -44,7 +44,7 @@ CPU_COMPILER_OPTIONS = {
 
 Per program, not process-wide (the library sets no global configuration); other backends ignore these CPU
 options. Only a top-level ``jit`` takes them, so library functions meant to be called inside another ``jit``
-come unjitted as well (`jaxwork.batching.flat_problems`, `jaxwork.batching.solve_flat`).
+come unjitted as well (`jaxwork.solver.flat_problems`, `jaxwork.solver.solve_flat`).
 """
 
 CACHE_ENV = "JAXWORK_CACHE"

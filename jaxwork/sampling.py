@@ -21,14 +21,14 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from .batching import map_in_chunks, problem_batch
+from .chunking import map_in_chunks
 from .contact import INSIDE_REACH, baked_geometry
 from .errors import JaxworkError
 from .friction import sample_screw_twists
 from .gripper import JAW_SIDES, Grasp, ParallelJawGripper
 from .limit_surface import grasp_limit_surfaces
 from .runtime import CPU_COMPILER_OPTIONS
-from .solver import GraspProblem
+from .solver import GraspProblem, problem_batch
 
 _INSET = 1e-5  # m; the exit ray starts this far inside the first contact
 _OUTSIDE_TOLERANCE = 5e-4  # m; a contact counts as the first surface from outside within this distance

@@ -24,22 +24,11 @@ from tqdm import tqdm
 from ._io import atomic_open
 from ._numerics import safe_norm
 from .arguments import output_path
-from .batching import (
-    as_grasp_batch,
-    pad_rows,
-    per_device,
-    prefetched,
-    problem_batch,
-    row_devices,
-    row_mesh,
-    shard_rows,
-    solve_batch,
-    solve_with_second_tries,
-)
+from .chunking import pad_rows, per_device, prefetched, row_devices, row_mesh, shard_rows
 from .contact import baked_geometry, grasp_hits, grasp_patches
 from .errors import JaxworkError
 from .friction import sample_screw_twists
-from .gripper import Grasp, ParallelJawGripper, sample_perturbations
+from .gripper import Grasp, ParallelJawGripper, as_grasp_batch, sample_perturbations
 from .limit_surface import batch_limit_surfaces
 from .metrics import (
     ACQUISITION_FORCE,
@@ -54,7 +43,7 @@ from .metrics import (
     work,
 )
 from .runtime import CPU_COMPILER_OPTIONS
-from .solver import CONVERGED, MAX_ITERATIONS, SolverOptions
+from .solver import SolverOptions, problem_batch, solve_problems
 from .tasks import Task
 
 DEFAULT_PERTURBATIONS = 20
@@ -66,16 +55,8 @@ TRANSLATION_STD = 0.002
 ROTATION_STD = 0.05
 """Perturbation spread (rad per gripper axis, Gaussian): ~3°."""
 
-FIRST_PASS_ITERATIONS = 20
-"""Newton steps every problem of a chunk gets before the unconverged few are solved again with the full
-`SolverOptions.max_iterations` (most lanes converge well within it)."""
-
 OUTCOMES = ("total_force", "work", "resisted", "squeeze")
 """The per-perturbation outcomes `chunk_qualities` takes, in its argument order."""
-
-TRUSTED_BIAS = 0.01
-"""A float32 lane that ends without converging can report "resisted" with a loose duality gap; the verdict is
-trusted only when the bias bound is below this fraction of the force (plus disturbance scale)."""
 
 
 @jax.tree_util.register_dataclass
@@ -206,7 +187,7 @@ def _contacts(geometry, twists, stiffness_map, grasps: Grasp, flat: Grasp, frict
     """Patches and limit surfaces of the perturbed grasps ``flat`` ``(G·K,)`` (`_perturbed`), ``(G·K, 2)``, the
     compliance at their centres of pressure, and the nominal grasps' ``(G,)`` contacts and stiffness; ``hits``
     and ``nominal_hits`` from `contact.grasp_hits` where the host finds them (else ``None``). With a ``mesh``
-    (`batching.row_mesh`) each device computes its own rows' contacts on its own: the friction stage groups a
+    (`chunking.row_mesh`) each device computes its own rows' contacts on its own: the friction stage groups a
     batch's patches by size (`friction.batch_friction_wrenches`), which partitioned as one global program
     would exchange data between the devices."""
     local = per_device(partial(_local_contacts, gripper=gripper), mesh,
@@ -234,42 +215,13 @@ def _host_hits(geometry, gripper, flat: Grasp, nominal: Grasp):
 
 
 def _solve_in_two_passes(problems, options: SolverOptions, compliance=None, epsilon=None):
-    """`solve_min_force` over a flat batch, as one call with ``options`` would give it, but faster.
-
-    Under ``vmap`` a batch iterates as long as its slowest lane; most lanes converge in 10–20 Newton steps and a
-    few take 50. So all lanes run to `FIRST_PASS_ITERATIONS`, and only those that stopped there unconverged are
-    solved again from the start with the full budget, gathered into smaller batches. Every lane follows the same
-    steps as in a single call, and the batch no longer waits on its slowest lanes. The dual method runs a fixed
-    number of steps; its uncertified lanes get a second try instead (`batching.solve_with_second_tries`).
-    """
-    if options.resolved_method == "dual" and compliance is None:
-        return solve_with_second_tries(problems, options)
-    first = dataclasses.replace(options, max_iterations=min(FIRST_PASS_ITERATIONS, options.max_iterations))
-    result = solve_batch(problems, compliance, epsilon, first)
-    if first.max_iterations == options.max_iterations:
-        return result
-    redo = np.flatnonzero(np.asarray(result.result) == MAX_ITERATIONS)
-    if redo.size == 0:
-        return result
-    # Sub-batches of one fixed size per chunk shape (an eighth of it, a power of two), so the compiled shapes do
-    # not depend on how many lanes need the second pass; padding repeats a lane, whose result it rewrites.
-    total = result.result.shape[0]
-    size = min(total, max(64, 1 << int(-(-total // 8) - 1).bit_length()))
-    for start in range(0, redo.size, size):
-        part = redo[start:start + size]
-        index = np.concatenate([part, np.full(size - part.size, part[-1])])
-        again = solve_batch(jax.tree.map(lambda x, i=index: x[i], problems),
-                       None if compliance is None else compliance[index], epsilon, options)
-        result = jax.tree.map(lambda a, b, i=index: a.at[i].set(b), result, again)
-    return result
+    """`solver.solve_problems`: the flat batch solved with its method's second pass or second tries."""
+    return solve_problems(problems, options, compliance=compliance, epsilon=epsilon)
 
 
 def _verdict(result):
-    # An unconverged primal–dual lane is trusted where its gap is small; an uncertified dual lane is never
-    # resisted in the first place.
-    trusted = (result.result == CONVERGED) | (
-        result.bias_bound <= TRUSTED_BIAS * (result.total_force + result.disturbance_scale))
-    return result.resisted & trusted
+    """`solver.SolverResult.held`: the trusted verdict."""
+    return result.held
 
 
 @jax.jit
@@ -453,7 +405,7 @@ def score(obj, grasps: Grasp, task: Task | str = "lift", **kwargs) -> Scores:
     ``n``), in the grasps' dtype unless ``dtype`` is given (float32 is the fast choice; float64 needs
     ``jax_enable_x64``), with a progress bar when it takes longer than two seconds (``progress=False``
     silences it). ``gripper`` defaults to `ParallelJawGripper()`. Each chunk's grasps are split evenly over
-    ``devices`` (default: every local device, `batching.row_devices`; on CPU one per core after
+    ``devices`` (default: every local device, `chunking.row_devices`; on CPU one per core after
     `runtime.use_cpu_cores`), with the same per-grasp results as on one device.
 
     Returns:

@@ -1,5 +1,5 @@
-"""Batches of one compiled shape (`jaxwork.batching`): padded chunks join back to the whole, grasp batches are
-checked, and the flat problem batch keeps each contact pair and pose apart."""
+"""Batches of one compiled shape (`jaxwork.chunking`): padded chunks join back to the whole, and grasp batches
+are checked (`gripper.as_grasp_batch`)."""
 
 import jax
 import jax.numpy as jnp
@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import jaxwork as jw
-from jaxwork.batching import as_grasp_batch, map_in_chunks, pad_rows
+from jaxwork.chunking import map_in_chunks, pad_rows
+from jaxwork.gripper import as_grasp_batch
 
 
 def test_chunks_of_a_batch_join_back_to_the_whole():

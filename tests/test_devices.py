@@ -1,4 +1,4 @@
-"""`score` over several devices: each chunk's grasps split over every local device (`batching.shard_rows`, the
+"""`score` over several devices: each chunk's grasps split over every local device (`chunking.shard_rows`, the
 contacts per device under ``shard_map``) give the same per-grasp results as one device.
 
 JAX fixes its CPU device count when it starts its backends, so the two-device runs are a fresh interpreter with
@@ -21,7 +21,7 @@ assert jw.runtime.use_cpu_cores(2) == 2
 jw.runtime.synchronous_cpu_dispatch()
 import jax.numpy as jnp
 import numpy as np
-from jaxwork import batching
+from jaxwork import chunking
 
 cup = jw.cup()
 out = {}
@@ -33,7 +33,7 @@ for dtype in (jnp.float64, jnp.float32):
         runs[label] = {k: np.asarray(getattr(scores, k), np.float64).tolist()
                        for k in ("q_r", "q_f", "q_w", "total_force", "resisted", "contact_stiffness")}
     out[jnp.dtype(dtype).name] = runs
-out["devices"] = len(batching.row_devices())
+out["devices"] = len(chunking.row_devices())
 print(json.dumps(out))
 """
 

@@ -1,4 +1,4 @@
-"""The dual minimal-force method (`jaxwork.dual` and `jaxwork.polish`, ``SolverOptions(method="dual")``) in
+"""The dual minimal-force method (`jaxwork.solver.Dual`, ``SolverOptions(method="dual")``) in
 float64 and float32 against Clarabel and the analytic two-disk lift, its implicit gradients (`check_grads`, and
 against the primal–dual method's), the degenerate cases, and its refusals."""
 
@@ -9,15 +9,22 @@ import pytest
 from helpers import disk_problem, lift_total, solve_one
 from jax.test_util import check_grads
 
-from jaxwork import solver
 from jaxwork._numerics import small_lu_solve
-from jaxwork.batching import solve_with_second_tries
 from jaxwork.errors import JaxworkError
 from jaxwork.objects import cup
-from jaxwork.polish import AT_LIMIT, IDLE, PRESSING, contact_states
 from jaxwork.reference import reference_min_force_cone
 from jaxwork.sampling import sample_grasp_problems
-from jaxwork.solver import CONVERGED, UNCERTIFIED, GraspProblem, Result, SolverOptions, solve_min_force
+from jaxwork.solver import (
+    CONVERGED,
+    UNCERTIFIED,
+    GraspProblem,
+    Result,
+    SolverOptions,
+    _dual_method,
+    solve_min_force,
+    solve_with_second_tries,
+)
+from jaxwork.solver._polish import AT_LIMIT, IDLE, PRESSING, contact_states
 
 DUAL = SolverOptions(method="dual")
 PRIMAL_DUAL = SolverOptions(method="primal-dual")
@@ -145,7 +152,7 @@ def test_a_second_try_certifies_what_a_wrong_slack_state_left_uncertified(proble
     # resisted); `solve_with_second_tries` tries again with both states and certifies them as a right first try.
     few = jax.tree.map(lambda x: x[:8], problems)  # the lifts: held
     right = _solve(few)
-    monkeypatch.setattr(solver, "SLACK_USED_FRACTION", 0.0)
+    monkeypatch.setattr(_dual_method, "SLACK_USED_FRACTION", 0.0)
     first = jax.tree.map(np.asarray, jax.jit(jax.vmap(lambda p: solve_min_force(p, DUAL)))(few))
     held = right.resisted
     assert held.sum() >= 4 and np.all(first.result[held] == UNCERTIFIED) and not np.any(first.resisted)

@@ -162,11 +162,11 @@ def test_saved_tables_read_back_as_grasps(cup, cup_grasps, tmp_path, suffix):
 
 def test_two_pass_solve_equals_one_pass(cup, cup_grasps, monkeypatch):
     """The first pass stops every lane at FIRST_PASS_ITERATIONS; the unconverged are solved again in full."""
-    from jaxwork import scoring
+    from jaxwork.solver import _methods
 
     grasps = cup_grasps
     one = jw.score(cup, grasps, "lift-rotate", **SMALL)
-    monkeypatch.setattr(scoring, "FIRST_PASS_ITERATIONS", 6)  # forces a second pass on most lanes
+    monkeypatch.setattr(_methods, "FIRST_PASS_ITERATIONS", 6)  # forces a second pass on most lanes
     two = jw.score(cup, grasps, "lift-rotate", **SMALL)
     for name in ("forces", "total_force", "work", "resisted", "solver_result", "q_w"):
         np.testing.assert_allclose(np.asarray(getattr(two, name), np.float64),

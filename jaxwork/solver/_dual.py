@@ -1,7 +1,7 @@
 """The exact-ellipsoid minimal-force program solved through its Lagrange dual: six variables in wrench space
 and one per contact, a fixed number of damped Newton steps, one 6×6 Cholesky each.
 
-In the solver's non-dimensional units (`solver.SolverOptions`, ``B_i = [n_i, M_i]`` the map of contact ``i``'s
+In the solver's non-dimensional units (`SolverOptions`, ``B_i = [n_i, M_i]`` the map of contact ``i``'s
 ``x_i = (F_i, g_i)``, ``|g_i| ≤ F_i ≤ f_max``, an elastic slack priced ``ρ``) the primal is
 ``min Σ F_i + ρ |s|`` s.t. ``Σ_i B_i x_i − s = b``. Minimising its Lagrangian over ``x`` and ``s`` gives the
 dual (strong duality: both sides are strictly feasible)::
@@ -13,8 +13,9 @@ is minimised by Newton's method: ``λ``'s block of the Hessian is diagonal, so i
 solves one 6×6 system; the step length is the exact minimiser along the Newton ray (the barrier terms are
 logs of scalar quadratics in the step). The barrier weight starts far out and grows ``STAGE_FACTOR``-fold
 whenever the Newton decrement falls below 1, up to ``ϑ / smoothing`` (``ϑ = 3N + 2``): the central point of
-the same smoothing as `solver`'s primal–dual method, or, where a lane's cone gaps stop being resolvable (float32,
-`resolvable_gap`), the central point of its last weight. `jaxwork.polish` takes the exact optimum from there.
+the same smoothing as the primal–dual method (`_primal_dual`), or, where a lane's cone gaps stop being
+resolvable (float32, `resolvable_gap`), the central point of its last weight. `_polish` takes the exact
+optimum from there.
 
 The primal comes back from the barrier's multipliers: ``x_i = (2/t) (a_i, v_i) / (a_i² − |v_i|²)`` with
 ``a_i = 1 + λ_i − n_iᵀu``, ``v_i = M_iᵀu``, and the slack ``s = −(2/t) u / (ρ² − |u|²)``. Gradients are
@@ -29,7 +30,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ._numerics import small_cho_solve, small_cholesky
+from .._numerics import small_cho_solve, small_cholesky
 
 STAGE_FACTOR = 5.0
 """How much the barrier weight grows when a stage's Newton decrement falls below 1."""
@@ -53,7 +54,7 @@ def resolvable_gap(dtype) -> float:
     """Smallest relative cone gap ``q_i / (a_i² + |v_i|²)`` at which the barrier weight may still grow: the
     gap of ``a² − |v|²`` is computed by cancellation, so below ~100 eps its rounding is of its own size (and
     a float32 step can leave the cone). Where a lane reaches it, its barrier weight stops there;
-    `jaxwork.polish` then finds the exact optimum from that point."""
+    `_polish` then finds the exact optimum from that point."""
     return 1e-5 if jnp.dtype(dtype) == jnp.float32 else 1e-12
 
 

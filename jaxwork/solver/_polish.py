@@ -1,9 +1,9 @@
 """The exact optimum of the ellipsoid minimal-force program from a near-central point, and its certificate.
 
-The dual barrier (`jaxwork.dual`) gets close to the optimum; in float32 it cannot get closer than the
+The dual barrier (`_dual`) gets close to the optimum; in float32 it cannot get closer than the
 rounding of its cone gaps allows, and its forces, read from the barrier's multipliers, are coarse there. At
 the exact optimum of ``min Σ F_i`` s.t. ``Σ_i B_i (F_i, g_i) = b``, ``|g_i| ≤ F_i ≤ f_max`` with price ``u``
-(the module docstring of `jaxwork.dual` has the units), every contact is in one of three states:
+(the module docstring of `_dual` has the units), every contact is in one of three states:
 
 * `PRESSING` (``0 < F_i < f_max``): its friction lies on the cone, ``g_i = F_i ĝ_i`` with ``ĝ_i = M_iᵀu /
   |M_iᵀu|``, and its dual cone is tight, ``n_iᵀu + |M_iᵀu| = 1``;
@@ -18,7 +18,7 @@ dtype, without the barrier's cancellation. The answer is then certified, not ass
 their bounds and balance the wrench, and the duality gap ``Σ F_i + ρ σ − (bᵀu − f_max Σ λ_i)`` (zero at the
 optimum; ``u`` is dual feasible by construction of ``λ`` and ``|u| ≤ ρ``) must be small. So both verdicts
 are exact: a held wrench with ``σ = 0``, an unholdable one with the least penalised slack ``σ``. A lane that
-fails keeps the barrier's answer (`jaxwork.solver` says how it is reported).
+fails keeps the barrier's answer (`_dual_method` says how it is reported).
 
 Gradients are implicit, through the same Jacobian: ``θ̄ = −(∂_θ R)ᵀ J⁻ᵀ z̄`` at the solution.
 """
@@ -30,7 +30,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ._numerics import safe_norm, safe_normalize, small_lu_solve
+from .._numerics import safe_norm, safe_normalize, small_lu_solve
 
 PRESSING, IDLE, AT_LIMIT = 0, 1, 2
 """Contact states at the optimum (see the module docstring)."""
@@ -38,8 +38,8 @@ PRESSING, IDLE, AT_LIMIT = 0, 1, 2
 def newton_steps(dtype) -> int:
     """Newton steps on the optimality conditions: 4 in float64 (quadratic convergence from the barrier's
     accurate point); 10 in float32, whose barrier can stop with ``u`` ten to fifty times farther out than the
-    optimum's, from where the first steps are damped to a few thousandths (on 10,000 `plastic_cup` problems,
-    8 steps of at least 1/256 left 10 lanes uncertified, 10 steps of at least 1/4096 left 6, 16 steps too)."""
+    optimum's, from where the first steps are damped to a few thousandths (`STEP_LENGTHS`); fewer steps leave
+    more float32 lanes uncertified, more gain none (`benchmarks/solver.py` reports ``fraction_uncertified``)."""
     return 4 if jnp.dtype(dtype) == jnp.float64 else 10
 
 
@@ -61,7 +61,7 @@ def tolerance(dtype) -> float:
 
 
 class Polished(NamedTuple):
-    """The polished optimum of one problem (non-dimensional, `jaxwork.dual` units)."""
+    """The polished optimum of one problem (non-dimensional, `_dual` units)."""
 
     x: jax.Array  # (N, 7) contact blocks (F_i, F_i ĝ_i)
     slack: jax.Array  # (6,) s with Σ B_i x_i − s = b (zero unless the slack was used)
@@ -156,7 +156,7 @@ _solve.defvjp(_solve_fwd, _solve_bwd)
 def polish(problem, u: jax.Array, forces: jax.Array, valid: jax.Array, bias: jax.Array,
            slack: jax.Array | None = None) -> Polished:
     """The exact optimum from a near-central ``u`` ``(6,)`` and approximate ``forces`` ``(N,)`` whose total is
-    within ``bias`` of the optimum (`jaxwork.dual` units; ``problem`` a `jaxwork.dual.DualProblem`), certified
+    within ``bias`` of the optimum (`_dual` units; ``problem`` a `_dual.DualProblem`), certified
     (module docstring). ``slack`` ``()``: the barrier's ``|s|`` where the wrench looks unholdable (the slack's
     state is then used, and this starts ``σ``); ``None`` or 0 for a held wrench. Differentiable in
     ``problem``; ``u``, ``forces``, ``bias`` and ``slack`` only start it."""
