@@ -33,7 +33,7 @@ from .metrics import (
     squeeze_fraction,
     work,
 )
-from .solver import CONVERGED, SolverOptions, SolverResult, grasp_problem
+from .solver import SolverOptions, SolverResult, grasp_problem
 from .stiffness import StiffnessMap
 
 
@@ -187,15 +187,6 @@ class Outcomes:
         return jax.tree.map(lambda x: x.reshape((-1, num_perturbations) + x.shape[1:]), self)
 
 
-TRUSTED_BIAS = 0.01  # TEMP: moves to the solver package (SolverResult.held)
-
-
-def held(result):  # TEMP: SolverResult.held
-    trusted = (result.result == CONVERGED) | (
-        result.bias_bound <= TRUSTED_BIAS * (result.total_force + result.disturbance_scale))
-    return result.resisted & trusted
-
-
 def perturbed(grasps: Grasp, tangents: jax.Array) -> Grasp:
     """Grasps ``(G,)`` under the gripper-frame twists ``tangents`` ``(K, 6)``, flat ``(G·K,)`` (grasp-major)."""
     G, K = grasps.width.shape[0], tangents.shape[0]
@@ -244,7 +235,7 @@ def outcomes(setup: Setup, contacts: Contacts, result: SolverResult, work_result
     work_done = work(forces, contacts.compliance[:, None, :], setup.epsilon)
     return Outcomes(forces=result.forces, total_force=result.total_force, work=work_done,
                     squeeze=squeeze_fraction(work_done, forces, contacts.separation[:, None]),
-                    resisted=held(result), slack_fraction=result.slack_fraction, solver_result=result.result)
+                    resisted=result.held, slack_fraction=result.slack_fraction, solver_result=result.result)
 
 
 def qualities(setup: Setup, outcomes: Outcomes, poses=None) -> Qualities:

@@ -73,16 +73,16 @@ import optax
 from tqdm import tqdm
 
 from . import pipeline
-from .batching import as_grasp_batch, map_in_chunks, solve_flat
+from .chunking import map_in_chunks
 from .contact import grasp_patches
 from .errors import JaxworkError
 from .friction import DEFAULT_FRICTION
-from .gripper import DEFAULT_PERTURBATIONS, ROTATION_STD, TRANSLATION_STD, Grasp, ParallelJawGripper
+from .gripper import DEFAULT_PERTURBATIONS, ROTATION_STD, TRANSLATION_STD, Grasp, ParallelJawGripper, as_grasp_batch
 from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, QUALITY_VARIANTS, QualitySpec
 from .runtime import CPU_COMPILER_OPTIONS
 from .sampling import check_grasps
 from .scoring import Scores, score
-from .solver import SolverOptions
+from .solver import SolverOptions, solve_flat
 from .tasks import Task
 
 OBJECTIVES = {"squeeze_work": "q_w_squeeze", "applied_work": "q_w_applied", "work": "q_w", "exact_work": "q_w_exact",

@@ -20,17 +20,7 @@ import numpy as np
 from tqdm import tqdm
 
 from . import pipeline
-from .batching import (
-    as_grasp_batch,
-    pad_rows,
-    per_device,
-    prefetched,
-    row_devices,
-    row_mesh,
-    shard_rows,
-    solve_batch,
-    solve_with_second_tries,
-)
+from .chunking import pad_rows, per_device, prefetched, row_devices, row_mesh, shard_rows
 from .contact import baked_geometry, grasp_hits, grasp_patches
 from .errors import JaxworkError
 from .friction import DEFAULT_FRICTION
@@ -40,40 +30,17 @@ from .gripper import (
     TRANSLATION_STD,
     Grasp,
     ParallelJawGripper,
+    as_grasp_batch,
 )
 from .io import write_table
 from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, Qualities, QualitySpec, grasp_qualities
 from .runtime import CPU_COMPILER_OPTIONS
-from .solver import MAX_ITERATIONS, SolverOptions
+from .solver import SolverOptions, solve_problems
 from .tasks import Task
-
-FIRST_PASS_ITERATIONS = 20
-"""Newton steps every problem of a chunk gets before the unconverged few are solved again with the full
-`SolverOptions.max_iterations` (most lanes converge well within it)."""
 
 OUTCOMES = ("total_force", "work", "resisted", "squeeze")
 """The per-perturbation outcomes `chunk_qualities` takes, in its argument order."""
 
-
-def solve_problems(problems, options: SolverOptions, compliance=None, epsilon=None):  # TEMP: solver package
-    if options.resolved_method == "dual" and compliance is None:
-        return solve_with_second_tries(problems, options)
-    first = dataclasses.replace(options, max_iterations=min(FIRST_PASS_ITERATIONS, options.max_iterations))
-    result = solve_batch(problems, compliance, epsilon, first)
-    if first.max_iterations == options.max_iterations:
-        return result
-    redo = np.flatnonzero(np.asarray(result.result) == MAX_ITERATIONS)
-    if redo.size == 0:
-        return result
-    total = result.result.shape[0]
-    size = min(total, max(64, 1 << int(-(-total // 8) - 1).bit_length()))
-    for start in range(0, redo.size, size):
-        part = redo[start:start + size]
-        index = np.concatenate([part, np.full(size - part.size, part[-1])])
-        again = solve_batch(jax.tree.map(lambda x, i=index: x[i], problems),
-                            None if compliance is None else compliance[index], epsilon, options)
-        result = jax.tree.map(lambda a, b, i=index: a.at[i].set(b), result, again)
-    return result
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -183,11 +150,6 @@ def _no_norm() -> Normalization:
 _perturbed = jax.jit(pipeline.perturbed)
 
 
-@partial(jax.jit, static_argnames=("mesh",), compiler_options=CPU_COMPILER_OPTIONS)
-def _contacts(setup: pipeline.Setup, grasps: Grasp, flat: Grasp, hits=None, nominal_hits=None, *, mesh=None):
-    """`pipeline.contacts` of the perturbed grasps ``flat`` ``(G·K,)``, and the nominal grasps' ``(G,)`` centres
-    of pressure and stiffness. With a ``mesh`` (`batching.row_mesh`) each device computes its own rows' contacts
-    on its own: the friction stage groups a batch's patches by size, which partitioned as one global program
     would exchange data between the devices."""
     local = per_device(_local_contacts, mesh, split=(False, True, True, True, True))
     return local(setup, grasps, flat, hits, nominal_hits)
@@ -349,7 +311,7 @@ def score(obj, grasps: Grasp, task: Task | str = "lift", **kwargs) -> Scores:
     ``n``), in the grasps' dtype unless ``dtype`` is given (float32 is the fast choice; float64 needs
     ``jax_enable_x64``), with a progress bar when it takes longer than two seconds (``progress=False``
     silences it). ``gripper`` defaults to `ParallelJawGripper()`. Each chunk's grasps are split evenly over
-    ``devices`` (default: every local device, `batching.row_devices`; on CPU one per core after
+    ``devices`` (default: every local device, `chunking.row_devices`; on CPU one per core after
     `runtime.use_cpu_cores`), with the same per-grasp results as on one device.
 
     Returns:

@@ -182,8 +182,7 @@ def test_flat_solve_keeps_each_grasp_perturbation_and_task_pose_apart(cup, sampl
     """The objective runs the pipeline's chain on (grasps × perturbations × task poses) as one flat batch: each
     result must be the one problem of its grasp, perturbation and pose, solved alone."""
     from jaxwork import pipeline
-    from jaxwork.batching import solve_flat
-    from jaxwork.solver import grasp_problem, solve_min_force, solve_min_work
+    from jaxwork.solver import grasp_problem, solve_flat, solve_min_force, solve_min_work
 
     grasps = jax.tree.map(lambda x: jnp.asarray(x[:2], jnp.float64), sampled)
     problem = jw.refinement_problem(cup, "lift-rotate", dtype=jnp.float64, num_perturbations=2, objective=objective,
