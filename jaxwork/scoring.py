@@ -150,6 +150,11 @@ def _no_norm() -> Normalization:
 _perturbed = jax.jit(pipeline.perturbed)
 
 
+@partial(jax.jit, static_argnames=("mesh",), compiler_options=CPU_COMPILER_OPTIONS)
+def _contacts(setup: pipeline.Setup, grasps: Grasp, flat: Grasp, hits=None, nominal_hits=None, *, mesh=None):
+    """`pipeline.contacts` of the perturbed grasps ``flat`` ``(G·K,)``, and the nominal grasps' ``(G,)`` centres
+    of pressure and stiffness. With a ``mesh`` (`chunking.row_mesh`) each device computes its own rows' contacts
+    on its own: the friction stage groups a batch's patches by size, which partitioned as one global program
     would exchange data between the devices."""
     local = per_device(_local_contacts, mesh, split=(False, True, True, True, True))
     return local(setup, grasps, flat, hits, nominal_hits)

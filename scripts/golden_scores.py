@@ -39,6 +39,7 @@ for task in ("lift", "lift-rotate"):
             out[f"{task}/{label}/{q}"] = np.asarray(s[q] if isinstance(s, dict) else getattr(s, q))
         out[f"{task}/{label}/squeeze"] = np.asarray(s.squeeze)
         out[f"{task}/{label}/work"] = np.asarray(s.work)
-target = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parents[1] / "tests/data/golden_plastic_cup.npz"
+default = Path(__file__).resolve().parents[1] / "tests/data/golden_plastic_cup.npz"
+target = Path(sys.argv[1]) if len(sys.argv) > 1 else default
 np.savez(target, **out)
 print({k: float(np.mean(v)) for k, v in out.items() if "/q_" in k})
