@@ -61,8 +61,7 @@ nav:
       - jaxwork.searching: api/searching.md
       - jaxwork.batch: api/batch.md
       - jaxwork.viz: api/viz.md
-      # After the pipeline refactor is merged, add (pages: `::: jaxwork.NAME`, as the ones above):
-      # - jaxwork.solver: api/solver.md
-      # - jaxwork.pipeline: api/pipeline.md
-      # - jaxwork.io: api/io.md
-      # - jaxwork.evaluate: api/evaluate.md
+      - jaxwork.pipeline: api/pipeline.md
+      - jaxwork.solver: api/solver.md
+      - jaxwork.io: api/io.md
+      - jaxwork.evaluate: api/evaluate.md

@@ -52,8 +52,7 @@ from .stiffness import (
     write_stiffness_json,
 )
 from .tasks import Task
-
-__version__ = "0.1.0"
+from .version import __version__ as __version__
 
 __all__ = [  # sorted
     "ContactPatch", "Grasp", "GraspProblem", "JaxworkError", "LimitSurface", "MeshGeometry", "Normalization",

@@ -190,7 +190,7 @@ def _fingerprint(path: str | None) -> str | None:
 def job_settings(job: ObjectJob, dtype: str) -> dict:
     """Everything an object's results depend on: the row's values, its files' contents, the dtype, the file
     layout and the library's version. An existing file with these settings is not scored again."""
-    from . import __version__
+    from .version import __version__
 
     fields = {k: v for k, v in dataclasses.asdict(job).items() if k != "row"}
     fields["tasks"] = list(job.tasks)
@@ -364,7 +364,7 @@ def _run_on_ray(jobs, out_dir, dtype, address, workers):
 def _run_record(manifest, out_dir, dtype, ray_address, rows, summaries, seconds) -> dict:
     import jax
 
-    from . import __version__
+    from .version import __version__
 
     def version(module):
         try:
