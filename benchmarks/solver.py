@@ -3,7 +3,7 @@
     python benchmarks/solver.py [--json] [--quick] [--instances 10000] [--highs-instances 1000] [--objects plastic_cup]
 
 Instances: for each object (default the paper's plastic_cup; ``cup`` is the built-in `objects.cup`),
-`sampling.sample_grasp_problems` draws antipodal grasps, ``--perturbations`` pose perturbations each, and two
+`pipeline.sample_grasp_problems` draws antipodal grasps, ``--perturbations`` pose perturbations each, and two
 tasks per pose: a lift (gravity ``-z``) and gravity rotated 45° (``(0, -0.7071, -0.7071)``); a few more are
 generated than needed and the first ``--instances`` are kept. They are built once in float64 by the float64
 pipeline; the float32 runs solve problems built by the float32 pipeline (``dtype=float32``, same seed, so the
@@ -67,9 +67,9 @@ from _common import add_device_argument, code_version, emit, environment, time_c
 from jaxwork import objects, runtime  # noqa: E402
 from jaxwork.chunking import shard_rows  # noqa: E402
 from jaxwork.limit_surface import ellipsoid_directions  # noqa: E402
+from jaxwork.pipeline import sample_grasp_problems  # noqa: E402
 from jaxwork.reference import reference_min_force_cone, reference_min_force_lp  # noqa: E402
 from jaxwork.runtime import synchronous_cpu_dispatch  # noqa: E402
-from jaxwork.sampling import sample_grasp_problems  # noqa: E402
 from jaxwork.solver import (  # noqa: E402
     CONVERGED,
     MAX_ITERATIONS,

@@ -39,8 +39,9 @@ from .limit_surface import (
 )
 from .metrics import Normalization, Qualities, QualitySpec, grasp_qualities, squeeze_fraction, work
 from .objects import ObjectModel, bottle, box, cup, load_object, paper_object
+from .pipeline import sample_grasp_problems
 from .refinement import RefinementProblem, RefineResult, refine, refinement_objective, refinement_problem
-from .sampling import perturbed_poses, sample_antipodal_grasps, sample_grasp_problems, sample_grasps
+from .sampling import perturbed_poses, sample_antipodal_grasps, sample_grasps
 from .scoring import Scores, score, score_tasks
 from .searching import SearchResult, search
 from .solver import GraspProblem, SolverOptions, SolverResult, grasp_problem, solve_min_force, solve_min_work

@@ -12,17 +12,20 @@ respect to a twist at each grasp.
 from __future__ import annotations
 
 import dataclasses
+from functools import partial
 
 import jax
 import jax.numpy as jnp
+import jaxlie
 import numpy as np
 
 from ._numerics import safe_norm
+from .chunking import map_in_chunks
 from .contact import ContactPatch, MeshGeometry, baked_geometry, grasp_patches
 from .errors import JaxworkError
 from .friction import DEFAULT_FRICTION, ScrewTwists, sample_screw_twists
 from .gripper import ROTATION_STD, TRANSLATION_STD, Grasp, ParallelJawGripper, sample_perturbations
-from .limit_surface import LimitSurface, batch_limit_surfaces
+from .limit_surface import LimitSurface, batch_limit_surfaces, grasp_limit_surfaces
 from .metrics import (
     ACQUISITION_FORCE,
     DEFAULT_EPSILON,
@@ -33,8 +36,11 @@ from .metrics import (
     squeeze_fraction,
     work,
 )
-from .solver import SolverOptions, SolverResult, grasp_problem
+from .runtime import CPU_COMPILER_OPTIONS
+from .sampling import perturbed_poses, sample_antipodal_grasps
+from .solver import GraspProblem, SolverOptions, SolverResult, grasp_problem, problem_batch
 from .stiffness import StiffnessMap
+from .tasks import GRAVITY
 
 
 @jax.tree_util.register_dataclass
@@ -244,3 +250,54 @@ def qualities(setup: Setup, outcomes: Outcomes, poses=None) -> Qualities:
     pick = (lambda x: x) if poses is None else (lambda x: x[:, :, poses])
     return jax.vmap(lambda f, w, r, d: grasp_qualities(f, w, r, setup.norm, d, setup.quality))(
         pick(outcomes.total_force), pick(outcomes.work), pick(outcomes.resisted), pick(outcomes.squeeze))
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Problems of sampled grasps, for the solver's tests and benchmarks
+
+
+@partial(jax.jit, static_argnames=("gripper",), compiler_options=CPU_COMPILER_OPTIONS)
+def _limit_surfaces(geometry, twists, grasps: Grasp, friction, *, gripper: ParallelJawGripper):
+    """Both jaws' patches and limit surfaces of a batch of grasps; one compiled program per shape and gripper
+    (geometry, twists and friction are arguments, not constants baked into it)."""
+    return jax.vmap(lambda g: grasp_limit_surfaces(geometry, gripper, g, twists, friction))(grasps)
+
+
+def sample_grasp_problems(obj, num_grasps: int, perturbations: int = 4, gravity_directions=((0.0, 0.0, -1.0),),
+                          gripper: ParallelJawGripper | None = None, friction: float = DEFAULT_FRICTION,
+                          num_twists: int = 128, seed: int = 0, dtype=jnp.float64, chunk: int = 1000) -> GraspProblem:
+    """Minimal-force problems of perturbed antipodal grasps on ``obj`` (an `objects.ObjectModel`).
+
+    `sample_antipodal_grasps` draws up to ``num_grasps`` grasps (``seed``); each gets ``perturbations``
+    pose perturbations (`perturbed_poses`, seed ``seed + 1``); the JAX chain (`limit_surface.
+    grasp_limit_surfaces` with ``num_twists`` screw twists) gives both jaws' patches and limit surfaces, in
+    host-loop chunks of ``chunk`` poses (the last one padded, so one compiled shape); each pose then gets one
+    problem per gravity direction, with disturbance ``(m g ĝ, 0, 0, 0)`` (``g`` = `tasks.GRAVITY`; gravity
+    acts at the centre of mass, so no torque about it) and ``F_max = gripper.max_force``.
+
+    Returns a `solver.GraspProblem` with leading axis ``n · perturbations · G`` (``G`` gravity directions),
+    row ``(i · perturbations + k) · G + j`` for grasp ``i``, perturbation ``k``, direction ``j``; ``n ≤
+    num_grasps`` is the number of grasps the sampler found (it warns when short). The default float64
+    needs ``jax_enable_x64``.
+    """
+    if num_grasps < 1:
+        raise JaxworkError(f"num_grasps must be at least 1, got {num_grasps}.")
+    gravity = np.asarray(gravity_directions, dtype=np.float64).reshape(-1, 3)
+    norms = np.linalg.norm(gravity, axis=1)
+    if len(gravity) == 0 or np.any(norms == 0):
+        raise JaxworkError(f"Gravity directions must be nonzero 3-vectors, got {gravity_directions!r}.")
+    gripper = gripper or ParallelJawGripper()
+
+    nominal, widths, _ = sample_antipodal_grasps(obj.mesh, num_grasps, gripper, friction, seed)
+    poses, widths = perturbed_poses(nominal, perturbations, seed=seed + 1, widths=widths)
+    grasps = Grasp(jaxlie.SE3.from_matrix(jnp.asarray(poses, dtype)), jnp.asarray(widths, dtype))
+    geometry = baked_geometry(obj, gripper).astype(dtype)
+    twists = sample_screw_twists(num_twists, dtype=dtype)
+    mu = jnp.asarray(friction, dtype)
+    patches, surfaces = map_in_chunks(lambda part: _limit_surfaces(geometry, twists, part, mu, gripper=gripper),
+                                      grasps, len(poses), chunk, pad_single=True)
+
+    weights = obj.mass * GRAVITY * gravity / norms[:, None]  # (G, 3)
+    disturbances = jnp.asarray(np.concatenate([weights, np.zeros_like(weights)], axis=1), dtype)  # (G, 6)
+    return problem_batch(patches, surfaces, disturbances, jnp.asarray(obj.center_of_mass, dtype),
+                         jnp.asarray(gripper.max_force, dtype))

@@ -59,10 +59,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import itertools
 import math
 import time
-import weakref
 from typing import NamedTuple
 
 import jax
@@ -74,8 +72,8 @@ from tqdm import tqdm
 
 from . import pipeline
 from .chunking import map_in_chunks
-from .contact import grasp_patches
 from .errors import JaxworkError
+from .feasibility import CLEARANCE, MIN_CLEARANCE, STEP_FRACTIONS, mesh_index, physical_batch, project
 from .friction import DEFAULT_FRICTION
 from .gripper import DEFAULT_PERTURBATIONS, ROTATION_STD, TRANSLATION_STD, Grasp, ParallelJawGripper, as_grasp_batch
 from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, QUALITY_VARIANTS, QualitySpec
@@ -104,16 +102,6 @@ TRANSLATION_UNIT = 1e-3
 
 ROTATION_UNIT = 0.02
 """rad per unit of the optimised twist's rotation (about 1.1°)."""
-
-CLEARANCE = 0.005
-"""m between each open pad and the object, as `sampling.sample_antipodal_grasps` leaves it."""
-
-MIN_CLEARANCE = 0.001
-"""m: the least room between each open pad and the object for a grasp to count as fitting the stroke (the
-opening is then `CLEARANCE` per side or the whole stroke, whichever is less)."""
-
-STEP_FRACTIONS = (1.0, 0.5, 0.25)
-"""Fractions of the optimiser's update tried, longest first; the first that keeps the grasp physical wins."""
 
 _NOISE_STREAM = 1  # refinement noise is drawn from fold_in(key(seed), 1); `score(seed=seed)` uses key(seed)
 _VALIDATION_STREAM = 2  # the validation draws that pick the returned pose
@@ -161,7 +149,7 @@ class RefineSetup(NamedTuple):
     model: pipeline.Setup  # the object, gripper, the run's K perturbations, the task poses and the quality
     twist_unit: jax.Array  # (6,) m and rad per unit of the optimised twist
     perturbation_std: jax.Array  # (6,) m and rad, of the perturbation twists' Gaussian
-    mesh_index: jax.Array  # () int32: the object's mesh for the host checks (`_mesh_index`)
+    mesh_index: jax.Array  # () int32: the object's mesh for the host checks (`feasibility.mesh_index`)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -287,72 +275,6 @@ def batch_shortfall(deltas, grasps: Grasp, setup: RefineSetup, config: RefineCon
     return jnp.sum(values), (values, aux)
 
 
-# ---------------------------------------------------------------------------------------------------------
-# Constraints: feasibility of a nominal pose, and the opening it needs
-
-
-def _physical(grasp: Grasp, approach0, setup: RefineSetup, config: RefineConfig):
-    """Whether one grasp is physical (see the module docstring), and the object's extent between its pads'
-    first touches (m), from which the opening follows.
-
-    Pads are probed at a wider opening than the grasp's; at the opening it gets (extent plus its margin) an
-    object off the grasp centre can leave one pad starting inside it. Checking that per step stopped most
-    sampled grasps from moving at all (their widths are set on the grasp axis, not at the pads), so it is left
-    to `sampling.check_grasps` (`_project`), which tests the pads at the actual opening.
-    """
-    gripper = setup.model.gripper
-    # Look with a wider opening than the current one, so that a step onto a wider part is seen as such.
-    probe = Grasp(grasp.T_object_gripper, jnp.minimum(grasp.width + 2 * config.clearance, gripper.max_opening))
-    patches = grasp_patches(setup.model.geometry, gripper, probe)
-    extent = probe.width - jnp.sum(patches.travel)
-    approach = grasp.axes[:, 2]
-    ok = (jnp.all(patches.touches) & ~jnp.any(patches.too_wide) & (extent + 2 * MIN_CLEARANCE <= gripper.max_opening)
-          & (approach @ approach0 >= config.min_approach_cos))
-    return ok, extent
-
-
-_HOST_MESHES: weakref.WeakValueDictionary = weakref.WeakValueDictionary()  # index → mesh, for `_host_check`
-_HOST_MESH_COUNTER = itertools.count()
-
-
-def _mesh_index(mesh) -> int:
-    """A small integer naming ``mesh`` for the host checks. The compiled step takes it as data, not as a static
-    argument, so that every object (e.g. the same mesh loaded twice) shares one compiled program."""
-    for index, known in _HOST_MESHES.items():
-        if known is mesh:
-            return index
-    index = next(_HOST_MESH_COUNTER)
-    _HOST_MESHES[index] = mesh
-    return index
-
-
-def _host_check(index, poses, widths, *, gripper):
-    """`sampling.check_grasps` as a host callback: mesh ``index`` (any shape, one value), poses ``(*, 4, 4)``,
-    widths ``(*,)`` → passed ``(*,)``."""
-    mesh = _HOST_MESHES[int(np.asarray(index).reshape(-1)[0])]
-    widths = np.asarray(widths, np.float64)
-    flat = np.asarray(poses, np.float64).reshape(-1, 4, 4)
-    return check_grasps(mesh, gripper, flat, widths.reshape(-1)).passed.reshape(widths.shape)
-
-
-def _project(grasp: Grasp, update, approach0, margin, setup: RefineSetup, config: RefineConfig):
-    """The longest fraction of ``update`` (scaled twist ``(6,)``) that keeps ``grasp`` physical, with the
-    opening its contacts ask for (extent plus the grasp's own ``margin``), and that fraction (0: none)."""
-    fractions = jnp.asarray(STEP_FRACTIONS, update.dtype)  # longest first
-    # The fractions as one batch: a single copy of the contact code in the compiled step, not one per fraction.
-    moved = jax.vmap(lambda f: grasp.perturbed(f * update * setup.twist_unit))(fractions)
-    ok, extent = jax.vmap(lambda g: _physical(g, approach0, setup, config))(moved)
-    widths = jnp.minimum(extent + margin, setup.model.gripper.max_opening).astype(grasp.width.dtype)  # (F,)
-    ok &= jax.pure_callback(functools.partial(_host_check, gripper=setup.model.gripper),
-                            jax.ShapeDtypeStruct(ok.shape, jnp.bool_), setup.mesh_index,
-                            moved.T_object_gripper.as_matrix(), widths, vmap_method="expand_dims")
-    first = jnp.argmax(ok)  # the longest that is physical (index 0 if none is, masked below)
-    candidate = Grasp(jax.tree.map(lambda x: x[first], moved.T_object_gripper), widths[first])
-    any_ok = jnp.any(ok)
-    best_grasp = jax.tree.map(lambda a, b: jnp.where(any_ok, a, b), candidate, grasp)
-    return best_grasp, jnp.where(any_ok, fractions[first], 0.0)
-
-
 @functools.partial(jax.jit, static_argnames=("optimizer", "config"), compiler_options=CPU_COMPILER_OPTIONS)
 def _step(state: RefineState, setup: RefineSetup, *, optimizer, config: RefineConfig):
     """One refinement step of every grasp: evaluate the proposed poses, which become the base where the
@@ -383,18 +305,13 @@ def _step(state: RefineState, setup: RefineSetup, *, optimizer, config: RefineCo
     else:  # after a rejection, shorter than what was evaluated (a proposal that moved nothing was the base itself)
         evaluated = state.trust * jnp.where(state.taken > 0, state.taken, STEP_FRACTIONS[-1])
         trust = jnp.where(rebase, jnp.minimum(2.0 * state.trust, 1.0), 0.5 * evaluated).astype(state.trust.dtype)
-    proposal, taken = jax.vmap(lambda g, u, a, m: _project(g, u, a, m, setup, config))(
+    proposal, taken = jax.vmap(lambda g, u, a, m: project(g, u, a, m, setup, config))(
         base, trust[:, None] * base_update + state.noise, state.approach0, state.margin)
     info = dict(shortfall=shortfall, improved=improved, grad_norm=jnp.linalg.norm(grads, axis=-1), **aux)
     new_state = state._replace(grasps=proposal, base=base, base_update=base_update, trust=trust,
                                base_shortfall=jnp.where(rebase, shortfall, state.base_shortfall),
                                taken=taken.astype(trust.dtype), opt_state=opt_state, step=state.step + 1)
     return new_state, info
-
-
-@functools.partial(jax.jit, static_argnames=("config",))
-def _physical_batch(grasps: Grasp, approach0, setup: RefineSetup, *, config: RefineConfig):
-    return jax.vmap(lambda g, a: _physical(g, a, setup, config))(grasps, approach0)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -544,7 +461,7 @@ def refinement_problem(obj, task: Task | str = "lift", *, dtype=jnp.float32,
         model=model,
         twist_unit=jnp.asarray([TRANSLATION_UNIT] * 3 + [ROTATION_UNIT] * 3, dtype),
         perturbation_std=jnp.asarray([translation_std] * 3 + [rotation_std] * 3, dtype),
-        mesh_index=jnp.asarray(_mesh_index(obj.mesh), jnp.int32),
+        mesh_index=jnp.asarray(mesh_index(obj.mesh), jnp.int32),
     )
     score_options = dict(gripper=model.gripper, friction=friction, num_perturbations=num_perturbations,
                          translation_std=translation_std, rotation_std=rotation_std,
@@ -636,7 +553,7 @@ def initial_state(problem: RefinementProblem, grasps: Grasp, optimizer) -> Refin
     deltas = jnp.zeros((n, 6), dtype)
     # Each grasp keeps the room it started with between its pads and the object (the sampler measures it on
     # the grasp axis, the pads touch first where the object bulges): the opening changes only with the object.
-    physical, extent = _physical_batch(grasps, approach0, problem.setup, config=problem.config)
+    physical, extent = physical_batch(grasps, approach0, problem.setup, config=problem.config)
     margin = jnp.where(physical, jnp.maximum(grasps.width - extent, 2 * MIN_CLEARANCE), 2 * CLEARANCE)
     return RefineState(grasps=grasps, base=grasps, base_shortfall=jnp.full((n,), jnp.inf, dtype),
                        base_update=deltas, trust=jnp.ones((n,), dtype), taken=jnp.ones((n,), dtype),

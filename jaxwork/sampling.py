@@ -5,31 +5,24 @@ Poses follow `gripper.Grasp.from_axis` exactly (checked by the tests): ``x`` the
 contact 1 to contact 2 (jaw 0 closes onto contact 1), ``z`` the approach direction turned by the approach
 angle about ``x`` from the reference "down" (object ``−z``, or ``−y`` when the axis is within ~26° of
 vertical), ``y = z × x``. Everything here is float64 numpy, whatever JAX's precision setting, except
-`sample_grasps` (a JAX `Grasp` batch) and `sample_grasp_problems`, which runs the JAX contact chain.
+`sample_grasps` (a JAX `Grasp` batch; `pipeline.sample_grasp_problems` turns such grasps into solver problems).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import warnings
-from functools import partial
 
-import jax
 import jax.numpy as jnp
 import jaxlie
 import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from .chunking import map_in_chunks
-from .contact import INSIDE_REACH, baked_geometry
+from .contact import INSIDE_REACH
 from .errors import JaxworkError
-from .friction import DEFAULT_FRICTION, sample_screw_twists
+from .friction import DEFAULT_FRICTION
 from .gripper import JAW_SIDES, ROTATION_STD, TRANSLATION_STD, Grasp, ParallelJawGripper
-from .limit_surface import grasp_limit_surfaces
-from .runtime import CPU_COMPILER_OPTIONS
-from .solver import GraspProblem, problem_batch
-from .tasks import GRAVITY
 
 _INSET = 1e-5  # m; the exit ray starts this far inside the first contact
 _OUTSIDE_TOLERANCE = 5e-4  # m; a contact counts as the first surface from outside within this distance
@@ -401,50 +394,3 @@ def perturbed_poses(poses: np.ndarray, num: int, translation_std: float = TRANSL
     if widths.shape != (len(poses),):
         raise ValueError(f"widths must be ({len(poses)},), got {widths.shape}.")
     return out, np.repeat(widths, num)
-
-
-@partial(jax.jit, static_argnames=("gripper",), compiler_options=CPU_COMPILER_OPTIONS)
-def _limit_surfaces(geometry, twists, grasps: Grasp, friction, *, gripper: ParallelJawGripper):
-    """Both jaws' patches and limit surfaces of a batch of grasps; one compiled program per shape and gripper
-    (geometry, twists and friction are arguments, not constants baked into it)."""
-    return jax.vmap(lambda g: grasp_limit_surfaces(geometry, gripper, g, twists, friction))(grasps)
-
-
-def sample_grasp_problems(obj, num_grasps: int, perturbations: int = 4, gravity_directions=((0.0, 0.0, -1.0),),
-                          gripper: ParallelJawGripper | None = None, friction: float = DEFAULT_FRICTION,
-                          num_twists: int = 128, seed: int = 0, dtype=jnp.float64, chunk: int = 1000) -> GraspProblem:
-    """Minimal-force problems of perturbed antipodal grasps on ``obj`` (an `objects.ObjectModel`).
-
-    `sample_antipodal_grasps` draws up to ``num_grasps`` grasps (``seed``); each gets ``perturbations``
-    pose perturbations (`perturbed_poses`, seed ``seed + 1``); the JAX chain (`limit_surface.
-    grasp_limit_surfaces` with ``num_twists`` screw twists) gives both jaws' patches and limit surfaces, in
-    host-loop chunks of ``chunk`` poses (the last one padded, so one compiled shape); each pose then gets one
-    problem per gravity direction, with disturbance ``(m g ĝ, 0, 0, 0)`` (``g`` = `tasks.GRAVITY`; gravity
-    acts at the centre of mass, so no torque about it) and ``F_max = gripper.max_force``.
-
-    Returns a `solver.GraspProblem` with leading axis ``n · perturbations · G`` (``G`` gravity directions),
-    row ``(i · perturbations + k) · G + j`` for grasp ``i``, perturbation ``k``, direction ``j``; ``n ≤
-    num_grasps`` is the number of grasps the sampler found (it warns when short). The default float64
-    needs ``jax_enable_x64``.
-    """
-    if num_grasps < 1:
-        raise JaxworkError(f"num_grasps must be at least 1, got {num_grasps}.")
-    gravity = np.asarray(gravity_directions, dtype=np.float64).reshape(-1, 3)
-    norms = np.linalg.norm(gravity, axis=1)
-    if len(gravity) == 0 or np.any(norms == 0):
-        raise JaxworkError(f"Gravity directions must be nonzero 3-vectors, got {gravity_directions!r}.")
-    gripper = gripper or ParallelJawGripper()
-
-    nominal, widths, _ = sample_antipodal_grasps(obj.mesh, num_grasps, gripper, friction, seed)
-    poses, widths = perturbed_poses(nominal, perturbations, seed=seed + 1, widths=widths)
-    grasps = Grasp(jaxlie.SE3.from_matrix(jnp.asarray(poses, dtype)), jnp.asarray(widths, dtype))
-    geometry = baked_geometry(obj, gripper).astype(dtype)
-    twists = sample_screw_twists(num_twists, dtype=dtype)
-    mu = jnp.asarray(friction, dtype)
-    patches, surfaces = map_in_chunks(lambda part: _limit_surfaces(geometry, twists, part, mu, gripper=gripper),
-                                      grasps, len(poses), chunk, pad_single=True)
-
-    weights = obj.mass * GRAVITY * gravity / norms[:, None]  # (G, 3)
-    disturbances = jnp.asarray(np.concatenate([weights, np.zeros_like(weights)], axis=1), dtype)  # (G, 6)
-    return problem_batch(patches, surfaces, disturbances, jnp.asarray(obj.center_of_mass, dtype),
-                         jnp.asarray(gripper.max_force, dtype))

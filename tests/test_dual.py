@@ -12,8 +12,8 @@ from jax.test_util import check_grads
 from jaxwork._numerics import small_lu_solve
 from jaxwork.errors import JaxworkError
 from jaxwork.objects import cup
+from jaxwork.pipeline import sample_grasp_problems
 from jaxwork.reference import reference_min_force_cone
-from jaxwork.sampling import sample_grasp_problems
 from jaxwork.solver import (
     CONVERGED,
     UNCERTIFIED,

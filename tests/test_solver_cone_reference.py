@@ -2,7 +2,7 @@
 solver (`reference.reference_min_force_cone`), on real grasp problems; and Clarabel itself against the
 analytic two-disk lift.
 
-Problems come from `sampling.sample_grasp_problems` as in tests/test_solver_reference.py: the fast tier 64 cup
+Problems come from `pipeline.sample_grasp_problems` as in tests/test_solver_reference.py: the fast tier 64 cup
 problems in float64, the slow tier (``reference``) ≥ 1,000 on the cup and the paper's objects in float64 and
 float32. Run with ``pytest -s`` to see the measured agreement.
 """
@@ -14,8 +14,8 @@ import pytest
 from helpers import PAPER_DATA, disk_problem, lift_total
 
 from jaxwork.objects import cup, paper_object
+from jaxwork.pipeline import sample_grasp_problems
 from jaxwork.reference import reference_min_force_cone
-from jaxwork.sampling import sample_grasp_problems
 from jaxwork.solver import GraspProblem, SolverOptions, solve_min_force
 
 GRAVITY = ((0.0, 0.0, -1.0), (0.0, -0.7071, -0.7071))  # a lift, and gravity with the object tilted 45°

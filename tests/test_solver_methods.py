@@ -11,7 +11,7 @@ import pytest
 
 import jaxwork as jw
 from jaxwork.errors import JaxworkError
-from jaxwork.sampling import sample_grasp_problems
+from jaxwork.pipeline import sample_grasp_problems
 from jaxwork.solver import (
     CONVERGED,
     MAX_ITERATIONS,

@@ -1,7 +1,7 @@
 """The JAX minimal-force solver (``"linearized"`` model) against scipy HiGHS (`reference.reference_min_force_lp`)
 on real grasp problems, and the HiGHS reference itself against the analytic two-disk lift.
 
-Problems come from `sampling.sample_grasp_problems`: the slow tier (``reference``) solves ≥ 1,000 on the
+Problems come from `pipeline.sample_grasp_problems`: the slow tier (``reference``) solves ≥ 1,000 on the
 built-in cup and the paper's plastic cup, shampoo bottle and box (../shared/data; without it the cup alone,
 with more grasps) in float64 and float32; the fast tier a few dozen on the cup. Run with ``pytest -s`` to see
 the measured agreement.
@@ -19,8 +19,8 @@ from scipy.optimize import linprog
 from jaxwork.errors import JaxworkError
 from jaxwork.limit_surface import ellipsoid_directions
 from jaxwork.objects import cup, paper_object
+from jaxwork.pipeline import sample_grasp_problems
 from jaxwork.reference import reference_disk_limit_surface, reference_min_force_lp
-from jaxwork.sampling import sample_grasp_problems
 from jaxwork.solver import CONVERGED, GraspProblem, SolverOptions, solve_min_force
 
 NUM_DIRECTIONS = 64  # hyperplanes per contact: few, so that ~1,000 HiGHS solves stay fast (the default is 256)

@@ -25,8 +25,8 @@ from scipy.optimize import minimize
 from jaxwork.errors import JaxworkError
 from jaxwork.limit_surface import ellipsoid_directions
 from jaxwork.objects import cup
+from jaxwork.pipeline import sample_grasp_problems
 from jaxwork.reference import reference_min_force_lp
-from jaxwork.sampling import sample_grasp_problems
 from jaxwork.solver import GraspProblem, SolverOptions, solve_min_force, solve_min_work
 
 F64 = jnp.float64
