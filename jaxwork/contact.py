@@ -1,8 +1,9 @@
 """REACH area contact patches for soft parallel-jaw pads (Danielczuk et al. 2019), in JAX.
 
-Each jaw's pad is a rectangle sampled at ``P`` cell centres. Every sample casts a ray along the jaw's closing
-direction; the first front-facing surface it meets (the outer wall of a hollow object) is its hit. The pad
-first touches the object at the nearest hit, then presses in by ``contact_depth``: every sample whose hit
+Each jaw's pad is a rectangle or a disk (`gripper.PAD_SHAPES`) sampled at ``P`` cell centres of its bounding
+rectangle (a disk's cells outside it are masked, `ParallelJawGripper.pad_mask`). Every sample casts a ray along
+the jaw's closing direction; the first front-facing surface it meets (the outer wall of a hollow object) is its
+hit. The pad first touches the object at the nearest hit, then presses in by ``contact_depth``: every sample whose hit
 lies within that depth is in contact, with pad deformation ``δ_j = t_first + contact_depth − t_j`` and a
 pressure weight proportional to ``δ_j`` (each sample stands for one equal pad cell); weights sum to 1.
 
@@ -326,6 +327,8 @@ def _reach_window(front: _PadTriangles, has_front, inside, origin, rows, travel_
     dtype = travel_max.dtype
     far = big(dtype)
     samples = jnp.asarray(gripper.pad_samples, dtype)
+    on_pad = jnp.asarray(gripper.pad_mask)  # a disk pad's corner cells never touch
+    has_front, inside = has_front & on_pad, inside & on_pad
 
     # 4. Exact, differentiable depth of each sample's first front-facing hit.
     _, _, t_front = front.barycentric_depth(samples[:, 0], samples[:, 1])

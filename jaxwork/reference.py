@@ -148,6 +148,8 @@ def reference_patch(mesh: trimesh.Trimesh, gripper: ParallelJawGripper, T_object
         hits = np.flatnonzero((back_ray == r) & (back_t > 0) & (back_t <= INSIDE_REACH))
         if len(hits) and mesh.face_normals[back_tri[hits[np.argmin(back_t[hits])]]] @ d < 0:
             inside[r] = True
+    on_pad = np.asarray(gripper.pad_mask)  # a disk pad's corner cells never touch
+    has_front, inside = has_front & on_pad, inside & on_pad
     has_hit = inside | has_front
     t_j = np.where(inside, 0.0, t[first_front])
     n_in = np.where(has_front[:, None], -mesh.face_normals[tri[first_front]], d)

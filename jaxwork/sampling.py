@@ -123,20 +123,30 @@ class CollisionChecks:
 
     Attributes:
         approach_distance: how far back along ``−z`` the gripper comes from (m). Default 0.1.
-        finger_length: finger behind the pad along ``−z`` (m). Default 0.04.
+        finger_length: finger behind the pad along ``−z`` (m). Default ``None``: the gripper's
+            (`gripper.ParallelJawGripper.finger_length`).
         finger_thickness: pad plus finger depth behind the pad face along the closing axis (m); 0 checks
-            the pad-face plane only. Default 0.01.
+            the pad-face plane only. Default ``None``: the gripper's
+            (`gripper.ParallelJawGripper.finger_thickness`).
     """
 
     approach_distance: float = 0.1
-    finger_length: float = 0.04
-    finger_thickness: float = 0.01
+    finger_length: float | None = None
+    finger_thickness: float | None = None
 
     def __post_init__(self):
         for name in ("approach_distance", "finger_length", "finger_thickness"):
             value = getattr(self, name)
+            if value is None and name != "approach_distance":
+                continue
             if not (np.isfinite(value) and value >= 0):
                 raise JaxworkError(f"Collision check {name} must be a non-negative finite length, got {value}.")
+
+    def resolved(self, gripper: ParallelJawGripper) -> CollisionChecks:
+        """These checks with the finger's length and thickness the gripper's where they are ``None``."""
+        return dataclasses.replace(
+            self, finger_length=gripper.finger_length if self.finger_length is None else self.finger_length,
+            finger_thickness=gripper.finger_thickness if self.finger_thickness is None else self.finger_thickness)
 
 
 DEFAULT_CHECKS = CollisionChecks()
@@ -184,7 +194,8 @@ def _check_grasps(mesh, gripper, poses, widths, checks, cascade):
     """`check_grasps`; with ``cascade`` each check runs only on grasps that passed the ones before (only
     ``passed`` is then exact), which saves the sampler ray casts."""
     n = len(poses)
-    samples = np.asarray(gripper.pad_samples, dtype=np.float64)  # (P, 2): (y, z)
+    checks = checks.resolved(gripper)
+    samples = np.asarray(gripper.pad_samples, dtype=np.float64)[gripper.pad_mask]  # (P', 2): (y, z) on the pad
     num_samples = len(samples)
     centres, outward, y, z = _jaw_frames(poses, widths)
 

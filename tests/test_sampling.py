@@ -66,6 +66,7 @@ def _points_in_swept_fingers(points, poses, widths, checks, tol=3e-4):
     """Brute force: per grasp, whether any point ``(M, 3)`` lies inside either jaw's swept pad-and-finger box
     (`CollisionChecks`), shrunk by ``tol`` on every side."""
     g = GRIPPER
+    checks = checks.resolved(g)
     z_lo = -0.5 * g.pad_height - checks.finger_length - checks.approach_distance
     hits = np.zeros(len(poses), dtype=bool)
     for i, (T, w) in enumerate(zip(poses, widths, strict=True)):
