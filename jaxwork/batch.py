@@ -35,12 +35,14 @@ from .friction import DEFAULT_FRICTION
 from .io import atomic_open
 from .tasks import TASK_NAMES
 
-MANIFEST_COLUMNS = ("mesh", "name", "stiffness", "mass", "friction", "tasks", "grasps", "perturbations", "seed")
+MANIFEST_COLUMNS = ("mesh", "name", "stiffness", "mass", "friction", "tasks", "grasps", "perturbations", "seed",
+                    "gripper")
 """Columns a manifest may have (others are an error, so that a misspelt one is not silently ignored)."""
 
 DEFAULTS = dict(mass=0.2, friction=DEFAULT_FRICTION, tasks=("lift",), grasps=100, perturbations=20, seed=0)
 """A manifest's defaults, as the ``score`` command's: 0.2 kg, friction `friction.DEFAULT_FRICTION`, lifting,
-100 sampled grasps, K = 20 perturbations, seed 0 (and a uniform 2000 N/m stiffness map when none is given)."""
+100 sampled grasps, K = 20 perturbations, seed 0 (and a uniform 2000 N/m stiffness map when none is given, and
+the default gripper when the ``gripper`` column, a preset's name or a gripper file, is blank)."""
 
 FORMAT = 1
 """The layout of an object's file; a change makes earlier files count as other settings."""
@@ -56,10 +58,11 @@ class ObjectJob:
     mass: float
     friction: float
     tasks: tuple[str, ...]
-    grasps: int | str  # a count to sample, or a grasps file (`io.read_grasps`)
+    grasps: int | str  # a count to sample, or a grasps file (`grasp_formats.read_grasps`)
     perturbations: int
     seed: int
     row: int  # the manifest row (1-based), for messages
+    gripper: str | None = None  # a preset's name or a gripper file (`gripper.load_gripper`); None: the default
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,8 +172,18 @@ def _job(record: dict, row: int, folder: Path) -> ObjectJob | BadRow:
     except ValueError as e:
         return BadRow(name, row, str(e))
     stiffness = None if _blank(record.get("stiffness")) else resolve(record["stiffness"])
+    gripper = None
+    if not _blank(record.get("gripper")):
+        from .gripper import PRESETS, load_gripper
+
+        value = str(record["gripper"]).strip()
+        gripper = value if value in PRESETS else resolve(value)
+        try:
+            load_gripper(gripper)
+        except JaxworkError as e:
+            return BadRow(name, row, f"Row {row}: {str(e)[0].lower()}{str(e)[1:]}")
     return ObjectJob(name=name, mesh=resolve(mesh), stiffness=stiffness, mass=mass, friction=friction, tasks=tasks,
-                     grasps=grasps, perturbations=perturbations, seed=seed, row=row)
+                     grasps=grasps, perturbations=perturbations, seed=seed, row=row, gripper=gripper)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -190,13 +203,21 @@ def _fingerprint(path: str | None) -> str | None:
 def job_settings(job: ObjectJob, dtype: str) -> dict:
     """Everything an object's results depend on: the row's values, its files' contents, the dtype, the file
     layout and the library's version. An existing file with these settings is not scored again."""
+    from .gripper import PRESETS, ParallelJawGripper, load_gripper
     from .version import __version__
 
     fields = {k: v for k, v in dataclasses.asdict(job).items() if k != "row"}
     fields["tasks"] = list(job.tasks)
+    is_file = job.gripper is not None and job.gripper not in PRESETS
     files = {"mesh": _fingerprint(job.mesh), "stiffness": _fingerprint(job.stiffness),
-             "grasps": _fingerprint(job.grasps) if isinstance(job.grasps, str) else None}
-    return {"job": fields, "files": files, "dtype": dtype, "format": FORMAT, "jaxwork": __version__}
+             "grasps": _fingerprint(job.grasps) if isinstance(job.grasps, str) else None,
+             "gripper": _fingerprint(job.gripper) if is_file else None}
+    try:
+        gripper = (load_gripper(job.gripper) if job.gripper else ParallelJawGripper()).describe()
+    except JaxworkError:
+        gripper = None  # scoring says why
+    return {"job": fields, "files": files, "gripper": gripper, "dtype": dtype, "format": FORMAT,
+            "jaxwork": __version__}
 
 
 def object_path(out_dir, name: str) -> Path:
@@ -242,7 +263,8 @@ def score_object(job: ObjectJob, out_dir, *, dtype: str = "float32", progress: b
     import pyarrow.parquet as pq
 
     from . import objects
-    from .io import read_grasps
+    from .grasp_formats import read_grasps
+    from .gripper import ParallelJawGripper, load_gripper
     from .sampling import no_grasp_fits, sample_grasps
     from .scoring import score_tasks
     from .tasks import Task
@@ -251,21 +273,23 @@ def score_object(job: ObjectJob, out_dir, *, dtype: str = "float32", progress: b
     settings = job_settings(job, dtype)
     path, failed = object_path(out_dir, job.name), failure_path(out_dir, job.name)
     try:
+        gripper = load_gripper(job.gripper) if job.gripper else ParallelJawGripper()
         obj = objects.load_object(job.mesh, mass=job.mass, stiffness=job.stiffness, name=job.name)
         if isinstance(job.grasps, str):
-            grasps = read_grasps(job.grasps)
+            grasp_set = read_grasps(job.grasps, gripper=gripper if job.gripper else None)
+            grasps, gripper = grasp_set.grasps(), grasp_set.gripper
         else:
-            grasps = sample_grasps(obj, job.grasps, seed=job.seed, friction=job.friction)
+            grasps = sample_grasps(obj, job.grasps, seed=job.seed, friction=job.friction, gripper=gripper)
             if grasps.width.shape[0] == 0:
                 raise no_grasp_fits(job.name)
         tasks = [Task.named(t) for t in job.tasks]
         results = score_tasks(obj, grasps, tasks, friction=job.friction, num_perturbations=job.perturbations,
-                              seed=job.seed, dtype=jnp.dtype(dtype), progress=progress)
+                              seed=job.seed, dtype=jnp.dtype(dtype), progress=progress, gripper=gripper)
     except JaxworkError as error:
         _write_json(failed, {"name": job.name, "row": job.row, "reason": str(error), "settings": settings})
         path.unlink(missing_ok=True)  # an earlier run's file of this row no longer stands for it
         return {"name": job.name, "status": "failed", "reason": str(error), "grasps": 0, "evaluations": 0,
-                "seconds": time.perf_counter() - start}
+                "seconds": time.perf_counter() - start, "gripper": job.gripper}
     table = _table(job, results, obj)
     table = table.replace_schema_metadata({b"jaxwork.settings": json.dumps(settings).encode()})
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -275,7 +299,7 @@ def score_object(job: ObjectJob, out_dir, *, dtype: str = "float32", progress: b
     n = grasps.width.shape[0]
     evaluations = sum(n * max(job.perturbations, 1) * t.num_poses for t in tasks)
     return {"name": job.name, "status": "done", "reason": None, "grasps": int(n), "evaluations": int(evaluations),
-            "seconds": time.perf_counter() - start}
+            "seconds": time.perf_counter() - start, "gripper": gripper.describe()}
 
 
 def _write_json(path: Path, record: dict) -> None:

@@ -1,20 +1,27 @@
 """The ``jaxwork`` command.
 
     jaxwork demo [--grasps N] [--figure FILE.png] [--seed S]
-    jaxwork score MESH [--stiffness FILE] [--mass KG] [--task lift|lift-rotate] [--grasps N | --grasps-file FILE]
+    jaxwork score [MESH] [--stiffness FILE] [--mass KG] [--task lift|lift-rotate] [--grasps N | --grasps-file FILE]
+                  [--grasp-format FORMAT] [--mesh FILE] [--scale S] [--gripper NAME|FILE]
                   [--friction MU] [--perturbations K] [--seed S] [--work-forces minimal|applied]
                   [--work-normalization max_work|squeeze]
-                  [--out FILE.json|.csv|.npz] [--figure FILE.png]
-    jaxwork refine MESH [--stiffness FILE] [--mass KG] [--task lift|lift-rotate] [--grasps N | --grasps-file FILE]
+                  [--out FILE.json|.csv|.npz|.h5] [--figure FILE.png]
+    jaxwork refine [MESH] [--stiffness FILE] [--mass KG] [--task lift|lift-rotate] [--grasps N | --grasps-file FILE]
                    [--steps S] [--learning-rate LR] [--objective work|force|exact_work|applied_work|squeeze_work]
                    [--friction MU]
                    [--perturbations K] [--seed S] [--out FILE.json|.csv|.npz] [--figure FILE.png]
     jaxwork patches [MESH] [--stiffness FILE] [--mass KG] [--grasps N] [--friction MU] [--seed S] [--out FILE]
+                    [--gripper NAME|FILE]
     jaxwork batch MANIFEST --out DIR [--dtype float32|float64] [--ray ADDRESS|local] [--ray-workers N]
 
 ``demo`` is the main job: it samples antipodal grasps on the built-in cup, scores them for lifting and for
 lifting with a 90° rotation under 20 pose perturbations, prints the ten best grasps under each metric and
-writes the paper's Fig. 3 for them. ``score`` does the same for any mesh and writes a table. ``refine``
+writes the paper's Fig. 3 for them. ``score`` does the same for any mesh and writes a table. ``--gripper`` names a
+preset (`gripper.PRESETS`) or a TOML/YAML gripper file (`gripper.load_gripper`); ``--grasps-file`` reads any
+format of `grasp_formats` (ACRONYM/GraspGen HDF5 or JSON, isaac_grasp YAML, graspnetAPI .npy, DefGraspSim
+HDF5, jaxwork's tables), says which it assumed, and takes the mesh the file names (``object/file``, times its
+``object/scale``) when no mesh is given; ``score --out FILE.h5`` of an ACRONYM file writes a copy of it with
+jaxwork's scores beside its labels. ``refine``
 climbs the smoothed robust quality from sampled (or given) grasps by gradient steps and re-scores the result
 on fresh perturbations. ``patches``
 prints both jaws' REACH contact patches and fitted limit surfaces. ``batch`` scores every object of a manifest
@@ -36,7 +43,9 @@ import numpy as np
 from .arguments import OneLineParser, non_negative_int, output_path, positive
 from .errors import JaxworkError
 from .friction import DEFAULT_FRICTION
-from .io import atomic_open, read_grasps
+from .grasp_formats import GRASP_FORMATS, load_scaled_mesh, mesh_unit_warning, read_grasps, write_acronym_scores
+from .gripper import PRESETS, ParallelJawGripper, load_gripper
+from .io import atomic_open
 from .metrics import WORK_FORCES, WORK_NORMALIZATIONS, QualitySpec
 from .refinement import OBJECTIVES
 from .runtime import synchronous_cpu_dispatch, use_compilation_cache, use_cpu_cores
@@ -55,12 +64,14 @@ def _parser() -> argparse.ArgumentParser:
                          help=f"friction coefficient ({DEFAULT_FRICTION:g})")
     patches.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
     patches.add_argument("--out", help="also write the results as JSON to this file")
+    _add_gripper(patches)
 
     demo = commands.add_parser("demo", help="score grasps on the built-in cup for both tasks (the main job)")
     demo.add_argument("--grasps", type=positive(int), default=200, help="antipodal grasps to sample (200)")
     demo.add_argument("--perturbations", type=non_negative_int, default=20, help="pose perturbations K (20)")
     demo.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
     demo.add_argument("--figure", default="jaxwork-demo.png", help="figure file (default jaxwork-demo.png)")
+    _add_gripper(demo)
 
     score = commands.add_parser("score", help="score grasps on a mesh for a task")
     _add_object_and_grasps(score, default_grasps=100)
@@ -74,7 +85,8 @@ def _parser() -> argparse.ArgumentParser:
     score.add_argument("--work-normalization", choices=WORK_NORMALIZATIONS, default="max_work",
                        help="how q_w scales the work: 1 - W/W_max (the paper, default) or exp(-squeeze/0.1), the "
                             "squeeze fraction of the object's width between the jaws")
-    score.add_argument("--out", help="write the per-grasp table (.json, .csv or .npz)")
+    score.add_argument("--out", help="write the per-grasp table (.json, .csv or .npz), or with an ACRONYM "
+                                     "--grasps-file a copy of it (.h5) with the scores beside its labels")
     score.add_argument("--figure", help="write the figure (.png)")
 
     refine = commands.add_parser("refine", help="refine grasps on a mesh by gradient steps on the robust quality; "
@@ -108,6 +120,7 @@ def _parser() -> argparse.ArgumentParser:
     batch = commands.add_parser("batch", help="score every object of a manifest into a Parquet dataset (resumable)")
     batch.add_argument("manifest", help="CSV or JSONL, one row per object: mesh (required), name, stiffness, mass, "
                                         "friction, tasks (e.g. lift;lift-rotate), grasps (a count or a grasps file), "
+                                        "gripper (a preset or a gripper file), "
                                         "perturbations, seed")
     batch.add_argument("--out", required=True, help="output folder: objects/NAME.parquet, failed/, run.json")
     batch.add_argument("--dtype", choices=("float32", "float64"), default="float32", help="precision (float32)")
@@ -117,8 +130,22 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_gripper(parser):
+    parser.add_argument("--gripper", metavar="NAME|FILE",
+                        help=f"the gripper: a preset ({', '.join(PRESETS)}) or a .toml/.yaml file of its fields "
+                             "(default robotiq-2f85)")
+
+
 def _add_object_and_grasps(parser, default_grasps: int):
-    parser.add_argument("mesh", help="mesh file (OBJ, STL, PLY, GLB)")
+    parser.add_argument("mesh", nargs="?", help="mesh file (OBJ, STL, PLY, GLB); default: the object a "
+                                                "--grasps-file names")
+    parser.add_argument("--mesh", dest="mesh_file", metavar="FILE", help="the mesh file, as MESH (wins over the "
+                                                                         "object a grasp file names)")
+    parser.add_argument("--scale", type=positive(float), help="multiply the mesh's coordinates by this to get metres "
+                                                             "(default: a grasp file's object/scale, else 1)")
+    _add_gripper(parser)
+    parser.add_argument("--grasp-format", choices=GRASP_FORMATS,
+                        help="the --grasps-file's format (default: from its suffix and contents)")
     parser.add_argument("--stiffness", help="stiffness map (.json as in the paper's data, or measurement .csv); "
                                             "default: uniform 2000 N/m")
     parser.add_argument("--mass", type=positive(float), default=0.2, help="object mass in kg (default 0.2)")
@@ -126,8 +153,9 @@ def _add_object_and_grasps(parser, default_grasps: int):
     which = parser.add_mutually_exclusive_group()
     which.add_argument("--grasps", type=positive(int), default=default_grasps,
                        help=f"antipodal grasps to sample ({default_grasps})")
-    which.add_argument("--grasps-file", help="grasps instead of sampling: a table written by --out (.json, .csv), "
-                                             "or .npz with poses (n, 4, 4) and widths (n,)")
+    which.add_argument("--grasps-file", help="grasps instead of sampling: a table written by --out (.json, .csv, "
+                                             ".npz), an ACRONYM/GraspGen .h5 or .json, an isaac_grasp .yaml, a "
+                                             "graspnetAPI .npy or a DefGraspSim .h5")
     return which
 
 
@@ -144,7 +172,7 @@ def patches_command(args) -> int:
     from . import objects
     from .contact import baked_geometry
     from .friction import sample_screw_twists
-    from .gripper import Grasp, ParallelJawGripper
+    from .gripper import Grasp
     from .limit_surface import grasp_limit_surfaces
     from .sampling import no_grasp_fits, sample_antipodal_grasps
 
@@ -152,7 +180,7 @@ def patches_command(args) -> int:
         obj = objects.cup() if args.mass is None else objects.cup(mass=args.mass)
     else:
         obj = objects.load_object(args.mesh, mass=args.mass or 0.2, stiffness=args.stiffness)
-    gripper = ParallelJawGripper()
+    gripper = _gripper(args)
     start = time.perf_counter()
     geometry = baked_geometry(obj, gripper).astype(jnp.float32)
     bake_s = time.perf_counter() - start
@@ -203,10 +231,15 @@ def patches_command(args) -> int:
 # demo and score
 
 
-def _sampled(obj, num, friction, seed):
+def _gripper(args) -> ParallelJawGripper:
+    """The ``--gripper`` (a preset or a file), or the default."""
+    return load_gripper(args.gripper) if getattr(args, "gripper", None) else ParallelJawGripper()
+
+
+def _sampled(obj, num, friction, seed, gripper=None):
     from .sampling import no_grasp_fits, sample_grasps
 
-    grasps = sample_grasps(obj, num, seed=seed, friction=friction)
+    grasps = sample_grasps(obj, num, seed=seed, friction=friction, gripper=gripper)
     if grasps.width.shape[0] == 0:
         raise no_grasp_fits(obj.name)
     return grasps
@@ -246,12 +279,13 @@ def demo_command(args) -> int:
     if args.figure is not None:
         output_path(args.figure, (".png",), "figure")
     start = time.perf_counter()
+    gripper = _gripper(args)
     cup = objects.cup()
-    grasps = _sampled(cup, args.grasps, DEFAULT_FRICTION, args.seed)
+    grasps = _sampled(cup, args.grasps, DEFAULT_FRICTION, args.seed, gripper)
     print(f"{cup.name}: {len(cup.mesh.faces)} faces, mass {cup.mass:g} kg; {grasps.width.shape[0]} antipodal grasps "
           f"x {args.perturbations} perturbations, tasks lift and lift-rotate (3 poses)")
     results = score_tasks(cup, grasps, [Task.lift(), Task.lift_and_rotate()], num_perturbations=args.perturbations,
-                          seed=args.seed)
+                          seed=args.seed, gripper=gripper)
     for name, scores in results.items():
         _print_best(scores, name)
     _figure(cup, results, args.figure)
@@ -259,30 +293,66 @@ def demo_command(args) -> int:
     return 0
 
 
-def _object_grasps_task(args):
-    """``score`` and ``refine``'s common start: check the outputs, load the mesh, read or sample the grasps."""
+def _load_object(args, grasp_set=None):
+    """The object: MESH or ``--mesh`` (times ``--scale``), else the mesh the grasp file names (times its scale),
+    with a one-line warning on stderr when its size suggests another unit than metres."""
+    from pathlib import Path
+
     from . import objects
+
+    path, scale = args.mesh_file or args.mesh, args.scale
+    if path is None and grasp_set is not None and grasp_set.object_file is not None:
+        path = grasp_set.object_file
+        scale = grasp_set.scale if scale is None else scale
+    if path is None:
+        raise JaxworkError("Give a mesh (MESH or --mesh), or a --grasps-file that names its object.")
+    mesh = load_scaled_mesh(path, scale, warn=False)
+    warning = mesh_unit_warning(mesh, str(path))
+    if warning:
+        print(f"jaxwork: warning: {warning}", file=sys.stderr)
+    return objects.load_object(mesh, mass=args.mass, stiffness=args.stiffness, name=Path(path).stem)
+
+
+def _object_grasps_task(args, h5_out: bool = False):
+    """``score`` and ``refine``'s common start: check the outputs, read the gripper, load the mesh, read or
+    sample the grasps. Returns the object, the grasps, the task, the gripper and the grasp file read (or None)."""
     from .tasks import Task
 
-    for path, suffixes, what in ((args.out, (".json", ".csv", ".npz"), "output file"),
-                                 (args.figure, (".png",), "figure")):
+    gripper = _gripper(args)
+    grasp_set = None
+    if args.grasps_file:
+        grasp_set = read_grasps(args.grasps_file, args.grasp_format, gripper if args.gripper else None)
+        gripper = grasp_set.gripper
+        print(grasp_set.note)
+    suffixes = (".json", ".csv", ".npz")
+    if h5_out and grasp_set is not None and grasp_set.format == "acronym":
+        suffixes += (".h5", ".hdf5")
+    for path, allowed, what in ((args.out, suffixes, "output file"), (args.figure, (".png",), "figure")):
         if path is not None:
-            output_path(path, suffixes, what)
-    grasps = read_grasps(args.grasps_file) if args.grasps_file else None
-    obj = objects.load_object(args.mesh, mass=args.mass, stiffness=args.stiffness)
-    if grasps is None:
-        grasps = _sampled(obj, args.grasps, args.friction, args.seed)
-    return obj, grasps, Task.named(args.task)
+            output_path(path, allowed, what)
+    obj = _load_object(args, grasp_set)
+    grasps = grasp_set.grasps() if grasp_set is not None else _sampled(obj, args.grasps, args.friction, args.seed,
+                                                                         gripper)
+    return obj, grasps, Task.named(args.task), gripper, grasp_set
 
 
 def score_command(args) -> int:
     from .scoring import score
 
-    obj, grasps, task = _object_grasps_task(args)
+    obj, grasps, task, gripper, grasp_set = _object_grasps_task(args, h5_out=True)
     scores = score(obj, grasps, task, friction=args.friction, num_perturbations=args.perturbations, seed=args.seed,
-                   quality=QualitySpec(forces=args.work_forces, normalization=args.work_normalization))
+                   quality=QualitySpec(forces=args.work_forces, normalization=args.work_normalization),
+                   gripper=gripper)
     _print_best(scores, f"{obj.name}, {task.name}")
-    if args.out:
+    if args.out and args.out.lower().endswith((".h5", ".hdf5")):
+        from .version import __version__
+
+        settings = {"task": task.name, "friction": args.friction, "perturbations": args.perturbations,
+                    "seed": args.seed, "work_forces": args.work_forces, "work_normalization": args.work_normalization,
+                    "object": obj.name, "mass": obj.mass, "gripper": gripper.describe(), "jaxwork": __version__}
+        write_acronym_scores(grasp_set.path, args.out, scores, settings)
+        print(f"wrote {args.out}")
+    elif args.out:
         scores.save(args.out)
         print(f"wrote {args.out}")
     if args.figure:
@@ -296,14 +366,15 @@ def refine_command(args) -> int:
 
     if args.pool:
         return search_command(args)
-    obj, grasps, task = _object_grasps_task(args)
+    obj, grasps, task, gripper, _ = _object_grasps_task(args)
     n = grasps.width.shape[0]
     print(f"{obj.name}, {task.name}: refining {n} grasps for {args.steps} steps under {args.perturbations} "
           f"perturbations (objective {args.objective}, learning rate {args.learning_rate:g}, exploration "
           f"{args.exploration:g})")
     result = refine(obj, grasps, task, steps=args.steps, learning_rate=args.learning_rate,
                     exploration=args.exploration, objective=args.objective, friction=args.friction,
-                    num_perturbations=args.perturbations, seed=args.seed, time_budget=args.time_budget)
+                    num_perturbations=args.perturbations, seed=args.seed, time_budget=args.time_budget,
+                    gripper=gripper)
     before, after = (np.asarray(s.q_w, np.float64) for s in (result.before, result.after))
     moved = np.asarray(result.chosen_step) > 0
     print(f"re-scored on fresh perturbations: mean q_w {before.mean():.5f} -> {after.mean():.5f}, "
@@ -322,22 +393,22 @@ def refine_command(args) -> int:
 
 
 def search_command(args) -> int:
-    from . import objects
     from .searching import search
     from .tasks import Task
 
+    gripper = _gripper(args)
     for path, suffixes, what in ((args.out, (".json", ".csv", ".npz"), "output file"),
                                  (args.figure, (".png",), "figure")):
         if path is not None:
             output_path(path, suffixes, what)
-    obj = objects.load_object(args.mesh, mass=args.mass, stiffness=args.stiffness)
+    obj = _load_object(args)
     task = Task.named(args.task)
     budget = "" if args.time_budget is None else f", within {args.time_budget:g} s"
     print(f"{obj.name}, {task.name}: sampling and scoring {args.pool} grasps, then refining the best {args.top} for "
           f"up to {args.steps} steps{budget} (objective {args.objective})")
     result = search(obj, task, pool=args.pool, top=args.top, steps=args.steps, time_budget=args.time_budget,
                     objective=args.objective, num_perturbations=args.perturbations, friction=args.friction,
-                    seed=args.seed, learning_rate=args.learning_rate, exploration=args.exploration)
+                    seed=args.seed, learning_rate=args.learning_rate, exploration=args.exploration, gripper=gripper)
     print(f"pool: sampled in {result.sample_s:.1f} s, scored in {result.score_s:.1f} s")
     if result.refinement is not None:
         before = np.asarray(result.refinement.before.q_w, np.float64)

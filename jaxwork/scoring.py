@@ -64,6 +64,7 @@ class Scores:
         task_name: the task's name.
         normalization: the `metrics.Normalization` (``F_max``, ``W_max``) used.
         quality: the `metrics.QualitySpec` of ``q_w``.
+        gripper: the `gripper.ParallelJawGripper` scored with (its fields go into `save`'s metadata).
     """
 
     grasps: Grasp
@@ -87,6 +88,7 @@ class Scores:
     task_name: str = dataclasses.field(default="", metadata=dict(static=True))
     normalization: Normalization | None = dataclasses.field(default=None, metadata=dict(static=True))
     quality: QualitySpec = dataclasses.field(default=QualitySpec(), metadata=dict(static=True))
+    gripper: ParallelJawGripper | None = dataclasses.field(default=None, metadata=dict(static=True))
 
     def __len__(self) -> int:
         return int(self.q_w.shape[0])
@@ -128,11 +130,12 @@ class Scores:
         return np.lexsort((-np.asarray(self.q_w, np.float64), -primary))[:count]
 
     def save(self, path) -> None:
-        """Write the table to ``path`` (`io.write_table`): ``.json`` (records plus the task, normalisation and
-        quality spec), ``.csv`` or ``.npz`` (also the per-perturbation arrays); whole or not at all."""
+        """Write the table to ``path`` (`io.write_table`): ``.json`` (records plus the task, normalisation,
+        quality spec and gripper), ``.csv`` or ``.npz`` (also the per-perturbation arrays); whole or not at all."""
         meta = {"task": self.task_name, **dataclasses.asdict(self.normalization or _no_norm()),
                 "work_forces": self.quality.forces, "work_normalization": self.quality.normalization,
-                "exact_work": self.quality.exact, "squeeze_scale": self.quality.squeeze_scale}
+                "exact_work": self.quality.exact, "squeeze_scale": self.quality.squeeze_scale,
+                "gripper": (self.gripper or ParallelJawGripper()).describe()}
         extra = {k: np.asarray(getattr(self, k)) for k in
                  ("forces", "total_force", "work", "squeeze", "resisted", "pose_q_r", "pose_q_f", "pose_q_w")}
         write_table(path, self.table(), meta, extra)
@@ -292,7 +295,7 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
             contact_stiffness=jnp.asarray(nominal["contact_stiffness"]), forces=pick(out.forces),
             total_force=pick(out.total_force), work=pick(out.work), squeeze=pick(out.squeeze),
             resisted=pick(out.resisted), solver_result=pick(out.solver_result),
-            task_name=task.name, normalization=norm, quality=quality)
+            task_name=task.name, normalization=norm, quality=quality, gripper=gripper)
     return results
 
 

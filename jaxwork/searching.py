@@ -95,7 +95,7 @@ def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, st
            time_budget: float | None = None, objective: str = "squeeze_work", finalists: int = 8,
            final_perturbations: int = 400, num_perturbations: int = DEFAULT_PERTURBATIONS,
            friction: float = DEFAULT_FRICTION, seed: int = 0, dtype=None, progress: bool | None = None,
-           **refine_options) -> SearchResult:
+           gripper=None, **refine_options) -> SearchResult:
     """Sample ``pool`` grasps on ``obj``, score them for ``task``, refine the best ``top`` and return the best found.
 
     The best is picked among the pool's best ``finalists`` and the refined grasps re-scored on
@@ -121,6 +121,7 @@ def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, st
             scoring stream, so pool and refined grasps are scored on the same draws).
         dtype: computation dtype (default float32).
         progress: progress bars (default: on for long stages).
+        gripper: the `gripper.ParallelJawGripper` sampled, scored and refined with (default the 2F-85's).
         **refine_options: passed to `refinement.refine` (``learning_rate``, ``exploration``, ``candidates``, …).
     """
     import jax.numpy as jnp
@@ -133,11 +134,11 @@ def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, st
     task = Task.named(task) if isinstance(task, str) else task
     dtype = jnp.float32 if dtype is None else dtype
     quality_options = dict(quality=objective_quality(objective))
-    grasps, sample_s = _timed(sample_grasps, obj, pool, seed=seed, friction=friction, dtype=dtype)
+    grasps, sample_s = _timed(sample_grasps, obj, pool, seed=seed, friction=friction, dtype=dtype, gripper=gripper)
     if grasps.width.shape[0] == 0:
         raise no_grasp_fits(obj.name)
     scores, score_s = _timed(score, obj, grasps, task, num_perturbations=num_perturbations, friction=friction,
-                             seed=seed, progress=progress, **quality_options)
+                             seed=seed, progress=progress, gripper=gripper, **quality_options)
     quality = np.nan_to_num(np.asarray(scores.q_w, np.float64), nan=-np.inf)
     ranked = np.argsort(-quality, kind="stable")
     order = ranked[:min(top, quality.size)]
@@ -148,14 +149,14 @@ def search(obj, task: Task | str = "lift", *, pool: int = 1024, top: int = 8, st
         chosen = jax.tree.map(lambda x: x[jnp.asarray(order)], grasps)
         refinement, refine_s = _timed(refine, obj, chosen, task, steps=steps, seed=seed, objective=objective,
                                       num_perturbations=num_perturbations, friction=friction, progress=progress,
-                                      time_budget=remaining, **refine_options)
+                                      time_budget=remaining, gripper=gripper, **refine_options)
         steps_taken = int(np.asarray(refinement.objective).shape[0]) - 1
         candidates.append(refinement.grasps)
     final = jax.tree.map(lambda *xs: jnp.concatenate(xs), *candidates)
     is_refined = np.arange(final.width.shape[0]) >= candidates[0].width.shape[0]
     final_seed = int(jax.random.randint(jax.random.fold_in(jax.random.key(seed), FINAL_STREAM), (), 0, 2**31 - 1))
     final_scores, final_s = _timed(score, obj, final, task, num_perturbations=final_perturbations,
-                                   friction=friction, seed=final_seed, progress=False,
+                                   friction=friction, seed=final_seed, progress=False, gripper=gripper,
                                    **quality_options)
     final_quality = np.nan_to_num(np.asarray(final_scores.q_w, np.float64), nan=-np.inf)
     best = int(np.argmax(final_quality))  # the first maximum: a pool grasp on ties
