@@ -42,6 +42,7 @@ nav:
   - Metrics: metrics.md
   - Command line: cli.md
   - Batch datasets: batch.md
+  - Your own gripper, grasps and object: byo.md
   - The physics oracle: oracle.md
   - Evaluation: evaluation.md
   - Benchmarks: benchmarks.md
@@ -64,4 +65,5 @@ nav:
       - jaxwork.pipeline: api/pipeline.md
       - jaxwork.solver: api/solver.md
       - jaxwork.io: api/io.md
+      - jaxwork.grasp_formats: api/grasp_formats.md
       - jaxwork.evaluate: api/evaluate.md

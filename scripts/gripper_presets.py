@@ -2,8 +2,9 @@
 
     python scripts/gripper_presets.py [--data-dir ../shared/data/paper-objects] [--grasps 100]
 
-Prints one JSON object: per preset its fields, the grasps sampled (none where the stroke is narrower than the cup), the mean resisted fraction and the mean q_w,
-both the paper's (minimal forces over W_max) and over the applied forces with the squeeze normalisation.
+Prints one JSON object: per preset its fields, the grasps sampled (none where the stroke is narrower than the
+cup), the mean resisted fraction and the mean q_w, both the paper's (minimal forces over W_max)
+and over the applied forces with the squeeze normalisation.
 """
 
 from __future__ import annotations
@@ -57,7 +58,8 @@ def main() -> None:
         }
         print(f"{name}: {rows[name]}", file=sys.stderr)
     extents = np.asarray(obj.mesh.extents, np.float64)
-    print(json.dumps({"object": obj.name, "object_extents_m": extents.tolist(), "task": "lift", "perturbations": 20, "seed": 0, "presets": rows,
+    print(json.dumps({"object": obj.name, "object_extents_m": extents.tolist(), "task": "lift", "perturbations": 20,
+                      "seed": 0, "presets": rows,
                       "device": str(jax.devices()[0]), "dtype": "float32", "jax": jax.__version__,
                       "jaxwork": jw.__version__, "python": platform.python_version()}, indent=1))
 
