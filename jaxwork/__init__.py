@@ -6,6 +6,7 @@ from . import (
     chunking,
     contact,
     friction,
+    grasp_formats,
     gripper,
     io,
     limit_surface,
@@ -27,7 +28,7 @@ from . import chunking as batching  # the old name of `chunking`, for old code
 from .contact import ContactPatch, MeshGeometry, bake_mesh, baked_geometry, contact_patch, grasp_patches
 from .errors import JaxworkError
 from .friction import ScrewTwists, batch_friction_wrenches, friction_wrenches, patch_length, sample_screw_twists
-from .gripper import Grasp, ParallelJawGripper, sample_perturbations
+from .gripper import PRESETS, Grasp, ParallelJawGripper, gripper_preset, load_gripper, sample_perturbations
 from .limit_surface import (
     LimitSurface,
     batch_limit_surfaces,
@@ -56,16 +57,16 @@ from .version import __version__ as __version__
 
 __all__ = [  # sorted
     "ContactPatch", "Grasp", "GraspProblem", "JaxworkError", "LimitSurface", "MeshGeometry", "Normalization",
-    "ObjectModel", "ParallelJawGripper", "Qualities", "QualitySpec", "RefineResult", "RefinementProblem", "Scores",
-    "ScrewTwists",
-    "SearchResult", "SolverOptions", "SolverResult", "StiffnessMap", "Task", "arguments", "bake_mesh", "batch",
-    "baked_geometry", "batch_friction_wrenches", "batch_limit_surfaces", "batching", "bottle", "box", "chunking",
-    "contact", "contact_patch", "cup", "ellipsoid_directions", "fit_limit_surface", "friction", "friction_wrenches",
-    "grasp_limit_surfaces", "grasp_patches", "grasp_problem", "grasp_qualities", "gripper", "io", "limit_surface",
-    "linearize", "load_object", "metrics", "objects", "paper_object", "patch_length", "patch_limit_surface",
-    "perturbed_poses", "pipeline", "read_measurements_csv", "read_stiffness_json", "reference", "refine", "refinement",
-    "refinement_objective", "refinement_problem", "runtime", "sample_antipodal_grasps", "sample_grasp_problems",
-    "sample_grasps", "sample_perturbations", "sample_screw_twists", "sampling", "score", "score_tasks", "scoring",
-    "search", "searching", "solve_min_force", "solve_min_work", "solver", "squeeze_fraction", "stiffness",
+    "ObjectModel", "PRESETS", "ParallelJawGripper", "Qualities", "QualitySpec", "RefineResult", "RefinementProblem",
+    "Scores", "ScrewTwists", "SearchResult", "SolverOptions", "SolverResult", "StiffnessMap", "Task", "arguments",
+    "bake_mesh", "baked_geometry", "batch", "batch_friction_wrenches", "batch_limit_surfaces", "batching", "bottle",
+    "box", "chunking", "contact", "contact_patch", "cup", "ellipsoid_directions", "fit_limit_surface", "friction",
+    "friction_wrenches", "grasp_formats", "grasp_limit_surfaces", "grasp_patches", "grasp_problem", "grasp_qualities",
+    "gripper", "gripper_preset", "io", "limit_surface", "linearize", "load_gripper", "load_object", "metrics",
+    "objects", "paper_object", "patch_length", "patch_limit_surface", "perturbed_poses", "pipeline",
+    "read_measurements_csv", "read_stiffness_json", "reference", "refine", "refinement", "refinement_objective",
+    "refinement_problem", "runtime", "sample_antipodal_grasps", "sample_grasp_problems", "sample_grasps",
+    "sample_perturbations", "sample_screw_twists", "sampling", "score", "score_tasks", "scoring", "search",
+    "searching", "solve_min_force", "solve_min_work", "solver", "squeeze_fraction", "stiffness",
     "stiffness_from_measurement", "tasks", "viz", "work", "write_stiffness_json",
 ]
