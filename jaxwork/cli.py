@@ -10,6 +10,7 @@
                    [--friction MU]
                    [--perturbations K] [--seed S] [--out FILE.json|.csv|.npz] [--figure FILE.png]
     jaxwork patches [MESH] [--stiffness FILE] [--mass KG] [--grasps N] [--friction MU] [--seed S] [--out FILE]
+    jaxwork stiffness MESH --wall T --young E [--poisson NU] [--points N | --at MAP.json] [--repeats R] --out MAP.json
     jaxwork batch MANIFEST --out DIR [--dtype float32|float64] [--ray ADDRESS|local] [--ray-workers N]
 
 ``demo`` is the main job: it samples antipodal grasps on the built-in cup, scores them for lifting and for
@@ -17,7 +18,9 @@ lifting with a 90° rotation under 20 pose perturbations, prints the ten best gr
 writes the paper's Fig. 3 for them. ``score`` does the same for any mesh and writes a table. ``refine``
 climbs the smoothed robust quality from sampled (or given) grasps by gradient steps and re-scores the result
 on fresh perturbations. ``patches``
-prints both jaws' REACH contact patches and fitted limit surfaces. ``batch`` scores every object of a manifest
+prints both jaws' REACH contact patches and fitted limit surfaces. ``stiffness`` simulates the paper's stiffness
+acquisition on a mesh as a thin shell (the oracle's, `jaxwork.sim.acquisition`; MuJoCo) and writes the map in the
+paper's JSON format for ``--stiffness``. ``batch`` scores every object of a manifest
 into a resumable Parquet dataset (`jaxwork.batch`); its exit status is 1 when a row failed. Bad input ends in
 one sentence on stderr and exit status 2; an output file is written whole or not at all. Compiled programs are
 kept in JAX's persistent compilation cache (`runtime.use_compilation_cache`: ``~/.cache/jaxwork/xla``; ``JAXWORK_CACHE``
@@ -105,6 +108,30 @@ def _parser() -> argparse.ArgumentParser:
     refine.add_argument("--out", help="write the refined grasps' re-scored table (.json, .csv or .npz); it "
                                       "reads back with --grasps-file")
     refine.add_argument("--figure", help="write before/after figure with the trajectories (.png)")
+    stiffness = commands.add_parser("stiffness", help="simulate the paper's stiffness acquisition on a mesh as a thin "
+                                                      "shell (MuJoCo: pip install 'jaxwork[sim]')")
+    stiffness.add_argument("mesh", help="mesh file trimesh reads (a scan, a solid or a surface; z up), remeshed as a "
+                                        "shell: --sections around, a ring every 8 mm, at most 1,500 vertices")
+    stiffness.add_argument("--wall", type=positive(float), required=True, help="wall thickness (m)")
+    stiffness.add_argument("--young", type=positive(float), required=True, help="Young's modulus of the wall (Pa)")
+    stiffness.add_argument("--poisson", type=positive(float, zero_allowed=True), default=0.35,
+                           help="Poisson's ratio (default 0.35)")
+    where = stiffness.add_mutually_exclusive_group()
+    where.add_argument("--points", type=positive(int), default=24,
+                       help="map points spread over the graspable surface (default 24: 12 closings, 2 points each)")
+    where.add_argument("--at", metavar="MAP.json", help="probe at the points of this map instead: one closing "
+                                                        "through each point, horizontally towards the mesh's axis")
+    stiffness.add_argument("--repeats", type=positive(int), default=3,
+                           help="closings per point, the median kept (default 3; the paper's 5)")
+    stiffness.add_argument("--force", type=positive(float), default=20.0, help="closing force F_c per pad (N, 20)")
+    stiffness.add_argument("--scale", type=positive(float), default=1.0,
+                           help="metres per mesh unit (default 1; 0.001 for millimetres)")
+    stiffness.add_argument("--sections", type=positive(int), default=24,
+                           help="the remeshed shell's sections around (8 to 64, default 24)")
+    stiffness.add_argument("--seed", type=int, default=0, help="placement jitter seed (default 0)")
+    stiffness.add_argument("--out", required=True, help="the map to write (.json, the paper's format)")
+    stiffness.add_argument("--no-progress", action="store_true", help="no progress bar")
+
     batch = commands.add_parser("batch", help="score every object of a manifest into a Parquet dataset (resumable)")
     batch.add_argument("manifest", help="CSV or JSONL, one row per object: mesh (required), name, stiffness, mass, "
                                         "friction, tasks (e.g. lift;lift-rotate), grasps (a count or a grasps file), "
@@ -270,6 +297,9 @@ def _object_grasps_task(args):
             output_path(path, suffixes, what)
     grasps = read_grasps(args.grasps_file) if args.grasps_file else None
     obj = objects.load_object(args.mesh, mass=args.mass, stiffness=args.stiffness)
+    if args.stiffness is None:
+        print(f"jaxwork: no --stiffness map: assuming a uniform stiffness ({objects.DEFAULT_STIFFNESS:g} N/m), under "
+              "which q_w ranks grasps as q_f does.", file=sys.stderr)
     if grasps is None:
         grasps = _sampled(obj, args.grasps, args.friction, args.seed)
     return obj, grasps, Task.named(args.task)
@@ -360,6 +390,46 @@ def search_command(args) -> int:
     return 0
 
 
+def stiffness_command(args) -> int:
+    """The paper's acquisition simulated on a mesh (`jaxwork.sim.acquisition.acquire_stiffness`, the oracle's)."""
+    import importlib.util
+
+    from .stiffness import StiffnessMap, read_stiffness_json, write_stiffness_json
+
+    output_path(args.out, (".json",), "stiffness file")
+    if importlib.util.find_spec("mujoco") is None:
+        raise JaxworkError("jaxwork stiffness needs MuJoCo (the sim extra): pip install 'jaxwork[sim]'.")
+    from .sim.acquisition import acquire_stiffness, default_probes
+    from .sim.surface import MeshShell
+
+    if not 8 <= args.sections <= 64:
+        raise JaxworkError(f"--sections must lie between 8 and 64, got {args.sections}.")
+    start = time.perf_counter()
+    shell = MeshShell(path=args.mesh, wall=args.wall, young=args.young, poisson=args.poisson, scale=args.scale,
+                      remesh=args.sections)
+    vertices, _ = shell.mid_surface()  # reads and remeshes the file: a bad mesh fails here, in one sentence
+    offset = shell.frame_offset
+    if args.at:
+        asked = np.asarray(read_stiffness_json(args.at).locations, np.float64)
+        acquisition = acquire_stiffness(shell, points=asked - offset, force=args.force, repeats=args.repeats,
+                                        seed=args.seed, progress=not args.no_progress)
+    else:
+        closings = -(-args.points // 2)
+        angles = np.array([0.0, np.pi / 2]) if closings >= 4 else np.array([0.0])
+        heights = np.linspace(*default_probes(shell)[0][[0, -1]], -(-closings // len(angles)))
+        acquisition = acquire_stiffness(shell, heights=heights, angles=angles, force=args.force,
+                                        repeats=args.repeats, seed=args.seed, progress=not args.no_progress)
+    smap = acquisition.stiffness_map
+    out = StiffnessMap.from_points(np.asarray(smap.locations, np.float64) + offset, np.asarray(smap.stiffness))
+    write_stiffness_json(out, output_path(args.out, (".json",), "stiffness file"))
+    s = np.asarray(out.stiffness, np.float64)
+    print(f"{shell.name}: shell of {len(vertices)} vertices, wall {args.wall:g} m, E {args.young:g} Pa")
+    print(acquisition.summary(shell.name))
+    print(f"wrote {len(s)} points, {s.min():,.0f} to {s.max():,.0f} N/m (median {np.median(s):,.0f}), to {args.out} "
+          f"in {time.perf_counter() - start:.0f} s")
+    return 0
+
+
 def batch_command(args) -> int:
     from .batch import run_batch
 
@@ -389,7 +459,7 @@ def main(argv=None) -> int:
     use_compilation_cache()
     try:
         commands = {"patches": patches_command, "demo": demo_command, "score": score_command,
-                    "refine": refine_command, "batch": batch_command}
+                    "refine": refine_command, "stiffness": stiffness_command, "batch": batch_command}
         return commands[args.command](args)
     except JaxworkError as error:
         print(f"jaxwork: error: {error}", file=sys.stderr)

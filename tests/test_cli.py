@@ -9,6 +9,7 @@ import subprocess
 import sys
 import tempfile
 
+import numpy as np
 import pytest
 
 from jaxwork.cli import main
@@ -128,3 +129,59 @@ def test_score_bad_input_is_one_sentence_and_writes_nothing(tmp_path, run, args,
     lines = stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[-1] and "Traceback" not in stderr, stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def test_stiffness_bad_input_is_one_sentence_and_exit_2(run, tmp_path):
+    not_a_mesh = tmp_path / "notes.obj"
+    not_a_mesh.write_text("this is not a mesh\n")
+    out = tmp_path / "map.json"
+    code, _, err = run("stiffness", str(not_a_mesh), "--wall", "0.0004", "--young", "2.7e9", "--out", str(out))
+    assert code == 2 and err.count("\n") == 1 and "error:" in err and not out.exists()
+    code, _, err = run("stiffness", str(not_a_mesh), "--wall", "-0.0004", "--young", "2.7e9", "--out", str(out))
+    assert code == 2 and err.count("\n") == 1 and "--wall" in err
+
+
+def test_stiffness_without_mujoco_says_so_in_one_sentence(tmp_path, capsys, monkeypatch):
+    import importlib.util
+
+    find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "mujoco" else find_spec(name, *a))
+    code = main(["stiffness", str(tmp_path / "cup.obj"), "--wall", "0.0004", "--young", "2.7e9",
+                 "--out", str(tmp_path / "map.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and "MuJoCo" in err and err.count("\n") == 1
+
+
+def test_score_without_a_map_says_it_assumes_a_uniform_stiffness(tmp_path, capsys, monkeypatch):
+    import trimesh
+
+    import jaxwork.scoring
+    from jaxwork.errors import JaxworkError
+
+    def stop(*args, **kwargs):
+        raise JaxworkError("stopped before scoring.")
+
+    monkeypatch.setattr(jaxwork.scoring, "score", stop)
+    mesh = tmp_path / "box.obj"
+    trimesh.creation.box([0.05, 0.05, 0.08]).export(mesh)
+    assert main(["score", str(mesh), "--grasps", "4"]) == 2
+    lines = capsys.readouterr().err.splitlines()
+    assert any("uniform stiffness" in line and "q_w ranks grasps as q_f" in line for line in lines)
+
+
+@pytest.mark.sim
+def test_stiffness_on_a_small_mesh_writes_a_map_score_reads(tmp_path, capsys):
+    pytest.importorskip("mujoco")
+    from jaxwork import objects
+    from jaxwork.stiffness import read_stiffness_json
+
+    mesh = tmp_path / "cup.obj"
+    objects.cup().mesh.export(mesh)
+    out = tmp_path / "map.json"
+    assert main(["stiffness", str(mesh), "--wall", "0.0005", "--young", "2.5e9", "--points", "4", "--repeats", "1",
+                 "--sections", "16", "--out", str(out), "--no-progress"]) == 0
+    assert "stiffness probes" in capsys.readouterr().out
+    smap = read_stiffness_json(out)
+    values = np.asarray(smap.stiffness)
+    assert len(values) >= 2 and np.all(np.isfinite(values)) and np.all(values > 0)
+    smap.validate_on_mesh(objects.load_object(mesh, mass=0.1).mesh, tolerance=0.004)

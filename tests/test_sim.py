@@ -385,3 +385,64 @@ def test_the_refinement_check_plans_paired_trials_and_summarizes_them(tmp_path):
     low, high = overall["difference_interval"]
     assert low <= 0.25 <= high and overall["start"]["interval"][0] < 0.25 < overall["start"]["interval"][1]
     assert "spec_cup" in refinement_check.format_summary(summary)
+
+
+# ------------------------------------------------------------------------------- the supported families
+
+SHIPPED_MESHES = ("vase.obj", "shampoo.obj", "heavy_jar.obj")  # the stored oracle dataset's solids (metres)
+
+
+def _random_specs(per_kind: int, seed: int):
+    from pathlib import Path
+
+    from jaxwork.evaluate import ORACLE_DATASET
+    from jaxwork.sim.shell import draw_spec
+
+    rng = np.random.default_rng(seed)
+    specs = [draw_spec(kind, rng) for kind in ("cup", "bottle") for _ in range(per_kind)]
+    objects = Path(ORACLE_DATASET) / "objects"
+    specs += [draw_spec("mesh", rng, str(objects / name)) for name in SHIPPED_MESHES]
+    return specs
+
+
+def test_every_random_spec_in_the_families_plans_its_probes_and_grasps():
+    """Over random specs of every kind across `FAMILIES`' ranges (seeded), the probe plan keeps enough probes
+    (`acquisition.MIN_PROBE_FRACTION`) and the trial plan finds its grasps; the slow tier acquires some."""
+    from jaxwork.sim import parse_object_spec
+    from jaxwork.sim.acquisition import MIN_PROBE_FRACTION, default_probes, plan_probes
+    from jaxwork.sim.runner import plan_grasps
+
+    for spec in _random_specs(per_kind=10, seed=41):
+        shell = parse_object_spec(spec)
+        probes = plan_probes(shell, *default_probes(shell))
+        kept = [p for p in probes if p.status != "skipped"]
+        assert len(kept) >= MIN_PROBE_FRACTION * len(probes), spec
+        assert all(len(p.points) == 2 and np.isfinite(p.opening) for p in kept), spec
+        assert len(plan_grasps(shell, 6, seed=0)) == 6, spec
+
+
+@pytest.mark.sim
+def test_every_random_spec_in_the_families_acquires_a_map():
+    from jaxwork.sim import parse_object_spec
+    from jaxwork.sim.acquisition import acquire_stiffness
+
+    for spec in _random_specs(per_kind=2, seed=7):
+        acquisition = acquire_stiffness(parse_object_spec(spec), repeats=1)
+        values = np.asarray(acquisition.stiffness_map.stiffness)
+        assert np.all(np.isfinite(values)) and np.all(values > 0), spec
+
+
+def test_a_probe_off_the_wall_moves_and_one_far_off_is_skipped_and_reported():
+    from jaxwork.sim import parse_object_spec
+    from jaxwork.sim.acquisition import MAX_PROBE_SHIFT, Acquisition, plan_probes
+
+    bottle = parse_object_spec("bottle:radius=0.033,height=0.19")
+    neck_foot = bottle.height - bottle.neck  # a pad centred 1 cm above it rests on the steep top of the shoulder
+    probes = plan_probes(bottle, [neck_foot + 0.01, bottle.height + 0.05, 0.05], [0.0, 0.0, 0.0])
+    moved, far, kept = probes
+    assert moved.status == "moved" and moved.reason == "grazing"
+    assert 0 < abs(moved.height - moved.planned_height) <= MAX_PROBE_SHIFT
+    assert far.status == "skipped" and far.points == ()
+    assert kept.status == "kept" and len(kept.points) == 2
+    line = Acquisition(None, [], probes).summary("bottle")
+    assert "\n" not in line and "2 of 3 measured" in line and "moved" in line and "skipped" in line

@@ -11,8 +11,15 @@
     python -m jaxwork.sim build DIR --object SPEC [--object SPEC ...]
                                           the three for new objects given as parameter strings, e.g.
         --object "cup:radius_base=0.03,radius_rim=0.036,height=0.095,wall=0.0007,young=3e9,fill=0.25"
-        kinds cup, bottle (sealed) and mesh:path=FILE (`jaxwork.sim.parse_object_spec`; every parameter
-        optional but a mesh's path, with the shell's defaults)
+        kinds cup, bottle (sealed) and mesh:path=FILE[,remesh=24] (`jaxwork.sim.parse_object_spec`; every
+        parameter optional but a mesh's path, with the shell's defaults); after the acquisition it prints each
+        object's stiffness range and predicted squeeze fraction at --force, before any trial runs
+
+Supported ranges (`jaxwork.sim.shell.FAMILIES`; m, Pa, kg; the acquisition and the plan succeed within them):
+{families}
+
+A stiffness probe where the jaws meet no wall, or meet it at a grazing angle, moves up to 15 mm along the height
+or is skipped, and is reported; the acquisition fails only when fewer than half the probes were measured.
 
 Reruns skip finished trials (and ``build`` objects already acquired). `python -m jaxwork.evaluate DIR` then
 prints the Table I analogue.
@@ -34,7 +41,9 @@ def _names(text: str) -> list[str]:
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m jaxwork.sim", description=__doc__,
+    from .shell import family_help
+
+    parser = argparse.ArgumentParser(prog="python -m jaxwork.sim", description=__doc__.format(families=family_help()),
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("command", choices=["objects", "plan", "run", "all", "build", "refine-check"])
     parser.add_argument("folder", help="dataset folder (created if absent)")
@@ -74,7 +83,7 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     try:
         from . import runner
-        from .shell import parse_object_spec, procedural_cups
+        from .shell import outside_families, parse_object_spec, procedural_cups
 
         started = time.perf_counter()
         tasks = tuple(_names(args.tasks))
@@ -85,10 +94,24 @@ def main(argv=None) -> int:
             shells = {shell.name: shell for shell in map(parse_object_spec, args.object)}
             arms = tuple(_names(args.arms or "floor,planned"))
             repeats = 5 if args.repeats is None else args.repeats
+            for spec in args.object:
+                kind, _, body = spec.partition(":")
+                numbers = {}
+                for item in body.split(","):
+                    key, _, text = item.partition("=")
+                    try:
+                        numbers[key.strip()] = float(text)
+                    except ValueError:
+                        continue
+                outside = outside_families(kind.strip(), numbers)
+                if outside:
+                    print(f"note: {spec} lies outside the supported ranges in {', '.join(outside)}")
             missing = {name: shell for name, shell in shells.items() if not runner.has_object(args.folder, name)}
             if missing:
                 runner.build_objects(args.folder, missing, repeats=args.acquisition_repeats,
                                      processes=args.processes, progress=not args.no_progress)
+            for name in shells:
+                print(runner.squeeze_report(args.folder, name, args.force)["text"])
             n = runner.plan_trials(args.folder, list(shells), grasps_per_object=args.grasps or 15, tasks=tasks,
                                    squeeze_force=args.force, repeats=repeats, translation_std=t_std,
                                    rotation_std=r_std, seed=args.seed, arms=arms, append=True,

@@ -11,7 +11,6 @@ A dataset is a folder in the format `jaxwork.evaluate.load_dataset` reads:
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import multiprocessing
 import os
@@ -24,10 +23,9 @@ import numpy as np
 from ..errors import JaxworkError
 from ..stiffness import write_stiffness_json
 from ..tasks import TASK_NAMES
+from .scene import TABLE_CLEARANCE
 from .shell import CupShell, shell_from_dict
 from .trials import START_OVERLAP
-
-TABLE_CLEARANCE = 0.003  # m: a planned grasp's pads stay this far above the table
 
 
 def pose_to_params(T: np.ndarray) -> list[float]:
@@ -64,8 +62,8 @@ def _acquire(args):
     from .acquisition import acquire_stiffness
 
     started = time.perf_counter()
-    smap, measurements = acquire_stiffness(shell, repeats=repeats, seed=seed)
-    return shell, smap, measurements, time.perf_counter() - started
+    acquisition = acquire_stiffness(shell, repeats=repeats, seed=seed)
+    return shell, acquisition, time.perf_counter() - started
 
 
 def build_objects(folder, shells: dict[str, CupShell], *, repeats: int = 5, processes: int | None = None,
@@ -77,8 +75,10 @@ def build_objects(folder, shells: dict[str, CupShell], *, repeats: int = 5, proc
     out.mkdir(parents=True, exist_ok=True)
     jobs = [(shell, repeats, i) for i, shell in enumerate(shells.values())]
     with multiprocessing.get_context("spawn").Pool(processes or min(len(jobs), os.cpu_count() or 1)) as pool:
-        for shell, smap, measurements, seconds in tqdm(pool.imap_unordered(_acquire, jobs), total=len(jobs),
-                                                        desc="stiffness acquisition", disable=not progress):
+        for shell, acquisition, seconds in tqdm(pool.imap_unordered(_acquire, jobs), total=len(jobs),
+                                                desc="stiffness acquisition", disable=not progress):
+            smap = acquisition.stiffness_map
+            tqdm.write(acquisition.summary(shell.name))
             description = shell.to_dict()
             if description.get("kind") == "mesh":  # the dataset keeps its own copy of the mid-surface, named relatively
                 surface = f"{shell.name}.surface{Path(shell.path).suffix}"
@@ -86,13 +86,38 @@ def build_objects(folder, shells: dict[str, CupShell], *, repeats: int = 5, proc
                 description["path"] = surface
             shell.mesh().export(out / f"{shell.name}.obj")
             write_stiffness_json(smap, out / f"{shell.name}.stiffness.json")
-            _write_json(out / f"{shell.name}.measurements.json",
-                        {"seconds": seconds, "measurements": [dataclasses.asdict(m) for m in measurements]})
+            _write_json(out / f"{shell.name}.measurements.json", {"seconds": seconds, **acquisition.to_dict()})
             _write_json(out / f"{shell.name}.json", {
                 "mesh": f"{shell.name}.obj", "stiffness": f"{shell.name}.stiffness.json", "mass": shell.total_mass,
                 "center_of_mass": shell.center_of_mass().tolist(), "friction": shell.friction,
                 "shell": description,
             })
+
+
+def squeeze_report(folder, name: str, force: float = 20.0) -> dict:
+    """An acquired object's stiffness range and the squeeze fraction its map predicts at ``force`` (N per jaw):
+    at each map location, closing through the axis, ``δ = Σ_j (F / s_j + ε) / L`` over both jaws
+    (`metrics.squeeze_fraction` of `metrics.work`), ``L`` twice the location's distance from the axis, ``s`` its
+    stiffness on both sides. Returns ``stiffness`` and ``squeeze`` as ``(min, median, max)`` and a one-line
+    ``text``."""
+    import jax.numpy as jnp
+
+    from ..metrics import DEFAULT_EPSILON, squeeze_fraction, work
+    from ..stiffness import read_stiffness_json
+
+    objects = Path(folder) / "objects"
+    smap = read_stiffness_json(objects / json.loads((objects / f"{name}.json").read_text())["stiffness"])
+    s = np.asarray(smap.stiffness, np.float64)
+    L = 2 * np.hypot(*np.asarray(smap.locations, np.float64)[:, :2].T)
+    forces = jnp.full((len(s), 2), force)
+    compliance = jnp.asarray(np.repeat(1 / s[:, None], 2, axis=1))
+    delta = np.asarray(squeeze_fraction(work(forces, compliance, DEFAULT_EPSILON), forces, jnp.asarray(L)))
+    stats = {key: [float(np.min(x)), float(np.median(x)), float(np.max(x))] for key, x in
+             (("stiffness", s), ("squeeze", delta))}
+    (s0, s1, s2), (d0, d1, d2) = stats["stiffness"], stats["squeeze"]
+    text = (f"{name}: stiffness {s0:,.0f} to {s2:,.0f} N/m (median {s1:,.0f}) over {len(s)} map points; predicted "
+            f"squeeze at {force:g} N {100 * d0:.1f} to {100 * d2:.1f} % of the width (median {100 * d1:.1f} %)")
+    return {**stats, "force": force, "text": text}
 
 
 def load_shell(folder, name: str) -> CupShell:

@@ -35,6 +35,7 @@ SOLIMP = "0.95 0.99 0.0001"
 PAD_THICKNESS = 0.004  # m; the pads' extent along the closing axis
 JAW_MASS = 0.05  # kg per jaw
 TABLE_FRICTION = 0.5
+TABLE_CLEARANCE = 0.003  # m: a planned grasp's (and a stiffness probe's) pads stay this far above the table
 
 
 WARNINGS: list[str] = []

@@ -75,6 +75,12 @@ class CupShell:
         """Radius of the wall's outer surface at height ``z`` (m)."""
         return self.mid_radius(z) + self.wall / 2
 
+    def outer_radius_along(self, z, angle: float) -> np.ndarray:
+        """The outer radius at heights ``z`` ``(n,)`` in any direction ``angle`` (a cup is round) ``(n,)`` (m); NaN
+        outside ``[0, height]``."""
+        z = np.atleast_1d(np.asarray(z, dtype=float))
+        return np.where((z >= 0) & (z <= self.height), self.outer_radius(z), np.nan)
+
     def mid_surface(self) -> tuple[np.ndarray, np.ndarray]:
         """Vertices ``(V, 3)`` and triangles ``(E, 3)`` of the mid-surface (bottom disc and side wall).
 
@@ -157,6 +163,45 @@ def _kinds() -> dict:
 
 OBJECT_KINDS = ("cup", "bottle", "mesh")
 """Kinds `parse_object_spec` builds: `CupShell`, `surface.BottleShell` (sealed) and `surface.MeshShell` (a file)."""
+
+
+_MATERIAL_RANGES = {"wall": (0.0003, 0.001), "young": (1.5e9, 4e9), "mass": (0.03, 0.2), "fill": (0.0, 0.4)}
+
+FAMILIES = {
+    "cup": {"radius_base": (0.022, 0.035), "radius_rim": (0.025, 0.04), "height": (0.07, 0.15), **_MATERIAL_RANGES},
+    "bottle": {"radius": (0.022, 0.037), "height": (0.14, 0.22), "shoulder": (0.07, 0.095),
+               "neck_radius": (0.01, 0.016), "neck": (0.02, 0.03), **_MATERIAL_RANGES},
+    "mesh": {"remesh": (16, 32), **_MATERIAL_RANGES},
+}
+"""The procedural families the oracle supports: per kind of `OBJECT_KINDS`, each parameter's range ``(low, high)``
+(SI units: m, Pa, kg; ``remesh`` in sections) within which the stiffness acquisition and the trial plan succeed
+for any combination (`tests/test_sim.py` draws random specs to check it). Parameters not named keep their
+defaults; a ``mesh`` needs a path to a container no wider than the gripper's stroke, star-shaped about its axis.
+Outside these ranges a spec may still build; `outside_families` names what lies outside."""
+
+
+def outside_families(kind: str, values: dict) -> list[str]:
+    """The parameters of ``values`` (a spec's ``key: value``) outside `FAMILIES`' ranges for ``kind``, as
+    ``"key=value (low to high)"``."""
+    ranges = FAMILIES.get(kind, {})
+    return [f"{key}={value:g} ({ranges[key][0]:g} to {ranges[key][1]:g})" for key, value in values.items()
+            if key in ranges and not ranges[key][0] <= value <= ranges[key][1]]
+
+
+def draw_spec(kind: str, rng: np.random.Generator, path: str | None = None) -> str:
+    """A random spec of ``kind`` with every `FAMILIES` parameter drawn uniformly in its range (``remesh``, an
+    integer); a ``mesh`` needs ``path``."""
+    parts = [f"path={path}"] if kind == "mesh" else []
+    for key, (low, high) in FAMILIES[kind].items():
+        parts.append(f"{key}={int(rng.integers(low, high + 1))}" if key == "remesh"
+                     else f"{key}={float(rng.uniform(low, high)):.6g}")
+    return f"{kind}:{','.join(parts)}"
+
+
+def family_help() -> str:
+    """`FAMILIES` in a few lines, for ``--help`` and the docs."""
+    return "\n".join(f"  {kind}: " + ", ".join(f"{key} {low:g}-{high:g}" for key, (low, high) in ranges.items())
+                     for kind, ranges in FAMILIES.items())
 
 
 def shell_from_dict(data: dict):

@@ -92,6 +92,15 @@ class SurfaceShell(abc.ABC):
             rim = rim[::-1].copy()
         return v, f, rim
 
+    @functools.cached_property
+    def frame_offset(self) -> np.ndarray:
+        """What is subtracted from the surface as read or made (its own frame, e.g. a mesh file's) to place it in the
+        object frame ``(3,)`` (m): object point = own point − offset."""
+        vertices, faces = self._surface()
+        used = np.asarray(vertices, float)[np.unique(faces)]
+        low, high = used.min(axis=0), used.max(axis=0)
+        return np.array([(low[0] + high[0]) / 2, (low[1] + high[1]) / 2, low[2] - self.wall / 2])
+
     def mid_surface(self) -> tuple[np.ndarray, np.ndarray]:
         """Vertices ``(V, 3)`` and triangles ``(E, 3)`` of the mid-surface, wound with normals pointing out."""
         v, f, _ = self._placed
@@ -151,6 +160,26 @@ class SurfaceShell(abc.ABC):
 
         return np.vectorize(at, otypes=[float])(np.asarray(z, dtype=float))
 
+    @functools.cached_property
+    def _ray_surface(self):
+        import trimesh
+
+        v, f, _ = self._placed
+        return trimesh.Trimesh(v, f, process=False)
+
+    def outer_radius_along(self, z, angle: float) -> np.ndarray:
+        """The outer wall's distance from the axis at heights ``z`` ``(n,)`` in the horizontal direction ``angle``
+        (rad) ``(n,)`` (m): the farthest mid-surface hit of a ray from the axis, plus half the wall; NaN where the
+        ray meets no wall."""
+        z = np.atleast_1d(np.asarray(z, dtype=float))
+        origins = np.column_stack([np.zeros((len(z), 2)), z])
+        directions = np.tile([math.cos(angle), math.sin(angle), 0.0], (len(z), 1))
+        hits, rays, _ = self._ray_surface.ray.intersects_location(origins, directions)
+        radius = np.full(len(z), np.nan)
+        if len(hits):
+            np.fmax.at(radius, rays, np.hypot(hits[:, 0], hits[:, 1]) + self.wall / 2)
+        return radius
+
     def mesh(self):
         """The jaxwork solid: the mid-surface offset by half the wall to each side along its vertex normals, the
         two sides joined around the rim (a sealed shell gives two nested closed surfaces, a hollow solid)."""
@@ -185,17 +214,25 @@ class SurfaceShell(abc.ABC):
 @dataclasses.dataclass(frozen=True, eq=False)
 class MeshShell(_Material, SurfaceShell):
     """A container whose wall's mid-surface is a mesh file (anything trimesh reads), ``scale`` times its units
-    (e.g. 0.001 for millimetres); the material fields as `CupShell`'s. Open (one rim) or sealed (closed)."""
+    (e.g. 0.001 for millimetres); the material fields as `CupShell`'s. Open (one rim) or sealed (closed).
+
+    With ``remesh`` (a number of sections, e.g. 24) the file may be any surface of the object, a scan or a solid
+    with thickness: its outer envelope about the vertical axis is remeshed as the shell (`radial_surface`: ``remesh``
+    sections around, a ring every `REMESH_RING_SPACING`), open at the top when the axis meets no top."""
 
     path: str = ""
     name: str = ""
     scale: float = 1.0
+    remesh: int = 0
     kind = "mesh"
 
     def __post_init__(self):
         check_material(self)
         if not self.path or not Path(self.path).is_file():
             raise JaxworkError(f"MeshShell needs path=FILE of an existing mesh file, got {self.path!r}.")
+        if self.remesh and not 8 <= self.remesh <= 64:
+            raise JaxworkError(f"MeshShell remesh must be 0 (the file is the mid-surface) or 8 to 64 sections, "
+                               f"got {self.remesh}.")
         if not (np.isfinite(self.scale) and self.scale > 0):
             raise JaxworkError(f"MeshShell scale must be a positive number, got {self.scale}.")
         object.__setattr__(self, "path", str(Path(self.path).resolve()))  # datasets name it from anywhere
@@ -205,8 +242,16 @@ class MeshShell(_Material, SurfaceShell):
     def _surface(self):
         import trimesh
 
-        mesh = trimesh.load(self.path, force="mesh")
-        return np.asarray(mesh.vertices, float) * self.scale, np.asarray(mesh.faces, np.int64)
+        try:
+            mesh = trimesh.load(self.path, force="mesh")
+        except Exception as error:  # trimesh raises many kinds on a file that is not a mesh
+            raise JaxworkError(f"{self.path} is not a mesh trimesh can read ({type(error).__name__}).") from None
+        if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+            raise JaxworkError(f"{self.path} holds no triangles.")
+        vertices, faces = np.asarray(mesh.vertices, float) * self.scale, np.asarray(mesh.faces, np.int64)
+        if self.remesh:
+            return radial_surface(trimesh.Trimesh(vertices, faces, process=False), self.remesh, self.wall, self.name)
+        return vertices, faces
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -284,6 +329,57 @@ class BottleShell(_Material, SurfaceShell):
         last = 1 + (len(rings) - 1) * n
         faces.append(np.column_stack([np.full(n, top), last + np.arange(n), last + nxt]))  # cap fan, facing +z
         return vertices, np.concatenate(faces).astype(np.int64)
+
+
+REMESH_RING_SPACING = 0.008
+"""A remeshed shell's ring spacing along the height (m), about the procedural shells'."""
+
+
+def radial_surface(mesh, sections: int, wall: float, name: str = "the mesh") -> tuple[np.ndarray, np.ndarray]:
+    """A shell's mid-surface from any surface of an object (its own frame, ``z`` up): the outer envelope about the
+    vertical axis through the bounding box's centre, ``sections`` rays around at rings `REMESH_RING_SPACING` apart
+    (the farthest hit of each, less half the ``wall``), with a bottom and, unless the axis seen from above meets the
+    object no higher than the top tenth (an open container), a top. ``sections × (rings + 2) + 2`` vertices at most:
+    vertices ``(V, 3)`` and triangles ``(E, 3)``. The object must be star-shaped about its axis (cups, bottles,
+    boxes); a ring the rays miss takes its neighbour's radii."""
+    low, high = mesh.bounds
+    centre = (low[:2] + high[:2]) / 2
+    tall = high[2] - low[2]
+    if tall <= 4 * wall:
+        raise JaxworkError(f"{name} is {tall * 1e3:.1f} mm tall, too flat to remesh as a shell.")
+    rings = max(4, math.ceil(tall / REMESH_RING_SPACING)) + 1
+    zs = np.linspace(low[2] + wall / 2, high[2] - wall / 2, rings)
+    theta = np.arange(sections) * 2 * np.pi / sections
+    directions = np.column_stack([np.cos(theta), np.sin(theta), np.zeros(sections)])
+    origins = np.column_stack([np.tile(centre, (rings * sections, 1)), np.repeat(zs, sections)])
+    hits, rays, _ = mesh.ray.intersects_location(origins, np.tile(directions, (rings, 1)))
+    radius = np.full(rings * sections, np.nan)
+    if len(hits):
+        np.fmax.at(radius, rays, np.linalg.norm(hits[:, :2] - centre, axis=1))
+    radius = radius.reshape(rings, sections)
+    found = np.flatnonzero(np.isfinite(radius).all(axis=1))
+    if len(found) < 2:
+        raise JaxworkError(f"{name} is not star-shaped about its vertical axis; it cannot be remeshed as a shell.")
+    radius = radius[found[np.argmin(np.abs(np.arange(rings)[:, None] - found[None]), axis=1)]]
+    radius = np.maximum(radius - wall / 2, wall)
+    top_hits, _, _ = mesh.ray.intersects_location([[*centre, high[2] + tall]], [[0.0, 0.0, -1.0]])
+    sealed = len(top_hits) > 0 and top_hits[:, 2].max() > high[2] - 0.1 * tall
+    n = sections
+    wall_rings = [np.column_stack([radius[k, :, None] * directions[:, :2], np.full(n, zs[k])]) for k in range(rings)]
+    ring_list = [np.column_stack([0.5 * radius[0, :, None] * directions[:, :2], np.full(n, zs[0])]), *wall_rings]
+    if sealed:
+        ring_list.append(np.column_stack([0.5 * radius[-1, :, None] * directions[:, :2], np.full(n, zs[-1])]))
+    vertices = np.concatenate([[[0.0, 0.0, zs[0]]], *ring_list] + ([[[0.0, 0.0, zs[-1]]]] if sealed else []))
+    vertices[:, :2] += centre
+    nxt = (np.arange(n) + 1) % n
+    faces = [np.column_stack([np.zeros(n, int), 1 + nxt, 1 + np.arange(n)])]
+    for k in range(len(ring_list) - 1):
+        a, b = 1 + k * n + np.arange(n), 1 + k * n + nxt
+        faces += [np.column_stack([a, b, b + n]), np.column_stack([a, b + n, a + n])]
+    if sealed:
+        last = 1 + (len(ring_list) - 1) * n
+        faces.append(np.column_stack([np.full(n, len(vertices) - 1), last + np.arange(n), last + nxt]))
+    return vertices, np.concatenate(faces).astype(np.int64)
 
 
 def _boundary_loop(faces: np.ndarray, name: str) -> np.ndarray:
