@@ -141,7 +141,7 @@ def test_nominal_only_and_bad_input(cup, cup_grasps):
 
 @pytest.mark.parametrize("suffix", [".json", ".csv", ".npz"])
 def test_saved_tables_read_back_as_grasps(cup, cup_grasps, tmp_path, suffix):
-    from jaxwork.cli import read_grasps
+    from jaxwork.io import read_grasps
 
     grasps = cup_grasps
     s = jw.score(cup, grasps, "lift", **SMALL)
