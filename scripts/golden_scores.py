@@ -33,7 +33,11 @@ obj = jw.paper_object("plastic_cup", data_dir=data)
 grasps = jw.sample_grasps(obj, 48, seed=3, dtype=jnp.float64)
 out = {"pose": np.asarray(grasps.T_object_gripper.wxyz_xyz), "width": np.asarray(grasps.width)}
 for task in ("lift", "lift-rotate"):
-    for label, options in (("paper", {}), ("squeeze", dict(work_forces="applied", work_normalization="squeeze"))):
+    if hasattr(jw, "QualitySpec"):  # after the pipeline refactor
+        variants = (("paper", {}), ("squeeze", dict(quality=jw.QualitySpec(forces="applied", normalization="squeeze"))))
+    else:  # the code the values were made with (290de93)
+        variants = (("paper", {}), ("squeeze", dict(work_forces="applied", work_normalization="squeeze")))
+    for label, options in variants:
         s = jw.score(obj, grasps, task, progress=False, **options)
         for q in ("q_r", "q_f", "q_w"):
             out[f"{task}/{label}/{q}"] = np.asarray(s[q] if isinstance(s, dict) else getattr(s, q))

@@ -9,6 +9,7 @@ recomputes the qualities from the same outcomes.
 Run:  python scripts/squeeze_scale_check.py [DATASET]     (about 2.5 minutes on 2 cores)
 """
 
+import dataclasses
 import sys
 
 import numpy as np
@@ -26,20 +27,21 @@ def main(argv=None):
     scored, score_tasks = {}, scoring.score_tasks
 
     def score_once(obj, grasps, tasks, **options):  # the same outcomes for every δ_0
-        key = (obj.name, options.get("work_forces"), options["gripper"], tuple(t.name for t in tasks))
+        quality = options["quality"]
+        key = (obj.name, quality.forces, quality.exact, options["gripper"], tuple(t.name for t in tasks))
         if key not in scored:
             scored[key] = score_tasks(obj, grasps, tasks, **options)
         return scored[key]
 
     scoring.score_tasks = score_once
-    default = metrics.SQUEEZE_SCALE
+    default = metrics.QUALITY_VARIANTS["q_w_squeeze"]
     quality = {}
-    try:
+    try:  # evaluate reads the variant's spec when it scores: δ_0 swept through it, the outcomes scored once
         for scale in GRID:
-            metrics.SQUEEZE_SCALE = scale
+            metrics.QUALITY_VARIANTS["q_w_squeeze"] = dataclasses.replace(default, squeeze_scale=scale)
             quality[scale] = evaluate.score_dataset(dataset, progress=False)["q_w_squeeze"]
     finally:
-        metrics.SQUEEZE_SCALE, scoring.score_tasks = default, score_tasks
+        metrics.QUALITY_VARIANTS["q_w_squeeze"], scoring.score_tasks = default, score_tasks
     labels, groups, arms = dataset.labels(), dataset.planned_grasps(), np.array(dataset.arms())
     for arm in dict.fromkeys(arms):
         rows = np.flatnonzero(arms == arm)
