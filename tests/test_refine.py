@@ -18,7 +18,8 @@ from helpers import stack
 from jax.test_util import check_grads
 
 import jaxwork as jw
-from jaxwork.cli import main, read_grasps
+from jaxwork.cli import main
+from jaxwork.io import read_grasps
 from jaxwork.refinement import RefineResult, jump_gradient_term
 from jaxwork.sampling import check_grasps
 from jaxwork.stiffness import write_stiffness_json

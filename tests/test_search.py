@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import jaxwork as jw
-from jaxwork.cli import main, read_grasps
+from jaxwork.cli import main
+from jaxwork.io import read_grasps
 from jaxwork.stiffness import write_stiffness_json
 
 N, K, STEPS = 8, 8, 3
