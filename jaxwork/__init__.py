@@ -22,6 +22,7 @@ from . import (
     solver,
     stiffness,
     tasks,
+    view,
     viz,
 )
 from . import chunking as batching  # the old name of `chunking`, for old code
@@ -69,5 +70,5 @@ __all__ = [  # sorted
     "refinement_problem", "runtime", "sample_antipodal_grasps", "sample_grasp_problems", "sample_grasps",
     "sample_perturbations", "sample_screw_twists", "sampling", "score", "score_tasks", "scoring", "search",
     "searching", "solve_min_force", "solve_min_work", "solver", "squeeze_fraction", "stiffness",
-    "stiffness_from_measurement", "tasks", "viz", "work", "write_stiffness_json",
+    "stiffness_from_measurement", "tasks", "view", "viz", "work", "write_stiffness_json",
 ]

@@ -14,6 +14,8 @@
                     [--gripper NAME|FILE]
     jaxwork stiffness MESH --wall T --young E [--poisson NU] [--points N | --at MAP.json] [--repeats R] --out MAP.json
     jaxwork batch MANIFEST --out DIR [--dtype float32|float64] [--ray ADDRESS|local] [--ray-workers N]
+    jaxwork view MESH [--stiffness MAP] [--scores TABLE] [--refined TABLE] [--gripper NAME|FILE] [--top K]
+                 [--host 127.0.0.1] [--port N] [--export FILE.html]
 
 ``demo`` is the main job: it samples antipodal grasps on the built-in cup, scores them for lifting and for
 lifting with a 90° rotation under 20 pose perturbations, prints the ten best grasps under each metric and
@@ -28,7 +30,9 @@ on fresh perturbations. ``patches``
 prints both jaws' REACH contact patches and fitted limit surfaces. ``stiffness`` simulates the paper's stiffness
 acquisition on a mesh as a thin shell (the oracle's, `jaxwork.sim.acquisition`; MuJoCo) and writes the map in the
 paper's JSON format for ``--stiffness``. ``batch`` scores every object of a manifest
-into a resumable Parquet dataset (`jaxwork.batch`); its exit status is 1 when a row failed. Bad input ends in
+into a resumable Parquet dataset (`jaxwork.batch`); its exit status is 1 when a row failed. ``view`` serves an
+interactive 3D view of the object, its stiffness and a scores table's grasps in the browser (`jaxwork.view`), or
+with ``--export`` writes it as one self-contained page. Bad input ends in
 one sentence on stderr and exit status 2; an output file is written whole or not at all. Compiled programs are
 kept in JAX's persistent compilation cache (`runtime.use_compilation_cache`: ``~/.cache/jaxwork/xla``; ``JAXWORK_CACHE``
 names another folder, or ``off``), so a second run with the same shapes compiles nothing.
@@ -143,6 +147,25 @@ def _parser() -> argparse.ArgumentParser:
     stiffness.add_argument("--seed", type=int, default=0, help="placement jitter seed (default 0)")
     stiffness.add_argument("--out", required=True, help="the map to write (.json, the paper's format)")
     stiffness.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    view = commands.add_parser("view", help="an interactive 3D view in the browser of an object, its stiffness and "
+                                             "scored grasps (viser: pip install 'jaxwork[view]')")
+    view.add_argument("mesh", help="mesh file (OBJ, STL, PLY, GLB)")
+    view.add_argument("--stiffness", help="stiffness map (.json as in the paper's data, or measurement .csv); "
+                                          "default: uniform")
+    view.add_argument("--scale", type=positive(float), help="metres per mesh unit (default 1)")
+    view.add_argument("--scores", metavar="TABLE", help="a scores table as score, refine and batch write it (.json, "
+                                                        ".csv, .npz, .parquet) or any --grasps-file format")
+    view.add_argument("--grasp-format", choices=GRASP_FORMATS, help="the format of --scores when it is a grasp file "
+                                                                   "(default: detected)")
+    view.add_argument("--refined", metavar="TABLE", help="a refine table (jaxwork refine --out): draw each grasp's "
+                                                         "start -> end")
+    _add_gripper(view)
+    view.add_argument("--top", type=positive(int), default=200, help="grasps shown at first, best first (200)")
+    view.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1)")
+    view.add_argument("--port", type=positive(int), default=8080, help="port (default 8080)")
+    view.add_argument("--export", metavar="FILE.html", help="write a self-contained page of the scene and exit "
+                                                            "(no server kept)")
 
     batch = commands.add_parser("batch", help="score every object of a manifest into a Parquet dataset (resumable)")
     batch.add_argument("manifest", help="CSV or JSONL, one row per object: mesh (required), name, stiffness, mass, "
@@ -502,6 +525,36 @@ def stiffness_command(args) -> int:
     return 0
 
 
+def view_command(args) -> int:
+    """The viewer (`jaxwork.view`): serve until Ctrl-C, or with ``--export`` write the page and stop."""
+    from pathlib import Path
+
+    from . import objects, view
+
+    if args.export:
+        output_path(args.export, (".html",), "export")
+    gripper = _gripper(args)
+    if args.export is None:
+        view.check_port(args.host, args.port)  # before the slow part, so a port in use fails at once
+    table = view.read_view_table(args.scores, gripper if args.gripper else None, args.grasp_format) \
+        if args.scores else None
+    refined = view.read_view_table(args.refined, gripper) if args.refined else None
+    # (a file read by `objects.load_object` itself is named in its errors; mass plays no part in the view)
+    mesh = args.mesh if args.scale in (None, 1.0) else load_scaled_mesh(args.mesh, args.scale, warn=False)
+    obj = objects.load_object(mesh, mass=0.2, stiffness=args.stiffness, name=Path(args.mesh).stem)
+    if args.export:
+        viewer = view.view(obj, table, gripper=gripper, refined=refined, host=args.host, top_k=args.top,
+                           verbose=False)
+        try:
+            viewer.export(args.export)
+        finally:
+            viewer.stop()
+        print(f"wrote {args.export}")
+        return 0
+    viewer = view.view(obj, table, gripper=gripper, refined=refined, host=args.host, port=args.port, top_k=args.top)
+    return view.serve_forever(viewer)
+
+
 def batch_command(args) -> int:
     from .batch import run_batch
 
@@ -531,7 +584,8 @@ def main(argv=None) -> int:
     use_compilation_cache()
     try:
         commands = {"patches": patches_command, "demo": demo_command, "score": score_command,
-                    "refine": refine_command, "stiffness": stiffness_command, "batch": batch_command}
+                    "refine": refine_command, "stiffness": stiffness_command, "batch": batch_command,
+                    "view": view_command}
         return commands[args.command](args)
     except JaxworkError as error:
         print(f"jaxwork: error: {error}", file=sys.stderr)
