@@ -242,14 +242,36 @@ def metric_range(values) -> tuple[float, float]:
     return (float(values.min()), float(values.max())) if values.size else (0.0, 1.0)
 
 
-def metric_colors(table: ViewTable, metric: str, rows=None) -> np.ndarray:
-    """Colours ``(len(rows), 3)`` of ``rows`` (default all) by ``metric`` over its range in the whole table."""
+COLOR_SCALES = ("rank", "linear")
+"""How a metric maps to colour: ``"rank"`` by rank among the table's distinct values (qualities bunch near 1, as
+`viz` says: a piecewise-linear map through them spreads them over the colormap), ``"linear"`` over its range."""
+
+
+def metric_scale(table: ViewTable, metric: str, scale: str = "rank"):
+    """``(to_unit, ticks)``: the map from ``metric``'s values to ``[0, 1]`` on the colour bar (`COLOR_SCALES`),
+    and the values at its fractions 0, ¼, ½, ¾, 1."""
     if metric not in table.columns:
         raise JaxworkError(f"The table has no metric {metric!r}; it has {', '.join(table.metrics) or 'none'}.")
+    if scale not in COLOR_SCALES:
+        raise JaxworkError(f"Unknown colour scale {scale!r}; choose {' or '.join(COLOR_SCALES)}.")
     values = table.columns[metric]
+    levels = np.unique(values[np.isfinite(values)])
     lo, hi = metric_range(values)
+    if scale == "linear" or len(levels) < 2:
+        span = hi - lo if hi > lo else 1.0
+        return (lambda x: (np.asarray(x, np.float64) - lo) / span), lo + span * np.linspace(0.0, 1.0, 5)
+    ranks = np.linspace(0.0, 1.0, len(levels))
+    return (lambda x: np.interp(np.asarray(x, np.float64), levels, ranks)), np.interp(np.linspace(0, 1, 5), ranks,
+                                                                                     levels)
+
+
+def metric_colors(table: ViewTable, metric: str, rows=None, scale: str = "rank") -> np.ndarray:
+    """Colours ``(len(rows), 3)`` of ``rows`` (default all) by ``metric`` over the whole table (`metric_scale`);
+    grey where the value is not finite."""
+    to_unit, _ = metric_scale(table, metric, scale)
     rows = np.arange(len(table)) if rows is None else np.asarray(rows, int)
-    return colors_from_values(values[rows], lo, hi)
+    values = table.columns[metric][rows]
+    return colors_from_values(np.where(np.isfinite(values), to_unit(np.nan_to_num(values)), np.nan), 0.0, 1.0)
 
 
 def colorbar_image(colormap: str, width: int = 256, height: int = 16) -> np.ndarray:
@@ -344,6 +366,10 @@ class Glyphs:
 
     def __len__(self) -> int:
         return len(self.rows)
+
+    def color_of(self) -> dict:
+        """Each shown row's colour, by table row."""
+        return {int(r): tuple(int(c) for c in rgb) for r, rgb in zip(self.rows, self.colors, strict=True)}
 
     @property
     def pad_colors(self) -> np.ndarray:
@@ -590,18 +616,18 @@ class Viewer:
         metrics = table.metrics
         first = "q_w" if "q_w" in metrics else (metrics[0] if metrics else None)
         self._metric = gui.add_dropdown("metric", metrics, initial_value=first) if metrics else None
+        self._scale = gui.add_dropdown("colour scale", COLOR_SCALES, initial_value="rank") if metrics else None
         tasks = table.task_names
         self._task = gui.add_dropdown("task", tasks, initial_value=tasks[0]) if len(tasks) > 1 else None
         n = max(len(table), 1)
         self._top_k = gui.add_slider("top k", min=1, max=n, step=1, initial_value=min(top_k, n))
         self._threshold = gui.add_slider("threshold", min=0.0, max=1.0, step=0.001, initial_value=0.0)
         self._show_patches = gui.add_checkbox("show contact patches", True)
-        gui.add_markdown(f"**Metric** colour: {METRIC_COLORMAP}, the metric's range over the table (low left)")
         self._metric_bar = gui.add_image(colorbar_image(METRIC_COLORMAP), label="metric", format="png")
         self._range = gui.add_markdown("")
         self._count = gui.add_markdown("")
         self._row = gui.add_markdown("*Click a grasp to see its row and its contact patches.*")
-        for control in (self._metric, self._task, self._top_k, self._threshold):
+        for control in (self._metric, self._scale, self._task, self._top_k, self._threshold):
             if control is not None:
                 control.on_update(lambda _: self.refresh())
         self._show_patches.on_update(lambda _: self._draw_patches())
@@ -631,9 +657,11 @@ class Viewer:
         if metric is not None:
             lo, hi = metric_range(table.columns[metric])
             threshold = lo + float(self._threshold.value) * (hi - lo) if self._threshold.value > 0 else None
-            self._range.content = f"{metric}: {lo:.4g} (left) to {hi:.4g} (right); threshold {threshold or lo:.4g}"
+            _, ticks = metric_scale(table, metric, self._scale.value)
+            self._range.content = (f"**{metric}** by {self._scale.value} (bar above, left to right): "
+                                   f"{' · '.join(f'{t:.4g}' for t in ticks)}; threshold {threshold or lo:.4g}")
         rows = shown_grasps(table, metric, self.task, int(self._top_k.value), threshold)
-        colors = metric_colors(table, metric, rows) if metric is not None else None
+        colors = metric_colors(table, metric, rows, self._scale.value) if metric is not None else None
         self.glyphs = glyphs = grasp_glyphs(table, rows, self.gripper, colors)
         scene = self.server.scene
         if len(glyphs):
@@ -739,9 +767,10 @@ def serve_forever(viewer: Viewer) -> int:
 
 
 __all__ = [  # sorted
-    "BASE_METRICS", "Glyphs", "METRIC_COLORMAP", "MISSING_COLOR", "ObjectScene", "PAD_THICKNESS", "ROW_FIELDS",
-    "START_PREFIX", "STEM_LENGTH", "STIFFNESS_COLORMAP", "TABLE_READ_SUFFIXES", "ViewTable", "Viewer",
+    "BASE_METRICS", "COLOR_SCALES", "Glyphs", "METRIC_COLORMAP", "MISSING_COLOR", "ObjectScene", "PAD_THICKNESS",
+    "ROW_FIELDS", "START_PREFIX", "STEM_LENGTH", "STIFFNESS_COLORMAP", "TABLE_READ_SUFFIXES", "ViewTable", "Viewer",
     "check_port", "clicked_patches", "colorbar_image", "colors_from_values", "free_port", "grasp_glyphs",
-    "grasp_row", "metric_colors", "metric_range", "object_scene", "patch_points", "pick_grasp", "read_view_table",
-    "refinement_segments", "row_markdown", "serve_forever", "shown_grasps", "table_from_scores", "view",
+    "grasp_row", "metric_colors", "metric_range", "metric_scale", "object_scene", "patch_points", "pick_grasp",
+    "read_view_table", "refinement_segments", "row_markdown", "serve_forever", "shown_grasps", "table_from_scores",
+    "view",
 ]

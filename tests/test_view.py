@@ -193,9 +193,18 @@ def test_switching_the_metric_changes_the_colours(table):
     rows = jv.shown_grasps(table, "q_w")
     a, b = jv.metric_colors(table, "q_w", rows), jv.metric_colors(table, "q_r", rows)
     assert a.shape == b.shape == (len(rows), 3) and (a != b).any()
-    # the best under the metric gets the colormap's top
-    top = jv.colors_from_values([1.0], 0.0, 1.0)[0]
-    np.testing.assert_array_equal(a[0], top)
+    # the best and the worst under the metric get the colormap's ends, on either scale
+    ends = jv.colors_from_values([1.0, 0.0], 0.0, 1.0)
+    for scale in jv.COLOR_SCALES:
+        c = jv.metric_colors(table, "q_w", rows, scale)
+        np.testing.assert_array_equal(c[[0, -1]], ends)
+    # by rank the colours step evenly through the distinct values; linearly they follow the values
+    to_unit, ticks = jv.metric_scale(table, "q_w", "rank")
+    q = np.sort(table.columns["q_w"])
+    np.testing.assert_allclose(to_unit(q), np.linspace(0, 1, len(q)))
+    np.testing.assert_allclose(ticks[[0, -1]], q[[0, -1]])
+    to_unit, _ = jv.metric_scale(table, "q_w", "linear")
+    np.testing.assert_allclose(to_unit(q), (q - q[0]) / (q[-1] - q[0]))
 
 
 def test_the_clicked_grasp_row_and_patches_are_those_of_scoring(cup, table):
@@ -243,10 +252,13 @@ def test_the_viewer_holds_the_mesh_the_glyphs_and_reacts_to_its_controls(cup, ta
     try:
         assert viewer.url.startswith("http://127.0.0.1:")
         assert len(viewer.glyphs) == 5 and viewer.metric == "q_w"
-        before = viewer.glyphs.colors.copy()
+        np.testing.assert_array_equal(viewer.glyphs.rows, jv.shown_grasps(table, "q_w", top_k=5))
+        viewer._top_k.value = len(table)
+        viewer.refresh()
+        before = viewer.glyphs.color_of()
         viewer.set_metric("q_r")
-        assert viewer.metric == "q_r" and (viewer.glyphs.colors != before).any()
-        np.testing.assert_array_equal(viewer.glyphs.rows, jv.shown_grasps(table, "q_r", top_k=5))
+        assert viewer.metric == "q_r" and viewer.glyphs.color_of() != before and len(before) == len(table)
+        np.testing.assert_array_equal(viewer.glyphs.colors, jv.metric_colors(table, "q_r", viewer.glyphs.rows))
         viewer._threshold.value = 0.999  # the slider: only the best under q_r
         viewer.refresh()
         assert len(viewer.glyphs) == 1
@@ -316,10 +328,12 @@ def test_view_export_writes_one_self_contained_page(cup, tmp_path, capsys):
 
 
 def _browser(playwright):
+    """Debian's Chromium, headless, in a fresh profile (Playwright passes it as ``--user-data-dir``): a browser
+    context and the profile folder to remove."""
     profile = tempfile.mkdtemp(prefix="jaxwork-chromium-")
-    browser = playwright.chromium.launch(executable_path=CHROMIUM, args=[*CHROMIUM_ARGS,
-                                                                          f"--user-data-dir={profile}"])
-    return browser, profile
+    context = playwright.chromium.launch_persistent_context(
+        profile, executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True, viewport={"width": 1000, "height": 700})
+    return context, profile
 
 
 def _pixel_std(png: bytes) -> float:
@@ -338,13 +352,13 @@ needs_browser = pytest.mark.skipif(not (os.path.exists(CHROMIUM) and shutil.whic
 @needs_browser
 def test_the_viewer_in_headless_chromium(cup, table, tmp_path):
     playwright_api = pytest.importorskip("playwright.sync_api")
-    viewer = jv.view(cup, table, verbose=False, top_k=6)
+    viewer = jv.view(cup, table, verbose=False)
     errors = []
     try:
         with playwright_api.sync_playwright() as p:
             browser, profile = _browser(p)
             try:
-                page = browser.new_page(viewport={"width": 1000, "height": 700})
+                page = browser.new_page()
                 page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
                 page.on("pageerror", lambda e: errors.append(str(e)))
                 page.goto(viewer.url, wait_until="load")
@@ -358,15 +372,17 @@ def test_the_viewer_in_headless_chromium(cup, table, tmp_path):
                 page.wait_for_timeout(3000)
                 shot = page.screenshot()
                 assert _pixel_std(shot) > 0.02, "blank screenshot"
-                assert len(viewer.glyphs) == 6
-                before = viewer.glyphs.colors.copy()
-                page.get_by_text("q_w", exact=True).first.click()  # the metric dropdown
-                page.get_by_role("option", name="q_r").click()
+                assert len(viewer.glyphs) == len(table)
+                before = viewer.glyphs.color_of()
+                metric_id = page.evaluate("() => Array.from(document.querySelectorAll('label'))"
+                                          ".find(l => l.textContent === 'metric').htmlFor")
+                page.locator(f"[id='{metric_id}']").click()  # the metric dropdown
+                page.get_by_role("option", name="q_r", exact=True).click()
                 for _ in range(50):
                     if viewer.metric == "q_r":
                         break
                     page.wait_for_timeout(100)
-                assert viewer.metric == "q_r" and (viewer.glyphs.colors != before).any()
+                assert viewer.metric == "q_r" and viewer.glyphs.color_of() != before
                 page.wait_for_timeout(1000)
                 assert _pixel_std(page.screenshot()) > 0.02
                 (tmp_path / "viewer.png").write_bytes(shot)
@@ -376,7 +392,8 @@ def test_the_viewer_in_headless_chromium(cup, table, tmp_path):
     finally:
         viewer.stop()
     assert errors == [], errors
-    print(json.dumps({"glyphs": 6, "metric": "q_w -> q_r", "console_errors": len(errors)}))
+    print(json.dumps({"page": "loaded", "clients": 1, "glyphs": len(table), "metric": "q_w -> q_r",
+                      "colours_changed": True, "console_errors": len(errors)}))
 
 
 @pytest.mark.slow
@@ -392,7 +409,7 @@ def test_the_exported_page_opens_without_python(cup, table, tmp_path):
     with playwright_api.sync_playwright() as p:
         browser, profile = _browser(p)
         try:
-            page = browser.new_page(viewport={"width": 1000, "height": 700})
+            page = browser.new_page()
             page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
             page.on("pageerror", lambda e: errors.append(str(e)))
             requests = []
