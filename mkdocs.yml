@@ -42,6 +42,7 @@ nav:
   - Metrics: metrics.md
   - Command line: cli.md
   - Batch datasets: batch.md
+  - The viewer: viewer.md
   - Your own gripper, grasps and object: byo.md
   - The physics oracle: oracle.md
   - Evaluation: evaluation.md
@@ -62,6 +63,7 @@ nav:
       - jaxwork.searching: api/searching.md
       - jaxwork.batch: api/batch.md
       - jaxwork.viz: api/viz.md
+      - jaxwork.view: api/view.md
       - jaxwork.pipeline: api/pipeline.md
       - jaxwork.solver: api/solver.md
       - jaxwork.io: api/io.md

@@ -52,7 +52,7 @@ from .errors import JaxworkError
 from .friction import DEFAULT_FRICTION
 from .grasp_formats import GRASP_FORMATS, load_scaled_mesh, mesh_unit_warning, read_grasps, write_acronym_scores
 from .gripper import PRESETS, ParallelJawGripper, load_gripper
-from .io import atomic_open
+from .io import GRASP_COLUMNS, atomic_open
 from .metrics import WORK_FORCES, WORK_NORMALIZATIONS, QualitySpec
 from .refinement import OBJECTIVES
 from .runtime import synchronous_cpu_dispatch, use_compilation_cache, use_cpu_cores
@@ -436,7 +436,9 @@ def refine_command(args) -> int:
           f"{int(np.sum(~moved))} kept their start; {result.step_s:.2f} s a step ({result.compile_s:.0f} s compile)")
     _print_best(result.after, f"refined, {task.name}")
     if args.out:
-        result.after.save(args.out)
+        # the start grasps beside the refined ones: `jaxwork view --refined` draws start -> end
+        start = result.before.table()
+        result.after.save(args.out, columns={f"start_{k}": start[k] for k in GRASP_COLUMNS})
         print(f"wrote {args.out}")
     if args.figure:
         from .viz import plot_refinement

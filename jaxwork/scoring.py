@@ -129,16 +129,17 @@ class Scores:
         primary = np.asarray(getattr(self, metric), np.float64)
         return np.lexsort((-np.asarray(self.q_w, np.float64), -primary))[:count]
 
-    def save(self, path) -> None:
+    def save(self, path, columns: dict | None = None) -> None:
         """Write the table to ``path`` (`io.write_table`): ``.json`` (records plus the task, normalisation,
-        quality spec and gripper), ``.csv`` or ``.npz`` (also the per-perturbation arrays); whole or not at all."""
+        quality spec and gripper), ``.csv`` or ``.npz`` (also the per-perturbation arrays); whole or not at all.
+        ``columns`` (each ``(n,)``) are added after the table's own (``refine --out``: the start poses)."""
         meta = {"task": self.task_name, **dataclasses.asdict(self.normalization or _no_norm()),
                 "work_forces": self.quality.forces, "work_normalization": self.quality.normalization,
                 "exact_work": self.quality.exact, "squeeze_scale": self.quality.squeeze_scale,
                 "gripper": (self.gripper or ParallelJawGripper()).describe()}
         extra = {k: np.asarray(getattr(self, k)) for k in
                  ("forces", "total_force", "work", "squeeze", "resisted", "pose_q_r", "pose_q_f", "pose_q_w")}
-        write_table(path, self.table(), meta, extra)
+        write_table(path, {**self.table(), **(columns or {})}, meta, extra)
 
 
 def _no_norm() -> Normalization:

@@ -505,8 +505,8 @@ def patch_points(patches) -> tuple[np.ndarray, np.ndarray]:
 
 
 START_PREFIX = "start_"
-"""A refine table (``jaxwork refine --out``) holds the start grasp of each row in ``start_pose_qw …
-start_pose_z`` and ``start_width`` beside the refined grasp's ``pose_*`` and ``width``."""
+"""A refine table (``jaxwork refine --out``, without ``--pool``) holds the start grasp of each row in
+``start_pose_qw … start_pose_z`` and ``start_width`` beside the refined grasp's ``pose_*`` and ``width``."""
 
 
 def refinement_segments(table: ViewTable) -> np.ndarray:
@@ -532,6 +532,7 @@ def check_port(host: str, port: int) -> None:
     if not 0 < port < 65536:
         raise JaxworkError(f"The port must lie between 1 and 65535, got {port}.")
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server does: a closed port's TIME_WAIT
         try:
             s.bind((host, port))
         except OSError as e:
