@@ -64,6 +64,7 @@ nav:
       - jaxwork.batch: api/batch.md
       - jaxwork.viz: api/viz.md
       - jaxwork.view: api/view.md
+      - jaxwork.view_scene: api/view_scene.md
       - jaxwork.pipeline: api/pipeline.md
       - jaxwork.solver: api/solver.md
       - jaxwork.io: api/io.md
