@@ -232,7 +232,8 @@ def _check_grasps(mesh, gripper, poses, widths, checks, cascade):
 def sample_antipodal_grasps(mesh: trimesh.Trimesh, num: int, gripper: ParallelJawGripper | None = None,
                             friction: float = DEFAULT_FRICTION, seed: int = 0, max_attempts_factor: int = 20,
                             clearance: float = 0.005, checks: CollisionChecks | None = DEFAULT_CHECKS,
-                            approach_tries: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                            approach_tries: int = 4, pinches: bool = False
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Up to ``num`` antipodal parallel-jaw grasps on ``mesh`` (host side, deterministic in ``seed``).
 
     Each attempt samples a surface point ``p1`` (area-uniform) with outward normal ``n1``, a closing axis
@@ -246,7 +247,10 @@ def sample_antipodal_grasps(mesh: trimesh.Trimesh, num: int, gripper: ParallelJa
     - fit: ``|p2 − p1| + 2 · clearance ≤ gripper.max_opening``;
     - are, like ``p1``, the first surface a pad meets from outside: a ray cast toward the contact from
       ``max_opening`` away along the axis first hits the mesh within 0.5 mm of it (this rejects jaws inside
-      a cup, and thin-wall pinches the other jaw cannot reach).
+      a cup, and thin-wall pinches the other jaw cannot reach). With ``pinches`` the ray starts only where
+      the jaw's pad does, ``clearance`` away, so a jaw may close from inside a container: a pinch of a thin
+      wall with one finger in the cavity (a rim grasp, as ACRONYM's and a person's), which the collision
+      checks then keep only where the fingers can come in (from above the rim, for an open cup).
 
     The pose of a candidate is that of `Grasp.from_contacts(p1, p2, angle, clearance)` (jaw 0 on ``p1``).
     With ``checks`` (default `DEFAULT_CHECKS`; None skips them), the whole pads must also start outside the
@@ -271,7 +275,8 @@ def sample_antipodal_grasps(mesh: trimesh.Trimesh, num: int, gripper: ParallelJa
     rng = np.random.default_rng(seed)
     half_angle = float(np.arctan(friction))
     cos_cone = np.cos(half_angle)
-    reach = gripper.max_opening
+    # How far back along the axis a jaw's pad may start and still meet the contact first (see ``pinches``).
+    reach = clearance + _OUTSIDE_TOLERANCE if pinches else gripper.max_opening
     max_attempts = int(num * max_attempts_factor)
     batch = max(256, 2 * num)
     found_p1, found_p2, found_angles = [], [], []
@@ -340,9 +345,10 @@ def no_grasp_fits(name: str) -> JaxworkError:
 
 
 def sample_grasps(obj, num: int, seed: int = 0, gripper: ParallelJawGripper | None = None,
-                  friction: float = DEFAULT_FRICTION, dtype=jnp.float32) -> Grasp:
+                  friction: float = DEFAULT_FRICTION, dtype=jnp.float32, pinches: bool = False) -> Grasp:
     """Up to ``num`` collision-checked antipodal grasps on ``obj`` (an `objects.ObjectModel`), as one batched
-    `gripper.Grasp`: `sample_antipodal_grasps` on ``obj.mesh`` with the default `CollisionChecks`.
+    `gripper.Grasp`: `sample_antipodal_grasps` on ``obj.mesh`` with the default `CollisionChecks` (``pinches``:
+    also thin-wall pinches with one finger inside a container).
 
     Returns a `Grasp` with leading axis ``n ≤ num`` (it warns when short): ``T_object_gripper`` a
     ``jaxlie.SE3`` with parameters ``(n, 7)`` and ``width`` ``(n,)``, both in ``dtype`` (float64 needs
@@ -355,7 +361,7 @@ def sample_grasps(obj, num: int, seed: int = 0, gripper: ParallelJawGripper | No
     mesh = getattr(obj, "mesh", None)
     if not isinstance(mesh, trimesh.Trimesh):
         raise JaxworkError(f"obj must be an objects.ObjectModel with a trimesh mesh, got {type(obj).__name__}.")
-    poses, widths, _ = sample_antipodal_grasps(mesh, num, gripper, friction, seed)
+    poses, widths, _ = sample_antipodal_grasps(mesh, num, gripper, friction, seed, pinches=pinches)
     # jaxlie may promote float32 to float64 under jax_enable_x64: cast the parameters back.
     pose = jaxlie.SE3.from_matrix(jnp.asarray(poses, dtype))
     return Grasp(jaxlie.SE3(pose.wxyz_xyz.astype(dtype)), jnp.asarray(widths, dtype))

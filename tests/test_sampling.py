@@ -176,3 +176,44 @@ def test_bad_input_errors(cup_obj):
         CollisionChecks(finger_length=-0.01)
     with pytest.raises(JaxworkError, match="approach_distance"):
         CollisionChecks(approach_distance=float("nan"))
+
+
+def _cavity_jaw(poses, widths, z0, z1, r_base, r_rim, wall):
+    """Per grasp, whether a pad centre lies inside the open cup's cavity (below the rim, inside the inner wall,
+    from the cup's analytic radii: independent of the sampler's ray casts), and that pad's depth below the rim."""
+    x = poses[:, :3, 0]
+    centres = poses[:, None, :3, 3] + 0.5 * widths[:, None, None] * np.array([-1.0, 1.0])[None, :, None] * x[:, None]
+    z = centres[..., 2]
+    alpha = np.arctan2(r_rim - r_base, z1 - z0)
+    inner = r_base + (r_rim - r_base) * (z - z0) / (z1 - z0) - wall / np.cos(alpha)
+    in_cavity = (np.linalg.norm(centres[..., :2], axis=-1) < inner) & (z < z1) & (z > z0 + wall)
+    return in_cavity.any(axis=1), np.where(in_cavity, z1 - z, 0.0).max(axis=1)
+
+
+def test_pinches_put_one_finger_inside_an_open_cup():
+    from jaxwork.mesh_geometry import bake_mesh
+    from jaxwork.objects import thin_cup_mesh
+
+    shape = (0.0, 0.1, 0.03, 0.04, 0.001)
+    mesh = thin_cup_mesh(*shape)
+    # Without pinches a jaw meets its contact first from max_opening away along the axis, so a jaw in the cavity
+    # must look out over the rim: its depth below the rim is less than max_opening · |axis · z|.
+    deep = {}
+    for pinches in (False, True):
+        poses, widths, _ = sample_antipodal_grasps(mesh, 120, GRIPPER, 0.5, seed=0, pinches=pinches)
+        inside, depth = _cavity_jaw(poses, widths, *shape)
+        over_rim = GRIPPER.max_opening * np.abs(poses[:, 2, 0])
+        deep[pinches] = inside & (depth > over_rim + 1e-3)
+        if pinches:
+            poses, widths = poses[deep[pinches]], widths[deep[pinches]]
+    assert not deep[False].any() and deep[True].sum() >= 5
+    assert check_grasps(mesh, GRIPPER, poses, widths).passed.all()
+    assert np.all(poses[:, :3, 2] @ np.array([0.0, 0.0, -1.0]) > 0.5)  # the fingers come in from above the rim
+    # Both pads close onto the wall (the inner one onto its inner side), in the JAX patches as in Embree's.
+    grasps = Grasp(jaxlie.SE3.from_matrix(jnp.asarray(poses, jnp.float32)), jnp.asarray(widths, jnp.float32))
+    geometry = bake_mesh(mesh, GRIPPER)
+    touches = jax.vmap(lambda g: grasp_patches(geometry, GRIPPER, g).touches)(grasps)
+    assert bool(np.asarray(touches).all())
+    for T, w in zip(poses[:3], widths[:3], strict=True):
+        for jaw in (0, 1):
+            assert reference_patch(mesh, GRIPPER, T, w, jaw).mask.any()
