@@ -90,8 +90,9 @@ def _parser() -> argparse.ArgumentParser:
                        help="whose work q_w measures: the minimal forces (the paper, default) or the forces the jaws "
                             "apply, each at least the gripper's least force (20 N)")
     score.add_argument("--work-normalization", choices=WORK_NORMALIZATIONS, default="max_work",
-                       help="how q_w scales the work: 1 - W/W_max (the paper, default) or exp(-squeeze/0.1), the "
-                            "squeeze fraction of the object's width between the jaws")
+                       help="how q_w scales the work: 1 - W/W_max (the paper, default), exp(-squeeze/0.1) or "
+                            "1/(1 + squeeze/0.1), with the squeeze the fraction of the object's width between the "
+                            "jaws pressed away")
     score.add_argument("--out", help="write the per-grasp table (.json, .csv or .npz), or with an ACRONYM "
                                      "--grasps-file a copy of it (.h5) with the scores beside its labels")
     score.add_argument("--figure", help="write the figure (.png)")

@@ -117,14 +117,21 @@ def squeeze_cost(work_done: jax.Array, squeeze: jax.Array, norm: Normalization, 
     return -jnp.expm1(-squeeze / spec.squeeze_scale)
 
 
-WORK_COSTS = {"max_work": max_work_cost, "squeeze": squeeze_cost}
+def squeeze_ratio_cost(work_done: jax.Array, squeeze: jax.Array, norm: Normalization, spec: QualitySpec) -> jax.Array:
+    """The squeeze ratio: ``δ / (δ + δ_0)``, so ``1 − c = 1 / (1 + δ / δ_0)``: the same order in ``δ`` as
+    `squeeze_cost` at one perturbation, but a squeeze of most of the width still leaves a readable value
+    (``δ = 0.9`` gives 0.1, where ``exp(−δ / δ_0)`` gives 1e-4)."""
+    return squeeze / (squeeze + spec.squeeze_scale)
+
+
+WORK_COSTS = {"max_work": max_work_cost, "squeeze": squeeze_cost, "squeeze_ratio": squeeze_ratio_cost}
 """Normalisation name → the per-perturbation cost ``c`` of the work, ``q_w = (1/K) Σ_k r_k max(0, 1 − c_k)``; each
 function takes the work ``W`` (J), the squeeze fraction ``δ`` (`squeeze_fraction`), the `Normalization` and the
 `QualitySpec`, all ``(*,)`` but the last two."""
 
 WORK_NORMALIZATIONS = tuple(WORK_COSTS)
 """How ``q_w`` scales the work: by the paper's ``W_max`` (``1 − W / W_max``) or by the squeeze fraction
-(``exp(−δ / δ_0)``)."""
+(``exp(−δ / δ_0)`` or ``1 / (1 + δ / δ_0)``)."""
 
 WORK_FORCES = ("minimal", "applied")
 """Whose work ``W`` is: the minimal forces' (the paper's Eq. 2) or the forces the jaws apply (`applied_forces`)."""
@@ -137,8 +144,8 @@ class QualitySpec:
     Attributes:
         forces: whose work: ``"minimal"`` (the paper: the minimal grasp forces) or ``"applied"`` (each jaw at
             least the gripper's least force, `applied_forces`), one of `WORK_FORCES`.
-        normalization: ``"max_work"`` (the paper's ``1 − W / W_max``) or ``"squeeze"`` (``exp(−δ / δ_0)``), one of
-            `WORK_NORMALIZATIONS` (`WORK_COSTS`).
+        normalization: ``"max_work"`` (the paper's ``1 − W / W_max``), ``"squeeze"`` (``exp(−δ / δ_0)``) or
+            ``"squeeze_ratio"`` (``1 / (1 + δ / δ_0)``), one of `WORK_NORMALIZATIONS` (`WORK_COSTS`).
         exact: minimise the work itself (`solver.solve_min_work`, a second convex solve per problem) instead of
             taking the work of the minimal forces; with ``forces="minimal"`` only. ``q_f`` is that of the
             minimal force either way.
@@ -188,10 +195,11 @@ QUALITY_VARIANTS = {
     "q_w": QualitySpec(),
     "q_w_applied": QualitySpec(forces="applied"),
     "q_w_squeeze": QualitySpec(forces="applied", normalization="squeeze"),
+    "q_w_squeeze_ratio": QualitySpec(forces="applied", normalization="squeeze_ratio"),
     "q_w_exact": QualitySpec(exact=True),
 }
 """The named kinds of ``q_w``: the paper's; over the applied forces' work (``W_a``); that work with the squeeze
-normalisation; the exact minimal work (`solver.solve_min_work`)."""
+normalisation, exponential or as a ratio; the exact minimal work (`solver.solve_min_work`)."""
 
 
 def work(forces: jax.Array, compliance: jax.Array, epsilon: float | jax.Array = DEFAULT_EPSILON) -> jax.Array:
