@@ -24,7 +24,6 @@ import hashlib
 import json
 import os
 import platform
-import subprocess
 import time
 from pathlib import Path
 
@@ -388,7 +387,7 @@ def _run_on_ray(jobs, out_dir, dtype, address, workers):
 def _run_record(manifest, out_dir, dtype, ray_address, rows, summaries, seconds) -> dict:
     import jax
 
-    from .version import __version__
+    from .version import __version__, source_commit
 
     def version(module):
         try:
@@ -396,11 +395,7 @@ def _run_record(manifest, out_dir, dtype, ray_address, rows, summaries, seconds)
         except ImportError:
             return None
 
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True,
-                                text=True, timeout=10).stdout.strip() or None
-    except (OSError, subprocess.SubprocessError):
-        commit = None
+    commit = source_commit()
     objects_ = [summaries[r.name] for r in rows]
     counts = {s: sum(o["status"] == s for o in objects_) for s in ("done", "skipped", "failed")}
     return {"manifest": str(Path(manifest).resolve()), "out": str(out_dir.resolve()), "dtype": dtype,

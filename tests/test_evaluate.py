@@ -154,7 +154,10 @@ def test_the_failure_mix_counts_each_mode_and_rows_without_a_field_in_none(tmp_p
     assert everything["unsettled"] == 1
     lines = evaluate.format_failures(evaluate.table(dataset, scores)).splitlines()
     assert lines[0] == "| group | trials | successes | dropped | crushed | not recovered | spilled | unsettled |"
-    assert lines[-1] == "| all | 5 | 1 | 2 | 2 | 1 | 1 | 1 |"
+    # The unsettled trial (the one success) is left out of the judged trials, and counted apart.
+    assert lines[-1] == "| all | 4 | 0 | 2 | 2 | 1 | 1 | 1 |"
+    kept = evaluate.format_failures(evaluate.table(dataset, scores, keep_unsettled=True)).splitlines()
+    assert kept[-1] == "| all | 5 | 1 | 2 | 2 | 1 | 1 | 1 |"
 
 
 def test_cross_validated_predictions_are_perfect_on_separable_data():
@@ -341,26 +344,35 @@ def test_table_has_every_group_with_its_counts_and_cross_validates_within_each(t
     assert by["all"]["q_w_ci"] == [1.0, 1.0] and by["all"]["q_f_ci"][0] < by["all"]["q_f"] < by["all"]["q_f_ci"][1]
 
 
-def test_format_table_is_markdown_with_counts_bold_best_and_na(two_objects_two_tasks):
+def test_format_table_is_markdown_with_counts_bold_best_and_undefined(two_objects_two_tasks):
     dataset, scores = two_objects_two_tasks
     records = evaluate.table(dataset, scores)
-    records.append({"group": "single", "trials": 1, "successes": 1, "q_r": float("nan"), "q_f": float("nan"),
-                    "q_w": float("nan")})
+    records.append({"group": "single", "trials": 1, "successes": 1, "q_r": None, "q_f": None, "q_w": None,
+                    "object_identity": None, "undefined": "only successes: balanced accuracy needs both outcomes"})
     lines = evaluate.format_table(records).splitlines()
-    assert lines[0] == "| group | trials | successes | q_r | q_f | q_w |" and len(lines) == 2 + len(records)
-    assert lines[-2].startswith("| loo:all | 40 | 20 | 0.500 (0.50–0.50) |")
-    assert lines[-2].endswith("| **1.000** (1.00–1.00) |")
-    assert lines[-1] == "| single | 1 | 1 | n/a | n/a | n/a |"
+    assert lines[0] == "| group | trials | successes | q_r | q_f | q_w | object_identity |"
+    assert len(lines) == 2 + len(records) + 2  # a blank line and the note on the undefined row
+    assert lines[-4].startswith("| loo:all | 40 | 20 | 0.500 (0.50–0.50) |")
+    assert "| **1.000** (1.00–1.00) |" in lines[-4]
+    assert lines[-3] == "| single | 1 | 1 | — | — | — | — |"
+    assert lines[-1] == "— single: only successes: balanced accuracy needs both outcomes."
+    auc = evaluate.format_table(records[:-1], measure="auc").splitlines()
+    assert auc[0] == lines[0] and auc[-1].startswith("| loo:all | 40 | 20 | 0.500 |") and "(" not in auc[-1]
+    with pytest.raises(JaxworkError, match="measure"):
+        evaluate.format_table(records, measure="f1")
 
 
-def test_a_group_of_one_trial_gets_nan(tmp_path, cup, grasps):
+def test_a_group_of_one_trial_or_one_outcome_is_undefined_and_says_why(tmp_path, cup, grasps):
     params, widths = grasps
     rows = [trial(i, params[i], widths[i], task=t, success=i % 2) for i, t in enumerate(["lift"] * 4 + ["lift-rotate"])]
     dataset = evaluate.load_dataset(write_dataset(tmp_path / "d", cup, rows))
     scores = {m: np.linspace(0, 1, 5) for m in evaluate.METRICS}
     by = {r["group"]: r for r in evaluate.table(dataset, scores)}
-    assert by["cup/lift-rotate"]["trials"] == 1 and np.isnan(by["cup/lift-rotate"]["q_w"])
-    assert by["all"]["trials"] == 5 and np.isfinite(by["all"]["q_w"])
+    one = by["cup/lift-rotate"]  # one trial, a failure: one outcome class
+    assert one["trials"] == 1 and one["undefined"].startswith("only failures")
+    assert all(one[m] is None and one[f"{m}_ci"] is None and one[f"{m}_auc"] is None
+               for m in (*evaluate.METRICS, "object_identity"))
+    assert by["all"]["trials"] == 5 and by["all"]["undefined"] is None and 0 <= by["all"]["q_w"] <= 1
 
 
 def test_plot_roc_draws_a_panel_per_task_with_the_auc_and_writes_a_png(tmp_path, two_objects_two_tasks):

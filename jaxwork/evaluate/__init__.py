@@ -15,22 +15,28 @@ how a metric would do on new grasps, not how well one number can be fitted in hi
 The package's modules, each one step:
 
 - `jaxwork.evaluate.dataset`: the dataset folder's format, `load_dataset` and `score_dataset`;
-- `jaxwork.evaluate.statistics`: balanced accuracy, thresholds, folds, bootstrap, ROC (pure numpy);
-- `jaxwork.evaluate.tables`: `table` (Table I), `format_table`, `format_failures`, `plot_roc`;
-- `jaxwork.evaluate.cli`: ``python -m jaxwork.evaluate [DATASET] [--json] ...``, which scores every trial,
-  prints the table (markdown) and, with ``--json``, one JSON object as its last line.
+- `jaxwork.evaluate.statistics`: balanced accuracy, thresholds, folds, bootstrap, paired differences, ROC
+  (pure numpy);
+- `jaxwork.evaluate.tables`: `table` (Table I per arm), `differences` (paired bootstrap against q_r and q_w),
+  `format_table`, `format_differences`, `format_failures`, `plot_roc`;
+- `jaxwork.evaluate.stored`: the scores stored with the trials (``DATASET/scores.parquet``);
+- `jaxwork.evaluate.cli`: ``python -m jaxwork.evaluate [DATASET] [--json] [--write-scores | --from-scores]
+  ...``, which scores every trial (or reads the stored scores), prints the tables (markdown) and, with
+  ``--json``, one JSON object as its last line (`report`).
 
-Every public name of those modules is importable from here (``from jaxwork.evaluate import table``).
+Every public name of those modules is importable from here (``from jaxwork.evaluate import table``). Nothing
+here imports JAX until `score_dataset` runs, so the tables can be recomputed from stored scores without it.
 """
 
 from ..tasks import TASK_NAMES as TASKS  # the task names a trial may carry; their home is `jaxwork.tasks`
-from .cli import main
+from .cli import main, report
 from .dataset import (
     BASELINES,
     DEFAULT_DATASET,
     DEFAULT_SQUEEZE_FORCE,
     DIAGNOSTICS,
     METRICS,
+    OBJECT_IDENTITY,
     ORACLE_DATASET,
     PREDICTORS,
     VARIANTS,
@@ -46,16 +52,33 @@ from .statistics import (
     checked_labels,
     checked_scores,
     cross_validated_predictions,
+    cross_validated_rates,
+    paired_difference,
     roc_auc,
     roc_curve,
     stratified_folds,
+    training_rates,
 )
-from .tables import FAILURES, format_failures, format_table, plot_roc, table
+from .stored import SCORES_FILE, provenance, read_scores, trials_digest, write_scores
+from .tables import (
+    FAILURES,
+    REFERENCES,
+    UNDEFINED,
+    differences,
+    evaluation,
+    format_differences,
+    format_failures,
+    format_table,
+    plot_roc,
+    table,
+)
 
 __all__ = [  # sorted
-    "BASELINES", "BOOTSTRAP_RESAMPLES", "DEFAULT_DATASET", "DEFAULT_SQUEEZE_FORCE", "DIAGNOSTICS", "FAILURES",
-    "METRICS", "ORACLE_DATASET", "PREDICTORS", "TASKS", "VARIANTS", "Dataset", "balanced_accuracy", "best_threshold",
-    "bootstrap_interval", "checked_labels", "checked_scores", "cross_validated_predictions", "format_failures",
-    "format_table", "load_dataset", "main", "plot_roc", "roc_auc", "roc_curve", "score_dataset", "stratified_folds",
-    "table",
+    "BASELINES", "BOOTSTRAP_RESAMPLES", "DEFAULT_DATASET", "DEFAULT_SQUEEZE_FORCE", "DIAGNOSTICS", "Dataset",
+    "FAILURES", "METRICS", "OBJECT_IDENTITY", "ORACLE_DATASET", "PREDICTORS", "REFERENCES", "SCORES_FILE", "TASKS",
+    "UNDEFINED", "VARIANTS", "balanced_accuracy", "best_threshold", "bootstrap_interval", "checked_labels",
+    "checked_scores", "cross_validated_predictions", "cross_validated_rates", "differences", "evaluation",
+    "format_differences", "format_failures", "format_table", "load_dataset", "main", "paired_difference",
+    "plot_roc", "provenance", "read_scores", "report", "roc_auc", "roc_curve", "score_dataset", "stratified_folds",
+    "table", "training_rates", "trials_digest", "write_scores",
 ]

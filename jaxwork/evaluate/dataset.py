@@ -21,11 +21,9 @@ import json
 import math
 from pathlib import Path
 
-import jax.numpy as jnp
 import numpy as np
 
 from ..errors import JaxworkError
-from ..friction import DEFAULT_FRICTION
 from ..tasks import TASK_NAMES
 
 _DATA = Path(__file__).parent.parent / "data"  # jaxwork/data, the package data
@@ -48,13 +46,23 @@ VARIANTS = ("q_w_applied", "q_w_squeeze", "applied_work")
 squeeze normalisation (``normalization="squeeze"``: ``mean_k r_k exp(−δ_k / δ_0)``, `metrics`);
 ``applied_work``, ``1 / E[W_a]`` (1/J) over the resisted perturbations alone (less work predicts success)."""
 
-BASELINES = ("stiffness", "intact")
-"""``stiffness``: the harmonic mean of the map's stiffness at the two nominal contacts (N/m), no mechanics;
+BASELINES = ("stiffness", "neg_squeeze", "object_identity", "intact")
+"""Trivial predictors beside the metrics. ``stiffness``: the harmonic mean of the map's stiffness at the two
+nominal contacts (N/m), no mechanics; ``neg_squeeze``: ``−δ``, minus the squeeze fraction of the nominal grasp
+(`metrics.squeeze_fraction` of the applied-force work, the ``δ`` that ``q_w_squeeze`` discounts by, at the
+unperturbed pose; the largest over a task's poses), so that a shallower squeeze predicts success;
+``object_identity``: the success rate of the trial's object on the training folds, a predictor that knows only
+which object it is (computed by `tables.table` from the labels, not stored with the scores; an object absent
+from the training trials, as in leave-one-object-out, gets the pooled training rate, a constant);
 ``intact``: the oracle's own ``intact`` flag of the trial (1 or 0, present when every row has it), a ceiling
 rather than a predictor: it knows whether the trial crushed, and only the drops are left to guess."""
 
 PREDICTORS = (*METRICS, *VARIANTS, *BASELINES)
-"""Every column `table` scores, when the scores hold it (the paper's three are required)."""
+"""Every column `table` scores, when the scores hold it (the paper's three are required; ``object_identity``
+is always scored)."""
+
+OBJECT_IDENTITY = "object_identity"
+"""The baseline `table` derives from the trials' objects and labels (no score column)."""
 
 DIAGNOSTICS = ("expected_work", "contact_stiffness")
 DEFAULT_SQUEEZE_FORCE = 20.0  # N per pad, the 2F-85's least and the paper's grasping force
@@ -72,6 +80,7 @@ class Dataset:
         friction: object name -> friction coefficient.
         path: the dataset folder.
         skipped: how many rows were left out for an ``"error"``.
+        lines: the line of ``trials.jsonl`` each row came from (1-based), aligned with ``rows``.
     """
 
     rows: list[dict]
@@ -79,6 +88,7 @@ class Dataset:
     friction: dict[str, float]
     path: Path
     skipped: int = 0
+    lines: list[int] = dataclasses.field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -86,6 +96,24 @@ class Dataset:
     def labels(self) -> np.ndarray:
         """``success`` of every row, ``(n,)`` bool."""
         return np.array([bool(row["success"]) for row in self.rows], dtype=bool)
+
+    def ids(self) -> list[str]:
+        """The trial id of every row: its ``id`` field, else ``"line N"`` (its line in ``trials.jsonl``).
+
+        Raises:
+            JaxworkError: when two rows share an id.
+        """
+        lines = self.lines or range(1, len(self.rows) + 1)
+        ids = [str(row["id"]) if row.get("id") is not None else f"line {n}" for row, n in zip(self.rows, lines)]
+        if len(set(ids)) != len(ids):
+            twice = next(i for i in ids if ids.count(i) > 1)
+            raise JaxworkError(f"Trial id {twice!r} names more than one trial of {self.path / 'trials.jsonl'}.")
+        return ids
+
+    def settled(self) -> np.ndarray:
+        """Whether each row's squeeze settled before the lift, ``(n,)`` bool: False only where ``"settled"`` is
+        false (rows without the field count as settled)."""
+        return np.array([row.get("settled") is not False for row in self.rows], dtype=bool)
 
     def planned_grasps(self) -> np.ndarray:
         """The planned grasp of every row as an integer code ``(n,)``: rows of one object with the same planned
@@ -104,8 +132,10 @@ class Dataset:
         return [arm(row) for row in self.rows]
 
 
-def load_dataset(path=None) -> Dataset:
-    """Read the dataset folder ``path`` (default `DEFAULT_DATASET`) and load the objects its trials name.
+def load_dataset(path=None, *, objects: bool = True) -> Dataset:
+    """Read the dataset folder ``path`` (default `DEFAULT_DATASET`) and load the objects its trials name
+    (``objects=False``: only check that each has its ``objects/NAME.json``, and leave ``Dataset.objects`` and
+    ``Dataset.friction`` empty; what the tables need, without meshes or JAX).
 
     Every usable row is checked: the required keys (``object``, ``task``, ``T_object_gripper``, ``width``,
     ``success``), a known task, 7 finite pose numbers with a unit quaternion (it is renormalised), a positive
@@ -126,7 +156,7 @@ def load_dataset(path=None) -> Dataset:
     if not trials.is_file():
         raise JaxworkError(f"Dataset folder {folder} has no trials.jsonl.")
 
-    rows, skipped, first_line = [], 0, {}
+    rows, skipped, first_line, lines = [], 0, {}, []
     with open(trials, encoding="utf-8") as f:
         for number, line in enumerate(f, 1):
             if not line.strip():
@@ -142,14 +172,21 @@ def load_dataset(path=None) -> Dataset:
                 skipped += 1
                 continue
             rows.append(_checked_row(row, where))
+            lines.append(number)
             first_line.setdefault(row["object"], number)
     if not rows:
         raise JaxworkError(f"{trials} has no usable trials ({skipped} skipped for errors).")
 
-    objects, friction = {}, {}
+    models, friction = {}, {}
     for name, number in first_line.items():
-        objects[name], friction[name] = _load_object(folder / "objects", name, f"{trials}, line {number}")
-    return Dataset(rows=rows, objects=objects, friction=friction, path=folder, skipped=skipped)
+        where = f"{trials}, line {number}"
+        if not objects:
+            if not (folder / "objects" / f"{name}.json").is_file():
+                raise JaxworkError(f"{where} names object {name!r}, but {folder / 'objects' / name}.json does not "
+                                   "exist.")
+            continue
+        models[name], friction[name] = _load_object(folder / "objects", name, where)
+    return Dataset(rows=rows, objects=models, friction=friction, path=folder, skipped=skipped, lines=lines)
 
 
 def _checked_row(row: dict, where: str) -> dict:
@@ -179,6 +216,7 @@ def _checked_row(row: dict, where: str) -> dict:
 
 
 def _load_object(objects_dir: Path, name: str, where: str):
+    from ..friction import DEFAULT_FRICTION
     from ..objects import load_object
 
     spec_path = objects_dir / f"{name}.json"
@@ -205,10 +243,11 @@ def _load_object(objects_dir: Path, name: str, where: str):
 # ---------------------------------------------------------------------------------------------- scoring
 
 
-def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 0, dtype=jnp.float32,
+def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 0, dtype=np.float32,
                   max_force: float | None = None, progress: bool = True) -> dict[str, np.ndarray]:
     """q_r, q_f and q_w of every trial, ``{"q_r": (n,), "q_f": (n,), "q_w": (n,)}`` float64 aligned with
-    ``dataset.rows``, the `VARIANTS` and `BASELINES`, and two diagnostics: ``expected_work`` (J, the mean work
+    ``dataset.rows``, the `VARIANTS` and `BASELINES` (all but ``object_identity``, which `tables.table` derives
+    from the labels), and two diagnostics: ``expected_work`` (J, the mean work
     over resisted perturbations) and ``contact_stiffness`` (N/m, the same as ``stiffness``).
 
     Each object's distinct planned grasps (pose ``T_object_gripper``, opening, squeeze force) are scored
@@ -222,8 +261,10 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 
     force where that is lower. A row with ``force_range`` ``[least, most]`` (N per jaw; the planned-force arm's
     gripper, `jaxwork.sim.runner.PLANNED_RANGE`) is scored with that gripper instead. The variants come from a
     second scoring with ``QualitySpec(forces="applied")`` (the same perturbations, so the same contacts and verdicts),
-    ``q_w_squeeze`` from its outcomes with the squeeze normalisation (`scoring.Scores.with_quality`).
+    ``q_w_squeeze`` from its outcomes with the squeeze normalisation (`scoring.Scores.with_quality`);
+    ``neg_squeeze`` from a third, of the unperturbed grasps alone (``num_perturbations=0``, applied forces).
     """
+    import jax.numpy as jnp
     import jaxlie
 
     from ..gripper import Grasp, ParallelJawGripper
@@ -233,7 +274,8 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 
 
     if max_force is not None and not (np.isfinite(max_force) and max_force > 0):
         raise JaxworkError(f"max_force must be a positive force (N), got {max_force}.")
-    out = {metric: np.full(len(dataset.rows), np.nan) for metric in (*PREDICTORS, *DIAGNOSTICS)}
+    scored_columns = [p for p in PREDICTORS if p != OBJECT_IDENTITY]
+    out = {metric: np.full(len(dataset.rows), np.nan) for metric in (*scored_columns, *DIAGNOSTICS)}
     groups: dict[tuple[str, float, float], list[int]] = {}
     for i, row in enumerate(dataset.rows):
         if max_force is not None:
@@ -253,11 +295,12 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 
         params = np.array([key[0] for key in unique], dtype=np.float64)
         width = np.array([key[1] for key in unique], dtype=np.float64)
         grasps = Grasp(jaxlie.SE3(jnp.asarray(params, dtype)), jnp.asarray(width, dtype))
-        scored, applied = (score_tasks(dataset.objects[name], grasps, [Task.named(t) for t in tasks],
-                                       friction=dataset.friction[name], gripper=gripper,
-                                       num_perturbations=num_perturbations, seed=seed, dtype=dtype,
-                                       progress=progress, quality=QUALITY_VARIANTS[spec])
-                           for spec in ("q_w", "q_w_applied"))
+        scored, applied, nominal = (score_tasks(dataset.objects[name], grasps, [Task.named(t) for t in tasks],
+                                                friction=dataset.friction[name], gripper=gripper,
+                                                num_perturbations=k, seed=seed, dtype=dtype, progress=progress,
+                                                quality=QUALITY_VARIANTS[spec])
+                                    for spec, k in (("q_w", num_perturbations), ("q_w_applied", num_perturbations),
+                                                    ("q_w_applied", 0)))
         for task, scores in scored.items():
             rows = [i for i in index if dataset.rows[i]["task"] == task]
             at = np.array([where[keys[i]] for i in rows])
@@ -267,6 +310,8 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 
             squeezed = applied[task].with_quality(QUALITY_VARIANTS["q_w_squeeze"])
             out["q_w_squeeze"][rows] = np.asarray(squeezed.q_w, np.float64)[at]
             out["applied_work"][rows] = 1.0 / np.asarray(applied[task].expected_work, np.float64)[at]
+            squeeze = np.asarray(nominal[task].squeeze, np.float64)  # (n, 1, T): the unperturbed pose alone
+            out["neg_squeeze"][rows] = -squeeze.max(axis=(1, 2))[at]
             out["expected_work"][rows] = np.asarray(scores.expected_work, np.float64)[at]
             stiffness = np.asarray(scores.contact_stiffness, np.float64)[at]
             out["contact_stiffness"][rows] = out["stiffness"][rows] = 2.0 / np.sum(1.0 / stiffness, axis=-1)

@@ -5,7 +5,10 @@ accuracy** against the observed outcomes (Xu et al., ICRA 2020, Table I): the me
 negative rates, so that a metric cannot look good by predicting the majority outcome. A threshold is never fitted
 on the grasps it is judged on: `cross_validated_predictions` picks it (`best_threshold`) on the training folds
 of a stratified k-fold split (`stratified_folds`) and applies it to the held-out fold. `bootstrap_interval`
-gives an accuracy's interval over planned grasps; `roc_curve` and `roc_auc` the threshold-free view.
+gives an accuracy's interval over planned grasps; `roc_curve` and `roc_auc` the threshold-free view;
+`paired_difference` the paired bootstrap of one predictor against another (balanced accuracy and AUC, one set
+of resamples for both). `training_rates` and `cross_validated_rates` are the category-rate predictor (the
+``object_identity`` baseline).
 
 Pure numpy (no JAX): labels and scores are host arrays, and every bad input is a one-sentence `JaxworkError`.
 """
@@ -182,15 +185,8 @@ def bootstrap_interval(labels, predictions, groups=None, *, level: float = 0.95,
     predictions = checked_labels(predictions, "predictions")
     if labels.shape != predictions.shape or labels.size == 0:
         raise JaxworkError("The bootstrap needs labels and predictions of one non-empty shape.")
-    code = np.unique(np.arange(len(labels)) if groups is None else np.asarray(groups), return_inverse=True)[1]
-    count = lambda mask: np.bincount(code, weights=mask, minlength=code.max() + 1)  # noqa: E731
-    per_group = np.stack([count(labels & predictions), count(labels), count(~labels & ~predictions), count(~labels)])
-    draws = np.random.default_rng(seed).multinomial(per_group.shape[1], np.full(per_group.shape[1],
-                                                                               1.0 / per_group.shape[1]), resamples)
-    true_pos, pos, true_neg, neg = (draws @ per_group.T).T  # (R,) each
-    rates = np.stack([np.where(pos > 0, true_pos / np.maximum(pos, 1), np.nan),
-                      np.where(neg > 0, true_neg / np.maximum(neg, 1), np.nan)])
-    accuracy = np.nanmean(rates, axis=0)
+    code, draws = _draws(groups, len(labels), resamples, seed)
+    accuracy = _resampled_accuracy(labels, predictions, code, draws)
     tail = 50 * (1 - level)
     low, high = np.percentile(accuracy, [tail, 100 - tail])
     return float(low), float(high)
@@ -217,3 +213,108 @@ def roc_auc(scores, labels) -> float:
     ties counting one half."""
     fpr, tpr = roc_curve(scores, labels)
     return float(np.sum(np.diff(fpr) * (tpr[1:] + tpr[:-1]) / 2))
+
+
+def training_rates(categories, labels, train) -> np.ndarray:
+    """The success rate, over the rows ``train`` (a bool mask ``(n,)``), of each row's category ``(n,)``: a
+    predictor that knows only the category (e.g. which object a trial is on). A category without training rows
+    gets the pooled training rate, so a held-out object is scored by what the training objects did on average."""
+    labels = checked_labels(labels, "labels")
+    categories, train = np.asarray(categories), np.asarray(train, dtype=bool)
+    if categories.shape != labels.shape or train.shape != labels.shape or not train.any():
+        raise JaxworkError("Training rates need categories and a non-empty training mask shaped like the labels.")
+    names, code = np.unique(categories, return_inverse=True)
+    count = np.bincount(code[train], minlength=len(names))
+    wins = np.bincount(code[train], weights=labels[train], minlength=len(names))
+    pooled = float(labels[train].mean())
+    rate = np.where(count > 0, wins / np.maximum(count, 1), pooled)
+    return rate[code]
+
+
+def cross_validated_rates(categories, labels, *, folds: int = 5, seed: int = 0, groups=None):
+    """`cross_validated_predictions` for the category-rate predictor (`training_rates`): in each fold of
+    `stratified_folds` the rates come from the other folds alone, the threshold (`best_threshold`) is fitted on
+    the other folds scored by those rates and applied to this fold's rates. Returns the held-out scores
+    ``(n,)`` float64 (each row's training rate, for an ROC) and the held-out predictions ``(n,)`` bool."""
+    labels = checked_labels(labels, "labels")
+    if len(labels) < 2 or (groups is not None and len(np.unique(groups)) < 2):
+        raise JaxworkError(f"Cross-validation needs at least 2 trials (and 2 planned grasps), got {len(labels)}.")
+    fold = stratified_folds(labels, folds, seed, groups)
+    scores, predictions = np.zeros(len(labels)), np.zeros(len(labels), dtype=bool)
+    for f in range(int(fold.max()) + 1):
+        test = fold == f
+        rate = training_rates(categories, labels, ~test)
+        threshold = best_threshold(rate[~test], labels[~test])
+        scores[test], predictions[test] = rate[test], rate[test] >= threshold
+    return scores, predictions
+
+
+def _draws(groups, n: int, resamples: int, seed: int):
+    """Each row's group code ``(n,)`` and how often each group is drawn in each resample ``(R, G)``: as many
+    groups as there are, with replacement (the draws of `bootstrap_interval`)."""
+    code = np.unique(np.arange(n) if groups is None else np.asarray(groups), return_inverse=True)[1]
+    count = int(code.max()) + 1
+    draws = np.random.default_rng(seed).multinomial(count, np.full(count, 1.0 / count), resamples)
+    return code, draws
+
+
+def _resampled_accuracy(labels, predictions, code, draws) -> np.ndarray:
+    """`balanced_accuracy` of fixed predictions in each resample ``(R,)`` (a class a resample lacks: the rate
+    of the other, as `balanced_accuracy`)."""
+    count = lambda mask: np.bincount(code, weights=mask, minlength=draws.shape[1])  # noqa: E731
+    per_group = np.stack([count(labels & predictions), count(labels), count(~labels & ~predictions), count(~labels)])
+    true_pos, pos, true_neg, neg = (draws @ per_group.T).T
+    rates = np.stack([np.where(pos > 0, true_pos / np.maximum(pos, 1), np.nan),
+                      np.where(neg > 0, true_neg / np.maximum(neg, 1), np.nan)])
+    return np.nanmean(rates, axis=0)
+
+
+def _resampled_auc(scores, labels, code, draws, block: int = 256) -> np.ndarray:
+    """`roc_auc` in each resample ``(R,)``, each row weighted by how often its group was drawn; NaN for a
+    resample without both classes. Resamples in blocks of ``block`` (memory ``block × n``)."""
+    order = np.argsort(scores, kind="stable")
+    s, y, c = scores[order], labels[order], code[order]
+    starts = np.flatnonzero(np.concatenate([[True], s[1:] != s[:-1]]))  # the first row of each tied block
+    out = []
+    for first in range(0, len(draws), block):
+        weight = draws[first:first + block][:, c].astype(np.float64)  # (B, n)
+        pos = np.add.reduceat(weight * y, starts, axis=1)
+        neg = np.add.reduceat(weight * ~y, starts, axis=1)
+        below = np.cumsum(neg, axis=1) - neg
+        total = pos.sum(axis=1) * neg.sum(axis=1)
+        wins = np.sum(pos * (below + neg / 2), axis=1)
+        out.append(np.where(total > 0, wins / np.where(total > 0, total, 1), np.nan))
+    return np.concatenate(out)
+
+
+def paired_difference(labels, predictions, scores, reference_predictions, reference_scores, groups=None, *,
+                      level: float = 0.95, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 0) -> dict:
+    """The paired bootstrap of a predictor against a reference on the same trials: the difference of their
+    `balanced_accuracy` (of fixed, e.g. cross-validated, ``predictions``) and of their `roc_auc` (of
+    ``scores``), each with its percentile interval at ``level``. Whole ``groups`` (planned grasps; default
+    each row its own) are drawn with replacement, ``resamples`` times from ``seed``, and **both predictors are
+    judged on each same resample**, so what the two share cancels. AUC resamples lacking a class are dropped.
+
+    Returns:
+        ``{"accuracy": d, "accuracy_ci": [low, high], "auc": d, "auc_ci": [low, high]}``, differences
+        predictor − reference; all None when the labels lack a class (neither measure is defined).
+    """
+    labels = checked_labels(labels, "labels")
+    n = len(labels)
+    predictions, reference_predictions = (checked_labels(p, "predictions") for p in (predictions,
+                                                                                     reference_predictions))
+    scores, reference_scores = checked_scores(scores, n), checked_scores(reference_scores, n)
+    if predictions.shape != (n,) or reference_predictions.shape != (n,):
+        raise JaxworkError("The paired bootstrap needs predictions shaped like the labels.")
+    if labels.all() or not labels.any():
+        return {"accuracy": None, "accuracy_ci": None, "auc": None, "auc_ci": None}
+    code, draws = _draws(groups, n, resamples, seed)
+    tail = 50 * (1 - level)
+    accuracy = (_resampled_accuracy(labels, predictions, code, draws)
+                - _resampled_accuracy(labels, reference_predictions, code, draws))
+    auc = _resampled_auc(scores, labels, code, draws) - _resampled_auc(reference_scores, labels, code, draws)
+    auc = auc[np.isfinite(auc)]
+    return {"accuracy": balanced_accuracy(labels, predictions) - balanced_accuracy(labels, reference_predictions),
+            "accuracy_ci": [float(v) for v in np.percentile(accuracy, [tail, 100 - tail])],
+            "auc": roc_auc(scores, labels) - roc_auc(reference_scores, labels),
+            "auc_ci": [float(v) for v in np.percentile(auc, [tail, 100 - tail])] if auc.size else None}

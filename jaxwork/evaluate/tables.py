@@ -15,15 +15,18 @@ import numpy as np
 from ..arguments import checked_int, output_path
 from ..errors import JaxworkError
 from ..tasks import TASK_NAMES
-from .dataset import METRICS, PREDICTORS, Dataset
+from .dataset import DEFAULT_SQUEEZE_FORCE, METRICS, OBJECT_IDENTITY, PREDICTORS, Dataset
 from .statistics import (
     balanced_accuracy,
     best_threshold,
     bootstrap_interval,
     checked_scores,
     cross_validated_predictions,
+    cross_validated_rates,
+    paired_difference,
     roc_auc,
     roc_curve,
+    training_rates,
 )
 
 if TYPE_CHECKING:  # matplotlib is imported lazily at run time
@@ -35,94 +38,194 @@ FAILURES = {"dropped": ("held", False), "crushed": ("intact", False), "not_recov
 fail in several ways; rows without the field count in none)."""
 
 
-def _cells(dataset: Dataset) -> dict[tuple[str, str], np.ndarray]:
-    """(object, task) -> row indices, objects in order of appearance and tasks in `TASK_NAMES` order."""
-    cells: dict[tuple[str, str], list[int]] = {}
-    for i, row in enumerate(dataset.rows):
-        cells.setdefault((row["object"], row["task"]), []).append(i)
-    names = list(dict.fromkeys(row["object"] for row in dataset.rows))
-    keys = sorted(cells, key=lambda k: (names.index(k[0]), TASK_NAMES.index(k[1])))
-    return {k: np.array(cells[k], dtype=np.int64) for k in keys}
+REFERENCES = ("q_r", "q_w")
+"""The predictors every other one is compared with (`differences`): the paper's weakest and its own."""
+
+UNDEFINED = "—"
+"""How `format_table` prints an accuracy that is undefined (the record's ``undefined`` says why)."""
 
 
+def _arm_force(rows: list[dict]) -> float | None:
+    """The squeeze force (N per pad) every row of an arm shares, or None where it varies or a row plans its own
+    (``force_range``)."""
+    forces = {float(row.get("squeeze_force", DEFAULT_SQUEEZE_FORCE)) for row in rows}
+    if len(forces) != 1 or any(row.get("force_range") for row in rows):
+        return None
+    return forces.pop()
 
-def table(dataset: Dataset, scores: dict, *, folds: int = 5, seed: int = 0) -> list[dict]:
-    """Balanced accuracies of every predictor (`PREDICTORS`: the paper's q_r, q_f, q_w and the others the
-    scores hold), each cross-validated (`cross_validated_predictions`) **within** a group of trials, so every
-    group gets its own thresholds, as each cell of the paper's Table I; folds hold whole planned grasps
-    (`Dataset.planned_grasps`), so repeats never straddle training and test.
 
-    Groups, in this order: each (object, task) cell (``"plastic_cup/lift"``), each object (``"plastic_cup"``,
-    both tasks), each task (``"lift"``, all objects), each arm when there are several (`Dataset.arms`) and
-    ``"all"``; then, with several objects, **leave-one-object-out** records (kind ``"loo"``): each object's trials
-    predicted by thresholds fitted on every other object's (``"loo:NAME"``), and all of those predictions
-    together (``"loo:all"``). A record holds ``group``, ``kind`` (``"cell"``, ``"object"``, ``"task"``,
-    ``"arm"``, ``"all"`` or ``"loo"``), ``object``, ``task`` and ``arm`` (None where pooled), ``trials``,
-    ``successes``, the failure mix (a count per `FAILURES` mode), ``unsettled`` (trials whose squeeze had not
-    settled when the lift began), each predictor's balanced accuracy in [0, 1] and its 95 % interval
-    ``PREDICTOR_ci`` (`bootstrap_interval` over planned grasps, ``[low, high]``); a group of fewer than two
-    planned grasps cannot be cross-validated and gets NaN.
-    """
+def _groups(dataset: Dataset):
+    """Every group of `table`, in its order: per arm, (name, kind, arm, object, task, row indices); and per arm
+    with several objects, the leave-one-object-out split (arm, [(object, row indices)])."""
+    rows = dataset.rows
+    of_object = np.array([row["object"] for row in rows])
+    of_task = np.array([row["task"] for row in rows])
+    of_arm = np.array(dataset.arms())
+    arms = list(dict.fromkeys(of_arm.tolist()))
+    objects = list(dict.fromkeys(of_object.tolist()))
+    tasks = [t for t in TASK_NAMES if np.any(of_task == t)]
+    out = []
+    for arm in arms:
+        prefix = "" if len(arms) == 1 else f"{arm}:"
+        in_arm = of_arm == arm
+        names = [o for o in objects if np.any(in_arm & (of_object == o))]
+        groups = [(f"{prefix}{o}/{t}", "cell", o, t, in_arm & (of_object == o) & (of_task == t))
+                  for o in names for t in tasks]
+        groups = [g for g in groups if g[-1].any()]
+        groups += [(f"{prefix}{o}", "object", o, None, in_arm & (of_object == o)) for o in names]
+        groups += [(f"{prefix}{t}", "task", None, t, in_arm & (of_task == t)) for t in tasks if np.any(in_arm & (of_task == t))]
+        groups.append(("all" if len(arms) == 1 else f"arm:{arm}", "all" if len(arms) == 1 else "arm", None, None,
+                       in_arm))
+        loo = [(o, in_arm & (of_object == o)) for o in names] if len(names) > 1 else []
+        out.append((arm, prefix, groups, loo))
+    return out
+
+
+def _undefined(labels: np.ndarray, planned: np.ndarray, cross_validated: bool) -> str | None:
+    """Why no balanced accuracy is defined for these trials, or None when one is."""
+    if labels.size == 0:
+        return "no judged trials"
+    if labels.all():
+        return "only successes: balanced accuracy needs both outcomes"
+    if not labels.any():
+        return "only failures: balanced accuracy needs both outcomes"
+    if cross_validated and len(np.unique(planned)) < 2:
+        return "one planned grasp: nothing to cross-validate a threshold on"
+    return None
+
+
+def evaluation(dataset: Dataset, scores: dict, *, folds: int = 5, seed: int = 0, keep_unsettled: bool = False,
+               compare: bool = True) -> tuple[list[dict], list[dict]]:
+    """The records of `table` and, with ``compare``, the paired differences of `differences`, from one pass
+    (the cross-validated predictions are made once for both)."""
     checked = {}
     for metric in METRICS:
         if metric not in scores:
             raise JaxworkError(f"The scores lack {metric}.")
     for metric in _columns(scores):
-        checked[metric] = checked_scores(scores[metric], len(dataset.rows))
+        if metric != OBJECT_IDENTITY:
+            checked[metric] = checked_scores(scores[metric], len(dataset.rows))
+    columns = [*checked, OBJECT_IDENTITY]
     labels = dataset.labels()
     planned = dataset.planned_grasps()
-    objects = list(dict.fromkeys(row["object"] for row in dataset.rows))
-    tasks = [t for t in TASK_NAMES if any(row["task"] == t for row in dataset.rows)]
-    arms = list(dict.fromkeys(dataset.arms()))
+    settled = dataset.settled()
+    judged = np.ones(len(labels), dtype=bool) if keep_unsettled else settled
     of_object = np.array([row["object"] for row in dataset.rows])
-    of_task = np.array([row["task"] for row in dataset.rows])
-    of_arm = np.array(dataset.arms())
 
-    groups = [(f"{name}/{task}", "cell", name, task, None, index) for (name, task), index in _cells(dataset).items()]
-    groups += [(name, "object", name, None, None, np.flatnonzero(of_object == name)) for name in objects]
-    groups += [(task, "task", None, task, None, np.flatnonzero(of_task == task)) for task in tasks]
-    if len(arms) > 1:
-        groups += [(f"arm:{arm}", "arm", None, None, arm, np.flatnonzero(of_arm == arm)) for arm in arms]
-    groups.append(("all", "all", None, None, None, np.arange(len(labels))))
+    def predict_within(index):
+        """Each column's held-out scores and predictions on the rows ``index``, cross-validated within them."""
+        out = {}
+        for metric in columns:
+            if metric == OBJECT_IDENTITY:
+                out[metric] = cross_validated_rates(of_object[index], labels[index], folds=folds, seed=seed,
+                                                    groups=planned[index])
+            else:
+                out[metric] = (checked[metric][index],
+                               cross_validated_predictions(checked[metric][index], labels[index], folds=folds,
+                                                           seed=seed, groups=planned[index]))
+        return out
 
-    def record_of(group, kind, name, task, arm, index, predict):
-        record = {"group": group, "kind": kind, "object": name, "task": task, "arm": arm, "trials": int(len(index)),
-                  "successes": int(labels[index].sum())}
+    def record_of(group, kind, arm, force, name, task, mask, predict, cross_validated):
+        index = np.flatnonzero(mask & judged)
+        y = labels[index]
+        record = {"group": group, "kind": kind, "arm": arm, "squeeze_force": force, "object": name, "task": task,
+                  "trials": int(len(index)), "successes": int(y.sum())}
         for mode, (field, value) in FAILURES.items():
             record[mode] = sum(1 for i in index if field in dataset.rows[i] and bool(dataset.rows[i][field]) == value)
-        record["unsettled"] = sum(1 for i in index if dataset.rows[i].get("settled") is False)
-        for metric in checked:
-            predicted = predict(metric)
-            if predicted is None:
-                record[metric], record[f"{metric}_ci"] = float("nan"), [float("nan")] * 2
+        record["unsettled"] = int(np.sum(mask & ~settled))
+        record["undefined"] = _undefined(y, planned[index], cross_validated)
+        held_out = None if record["undefined"] else predict(index)
+        for metric in columns:
+            if held_out is None:
+                record[metric] = record[f"{metric}_ci"] = record[f"{metric}_auc"] = None
                 continue
-            record[metric] = balanced_accuracy(labels[index], predicted)
-            record[f"{metric}_ci"] = list(bootstrap_interval(labels[index], predicted, planned[index], seed=seed))
-        return record
+            held_scores, predicted = held_out[metric]
+            record[metric] = balanced_accuracy(y, predicted)
+            record[f"{metric}_ci"] = list(bootstrap_interval(y, predicted, planned[index], seed=seed))
+            record[f"{metric}_auc"] = roc_auc(held_scores, y)
+        return record, index, held_out
 
-    records = []
-    for group, kind, name, task, arm, index in groups:
-        def within(metric, index=index):
-            if len(np.unique(planned[index])) < 2:
-                return None
-            return cross_validated_predictions(checked[metric][index], labels[index], folds=folds, seed=seed,
-                                               groups=planned[index])
+    records, compared = [], []
+    for arm, prefix, groups, loo in _groups(dataset):
+        force = _arm_force([row for row, a in zip(dataset.rows, dataset.arms(), strict=True) if a == arm])
+        for group, kind, name, task, mask in groups:
+            record, index, held_out = record_of(group, kind, arm, force, name, task, mask, predict_within, True)
+            records.append(record)
+            if kind in ("all", "arm") and held_out is not None:
+                compared.append((group, arm, index, held_out))
+        if not loo:
+            continue
+        in_arm = np.any([m for _, m in loo], axis=0) & judged
+        held = {metric: (np.zeros(len(labels)), np.zeros(len(labels), dtype=bool)) for metric in columns}
+        for name, mask in loo:
+            test, train = mask & judged, in_arm & ~mask
+            if not test.any() or not train.any():
+                continue
+            for metric in columns:
+                s = training_rates(of_object, labels, train) if metric == OBJECT_IDENTITY else checked[metric]
+                threshold = best_threshold(s[train], labels[train])
+                held[metric][0][test], held[metric][1][test] = s[test], s[test] >= threshold
+        def held_out_on(index):
+            return {metric: (held[metric][0][index], held[metric][1][index]) for metric in columns}
 
-        records.append(record_of(group, kind, name, task, arm, index, within))
-    if len(objects) > 1:
-        held_out = {metric: np.zeros(len(labels), dtype=bool) for metric in checked}
-        for metric in checked:
-            for name in objects:
-                test = of_object == name
-                threshold = best_threshold(checked[metric][~test], labels[~test])
-                held_out[metric][test] = checked[metric][test] >= threshold
-        for name in objects:
-            index = np.flatnonzero(of_object == name)
-            records.append(record_of(f"loo:{name}", "loo", name, None, None, index,
-                                     lambda metric, index=index: held_out[metric][index]))
-        records.append(record_of("loo:all", "loo", None, None, None, np.arange(len(labels)),
-                                 lambda metric: held_out[metric]))
-    return records
+        for name, mask in loo:
+            records.append(record_of(f"{prefix}loo:{name}", "loo", arm, force, name, None, mask, held_out_on,
+                                     False)[0])
+        record, index, held_out = record_of(f"{prefix}loo:all", "loo", arm, force, None, None, in_arm, held_out_on,
+                                            False)
+        records.append(record)
+        if held_out is not None:
+            compared.append((record["group"], arm, index, held_out))
+
+    rows = []
+    for group, arm, index, held_out in compared if compare else ():
+        for reference in REFERENCES:
+            for metric in columns:
+                if metric == reference:
+                    continue
+                rows.append({"group": group, "arm": arm, "predictor": metric, "reference": reference,
+                             **paired_difference(labels[index], held_out[metric][1], held_out[metric][0],
+                                                 held_out[reference][1], held_out[reference][0], planned[index],
+                                                 seed=seed)})
+    return records, rows
+
+
+def table(dataset: Dataset, scores: dict, *, folds: int = 5, seed: int = 0, keep_unsettled: bool = False) -> list[dict]:
+    """Balanced accuracies and ROC AUCs of every predictor (`PREDICTORS`: the paper's q_r, q_f, q_w and the
+    others the scores hold, and always ``object_identity``), each cross-validated (`cross_validated_predictions`)
+    **within** a group of trials, so every group gets its own thresholds, as each cell of the paper's Table I;
+    folds hold whole planned grasps (`Dataset.planned_grasps`), so repeats never straddle training and test.
+
+    The arms (`Dataset.arms`: the fixed 20 N squeeze, the planned force) are different grippers and are never
+    pooled. Per arm, in this order: each (object, task) cell (``"plastic_cup/lift"``), each object
+    (``"plastic_cup"``, both tasks), each task (``"lift"``), the arm pooled (``"all"``); then, with several
+    objects, **leave-one-object-out** records (kind ``"loo"``): each object's trials predicted by thresholds
+    fitted on the arm's other objects (``"loo:NAME"``), and all of those predictions together (``"loo:all"``).
+    With several arms every name starts with the arm (``"floor:plastic_cup/lift"``, ``"floor:loo:all"``) and the
+    pooled record is ``"arm:floor"`` (kind ``"arm"``).
+
+    Trials whose squeeze never settled (``"settled": false``) are left out of every accuracy (``keep_unsettled``
+    keeps them) and counted in the group's ``unsettled``; they are neither successes nor failures.
+
+    A record holds ``group``, ``kind`` (``"cell"``, ``"object"``, ``"task"``, ``"all"``, ``"arm"`` or ``"loo"``),
+    ``arm`` and ``squeeze_force`` (N per pad, None where the arm plans its force), ``object`` and ``task`` (None
+    where pooled), ``trials`` (judged) and ``successes``, the failure mix (a count per `FAILURES` mode),
+    ``unsettled``, ``undefined`` (None, or why no accuracy is defined: one outcome class, or one planned grasp to
+    cross-validate on) and per predictor its balanced accuracy in [0, 1], its 95 % interval ``PREDICTOR_ci``
+    (`bootstrap_interval` over planned grasps, ``[low, high]``) and ``PREDICTOR_auc`` (`roc_auc` of the held-out
+    scores: the raw score; for ``object_identity`` the training rate); all None where undefined.
+    """
+    return evaluation(dataset, scores, folds=folds, seed=seed, keep_unsettled=keep_unsettled, compare=False)[0]
+
+
+def differences(dataset: Dataset, scores: dict, *, folds: int = 5, seed: int = 0,
+                keep_unsettled: bool = False) -> list[dict]:
+    """The paired grasp-level bootstrap of every predictor against each of `REFERENCES` (q_r and the paper's
+    q_w), on each arm's pooled trials and on its leave-one-object-out predictions (`paired_difference`: the
+    same resamples of planned grasps for both, 95 % percentile intervals, ``seed``). A row holds ``group``,
+    ``arm``, ``predictor``, ``reference``, ``accuracy`` (difference of balanced accuracies of the
+    cross-validated predictions, predictor − reference), ``accuracy_ci``, ``auc`` and ``auc_ci``."""
+    return evaluation(dataset, scores, folds=folds, seed=seed, keep_unsettled=keep_unsettled)[1]
 
 
 def _columns(scores) -> list[str]:
@@ -130,31 +233,57 @@ def _columns(scores) -> list[str]:
     return [metric for metric in PREDICTORS if metric in scores]
 
 
-def format_table(records: list[dict]) -> str:
+def format_table(records: list[dict], measure: str = "accuracy") -> str:
     """A markdown table like the paper's Table I: a row per group with its trials and successes, a column per
-    predictor with the balanced accuracy (and its 95 % interval where the record has one); the best of each row
-    in bold (all tied ones), n/a for NaN."""
+    predictor with the balanced accuracy and its 95 % interval (``measure="auc"``: the ROC AUC); the best of each
+    row in bold (all tied ones). An undefined value prints as `UNDEFINED` (—), and a note under the table says
+    why (the record's ``undefined``); n/a for a value the record lacks."""
+    if measure not in ("accuracy", "auc"):
+        raise JaxworkError(f"measure must be 'accuracy' or 'auc', got {measure!r}.")
     columns = _columns(records[0]) if records else list(METRICS)
+    key = (lambda metric: metric) if measure == "accuracy" else (lambda metric: f"{metric}_auc")  # noqa: E731
     lines = ["| group | trials | successes | " + " | ".join(columns) + " |",
              "|---|---:|---:|" + "---:|" * len(columns)]
+    notes = []
     for record in records:
-        values = [record[metric] for metric in columns]
+        values = [record.get(key(metric), float("nan")) for metric in columns]
         finite = [v for v in values if v is not None and math.isfinite(v)]
         best = max(finite) if finite else None
         cells = []
         for metric, v in zip(columns, values, strict=True):
-            if v is None or not math.isfinite(v):
+            if v is None:
+                cells.append(UNDEFINED)
+                continue
+            if not math.isfinite(v):
                 cells.append("n/a")
                 continue
             text = f"{v:.3f}"
             # Bold only a best that stands out: a row of equal accuracies has no winner.
             text = f"**{text}**" if best is not None and len(set(finite)) > 1 and v == best else text
-            low, high = record.get(f"{metric}_ci") or (None, None)
+            low, high = (record.get(f"{metric}_ci") or (None, None)) if measure == "accuracy" else (None, None)
             if low is not None and high is not None and math.isfinite(low) and math.isfinite(high):
                 text += f" ({low:.2f}–{high:.2f})"
             cells.append(text)
         lines.append(f"| {record['group']} | {record['trials']} | {record['successes']} | " + " | ".join(cells)
                      + " |")
+        if record.get("undefined"):
+            notes.append(f"{UNDEFINED} {record['group']}: {record['undefined']}.")
+    return "\n".join(lines + ([""] + notes if notes else []))
+
+
+def format_differences(rows: list[dict]) -> str:
+    """A markdown table of `differences`: per group, predictor and reference, the differences of balanced
+    accuracy and of AUC (predictor − reference) with their 95 % paired bootstrap intervals."""
+    lines = ["| group | predictor | reference | Δ balanced accuracy | Δ AUC |", "|---|---|---|---:|---:|"]
+
+    def cell(value, ci):
+        if value is None:
+            return UNDEFINED
+        return f"{value:+.3f}" + (f" ({ci[0]:+.2f} to {ci[1]:+.2f})" if ci else "")
+
+    for row in rows:
+        lines.append(f"| {row['group']} | {row['predictor']} | {row['reference']} | "
+                     f"{cell(row['accuracy'], row['accuracy_ci'])} | {cell(row['auc'], row['auc_ci'])} |")
     return "\n".join(lines)
 
 
