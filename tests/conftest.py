@@ -57,7 +57,8 @@ def _is_notebook(item):
 
 # Files that compile the same programs share a group (one worker): the reference comparisons reuse the
 # programs of the files whose stage they compare (the score pipeline on the suite's cup grasps; `solve_one`).
-SHARED_GROUPS = {"test_scoring_reference": "test_scoring", "test_solver_reference": "test_solver"}
+SHARED_GROUPS = {"test_scoring_reference": "test_scoring", "test_solver_reference": "test_solver",
+                 "test_evaluate_protocol": "test_evaluate"}
 
 
 def _group(item):

@@ -3,6 +3,7 @@ two-disk lift (tests/test_solver.py, tests/test_solver_work.py). Fixtures live i
 
 Imported as ``from helpers import ...`` (pytest puts tests/ on ``sys.path``)."""
 
+import json
 import os
 import re
 from pathlib import Path
@@ -142,3 +143,29 @@ _solve_one = jax.jit(_solve_one_impl, static_argnums=1)
 def lift_total(offset):
     """Analytic minimal total force: each pad lifts ``mg/2`` and twists ``mgd/2`` about its normal."""
     return 2 * np.hypot(WEIGHT / (2 * MU), 3 * WEIGHT * offset / (4 * MU * RADIUS))
+
+
+# ---------------------------------------------------------------------------------------------- trial datasets
+# (tests/test_evaluate.py, tests/test_evaluate_protocol.py)
+
+
+def write_dataset(folder, cup, rows, objects=(("cup", 0.1, 0.5),), extra_lines=()):
+    """A dataset folder with the cup's mesh and stiffness under each (name, mass, friction) of ``objects``."""
+    from jaxwork.stiffness import write_stiffness_json
+
+    (folder / "objects").mkdir(parents=True)
+    cup.mesh.export(folder / "objects" / "cup.obj")
+    write_stiffness_json(cup.stiffness, folder / "objects" / "cup.stiffness.json")
+    for name, mass, friction in objects:
+        spec = {"mesh": "cup.obj", "stiffness": "cup.stiffness.json", "mass": mass,
+                "center_of_mass": cup.center_of_mass.tolist(), "friction": friction}
+        (folder / "objects" / f"{name}.json").write_text(json.dumps(spec))
+    lines = [json.dumps(row) for row in rows] + list(extra_lines)
+    (folder / "trials.jsonl").write_text("\n".join(lines) + "\n")
+    return folder
+
+
+def trial(i, params, width, obj="cup", task="lift", success=True, **extra):
+    """One row of ``trials.jsonl`` (id ``t{i}``, 40 N unless ``extra`` says otherwise)."""
+    return {"id": f"t{i}", "object": obj, "task": task, "T_object_gripper": list(map(float, params)),
+            "width": float(width), "squeeze_force": 40.0, "success": bool(success), **extra}

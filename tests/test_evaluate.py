@@ -8,11 +8,11 @@ import jax.numpy as jnp
 import jaxlie
 import numpy as np
 import pytest
+from helpers import trial, write_dataset
 
 import jaxwork
 from jaxwork import evaluate
 from jaxwork.errors import JaxworkError
-from jaxwork.stiffness import write_stiffness_json
 
 # ---------------------------------------------------------------------------------------------- statistics
 
@@ -229,25 +229,6 @@ def grasps(cup_grasps):
     return np.asarray(cup_grasps.T_object_gripper.wxyz_xyz, np.float64), np.asarray(cup_grasps.width, np.float64)
 
 
-def write_dataset(folder, cup, rows, objects=(("cup", 0.1, 0.5),), extra_lines=()):
-    """A dataset folder with the cup's mesh and stiffness under each (name, mass, friction) of ``objects``."""
-    (folder / "objects").mkdir(parents=True)
-    cup.mesh.export(folder / "objects" / "cup.obj")
-    write_stiffness_json(cup.stiffness, folder / "objects" / "cup.stiffness.json")
-    for name, mass, friction in objects:
-        spec = {"mesh": "cup.obj", "stiffness": "cup.stiffness.json", "mass": mass,
-                "center_of_mass": cup.center_of_mass.tolist(), "friction": friction}
-        (folder / "objects" / f"{name}.json").write_text(json.dumps(spec))
-    lines = [json.dumps(row) for row in rows] + list(extra_lines)
-    (folder / "trials.jsonl").write_text("\n".join(lines) + "\n")
-    return folder
-
-
-def trial(i, params, width, obj="cup", task="lift", success=True, **extra):
-    return {"id": f"t{i}", "object": obj, "task": task, "T_object_gripper": list(map(float, params)),
-            "width": float(width), "squeeze_force": 40.0, "success": bool(success), **extra}
-
-
 def test_load_dataset_reads_rows_objects_and_skips_errors(tmp_path, cup, grasps):
     params, widths = grasps
     rows = [trial(i, params[i], widths[i], success=i % 2, tactile=[1, 2]) for i in range(3)]
@@ -416,8 +397,8 @@ def scored(tmp_path_factory, cup, grasps):
 
 def test_score_dataset_scatters_each_object_groups_scores_back_to_its_rows(scored):
     dataset, scores = scored
-    # The rows carry no ``intact`` flag, so the oracle's ceiling is absent.
-    assert set(scores) == {*evaluate.PREDICTORS, "expected_work", "contact_stiffness"} - {"intact"}
+    # The rows carry no ``intact`` flag, so the oracle's ceiling is absent; object_identity is no stored score.
+    assert set(scores) == {*evaluate.PREDICTORS, "expected_work", "contact_stiffness"} - {"intact", "object_identity"}
     assert all(v.shape == (16,) for v in scores.values())
     for k, (name, friction) in enumerate((("cup", 0.5), ("heavy_cup", 0.3))):
         rows = dataset.rows[k::2]
@@ -443,6 +424,11 @@ def test_score_dataset_scatters_each_object_groups_scores_back_to_its_rows(score
                                  gripper=gripper, progress=False,
                                  quality=jaxwork.QualitySpec(forces="applied", normalization="squeeze"))
         np.testing.assert_allclose(scores["q_w_squeeze"][k::2], np.asarray(squeezed.q_w), atol=1e-6)
+        # −δ: the squeeze fraction of the applied forces at the unperturbed pose alone.
+        nominal = jaxwork.score(dataset.objects[name], g, "lift", friction=friction, num_perturbations=0, seed=0,
+                                gripper=gripper, progress=False, quality=jaxwork.QualitySpec(forces="applied"))
+        np.testing.assert_allclose(scores["neg_squeeze"][k::2], -np.asarray(nominal.squeeze)[:, 0, 0], rtol=1e-5)
+        assert np.all(scores["neg_squeeze"] < 0)
         harmonic = 2 / np.sum(1 / np.asarray(direct.contact_stiffness, np.float64), axis=1)
         np.testing.assert_allclose(scores["stiffness"][k::2], harmonic, rtol=1e-6)
     # The heavier, more slippery object needs more force: never a higher q_f.
@@ -456,10 +442,17 @@ def test_evaluate_command_prints_the_table_and_json_last_and_writes_the_roc(scor
     out = capsys.readouterr().out
     assert code == 0 and "| all | 16 |" in out
     result = json.loads(out.strip().splitlines()[-1])
-    assert result["skipped"] == 1 and result["dataset"] == str(dataset.path)
-    expected = evaluate.table(dataset, scores)
-    assert result["table"] == expected and result["all"] == next(r for r in expected if r["group"] == "all")
-    assert result["all"]["trials"] == 16 and result["all"]["successes"] == int(dataset.labels().sum())
+    assert result["skipped"] == 1 and result["dataset"] == str(dataset.path) and result["unsettled"] == 0
+    records, differences = evaluate.evaluation(dataset, scores)
+    (arm,) = result["arms"]
+    assert arm["arm"] == "40 N" and arm["squeeze_force"] == 40.0 and result["floor_arm"] is None  # no 20 N arm
+    assert arm["pooled"] == next(r for r in records if r["group"] == "all")
+    assert [r["group"] for r in arm["cells"]] == ["cup/lift", "heavy_cup/lift"]
+    assert [r["group"] for r in arm["loo"]] == ["loo:cup", "loo:heavy_cup"] and arm["loo_all"]["group"] == "loo:all"
+    assert arm["differences"] == differences and {d["group"] for d in differences} == {"all", "loo:all"}
+    assert arm["pooled"]["trials"] == 16 and arm["pooled"]["successes"] == int(dataset.labels().sum())
+    assert result["scores"]["version"] == jaxwork.__version__
+    assert result["scores"]["settings"] == {"perturbations": 2, "seed": 0, "max_force": None}
     assert roc.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -117,8 +117,12 @@ def evaluation(dataset: Dataset, scores: dict, *, folds: int = 5, seed: int = 0,
         out = {}
         for metric in columns:
             if metric == OBJECT_IDENTITY:
-                out[metric] = cross_validated_rates(of_object[index], labels[index], folds=folds, seed=seed,
-                                                    groups=planned[index])
+                # Predictions from the training folds' rates; the ROC ranks by each object's rate in the group
+                # (no threshold is fitted, and out-of-fold rates would rank one object's trials against
+                # themselves: the folds holding more successes get lower training rates).
+                rates = training_rates(of_object[index], labels[index], np.ones(len(index), dtype=bool))
+                out[metric] = (rates, cross_validated_rates(of_object[index], labels[index], folds=folds,
+                                                            seed=seed, groups=planned[index])[1])
             else:
                 out[metric] = (checked[metric][index],
                                cross_validated_predictions(checked[metric][index], labels[index], folds=folds,
@@ -213,7 +217,9 @@ def table(dataset: Dataset, scores: dict, *, folds: int = 5, seed: int = 0, keep
     ``unsettled``, ``undefined`` (None, or why no accuracy is defined: one outcome class, or one planned grasp to
     cross-validate on) and per predictor its balanced accuracy in [0, 1], its 95 % interval ``PREDICTOR_ci``
     (`bootstrap_interval` over planned grasps, ``[low, high]``) and ``PREDICTOR_auc`` (`roc_auc` of the held-out
-    scores: the raw score; for ``object_identity`` the training rate); all None where undefined.
+    scores: the raw score; for ``object_identity`` its object's success rate among the group's trials, a
+    constant within one object, and in leave-one-object-out the other objects' pooled rate); all None where
+    undefined.
     """
     return evaluation(dataset, scores, folds=folds, seed=seed, keep_unsettled=keep_unsettled, compare=False)[0]
 
@@ -306,8 +312,8 @@ def format_failures(records: list[dict]) -> str:
 
 
 def plot_roc(dataset: Dataset, scores: dict, path=None, *, dpi: int = 120) -> matplotlib.figure.Figure:
-    """ROC curves of q_r, q_f and q_w over all trials (and of the `VARIANTS` and ``stiffness`` where ``scores``
-    hold them), and a panel per task when there are several tasks; the AUC of each curve is in
+    """ROC curves of q_r, q_f and q_w over all trials (and of the `VARIANTS`, ``stiffness`` and ``neg_squeeze``
+    where ``scores`` hold them), and a panel per task when there are several tasks; the AUC of each curve is in
     the legend. A panel whose trials lack a class says so instead of drawing.
 
     Axes carry labels ``"roc:all"`` and ``"roc:<task>"`` (`ax.get_label()`). The figure is on an Agg canvas
@@ -330,7 +336,8 @@ def plot_roc(dataset: Dataset, scores: dict, path=None, *, dpi: int = 120) -> ma
 
     fig = new_figure(figsize=(4.0 * len(panels), 4.0), dpi=dpi)
     colors = {"q_r": "tab:gray", "q_f": "tab:blue", "q_w": "tab:red", "q_w_applied": "tab:orange",
-              "q_w_squeeze": "tab:brown", "applied_work": "tab:green", "stiffness": "tab:purple"}
+              "q_w_squeeze": "tab:brown", "applied_work": "tab:green", "stiffness": "tab:purple",
+              "neg_squeeze": "tab:olive"}
     for k, (name, mask) in enumerate(panels):
         ax = fig.add_subplot(1, len(panels), k + 1)
         ax.set_label(f"roc:{name}")
