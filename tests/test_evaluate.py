@@ -381,13 +381,14 @@ def test_plot_roc_draws_a_panel_per_task_with_the_auc_and_writes_a_png(tmp_path,
 
 @pytest.fixture(scope="module")
 def scored(tmp_path_factory, cup, grasps):
-    """16 lifting trials on two objects (the cup at two masses and frictions), interleaved, plus an error row,
-    scored with 2 perturbations (one task, one compiled program: this is the slow part)."""
+    """16 lifting trials on two objects (the cup at two masses and frictions), interleaved, two of them unsettled,
+    plus an error row, scored with 2 perturbations (one task, one compiled program: this is the slow part)."""
     params, widths = grasps
     rows = []
     for i in range(16):
         obj = ("cup", "heavy_cup")[i % 2]
-        rows.append(trial(i, params[i // 2], widths[i // 2], obj=obj, success=(i // 3) % 2 == 0))
+        rows.append(trial(i, params[i // 2], widths[i // 2], obj=obj, success=(i // 3) % 2 == 0,
+                          **({"settled": False} if i in (5, 10) else {})))
     error = json.dumps({"id": "crashed", "object": "cup", "task": "lift", "error": "MuJoCo: simulation unstable"})
     folder = write_dataset(tmp_path_factory.mktemp("e2e") / "d", cup, rows,
                            objects=(("cup", 0.1, 0.5), ("heavy_cup", 0.4, 0.3)), extra_lines=[error])
@@ -440,9 +441,9 @@ def test_evaluate_command_prints_the_table_and_json_last_and_writes_the_roc(scor
     roc = tmp_path / "roc.png"
     code = evaluate.main([str(dataset.path), "--json", "--perturbations", "2", "--no-progress", "--roc", str(roc)])
     out = capsys.readouterr().out
-    assert code == 0 and "| all | 16 |" in out
+    assert code == 0 and "| all | 14 |" in out
     result = json.loads(out.strip().splitlines()[-1])
-    assert result["skipped"] == 1 and result["dataset"] == str(dataset.path) and result["unsettled"] == 0
+    assert result["skipped"] == 1 and result["dataset"] == str(dataset.path) and result["unsettled"] == 2
     records, differences = evaluate.evaluation(dataset, scores)
     (arm,) = result["arms"]
     assert arm["arm"] == "40 N" and arm["squeeze_force"] == 40.0 and result["floor_arm"] is None  # no 20 N arm
@@ -450,10 +451,50 @@ def test_evaluate_command_prints_the_table_and_json_last_and_writes_the_roc(scor
     assert [r["group"] for r in arm["cells"]] == ["cup/lift", "heavy_cup/lift"]
     assert [r["group"] for r in arm["loo"]] == ["loo:cup", "loo:heavy_cup"] and arm["loo_all"]["group"] == "loo:all"
     assert arm["differences"] == differences and {d["group"] for d in differences} == {"all", "loo:all"}
-    assert arm["pooled"]["trials"] == 16 and arm["pooled"]["successes"] == int(dataset.labels().sum())
+    settled = dataset.settled()
+    assert arm["pooled"]["trials"] == 14 == settled.sum() and arm["pooled"]["unsettled"] == 2
+    assert arm["pooled"]["successes"] == int(dataset.labels()[settled].sum()) and "2 unsettled (left out" in out
     assert result["scores"]["version"] == jaxwork.__version__
     assert result["scores"]["settings"] == {"perturbations": 2, "seed": 0, "max_force": None}
     assert roc.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+_NO_JAX = """import json, sys
+class NoJax:  # jax unimportable: any import of it fails
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("jax", "jaxlib", "jaxlie"):
+            raise ImportError(f"{name} is blocked")
+sys.meta_path.insert(0, NoJax())
+from jaxwork.evaluate import main
+code = main([sys.argv[1], "--from-scores", "--json"])
+print(json.dumps(sorted(m for m in sys.modules if m.split(".")[0] in ("jax", "jaxlib", "jaxlie"))))
+sys.exit(code)
+"""
+
+
+def test_stored_scores_recompute_every_table_without_jax(scored, capsys):
+    """``--write-scores`` stores each trial's scores beside the trials; ``--from-scores``, in a process where JAX
+    cannot be imported, prints the same JSON as the run that scored."""
+    dataset, scores = scored
+    assert evaluate.main([str(dataset.path), "--write-scores", "--json", "--perturbations", "2",
+                          "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert f"wrote {dataset.path / evaluate.SCORES_FILE}" in out
+    direct = json.loads(out.strip().splitlines()[-1])
+    stored, meta = evaluate.read_scores(evaluate.load_dataset(dataset.path, objects=False))
+    assert stored.keys() == scores.keys() and all(np.array_equal(stored[k], scores[k]) for k in scores)
+    assert meta["settings"] == direct["scores"]["settings"] == {"perturbations": 2, "seed": 0, "max_force": None}
+    result = subprocess.run([sys.executable, "-c", _NO_JAX, str(dataset.path)], capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 0, result.stderr
+    *lines, recomputed, imported = result.stdout.strip().splitlines()
+    assert json.loads(imported) == [] and json.loads(recomputed) == direct
+    # In process too, and the scoring options are refused: the stored scores say how they were made.
+    assert evaluate.main([str(dataset.path), "--from-scores", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == direct
+    assert evaluate.main([str(dataset.path), "--from-scores", "--perturbations", "3"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--from-scores reads the stored scores" in err[0]
 
 
 def test_evaluate_command_missing_dataset_is_one_sentence_and_exit_2_in_process(tmp_path, capsys):
