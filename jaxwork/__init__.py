@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import importlib
 
-from .errors import JaxworkError
+from .errors import JaxworkError as JaxworkError
 from .version import __version__ as __version__
 
 _MODULES = ("arguments", "batch", "chunking", "contact", "friction", "grasp_formats", "gripper", "io",

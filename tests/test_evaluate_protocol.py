@@ -134,7 +134,8 @@ def test_unsettled_trials_are_left_out_as_if_absent_and_counted_apart(tmp_path, 
     absent = evaluate.table(without, {k: v[keep] for k, v in scores.items()})
     assert [r["group"] for r in left_out] == [r["group"] for r in absent]
     by = {r["group"]: r for r in left_out}
-    assert by["all"]["unsettled"] == 4 and by["all"]["trials"] == 36 and by["a"]["unsettled"] == 2
+    assert by["all"]["unsettled"] == by["loo:all"]["unsettled"] == 4 and by["all"]["trials"] == 36
+    assert by["a"]["unsettled"] == 2 and by["loo:a"]["unsettled"] == 2
     for mine, theirs in zip(left_out, absent, strict=True):
         assert {**mine, "unsettled": 0} == theirs
     kept = {r["group"]: r for r in evaluate.table(dataset, scores, keep_unsettled=True)}

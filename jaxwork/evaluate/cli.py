@@ -97,7 +97,8 @@ def report(dataset: Dataset, scores: dict, records: list[dict], differences: lis
         "dataset": str(dataset.path), "trials": int(len(judged)), "successes": int(judged.sum()),
         "skipped": dataset.skipped, "unsettled": int((~settled).sum()),
         "unsettled_rule": "kept" if keep_unsettled else "left out", "scores": scored_by, "folds": folds,
-        "seed": seed, "resamples": BOOTSTRAP_RESAMPLES, "predictors": [p for p in PREDICTORS if records and p in records[0]],
+        "seed": seed, "resamples": BOOTSTRAP_RESAMPLES,
+        "predictors": [p for p in PREDICTORS if records and p in records[0]],
         "references": list(REFERENCES), "floor_arm": floor, "arms": arms})
 
 
@@ -105,8 +106,8 @@ def _print_tables(records: list[dict], differences: list[dict]) -> None:
     for arm in dict.fromkeys(r["arm"] for r in records):
         mine = [r for r in records if r["arm"] == arm]
         force = mine[0]["squeeze_force"]
-        print(f"\n### arm {arm}" + (f" ({force:g} N)" if force is not None and arm != f"{force:g} N" else "")
-              + "\n\nbalanced accuracy (95 % interval over planned grasps):\n")
+        named = f" ({force:g} N)" if force is not None and arm != f"{force:g} N" else ""
+        print(f"\n### arm {arm}{named}\n\nbalanced accuracy (95 % interval over planned grasps):\n")
         print(format_table(mine))
         print("\nROC AUC:\n")
         print(format_table(mine, measure="auc"))

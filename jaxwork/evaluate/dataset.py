@@ -104,7 +104,8 @@ class Dataset:
             JaxworkError: when two rows share an id.
         """
         lines = self.lines or range(1, len(self.rows) + 1)
-        ids = [str(row["id"]) if row.get("id") is not None else f"line {n}" for row, n in zip(self.rows, lines)]
+        ids = [str(row["id"]) if row.get("id") is not None else f"line {n}"
+               for row, n in zip(self.rows, lines, strict=True)]
         if len(set(ids)) != len(ids):
             twice = next(i for i in ids if ids.count(i) > 1)
             raise JaxworkError(f"Trial id {twice!r} names more than one trial of {self.path / 'trials.jsonl'}.")

@@ -73,7 +73,8 @@ def _groups(dataset: Dataset):
                   for o in names for t in tasks]
         groups = [g for g in groups if g[-1].any()]
         groups += [(f"{prefix}{o}", "object", o, None, in_arm & (of_object == o)) for o in names]
-        groups += [(f"{prefix}{t}", "task", None, t, in_arm & (of_task == t)) for t in tasks if np.any(in_arm & (of_task == t))]
+        groups += [(f"{prefix}{t}", "task", None, t, in_arm & (of_task == t)) for t in tasks
+                   if np.any(in_arm & (of_task == t))]
         groups.append(("all" if len(arms) == 1 else f"arm:{arm}", "all" if len(arms) == 1 else "arm", None, None,
                        in_arm))
         loo = [(o, in_arm & (of_object == o)) for o in names] if len(names) > 1 else []
@@ -159,24 +160,25 @@ def evaluation(dataset: Dataset, scores: dict, *, folds: int = 5, seed: int = 0,
                 compared.append((group, arm, index, held_out))
         if not loo:
             continue
-        in_arm = np.any([m for _, m in loo], axis=0) & judged
+        in_arm = np.any([m for _, m in loo], axis=0)
         held = {metric: (np.zeros(len(labels)), np.zeros(len(labels), dtype=bool)) for metric in columns}
-        for name, mask in loo:
-            test, train = mask & judged, in_arm & ~mask
+        for _, mask in loo:
+            test, train = mask & judged, in_arm & judged & ~mask
             if not test.any() or not train.any():
                 continue
             for metric in columns:
                 s = training_rates(of_object, labels, train) if metric == OBJECT_IDENTITY else checked[metric]
                 threshold = best_threshold(s[train], labels[train])
                 held[metric][0][test], held[metric][1][test] = s[test], s[test] >= threshold
-        def held_out_on(index):
+
+        def held_out_on(index, held=held):
             return {metric: (held[metric][0][index], held[metric][1][index]) for metric in columns}
 
         for name, mask in loo:
             records.append(record_of(f"{prefix}loo:{name}", "loo", arm, force, name, None, mask, held_out_on,
                                      False)[0])
-        record, index, held_out = record_of(f"{prefix}loo:all", "loo", arm, force, None, None, in_arm, held_out_on,
-                                            False)
+        record, index, held_out = record_of(f"{prefix}loo:all", "loo", arm, force, None, None, in_arm,
+                                            held_out_on, False)
         records.append(record)
         if held_out is not None:
             compared.append((record["group"], arm, index, held_out))
