@@ -32,8 +32,6 @@ from .tables import (
     plot_roc,
 )
 
-DEFAULT_PERTURBATIONS = 20
-
 
 def _parser() -> argparse.ArgumentParser:
     at_least_two = int_at_least(2)
@@ -46,7 +44,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--folds", type=at_least_two, default=5, help="cross-validation folds (default 5)")
     parser.add_argument("--seed", type=int, default=0, help="fold, bootstrap and perturbation seed (default 0)")
     parser.add_argument("--perturbations", type=non_negative_int, default=None,
-                        help=f"pose perturbations K ({DEFAULT_PERTURBATIONS})")
+                        help="pose perturbations K (default: the paper's 20, jaxwork.gripper.DEFAULT_PERTURBATIONS)")
     parser.add_argument("--max-force", type=float, default=None,
                         help="the scoring gripper's force limit per jaw (N); default each trial's squeeze force")
     parser.add_argument("--roc", help="write the ROC curves to this .png")
@@ -127,7 +125,6 @@ def main(argv=None) -> int:
                                "when scoring.")
         if args.roc is not None:
             output_path(args.roc, (".png",), "ROC figure")
-        perturbations = DEFAULT_PERTURBATIONS if args.perturbations is None else args.perturbations
         start = time.perf_counter()
         dataset = load_dataset(args.dataset, objects=not args.from_scores)
         labels, settled = dataset.labels(), dataset.settled()
@@ -142,8 +139,10 @@ def main(argv=None) -> int:
             print(f"scores from {dataset.path / SCORES_FILE} (jaxwork {scored_by['version']}, commit "
                   f"{scored_by['commit']}; {scored_by['settings']})")
         else:
+            from ..gripper import DEFAULT_PERTURBATIONS
             from .dataset import score_dataset
 
+            perturbations = DEFAULT_PERTURBATIONS if args.perturbations is None else args.perturbations
             settings = {"perturbations": perturbations, "seed": args.seed, "max_force": args.max_force}
             scores = score_dataset(dataset, num_perturbations=perturbations, seed=args.seed,
                                    max_force=args.max_force, progress=not args.no_progress)

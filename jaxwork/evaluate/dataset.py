@@ -5,8 +5,9 @@ A dataset is a folder:
 - ``trials.jsonl``: one JSON object per line with (at least) ``object`` (a name in ``objects/``), ``task``
   (one of `jaxwork.tasks.TASK_NAMES`), ``T_object_gripper`` (7 floats, jaxlie's ``wxyz_xyz``: the gripper pose
   in the object frame), ``width`` (opening before closing, m) and ``success`` (the label); usually also
-  ``id``, ``squeeze_force`` (N per pad; the scoring gripper's maximum force, see `score_dataset`) and
-  measured extras, which are kept but not used. Rows with ``"error"`` set (a
+  ``id``, ``squeeze_force`` (N per pad; the scoring gripper's maximum force, see `score_dataset`), ``arm``,
+  ``force_range``, ``settled`` (false where the squeeze never settled: `tables.table` leaves such trials out)
+  and measured extras, which are kept but not used. Rows with ``"error"`` set (a
   failed simulation) are skipped and counted.
 - ``objects/NAME.json``: ``{"mesh": "NAME.obj", "stiffness": "NAME.stiffness.json", "mass": kg,
   "center_of_mass": [x, y, z] or null, "friction": mu}``, paths relative to ``objects/``.
@@ -244,7 +245,7 @@ def _load_object(objects_dir: Path, name: str, where: str):
 # ---------------------------------------------------------------------------------------------- scoring
 
 
-def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 0, dtype=np.float32,
+def score_dataset(dataset: Dataset, *, num_perturbations: int | None = None, seed: int = 0, dtype=np.float32,
                   max_force: float | None = None, progress: bool = True) -> dict[str, np.ndarray]:
     """q_r, q_f and q_w of every trial, ``{"q_r": (n,), "q_f": (n,), "q_w": (n,)}`` float64 aligned with
     ``dataset.rows``, the `VARIANTS` and `BASELINES` (all but ``object_identity``, which `tables.table` derives
@@ -253,7 +254,8 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 
 
     Each object's distinct planned grasps (pose ``T_object_gripper``, opening, squeeze force) are scored
     once, for all the tasks its rows ask for, in one `jaxwork.score_tasks` call (contacts computed once;
-    the object's friction, ``num_perturbations`` pose perturbations drawn from ``seed``, in ``dtype``);
+    the object's friction, ``num_perturbations`` pose perturbations drawn from ``seed``, default
+    `jaxwork.gripper.DEFAULT_PERTURBATIONS`, in ``dtype``);
     repeated executions of one planned grasp share its score. The gripper's ``max_force`` is, as in the
     paper (§V: "F_max is the maximal grasp force used in the experiments"), the force the trial squeezed
     with (its ``squeeze_force``, 20 N when absent): a grasp needing more cannot hold, and ``F_max`` and
@@ -268,13 +270,14 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int = 20, seed: int = 
     import jax.numpy as jnp
     import jaxlie
 
-    from ..gripper import Grasp, ParallelJawGripper
+    from ..gripper import DEFAULT_PERTURBATIONS, Grasp, ParallelJawGripper
     from ..metrics import QUALITY_VARIANTS
     from ..scoring import score_tasks
     from ..tasks import Task
 
     if max_force is not None and not (np.isfinite(max_force) and max_force > 0):
         raise JaxworkError(f"max_force must be a positive force (N), got {max_force}.")
+    num_perturbations = DEFAULT_PERTURBATIONS if num_perturbations is None else num_perturbations
     scored_columns = [p for p in PREDICTORS if p != OBJECT_IDENTITY]
     out = {metric: np.full(len(dataset.rows), np.nan) for metric in (*scored_columns, *DIAGNOSTICS)}
     groups: dict[tuple[str, float, float], list[int]] = {}
