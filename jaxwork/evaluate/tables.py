@@ -1,8 +1,11 @@
-"""The paper's Table I from scored trials: balanced accuracies per group, the failure mix, and ROC curves.
+"""The paper's Table I from scored trials: balanced accuracies and ROC AUCs per group, the failure mix, the
+paired differences against q_r and q_w, and ROC curves.
 
-`table` cross-validates every predictor within each group of trials (cell, object, task, arm, all; and
-leave-one-object-out), `format_table` and `format_failures` print its records as markdown, `plot_roc` draws the
-ROC curves. Host side (numpy, matplotlib).
+`table` cross-validates every predictor within each group of trials of each arm (cell, object, task, the arm
+pooled; and leave-one-object-out), leaving out unsettled trials and marking groups of one outcome undefined;
+`differences` compares every predictor with `REFERENCES` by a paired grasp-level bootstrap (`evaluation` gives
+both from one pass); `format_table`, `format_differences` and `format_failures` print them as markdown,
+`plot_roc` draws the ROC curves. Host side (numpy, matplotlib); no JAX.
 """
 
 from __future__ import annotations
@@ -55,8 +58,9 @@ def _arm_force(rows: list[dict]) -> float | None:
 
 
 def _groups(dataset: Dataset):
-    """Every group of `table`, in its order: per arm, (name, kind, arm, object, task, row indices); and per arm
-    with several objects, the leave-one-object-out split (arm, [(object, row indices)])."""
+    """Every group of `table`, in its order, per arm: ``(arm, name prefix, groups, loo)`` with ``groups`` a list
+    of (name, kind, object, task, row mask) and ``loo`` the arm's (object, row mask) pairs when it has several
+    objects (else empty)."""
     rows = dataset.rows
     of_object = np.array([row["object"] for row in rows])
     of_task = np.array([row["task"] for row in rows])
