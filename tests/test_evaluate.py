@@ -8,11 +8,11 @@ import jax.numpy as jnp
 import jaxlie
 import numpy as np
 import pytest
+from helpers import trial, write_dataset
 
 import jaxwork
 from jaxwork import evaluate
 from jaxwork.errors import JaxworkError
-from jaxwork.stiffness import write_stiffness_json
 
 # ---------------------------------------------------------------------------------------------- statistics
 
@@ -154,7 +154,10 @@ def test_the_failure_mix_counts_each_mode_and_rows_without_a_field_in_none(tmp_p
     assert everything["unsettled"] == 1
     lines = evaluate.format_failures(evaluate.table(dataset, scores)).splitlines()
     assert lines[0] == "| group | trials | successes | dropped | crushed | not recovered | spilled | unsettled |"
-    assert lines[-1] == "| all | 5 | 1 | 2 | 2 | 1 | 1 | 1 |"
+    # The unsettled trial (the one success) is left out of the judged trials, and counted apart.
+    assert lines[-1] == "| all | 4 | 0 | 2 | 2 | 1 | 1 | 1 |"
+    kept = evaluate.format_failures(evaluate.table(dataset, scores, keep_unsettled=True)).splitlines()
+    assert kept[-1] == "| all | 5 | 1 | 2 | 2 | 1 | 1 | 1 |"
 
 
 def test_cross_validated_predictions_are_perfect_on_separable_data():
@@ -224,25 +227,6 @@ def test_roc_auc_is_the_pairwise_win_rate_with_ties_counting_half():
 def grasps(cup_grasps):
     """The suite's 8 antipodal cup grasps (tests/conftest.py): parameters (8, 7) and widths (8,), float64 numpy."""
     return np.asarray(cup_grasps.T_object_gripper.wxyz_xyz, np.float64), np.asarray(cup_grasps.width, np.float64)
-
-
-def write_dataset(folder, cup, rows, objects=(("cup", 0.1, 0.5),), extra_lines=()):
-    """A dataset folder with the cup's mesh and stiffness under each (name, mass, friction) of ``objects``."""
-    (folder / "objects").mkdir(parents=True)
-    cup.mesh.export(folder / "objects" / "cup.obj")
-    write_stiffness_json(cup.stiffness, folder / "objects" / "cup.stiffness.json")
-    for name, mass, friction in objects:
-        spec = {"mesh": "cup.obj", "stiffness": "cup.stiffness.json", "mass": mass,
-                "center_of_mass": cup.center_of_mass.tolist(), "friction": friction}
-        (folder / "objects" / f"{name}.json").write_text(json.dumps(spec))
-    lines = [json.dumps(row) for row in rows] + list(extra_lines)
-    (folder / "trials.jsonl").write_text("\n".join(lines) + "\n")
-    return folder
-
-
-def trial(i, params, width, obj="cup", task="lift", success=True, **extra):
-    return {"id": f"t{i}", "object": obj, "task": task, "T_object_gripper": list(map(float, params)),
-            "width": float(width), "squeeze_force": 40.0, "success": bool(success), **extra}
 
 
 def test_load_dataset_reads_rows_objects_and_skips_errors(tmp_path, cup, grasps):
@@ -341,26 +325,35 @@ def test_table_has_every_group_with_its_counts_and_cross_validates_within_each(t
     assert by["all"]["q_w_ci"] == [1.0, 1.0] and by["all"]["q_f_ci"][0] < by["all"]["q_f"] < by["all"]["q_f_ci"][1]
 
 
-def test_format_table_is_markdown_with_counts_bold_best_and_na(two_objects_two_tasks):
+def test_format_table_is_markdown_with_counts_bold_best_and_undefined(two_objects_two_tasks):
     dataset, scores = two_objects_two_tasks
     records = evaluate.table(dataset, scores)
-    records.append({"group": "single", "trials": 1, "successes": 1, "q_r": float("nan"), "q_f": float("nan"),
-                    "q_w": float("nan")})
+    records.append({"group": "single", "trials": 1, "successes": 1, "q_r": None, "q_f": None, "q_w": None,
+                    "object_identity": None, "undefined": "only successes: balanced accuracy needs both outcomes"})
     lines = evaluate.format_table(records).splitlines()
-    assert lines[0] == "| group | trials | successes | q_r | q_f | q_w |" and len(lines) == 2 + len(records)
-    assert lines[-2].startswith("| loo:all | 40 | 20 | 0.500 (0.50–0.50) |")
-    assert lines[-2].endswith("| **1.000** (1.00–1.00) |")
-    assert lines[-1] == "| single | 1 | 1 | n/a | n/a | n/a |"
+    assert lines[0] == "| group | trials | successes | q_r | q_f | q_w | object_identity |"
+    assert len(lines) == 2 + len(records) + 2  # a blank line and the note on the undefined row
+    assert lines[-4].startswith("| loo:all | 40 | 20 | 0.500 (0.50–0.50) |")
+    assert "| **1.000** (1.00–1.00) |" in lines[-4]
+    assert lines[-3] == "| single | 1 | 1 | — | — | — | — |"
+    assert lines[-1] == "— single: only successes: balanced accuracy needs both outcomes."
+    auc = evaluate.format_table(records[:-1], measure="auc").splitlines()
+    assert auc[0] == lines[0] and auc[-1].startswith("| loo:all | 40 | 20 | 0.500 |") and "(" not in auc[-1]
+    with pytest.raises(JaxworkError, match="measure"):
+        evaluate.format_table(records, measure="f1")
 
 
-def test_a_group_of_one_trial_gets_nan(tmp_path, cup, grasps):
+def test_a_group_of_one_trial_or_one_outcome_is_undefined_and_says_why(tmp_path, cup, grasps):
     params, widths = grasps
     rows = [trial(i, params[i], widths[i], task=t, success=i % 2) for i, t in enumerate(["lift"] * 4 + ["lift-rotate"])]
     dataset = evaluate.load_dataset(write_dataset(tmp_path / "d", cup, rows))
     scores = {m: np.linspace(0, 1, 5) for m in evaluate.METRICS}
     by = {r["group"]: r for r in evaluate.table(dataset, scores)}
-    assert by["cup/lift-rotate"]["trials"] == 1 and np.isnan(by["cup/lift-rotate"]["q_w"])
-    assert by["all"]["trials"] == 5 and np.isfinite(by["all"]["q_w"])
+    one = by["cup/lift-rotate"]  # one trial, a failure: one outcome class
+    assert one["trials"] == 1 and one["undefined"].startswith("only failures")
+    assert all(one[m] is None and one[f"{m}_ci"] is None and one[f"{m}_auc"] is None
+               for m in (*evaluate.METRICS, "object_identity"))
+    assert by["all"]["trials"] == 5 and by["all"]["undefined"] is None and 0 <= by["all"]["q_w"] <= 1
 
 
 def test_plot_roc_draws_a_panel_per_task_with_the_auc_and_writes_a_png(tmp_path, two_objects_two_tasks):
@@ -388,13 +381,14 @@ def test_plot_roc_draws_a_panel_per_task_with_the_auc_and_writes_a_png(tmp_path,
 
 @pytest.fixture(scope="module")
 def scored(tmp_path_factory, cup, grasps):
-    """16 lifting trials on two objects (the cup at two masses and frictions), interleaved, plus an error row,
-    scored with 2 perturbations (one task, one compiled program: this is the slow part)."""
+    """16 lifting trials on two objects (the cup at two masses and frictions), interleaved, two of them unsettled,
+    plus an error row, scored with 2 perturbations (one task, one compiled program: this is the slow part)."""
     params, widths = grasps
     rows = []
     for i in range(16):
         obj = ("cup", "heavy_cup")[i % 2]
-        rows.append(trial(i, params[i // 2], widths[i // 2], obj=obj, success=(i // 3) % 2 == 0))
+        rows.append(trial(i, params[i // 2], widths[i // 2], obj=obj, success=(i // 3) % 2 == 0,
+                          **({"settled": False} if i in (5, 10) else {})))
     error = json.dumps({"id": "crashed", "object": "cup", "task": "lift", "error": "MuJoCo: simulation unstable"})
     folder = write_dataset(tmp_path_factory.mktemp("e2e") / "d", cup, rows,
                            objects=(("cup", 0.1, 0.5), ("heavy_cup", 0.4, 0.3)), extra_lines=[error])
@@ -404,8 +398,8 @@ def scored(tmp_path_factory, cup, grasps):
 
 def test_score_dataset_scatters_each_object_groups_scores_back_to_its_rows(scored):
     dataset, scores = scored
-    # The rows carry no ``intact`` flag, so the oracle's ceiling is absent.
-    assert set(scores) == {*evaluate.PREDICTORS, "expected_work", "contact_stiffness"} - {"intact"}
+    # The rows carry no ``intact`` flag, so the oracle's ceiling is absent; object_identity is no stored score.
+    assert set(scores) == {*evaluate.PREDICTORS, "expected_work", "contact_stiffness"} - {"intact", "object_identity"}
     assert all(v.shape == (16,) for v in scores.values())
     for k, (name, friction) in enumerate((("cup", 0.5), ("heavy_cup", 0.3))):
         rows = dataset.rows[k::2]
@@ -431,6 +425,11 @@ def test_score_dataset_scatters_each_object_groups_scores_back_to_its_rows(score
                                  gripper=gripper, progress=False,
                                  quality=jaxwork.QualitySpec(forces="applied", normalization="squeeze"))
         np.testing.assert_allclose(scores["q_w_squeeze"][k::2], np.asarray(squeezed.q_w), atol=1e-6)
+        # −δ: the squeeze fraction of the applied forces at the unperturbed pose alone.
+        nominal = jaxwork.score(dataset.objects[name], g, "lift", friction=friction, num_perturbations=0, seed=0,
+                                gripper=gripper, progress=False, quality=jaxwork.QualitySpec(forces="applied"))
+        np.testing.assert_allclose(scores["neg_squeeze"][k::2], -np.asarray(nominal.squeeze)[:, 0, 0], rtol=1e-5)
+        assert np.all(scores["neg_squeeze"] < 0)
         harmonic = 2 / np.sum(1 / np.asarray(direct.contact_stiffness, np.float64), axis=1)
         np.testing.assert_allclose(scores["stiffness"][k::2], harmonic, rtol=1e-6)
     # The heavier, more slippery object needs more force: never a higher q_f.
@@ -442,13 +441,60 @@ def test_evaluate_command_prints_the_table_and_json_last_and_writes_the_roc(scor
     roc = tmp_path / "roc.png"
     code = evaluate.main([str(dataset.path), "--json", "--perturbations", "2", "--no-progress", "--roc", str(roc)])
     out = capsys.readouterr().out
-    assert code == 0 and "| all | 16 |" in out
+    assert code == 0 and "| all | 14 |" in out
     result = json.loads(out.strip().splitlines()[-1])
-    assert result["skipped"] == 1 and result["dataset"] == str(dataset.path)
-    expected = evaluate.table(dataset, scores)
-    assert result["table"] == expected and result["all"] == next(r for r in expected if r["group"] == "all")
-    assert result["all"]["trials"] == 16 and result["all"]["successes"] == int(dataset.labels().sum())
+    assert result["skipped"] == 1 and result["dataset"] == str(dataset.path) and result["unsettled"] == 2
+    records, differences = evaluate.evaluation(dataset, scores)
+    (arm,) = result["arms"]
+    assert arm["arm"] == "40 N" and arm["squeeze_force"] == 40.0 and result["floor_arm"] is None  # no 20 N arm
+    assert arm["pooled"] == next(r for r in records if r["group"] == "all")
+    assert [r["group"] for r in arm["cells"]] == ["cup/lift", "heavy_cup/lift"]
+    assert [r["group"] for r in arm["loo"]] == ["loo:cup", "loo:heavy_cup"] and arm["loo_all"]["group"] == "loo:all"
+    assert arm["differences"] == differences and {d["group"] for d in differences} == {"all", "loo:all"}
+    settled = dataset.settled()
+    assert arm["pooled"]["trials"] == 14 == settled.sum() and arm["pooled"]["unsettled"] == 2
+    assert arm["pooled"]["successes"] == int(dataset.labels()[settled].sum()) and "2 unsettled (left out" in out
+    assert result["scores"]["version"] == jaxwork.__version__
+    assert result["scores"]["settings"] == {"perturbations": 2, "seed": 0, "max_force": None}
     assert roc.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+_NO_JAX = """import json, sys
+class NoJax:  # jax unimportable: any import of it fails
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("jax", "jaxlib", "jaxlie"):
+            raise ImportError(f"{name} is blocked")
+sys.meta_path.insert(0, NoJax())
+from jaxwork.evaluate import main
+code = main([sys.argv[1], "--from-scores", "--json"])
+print(json.dumps(sorted(m for m in sys.modules if m.split(".")[0] in ("jax", "jaxlib", "jaxlie"))))
+sys.exit(code)
+"""
+
+
+def test_stored_scores_recompute_every_table_without_jax(scored, capsys):
+    """``--write-scores`` stores each trial's scores beside the trials; ``--from-scores``, in a process where JAX
+    cannot be imported, prints the same JSON as the run that scored."""
+    dataset, scores = scored
+    assert evaluate.main([str(dataset.path), "--write-scores", "--json", "--perturbations", "2",
+                          "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert f"wrote {dataset.path / evaluate.SCORES_FILE}" in out
+    direct = json.loads(out.strip().splitlines()[-1])
+    stored, meta = evaluate.read_scores(evaluate.load_dataset(dataset.path, objects=False))
+    assert stored.keys() == scores.keys() and all(np.array_equal(stored[k], scores[k]) for k in scores)
+    assert meta["settings"] == direct["scores"]["settings"] == {"perturbations": 2, "seed": 0, "max_force": None}
+    result = subprocess.run([sys.executable, "-c", _NO_JAX, str(dataset.path)], capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 0, result.stderr
+    *lines, recomputed, imported = result.stdout.strip().splitlines()
+    assert json.loads(imported) == [] and json.loads(recomputed) == direct
+    # In process too, and the scoring options are refused: the stored scores say how they were made.
+    assert evaluate.main([str(dataset.path), "--from-scores", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == direct
+    assert evaluate.main([str(dataset.path), "--from-scores", "--perturbations", "3"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--from-scores reads the stored scores" in err[0]
 
 
 def test_evaluate_command_missing_dataset_is_one_sentence_and_exit_2_in_process(tmp_path, capsys):
