@@ -9,7 +9,7 @@ import pytest
 from helpers import assert_one_sentence
 
 from jaxwork.errors import JaxworkError
-from jaxwork.metrics import Normalization, QualitySpec, grasp_qualities, squeeze_fraction, work
+from jaxwork.metrics import QUALITY_VARIANTS, Normalization, QualitySpec, grasp_qualities, squeeze_fraction, work
 from jaxwork.tasks import GRAVITY, Task
 
 
@@ -118,6 +118,22 @@ def test_squeeze_normalised_qualities_by_hand():
     assert float(q.q_r) == 0.5
     with pytest.raises(JaxworkError, match="squeeze scale"):
         QualitySpec(normalization="squeeze", squeeze_scale=0.0)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float32, jnp.float64])
+def test_squeeze_ratio_by_hand_with_finite_gradients(dtype):
+    norm = Normalization(10.0, 2.0, 0.1, 1e-4)
+    spec = QUALITY_VARIANTS["q_w_squeeze_ratio"]
+    resisted = jnp.array([[True], [True], [False]])
+
+    def q_w(squeeze):
+        return grasp_qualities(jnp.ones((3, 1)), jnp.ones((3, 1)), resisted, norm, squeeze, spec).q_w
+
+    squeeze = jnp.array([[0.9], [0.0], [0.3]], dtype)
+    assert float(jax.jit(q_w)(squeeze)) == pytest.approx((1 / (1 + 9) + 1) / 3, rel=1e-6)  # δ = 0.9 keeps 0.1
+    grad = jax.grad(q_w)(squeeze)
+    assert grad.dtype == dtype and bool(jnp.all(jnp.isfinite(grad)))
+    assert float(grad[1, 0]) == pytest.approx(-1 / (3 * 0.1), rel=1e-5)  # d/dδ of 1/(1+δ/δ0) at 0 is −1/δ0
 
 
 def test_quality_spec_names_and_bad_choices():
