@@ -425,6 +425,10 @@ def test_score_dataset_scatters_each_object_groups_scores_back_to_its_rows(score
                                  gripper=gripper, progress=False,
                                  quality=jaxwork.QualitySpec(forces="applied", normalization="squeeze"))
         np.testing.assert_allclose(scores["q_w_squeeze"][k::2], np.asarray(squeezed.q_w), atol=1e-6)
+        ratio = jaxwork.score(dataset.objects[name], g, "lift", friction=friction, num_perturbations=2, seed=0,
+                              gripper=gripper, progress=False,
+                              quality=jaxwork.QualitySpec(forces="applied", normalization="squeeze_ratio"))
+        np.testing.assert_allclose(scores["q_w_squeeze_ratio"][k::2], np.asarray(ratio.q_w), atol=1e-6)
         # −δ: the squeeze fraction of the applied forces at the unperturbed pose alone.
         nominal = jaxwork.score(dataset.objects[name], g, "lift", friction=friction, num_perturbations=0, seed=0,
                                 gripper=gripper, progress=False, quality=jaxwork.QualitySpec(forces="applied"))

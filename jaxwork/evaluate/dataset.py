@@ -41,10 +41,11 @@ grasp, task and arm, with the release (``recovered``) and the spill proxy (``spi
 METRICS = ("q_r", "q_f", "q_w")
 """The paper's quality metrics, in its column order."""
 
-VARIANTS = ("q_w_applied", "q_w_squeeze", "applied_work")
+VARIANTS = ("q_w_applied", "q_w_squeeze", "q_w_squeeze_ratio", "applied_work")
 """Predictors beside the paper's: ``q_w_applied``, q_w over the applied-force work ``W_a``
 (``QualitySpec(forces="applied")``, `metrics.applied_forces`); ``q_w_squeeze``, q_w over ``W_a`` with the
 squeeze normalisation (``normalization="squeeze"``: ``mean_k r_k exp(−δ_k / δ_0)``, `metrics`);
+``q_w_squeeze_ratio``, the same with ``mean_k r_k / (1 + δ_k / δ_0)`` (``normalization="squeeze_ratio"``);
 ``applied_work``, ``1 / E[W_a]`` (1/J) over the resisted perturbations alone (less work predicts success)."""
 
 BASELINES = ("stiffness", "neg_squeeze", "object_identity", "intact")
@@ -313,6 +314,8 @@ def score_dataset(dataset: Dataset, *, num_perturbations: int | None = None, see
             out["q_w_applied"][rows] = np.asarray(applied[task].q_w, np.float64)[at]
             squeezed = applied[task].with_quality(QUALITY_VARIANTS["q_w_squeeze"])
             out["q_w_squeeze"][rows] = np.asarray(squeezed.q_w, np.float64)[at]
+            ratio = applied[task].with_quality(QUALITY_VARIANTS["q_w_squeeze_ratio"])
+            out["q_w_squeeze_ratio"][rows] = np.asarray(ratio.q_w, np.float64)[at]
             out["applied_work"][rows] = 1.0 / np.asarray(applied[task].expected_work, np.float64)[at]
             squeeze = np.asarray(nominal[task].squeeze, np.float64)  # (n, 1, T): the unperturbed pose alone
             out["neg_squeeze"][rows] = -squeeze.max(axis=(1, 2))[at]

@@ -342,8 +342,8 @@ def plot_roc(dataset: Dataset, scores: dict, path=None, *, dpi: int = 120) -> ma
 
     fig = new_figure(figsize=(4.0 * len(panels), 4.0), dpi=dpi)
     colors = {"q_r": "tab:gray", "q_f": "tab:blue", "q_w": "tab:red", "q_w_applied": "tab:orange",
-              "q_w_squeeze": "tab:brown", "applied_work": "tab:green", "stiffness": "tab:purple",
-              "neg_squeeze": "tab:olive"}
+              "q_w_squeeze": "tab:brown", "q_w_squeeze_ratio": "tab:pink", "applied_work": "tab:green",
+              "stiffness": "tab:purple", "neg_squeeze": "tab:olive"}
     for k, (name, mask) in enumerate(panels):
         ax = fig.add_subplot(1, len(panels), k + 1)
         ax.set_label(f"roc:{name}")
