@@ -229,6 +229,15 @@ def _check_grasps(mesh, gripper, poses, widths, checks, cascade):
     return GraspCheck(pads_outside=pads_outside, both_touch=both_touch, approach_free=approach_free)
 
 
+def palm_outside(mesh: trimesh.Trimesh, gripper: ParallelJawGripper, poses: np.ndarray, widths: np.ndarray,
+                 finger_length: float) -> np.ndarray:
+    """Per grasp ``(N,)``: both fingers' bases, ``finger_length`` behind the pads' trailing edges along ``−z``,
+    lie outside the convex hull of ``mesh``, so a finger may reach into a container but the hand does not."""
+    centres, _, _, z = _jaw_frames(np.asarray(poses, np.float64), np.asarray(widths, np.float64))
+    bases = centres - (0.5 * gripper.pad_height + finger_length) * z[:, None]
+    return ~mesh.convex_hull.contains(bases.reshape(-1, 3)).reshape(-1, 2).any(axis=1)
+
+
 def sample_antipodal_grasps(mesh: trimesh.Trimesh, num: int, gripper: ParallelJawGripper | None = None,
                             friction: float = DEFAULT_FRICTION, seed: int = 0, max_attempts_factor: int = 20,
                             clearance: float = 0.005, checks: CollisionChecks | None = DEFAULT_CHECKS,
@@ -250,7 +259,9 @@ def sample_antipodal_grasps(mesh: trimesh.Trimesh, num: int, gripper: ParallelJa
       a cup, and thin-wall pinches the other jaw cannot reach). With ``pinches`` the ray starts only where
       the jaw's pad does, ``clearance`` away, so a jaw may close from inside a container: a pinch of a thin
       wall with one finger in the cavity (a rim grasp, as ACRONYM's and a person's), which the collision
-      checks then keep only where the fingers can come in (from above the rim, for an open cup).
+      checks then keep only where the fingers can come in (from above the rim, for an open cup) and where
+      both fingers' bases (``finger_length`` behind the pads' trailing edges) lie outside the object's convex
+      hull: the fingers reach in, the hand stays out (`palm_outside`).
 
     The pose of a candidate is that of `Grasp.from_contacts(p1, p2, angle, clearance)` (jaw 0 on ``p1``).
     With ``checks`` (default `DEFAULT_CHECKS`; None skips them), the whole pads must also start outside the
@@ -316,6 +327,8 @@ def sample_antipodal_grasps(mesh: trimesh.Trimesh, num: int, gripper: ParallelJa
                 tried = (drawn_angles[r[todo]] + 2 * np.pi * k / approach_tries) % (2 * np.pi)
                 poses, widths = poses_from_contacts(p1[r[todo]], q[todo], tried, clearance)
                 ok = _check_grasps(mesh, gripper, poses, widths, checks, cascade=True).passed
+                if pinches:
+                    ok &= palm_outside(mesh, gripper, poses, widths, checks.resolved(gripper).finger_length)
                 passed[todo[ok]] = True
                 angles[todo[ok]] = tried[ok]
                 done[r[todo[ok]]] = True

@@ -205,8 +205,11 @@ def test_pinches_put_one_finger_inside_an_open_cup():
         over_rim = GRIPPER.max_opening * np.abs(poses[:, 2, 0])
         deep[pinches] = inside & (depth > over_rim + 1e-3)
         if pinches:
-            poses, widths = poses[deep[pinches]], widths[deep[pinches]]
+            poses, widths, depth = poses[deep[pinches]], widths[deep[pinches]], depth[deep[pinches]]
     assert not deep[False].any() and deep[True].sum() >= 5
+    # The hand stays out: no pad lies deeper below the rim than the finger behind it is long.
+    finger = DEFAULT_CHECKS.resolved(GRIPPER).finger_length
+    assert np.all(depth * 1.0 <= 0.5 * GRIPPER.pad_height + finger + 1e-3)
     assert check_grasps(mesh, GRIPPER, poses, widths).passed.all()
     assert np.all(poses[:, :3, 2] @ np.array([0.0, 0.0, -1.0]) > 0.5)  # the fingers come in from above the rim
     # Both pads close onto the wall (the inner one onto its inner side), in the JAX patches as in Embree's.

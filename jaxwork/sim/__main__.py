@@ -73,6 +73,8 @@ def _parser() -> argparse.ArgumentParser:
                              "dataset, jaxwork.evaluate.ORACLE_DATASET)")
     parser.add_argument("--steps", type=int, default=30, help="refine-check: refinement steps (default 30)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--pinches", action="store_true",
+                        help="plan/all/build: grasps may pinch a wall with one finger inside an open container")
     parser.add_argument("--processes", type=int, default=None, help="worker processes (default: one per core)")
     parser.add_argument("--limit", type=int, default=None, help="run at most this many trials now")
     parser.add_argument("--no-progress", action="store_true")
@@ -115,7 +117,7 @@ def main(argv=None) -> int:
             n = runner.plan_trials(args.folder, list(shells), grasps_per_object=args.grasps or 15, tasks=tasks,
                                    squeeze_force=args.force, repeats=repeats, translation_std=t_std,
                                    rotation_std=r_std, seed=args.seed, arms=arms, append=True,
-                                   redraw_overlaps=True)
+                                   redraw_overlaps=True, pinches=args.pinches)
             print(f"planned {n} trials in {args.folder}/plan.jsonl")
             n = runner.run_trials(args.folder, processes=args.processes, limit=args.limit,
                                   progress=not args.no_progress)
@@ -151,7 +153,7 @@ def main(argv=None) -> int:
             n = runner.plan_trials(args.folder, names, grasps_per_object=args.grasps or 40,
                                    squeeze_force=args.force, repeats=args.trial_repeats, translation_std=t_std,
                                    rotation_std=r_std, seed=args.seed, tasks=tasks,
-                                   arms=tuple(_names(args.arms or "floor")))
+                                   arms=tuple(_names(args.arms or "floor")), pinches=args.pinches)
             print(f"planned {n} trials in {args.folder}/plan.jsonl")
         if args.command in ("run", "all"):
             n = runner.run_trials(args.folder, processes=args.processes, limit=args.limit,

@@ -237,14 +237,17 @@ def draw_execution(noise, grasps, stds: tuple[float, float], scene):
         redraws += 1
 
 
-def plan_grasps(shell, count: int, seed: int, gripper=None) -> list[tuple[np.ndarray, float, str]]:
+def plan_grasps(shell, count: int, seed: int, gripper=None, pinches: bool = False
+                ) -> list[tuple[np.ndarray, float, str]]:
     """``count`` antipodal grasps ``(T, width, region)`` on ``shell``: sampled area-uniformly (8× as many), kept
-    where both pads clear the table, taken from the shell's regions in turn (`select_by_region`)."""
+    where both pads clear the table, taken from the shell's regions in turn (`select_by_region`). ``pinches``:
+    thin-wall pinches with one finger inside an open container may be among them (`sample_antipodal_grasps`)."""
     from ..gripper import ParallelJawGripper
     from ..sampling import sample_antipodal_grasps
 
     gripper = gripper or ParallelJawGripper()
-    poses, widths, _ = sample_antipodal_grasps(shell.mesh(), 8 * count, gripper, shell.friction, seed)
+    poses, widths, _ = sample_antipodal_grasps(shell.mesh(), 8 * count, gripper, shell.friction, seed,
+                                               pinches=pinches)
     clear = [(T, float(width)) for T, width in zip(poses, widths, strict=True) if pads_clear_table(T, width, gripper)]
     chosen = select_by_region(clear, shell.regions(), count)
     if len(chosen) < count:
@@ -255,7 +258,7 @@ def plan_grasps(shell, count: int, seed: int, gripper=None) -> list[tuple[np.nda
 def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=TASK_NAMES,
                 squeeze_force: float = 20.0, repeats: int = 2, translation_std: float | None = None,
                 rotation_std: float | None = None, seed: int = 0, arms=("floor",), append: bool = False,
-                redraw_overlaps: bool = False) -> int:
+                redraw_overlaps: bool = False, pinches: bool = False) -> int:
     """Sample antipodal grasps over each object (area-uniform, so they cover it; good and bad alike), keep
     those whose pads clear the table, take them from the shell's regions in turn (`select_by_region`: rim, middle
     and bottom of a cup; cap, neck, shoulder, body and base of a bottle), and write ``repeats`` trials per grasp,
@@ -272,6 +275,8 @@ def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=TASK_NAMES,
     With ``redraw_overlaps`` an execution error whose pads start inside the wall (`starts_inside_wall`) is
     drawn again, up to `MAX_REDRAWS` times (a robot's pad cannot start in the wall; the stored dataset was planned
     without it, and 51 of its 270 trials started so); the row's ``redraws`` says how often.
+
+    With ``pinches`` the grasps may pinch a wall with one finger inside an open container (`plan_grasps`).
 
     With ``append`` an existing plan keeps the trials of other objects (`python -m jaxwork.sim build` adds
     objects to a dataset); planning is deterministic in ``seed``, so replanned trials keep their ids and a
@@ -294,7 +299,7 @@ def plan_trials(folder, names, *, grasps_per_object: int = 40, tasks=TASK_NAMES,
     rows = []
     for name in names:
         shell = load_shell(folder, name)
-        chosen = plan_grasps(shell, grasps_per_object, seed)
+        chosen = plan_grasps(shell, grasps_per_object, seed, pinches=pinches)
         forces = {("floor", task): np.full(len(chosen), squeeze_force) for task in tasks}
         if "planned" in arms:
             obj = load_object_model(folder, name)
