@@ -9,7 +9,6 @@ the stored dataset's ``trials.jsonl`` and their ``objects/`` files copied beside
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
