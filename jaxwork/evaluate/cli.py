@@ -35,6 +35,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--perturbations", type=non_negative_int, default=20, help="pose perturbations K (20)")
     parser.add_argument("--max-force", type=float, default=None,
                         help="the scoring gripper's force limit per jaw (N); default each trial's squeeze force")
+    parser.add_argument("--settled-only", action="store_true",
+                        help="leave out the trials whose squeeze did not settle (rows with settled: false)")
     parser.add_argument("--roc", help="write the ROC curves to this .png")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     return parser
@@ -56,9 +58,11 @@ def main(argv=None) -> int:
             output_path(args.roc, (".png",), "ROC figure")
         start = time.perf_counter()
         dataset = load_dataset(args.dataset)
+        if args.settled_only:
+            dataset = dataset.only_settled()
         labels = dataset.labels()
         print(f"{dataset.path}: {len(dataset)} trials ({int(labels.sum())} successes) on "
-              f"{len(dataset.objects)} objects, {dataset.skipped} skipped for simulation errors; "
+              f"{len(dataset.objects)} objects, {dataset.skipped} skipped for simulation errors{' or unsettled squeezes' if args.settled_only else ''}; "
               f"{args.perturbations} perturbations, {args.folds}-fold cross-validated thresholds")
         scores = score_dataset(dataset, num_perturbations=args.perturbations, seed=args.seed,
                                max_force=args.max_force, progress=not args.no_progress)

@@ -87,6 +87,18 @@ class Dataset:
         """``success`` of every row, ``(n,)`` bool."""
         return np.array([bool(row["success"]) for row in self.rows], dtype=bool)
 
+    def settled(self) -> np.ndarray:
+        """Whether each row's squeeze settled before the lift ``(n,)`` bool: true unless the row says
+        ``"settled": false`` (older rows without the field count as settled). A trial whose squeeze did not settle
+        has no outcome (`jaxwork.sim.trials` does not lift it), so accuracy leaves it out: `only_settled`."""
+        return np.array([row.get("settled") is not False for row in self.rows], dtype=bool)
+
+    def only_settled(self) -> Dataset:
+        """This dataset without the rows whose squeeze did not settle (`settled`), counted in ``skipped``."""
+        keep = self.settled()
+        return dataclasses.replace(self, rows=[row for row, k in zip(self.rows, keep, strict=True) if k],
+                                   skipped=self.skipped + int((~keep).sum()))
+
     def planned_grasps(self) -> np.ndarray:
         """The planned grasp of every row as an integer code ``(n,)``: rows of one object with the same planned
         pose and opening (the repeated executions of one grasp, whatever the task) share it."""

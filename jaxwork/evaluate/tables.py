@@ -89,7 +89,8 @@ def table(dataset: Dataset, scores: dict, *, folds: int = 5, seed: int = 0) -> l
         record = {"group": group, "kind": kind, "object": name, "task": task, "arm": arm, "trials": int(len(index)),
                   "successes": int(labels[index].sum())}
         for mode, (field, value) in FAILURES.items():
-            record[mode] = sum(1 for i in index if field in dataset.rows[i] and bool(dataset.rows[i][field]) == value)
+            record[mode] = sum(1 for i in index if dataset.rows[i].get(field) is not None  # None: not measured
+                               and bool(dataset.rows[i][field]) == value)
         record["unsettled"] = sum(1 for i in index if dataset.rows[i].get("settled") is False)
         for metric in checked:
             predicted = predict(metric)

@@ -31,7 +31,15 @@ from .scene import TABLE_CLEARANCE, Scene
 from .shell import CupShell
 
 CONTACT_FORCE = 0.1  # N per pad: first contact
-SETTLE_TOLERANCE = 1e-5  # m of opening change per 20 ms: settled
+SETTLE_TOLERANCE = 1e-5  # m of opening change per `SETTLE_WINDOW` (0.5 mm/s): settled
+SETTLE_WINDOW = 0.02  # s
+SETTLE_FORCE = 0.95  # the pads' mean normal force must reach this fraction of the commanded force to be settled
+SQUEEZE_TIME = 3.0
+"""The longest a squeeze may take to settle (s), for trials and acquisition alike. Measured (issue 38,
+`scripts/settle_check.py`): the jaws close at about 0.1 m/s each, so a crush through 60 mm of opening takes 0.5 s
+before the force is even reached, and a soft wall's creep (MuJoCo's regularised friction lets the pads' grip on
+the wall slip by a few tenths of a mm/s) falls under `SETTLE_TOLERANCE` only after a second or more; the old
+0.5 s left 742 of 1,020 stored squeezes unsettled."""
 
 MAX_INCIDENCE = math.radians(30)
 """The steepest wall (its angle from the vertical, so the contact normal's from the closing axis) a pad may first
@@ -85,6 +93,7 @@ class Measurement:
     stiffness: float
     penetration: float  # deepest pad-wall overlap at the end (m)
     settled: bool
+    settle_time: float = math.nan  # s the squeeze took (to settle, or until it gave up)
 
 
 def side_grasp_pose(height: float, angle: float) -> np.ndarray:
@@ -100,28 +109,39 @@ def side_grasp_pose(height: float, angle: float) -> np.ndarray:
     return T
 
 
-def squeeze(scene: Scene, force: float, *, closing_speed: float = 0.05, max_time: float = 0.8,
-            chunk: float = 0.002) -> tuple[float, float, bool]:
+def squeeze(scene: Scene, force: float, *, closing_speed: float = 0.05, max_time: float = SQUEEZE_TIME,
+            chunk: float = 0.002, times: list | None = None) -> tuple[float, float, bool]:
     """Close the jaws with ``force`` per pad; return ``(L_s, L_e, settled)``: the opening at first contact
-    (both pads above `CONTACT_FORCE`), at the end, and whether the opening settled before ``max_time``.
+    (both pads above `CONTACT_FORCE`), at the end, and whether the squeeze settled before ``max_time``: the pads'
+    mean normal force above `SETTLE_FORCE` of ``force`` and the opening still (it moved less than
+    `SETTLE_TOLERANCE` over the last `SETTLE_WINDOW`). ``times``, a list, gets the time the squeeze took (s).
+
+    The mean, not each pad's force: the two jaws are coupled (the 2F-85's linkage), so a cup standing off the
+    hand's centre is held by the table's friction against the difference of the pads' forces (up to 10 % of the
+    force on the stored data's light cups), and the lesser pad alone may never reach 95 %.
 
     ``L_s`` is NaN when the pads never both touched the wall.
     """
     scene.set_grip(force, closing_speed)
     L_s, history, start = math.nan, [], scene.data.time
+    window = int(round(SETTLE_WINDOW / chunk))
+    settled = False
     while scene.data.time - start < max_time:
         scene.step(chunk)
         forces = scene.pad_forces()  # a Python loop over the contacts: once per chunk
         if math.isnan(L_s) and np.all(forces > CONTACT_FORCE):
             L_s = scene.opening()
         history.append(scene.opening())
-        window = int(0.02 / chunk)
-        if (not math.isnan(L_s) and len(history) > window and forces.min() > 0.95 * force
+        if (not math.isnan(L_s) and len(history) > window and forces.min() > CONTACT_FORCE
+                and forces.mean() > SETTLE_FORCE * force
                 and abs(history[-1] - history[-1 - window]) < SETTLE_TOLERANCE):
-            return L_s, history[-1], True
+            settled = True
+            break
         if scene.opening() < 1e-3:  # closed on nothing
             break
-    return L_s, scene.opening(), False
+    if times is not None:
+        times.append(float(scene.data.time - start))
+    return L_s, scene.opening(), settled
 
 
 def measure(scene: Scene, height: float, angle: float, force: float = 20.0, clearance: float = CLEARANCE,
@@ -130,9 +150,10 @@ def measure(scene: Scene, height: float, angle: float, force: float = 20.0, clea
     the wall at ``height``; `plan_probes` gives the widest wall under the pads)."""
     width = 2 * float(scene.shell.outer_radius(height)) + 2 * clearance if opening is None else opening
     scene.reset(side_grasp_pose(height, angle), min(width, scene.gripper.max_opening))
-    L_s, L_e, settled = squeeze(scene, force, **squeeze_options)
+    times: list = []
+    L_s, L_e, settled = squeeze(scene, force, times=times, **squeeze_options)
     s = float(stiffness_from_measurement(force, L_s, L_e)) if L_s > L_e else math.nan
-    return Measurement(height, angle, force, L_s, L_e, s, scene.penetration(), settled)
+    return Measurement(height, angle, force, L_s, L_e, s, scene.penetration(), settled, times[0])
 
 
 def _side(shell, height: float, angle: float, pad: float):
@@ -271,9 +292,11 @@ def acquire_stiffness(shell: CupShell, *, heights=None, angles=None, points=None
             dz, da = rng.uniform(-5e-4, 5e-4), rng.uniform(-1, 1) * math.pi / 180
             m = measure(scene, probe.height + dz, probe.angle + da, force, opening=probe.opening)
             measurements.append(m)
-            runs.append(m.stiffness)
+            runs.append(m.stiffness if m.settled else math.nan)  # an unsettled closing measures no stiffness
         if np.all(np.isnan(runs)):
-            probes[i] = dataclasses.replace(probe, status="skipped", reason="no contact in the simulation", points=())
+            touched = any(not math.isnan(m.L_s) for m in measurements[-repeats:])
+            reason = "no closing settled" if touched else "no contact in the simulation"
+            probes[i] = dataclasses.replace(probe, status="skipped", reason=reason, points=())
             continue
         for point in probe.points:
             locations.append(point)

@@ -89,6 +89,23 @@ def release(scene: Scene, duration: float = RELEASE_TIME) -> float:
         scene.model.opt.gravity[:] = gravity
 
 
+def _unsettled(scene, L_s, L_e, settle_time, volume_loss, strain, start_overlap, started, warnings_before) -> dict:
+    """The row of a trial whose squeeze did not settle within `acquisition.SQUEEZE_TIME`: no lift, no outcome
+    (``held``, ``recovered``, ``spilled`` None; ``success`` false only because a row needs a boolean:
+    `jaxwork.evaluate.Dataset.settled` leaves it out)."""
+    max_loss = float(max(volume_loss))
+    return {
+        "success": False, "held": None, "intact": bool(max_loss <= MAX_VOLUME_LOSS), "recovered": None,
+        "spilled": None, "peak_strain": float(max(strain)), "residual": None, "contact": not math.isnan(L_s),
+        "L_s": None if math.isnan(L_s) else float(L_s), "L_e": float(L_e),
+        "squeeze": None if math.isnan(L_s) else float(L_s - L_e), "settled": False, "settle_time": settle_time,
+        "slip": None, "turn": None, "lifted": None, "max_volume_loss": max_loss,
+        "penetration": float(scene.penetration()), "start_overlap": bool(start_overlap),
+        "healthy": bool(scene.healthy()), "sim_time": float(scene.data.time), "wall_s": time.perf_counter() - started,
+        "solver_warnings": len(scene_module.WARNINGS) - warnings_before,
+    }
+
+
 def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: str = "lift", *,
               squeeze_force: float = 20.0, lift_time: float = 0.3, rotate_time: float = 0.4,
               hold_time: float = 0.1, chunk: float = 0.001) -> dict:
@@ -114,8 +131,11 @@ def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: st
         volume_loss.append(1.0 - scene.enclosed_volume() / scene.rest_volume)
         strain.append(scene.wall_strain())
 
-    L_s, L_e, settled = squeeze(scene, squeeze_force, max_time=0.5)
+    times: list = []
+    L_s, L_e, settled = squeeze(scene, squeeze_force, times=times)
     track()
+    if not settled:  # the lift starts only from a settled squeeze: no label, `evaluate` leaves the trial out
+        return _unsettled(scene, L_s, L_e, times[0], volume_loss, strain, start_overlap, started, warnings_before)
     contact = not math.isnan(L_s)
     penetration = scene.penetration()
     reference = _relative(scene)
@@ -170,6 +190,7 @@ def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: st
         "residual": None if math.isnan(residual) else residual, "contact": contact,
         "L_s": None if math.isnan(L_s) else float(L_s), "L_e": float(L_e),
         "squeeze": None if math.isnan(L_s) else float(L_s - L_e), "settled": bool(settled),
+        "settle_time": times[0],
         "slip": slip, "turn": turn, "lifted": lifted, "max_volume_loss": max_loss,
         "penetration": float(penetration), "start_overlap": bool(start_overlap), "healthy": bool(healthy),
         "sim_time": float(scene.data.time), "wall_s": time.perf_counter() - started,
