@@ -37,11 +37,12 @@ class CupShell:
         fill: mass resting on the bottom (kg; default 0): a load on the bottom disc, added evenly to the
             vertices of the bottom and the wall's foot (`bottom_indices`), not to the wall: the paper's fillings
             weighed 0.2–0.5 kg and sat in the bottom.
-        fill_level: the content's volume as a fraction of the cup's (default 0.9): a squeeze that takes more than
-            ``1 - fill_level`` of the volume pushes content over the rim (`jaxwork.sim.trials`' spill proxy).
-        yield_strain: the wall's strain at yield (default 0.04, PET's 3-4 %): a trial whose peak wall strain
-            exceeds it leaves a dent that does not recover (the simulated wall is elastic and always springs
-            back, so the permanent dent is a material proxy).
+        fill_level: the content's volume as a fraction of the cup's (default 0.9; a spec drawn by `draw_spec`
+            draws it in `FAMILIES`' range): a squeeze that takes more than ``1 - fill_level`` of the volume pushes
+            content over the rim (`jaxwork.sim.trials`' ``spilled``).
+        yield_strain: the wall's strain at yield (default 0.04, PET's 3-4 %), kept for the record: until issue 38 a
+            trial whose peak wall strain exceeded it did not count as ``recovered``; that peak strain depends on the
+            mesh, so the label no longer uses it.
         sections, rings: mesh resolution around and along the wall (the bottom disc adds one ring); on a
             coarser 16 x 8 wall a slipping cup dents around a pad and catches on its edge.
     """
@@ -165,7 +166,11 @@ OBJECT_KINDS = ("cup", "bottle", "mesh")
 """Kinds `parse_object_spec` builds: `CupShell`, `surface.BottleShell` (sealed) and `surface.MeshShell` (a file)."""
 
 
-_MATERIAL_RANGES = {"wall": (0.0003, 0.001), "young": (1.5e9, 4e9), "mass": (0.03, 0.2), "fill": (0.0, 0.4)}
+_MATERIAL_RANGES = {"wall": (0.0003, 0.001), "young": (1.5e9, 4e9), "mass": (0.03, 0.2), "fill": (0.0, 0.4),
+                    "fill_level": (0.85, 0.98)}
+# fill_level: a drink filled to between a few mm and about 1.5 cm below the rim of a 10 cm cup; the trials' spill
+# (volume loss above the headroom 1 - fill_level, `trials`) then comes at 2-15 % loss, mostly before the 10 %
+# `trials.MAX_VOLUME_LOSS` crush, so it tells another story than `intact` (issue 38).
 
 FAMILIES = {
     "cup": {"radius_base": (0.022, 0.035), "radius_rim": (0.025, 0.04), "height": (0.07, 0.15), **_MATERIAL_RANGES},

@@ -13,17 +13,26 @@ Success (the label) needs all of:
   relative to the hand since the squeeze settled, and it is off the table;
 - **intact**: the volume enclosed by the wall and its rim never shrank by more than `MAX_VOLUME_LOSS`
   (10 %) during the trial: a wall pressed that far is near buckling (see the note below);
-- **recovered**: the released wall springs back to within `MAX_RESIDUAL` of its rest shape (after the best
-  rigid fit) and its peak strain (`Scene.wall_strain`) stayed below the shell's ``yield_strain``. MuJoCo's wall
-  is elastic and always springs back (see the note below), so a dent that stays is the yield proxy: PET creases
-  for good past its yield strain;
-- **not spilled**: the content (the shell's ``fill_level``, a fraction of the cup's volume) stayed inside:
-  the squeeze never took more than ``1 - fill_level`` of the volume (the content is the paper's wet towels,
-  which do not pour when the cup tilts, so the tilt is not counted). With the default 0.9 this is the
-  ``intact`` bound; a fuller cup spills first. A sealed bottle (`surface.BottleShell`) has the same bound on its
-  internal volume: its content cannot compress, so a squeeze that takes more than the headspace forces the cap.
+- **recovered** (the paper's "returned into its original shape when the grasp force is released"): the
+  released wall springs back to within `MAX_RESIDUAL` (1 mm) of its rest shape after the best rigid fit
+  (`residual_deformation`). This converges under mesh refinement (issue 38: `scripts/mesh_refinement.py`); the
+  elastic wall fails it only when it stays buckled, or when the simulation broke down. The peak strain
+  (`Scene.wall_strain`, ``peak_strain`` in the row) is recorded but no longer part of the label: averaged over
+  centimetre edges it is a property of the mesh (it grows as the edges shrink), not of the cup; the stored
+  datasets' ``recovered`` (until issue 38) also required ``peak_strain <= yield_strain``;
+- **not spilled** (the paper's "content is not dislodged", which it measured by a balloon's inflation): the
+  content fills ``fill_level`` of the cup's volume, so the squeeze displaces content past the rim (or, in a
+  sealed bottle, forces the cap) once it takes more than the headroom ``1 - fill_level`` of the volume. The
+  content is the paper's wet towels, which do not pour when the cup tilts, so the tilt is not counted. The fill
+  level is the object's own (drawn with its spec in `shell.FAMILIES`' ``fill_level`` range, 0.85-0.98, so a
+  spill happens at 2-15 % volume loss, mostly before the ``intact`` bound); the stored datasets' objects all
+  have 0.9, which makes their ``spilled`` the same as not ``intact``.
 
-The stored dataset's trials predate the release and carry only ``held`` and ``intact``.
+A trial whose squeeze does not settle within `acquisition.SQUEEZE_TIME` is not lifted: its row says
+``settled: false`` and carries no ``held``, ``recovered`` or ``spilled`` (None), and ``success`` false only
+because a row needs a boolean; `jaxwork.evaluate.Dataset.only_settled` (``--settled-only``) leaves it out.
+
+The 270-trial dataset's trials predate the release and carry only ``held`` and ``intact``.
 
 Everything measured is returned, not just the label.
 """
@@ -182,7 +191,7 @@ def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: st
     intact = bool(max_loss <= MAX_VOLUME_LOSS)
     residual = release(scene) if healthy else float("nan")
     healthy = healthy and scene.healthy()
-    recovered = bool(healthy and residual <= MAX_RESIDUAL and peak_strain <= scene.shell.yield_strain)
+    recovered = bool(healthy and residual <= MAX_RESIDUAL)
     spilled = bool(max_loss > 1.0 - scene.shell.fill_level)
     return {
         "success": bool(held and intact and recovered and not spilled), "held": held, "intact": intact,
