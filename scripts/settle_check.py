@@ -53,6 +53,7 @@ def main(argv=None):
     parser.add_argument("--probes", type=int, default=3)
     parser.add_argument("--seed", type=int, default=38)
     parser.add_argument("--out", default=str(OUT))
+    parser.add_argument("--specs-from", help="take the object specs from an earlier result's rows (the same sample)")
     args = parser.parse_args(argv)
 
     import mujoco
@@ -67,7 +68,10 @@ def main(argv=None):
     rng = np.random.default_rng(args.seed)
     squeezes, closings = [], []
     started = time.perf_counter()
-    for spec in specs(args.specs, args.seed):
+    chosen = specs(args.specs, args.seed)
+    if args.specs_from:
+        chosen = list(dict.fromkeys(r["spec"] for r in json.loads(Path(args.specs_from).read_text())["rows"]["squeezes"]))
+    for spec in chosen:
         shell = parse_object_spec(spec)
         scene = Scene(shell)
         grasps = plan_grasps(shell, args.grasps, seed=args.seed)
@@ -91,8 +95,10 @@ def main(argv=None):
             print(f"{shell.name} probe {p.height:.3f} m settled={m.settled!s:5} {m.settle_time:.3f} s "
                   f"s={m.stiffness:.0f} N/m", flush=True)
     crush = [r for r in squeezes if r["volume_loss"] > 0.10]
+    from jaxwork.sim.scene import IMPRATIO
+
     result = {
-        "what": "settle check of the oracle's squeezes (issue 38)",
+        "what": "settle check of the oracle's squeezes (issue 38)", "impratio": IMPRATIO,
         "rule": {"settle_tolerance_m": SETTLE_TOLERANCE, "settle_window_s": SETTLE_WINDOW,
                  "settle_force_fraction_of_mean": SETTLE_FORCE, "squeeze_time_s": SQUEEZE_TIME},
         "squeezes": stats(squeezes), "squeezes_floor_20N": stats([r for r in squeezes if r["force"] == 20.0]),

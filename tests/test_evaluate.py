@@ -157,6 +157,23 @@ def test_the_failure_mix_counts_each_mode_and_rows_without_a_field_in_none(tmp_p
     assert lines[-1] == "| all | 5 | 1 | 2 | 2 | 1 | 1 | 1 |"
 
 
+def test_unsettled_trials_have_no_outcome_and_only_settled_leaves_them_out(tmp_path, cup, grasps):
+    """A row whose squeeze did not settle (``settled: false``, its outcomes None, as `jaxwork.sim.trials` writes
+    it) loads, counts in no failure mode, and `Dataset.only_settled` leaves it out; old rows without the field
+    count as settled."""
+    params, widths = grasps
+    outcomes = [dict(held=None, intact=True, recovered=None, spilled=None, settled=False),
+                dict(held=False, intact=True, settled=True), dict(held=True, intact=True)]
+    rows = [trial(i, params[i], widths[i], success=i == 2, **o) for i, o in enumerate(outcomes)]
+    dataset = evaluate.load_dataset(write_dataset(tmp_path / "d", cup, rows))
+    assert dataset.settled().tolist() == [False, True, True]
+    scores = {m: np.linspace(0, 1, 3) for m in evaluate.METRICS}
+    everything = next(r for r in evaluate.table(dataset, scores) if r["group"] == "all")
+    assert everything["dropped"] == 1 and everything["not_recovered"] == 0 and everything["unsettled"] == 1
+    settled = dataset.only_settled()
+    assert len(settled) == 2 and settled.skipped == dataset.skipped + 1 and settled.labels().tolist() == [False, True]
+
+
 def test_cross_validated_predictions_are_perfect_on_separable_data():
     scores, labels = _separable(200, seed=2)
     predicted = evaluate.cross_validated_predictions(scores, labels, folds=5, seed=0)

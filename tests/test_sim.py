@@ -267,12 +267,22 @@ def test_a_rim_squeeze_at_20_newtons_crushes_the_soft_cup(rim_squeeze):
 
 
 @pytest.mark.sim
-def test_a_released_dent_does_not_recover(rim_squeeze):
-    """MuJoCo's wall is elastic: released, it springs back within a millimetre; the dent stays because the
-    wall strained past PET's yield (the yield proxy of `jaxwork.sim.trials`)."""
+def test_a_released_crushed_wall_springs_back_and_counts_as_recovered(rim_squeeze):
+    """MuJoCo's wall is elastic: released, it springs back within a millimetre, which is what ``recovered`` asks
+    (issue 38); the peak strain, past PET's yield on this crush, is recorded but no longer part of the label (on
+    centimetre edges it depends on the mesh)."""
     scene, out = rim_squeeze
-    assert out["residual"] <= trials.MAX_RESIDUAL, out
-    assert out["peak_strain"] > scene.shell.yield_strain and not out["recovered"], out
+    assert out["residual"] <= trials.MAX_RESIDUAL and out["recovered"], out
+    assert out["peak_strain"] > scene.shell.yield_strain, out
+
+
+@pytest.mark.sim
+def test_a_squeeze_that_does_not_settle_is_not_lifted():
+    """A trial lifts only from a settled squeeze; one that does not settle in time is recorded unlabelled."""
+    scene = Scene(CupShell())
+    out = run_trial(scene, side_grasp_pose(0.06, 0.0), 0.085, "lift", squeeze_time=0.02)
+    assert out["settled"] is False and out["held"] is None and out["spilled"] is None and not out["success"], out
+    assert out["sim_time"] < 0.05 and out["settle_time"] == pytest.approx(0.02, abs=0.003), out
 
 
 @pytest.mark.sim

@@ -10,7 +10,10 @@ Modelling choices (facts from the feasibility trial quoted in issue 6, and ours)
 - Contacts are stiff (``solref="0.001 1"``, ``solimp="0.95 0.99 0.0001"`` on pads and flex): with the
   default softness the jaws sank into the light wall without deforming it. `Scene.penetration` reports the
   deepest pad-wall overlap so tests can compare it with the wall's deflection.
-- Elliptic friction cones with ``impratio=10`` make Coulomb friction close to exact (the Coulomb test).
+- Elliptic friction cones with ``impratio=100`` (`IMPRATIO`) make Coulomb friction close to exact (the Coulomb
+  test). MuJoCo's friction is a soft constraint: a contact holding a tangential load slips at a speed in
+  proportion to it, and with ``impratio=10`` (until issue 38) a squeezed cup slid down through the pads under its
+  own weight at about 1 mm/s, so that soft squeezes never came to rest (`acquisition.squeeze`).
 - The cup is free, standing on the table (the paper's objects stood on a table), not pinned.
 - The gripper's hand is a body welded (a stiff constraint) to a mocap target moved every step, so it
   moves smoothly, with velocities the contacts see (a teleported mocap hand slipped out of its grasps);
@@ -30,6 +33,10 @@ from ..gripper import ParallelJawGripper
 from .shell import CupShell  # or any `surface.SurfaceShell`
 
 TIMESTEP = 1e-3  # s; 0.5 ms (the feasibility trial's) gave the same settled openings at twice the steps
+IMPRATIO = 100
+"""Friction's impedance over the normal's (MuJoCo ``impratio``). Measured (issue 38) on the default cup squeezed by
+its rim at 20 N: the opening crept 1e-5 m per 20 ms after 3 s at 10, 6e-6 at 100 after 1.2 s (it settles), and the
+cup stopped sliding through the pads; 100 also ran no slower there."""
 SOLREF = "0.001 1"
 SOLIMP = "0.95 0.99 0.0001"
 PAD_THICKNESS = 0.004  # m; the pads' extent along the closing axis
@@ -68,7 +75,7 @@ def scene_xml(shell: CupShell, gripper: ParallelJawGripper | None = None, *, dof
     dof_attr = "" if dof == "full" else f'dof="{dof}"'
     return f"""
 <mujoco model="jaxwork-{shell.name}">
-  <option timestep="{timestep}" integrator="discrete" solver="Newton" cone="elliptic" impratio="10"/>
+  <option timestep="{timestep}" integrator="discrete" solver="Newton" cone="elliptic" impratio="{IMPRATIO:g}"/>
   <size memory="64M"/>
   <worldbody>
     <geom name="table" type="plane" size="0.5 0.5 0.01" friction="{TABLE_FRICTION}"/>

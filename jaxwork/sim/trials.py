@@ -50,7 +50,7 @@ import numpy as np
 from ..errors import JaxworkError
 from ..tasks import TASK_NAMES
 from . import scene as scene_module
-from .acquisition import squeeze
+from .acquisition import SQUEEZE_TIME, squeeze
 from .scene import Scene
 
 MAX_SLIP = 0.010  # m
@@ -117,11 +117,14 @@ def _unsettled(scene, L_s, L_e, settle_time, volume_loss, strain, start_overlap,
 
 def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: str = "lift", *,
               squeeze_force: float = 20.0, lift_time: float = 0.3, rotate_time: float = 0.4,
-              hold_time: float = 0.1, chunk: float = 0.001) -> dict:
+              hold_time: float = 0.1, chunk: float = 0.001, squeeze_time: float = SQUEEZE_TIME) -> dict:
     """Run one trial; returns the outcome and what was measured (lengths in m, volumes as fractions).
 
+    The squeeze must settle within ``squeeze_time`` (`acquisition.squeeze`) or the trial stops there, unlabelled
+    (``settled`` false, ``held``, ``recovered``, ``spilled`` None).
+
     Keys: ``success``, ``held``, ``intact``, ``recovered``, ``spilled``, ``contact`` (both pads touched),
-    ``L_s``, ``L_e``, ``squeeze`` (``L_s − L_e``), ``settled``, ``slip`` (m), ``turn`` (deg), ``lifted`` (m the
+    ``L_s``, ``L_e``, ``squeeze`` (``L_s − L_e``), ``settled``, ``settle_time`` (s), ``slip`` (m), ``turn`` (deg), ``lifted`` (m the
     cup's lowest point rose), ``max_volume_loss``, ``peak_strain``, ``residual`` (m, after the release),
     ``penetration`` (deepest pad-wall overlap after the squeeze, m), ``start_overlap`` (pads overlapping the
     wall before closing), ``healthy`` (no NaN or runaway), ``sim_time``, ``wall_s``, ``solver_warnings``
@@ -141,7 +144,7 @@ def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: st
         strain.append(scene.wall_strain())
 
     times: list = []
-    L_s, L_e, settled = squeeze(scene, squeeze_force, times=times)
+    L_s, L_e, settled = squeeze(scene, squeeze_force, times=times, max_time=squeeze_time)
     track()
     if not settled:  # the lift starts only from a settled squeeze: no label, `evaluate` leaves the trial out
         return _unsettled(scene, L_s, L_e, times[0], volume_loss, strain, start_overlap, started, warnings_before)
