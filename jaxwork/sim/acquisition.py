@@ -112,13 +112,16 @@ def side_grasp_pose(height: float, angle: float) -> np.ndarray:
 def squeeze(scene: Scene, force: float, *, closing_speed: float = 0.05, max_time: float = SQUEEZE_TIME,
             chunk: float = 0.002, times: list | None = None) -> tuple[float, float, bool]:
     """Close the jaws with ``force`` per pad; return ``(L_s, L_e, settled)``: the opening at first contact
-    (both pads above `CONTACT_FORCE`), at the end, and whether the squeeze settled before ``max_time``: the pads'
-    mean normal force above `SETTLE_FORCE` of ``force`` and the opening still (it moved less than
-    `SETTLE_TOLERANCE` over the last `SETTLE_WINDOW`). ``times``, a list, gets the time the squeeze took (s).
+    (both pads' normal forces above `CONTACT_FORCE`), at the end, and whether the squeeze settled before
+    ``max_time``: the opening still (it moved less than `SETTLE_TOLERANCE` over the last `SETTLE_WINDOW`) and the
+    pads' mean force along the closing axis (`Scene.grip_forces`) above `SETTLE_FORCE` of ``force``. ``times``, a
+    list, gets the time the squeeze took (s).
 
     The mean, not each pad's force: the two jaws are coupled (the 2F-85's linkage), so a cup standing off the
     hand's centre is held by the table's friction against the difference of the pads' forces (up to 10 % of the
-    force on the stored data's light cups), and the lesser pad alone may never reach 95 %.
+    force on the stored data's light cups), and the lesser pad alone may never reach 95 %. Along the closing axis,
+    not the normal force: on a slanted or curved wall (a vase) part of the grip is carried by friction, and the
+    normal forces stayed at 93 % of the force with the jaws still.
 
     ``L_s`` is NaN when the pads never both touched the wall.
     """
@@ -133,8 +136,8 @@ def squeeze(scene: Scene, force: float, *, closing_speed: float = 0.05, max_time
             L_s = scene.opening()
         history.append(scene.opening())
         if (not math.isnan(L_s) and len(history) > window and forces.min() > CONTACT_FORCE
-                and forces.mean() > SETTLE_FORCE * force
-                and abs(history[-1] - history[-1 - window]) < SETTLE_TOLERANCE):
+                and abs(history[-1] - history[-1 - window]) < SETTLE_TOLERANCE
+                and scene.grip_forces().mean() > SETTLE_FORCE * force):
             settled = True
             break
         if scene.opening() < 1e-3:  # closed on nothing

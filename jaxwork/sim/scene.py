@@ -204,6 +204,19 @@ class Scene:
             totals[int(pad1 in self.data.contact.geom[i])] += self._force[0]
         return totals
 
+    def grip_forces(self) -> np.ndarray:
+        """The force each pad presses on the wall along the closing axis ``(2,)`` (N): the whole contact force,
+        normal and friction, on the hand's ``x``. This is what the jaw's actuator balances once the jaws are still;
+        the normal force alone falls short of it where the wall meets the pad at a slant or at its edge."""
+        totals = np.zeros(2)
+        pad1 = self.model.geom("pad1").id
+        axis = self.data.body("hand").xmat.reshape(3, 3)[:, 0]
+        for i in self._pad_contacts():
+            self.mujoco.mj_contactForce(self.model, self.data, i, self._force)
+            frame = self.data.contact.frame[i].reshape(3, 3)  # rows: the normal and two tangents, in the world
+            totals[int(pad1 in self.data.contact.geom[i])] += abs(float(axis @ (frame.T @ self._force[:3])))
+        return totals
+
     def penetration(self) -> float:
         """Deepest overlap of a pad and the wall (m, >= 0)."""
         depths = [-float(self.data.contact.dist[i]) for i in self._pad_contacts()]
