@@ -26,6 +26,7 @@ def main():
 
     from jaxwork.gripper import ParallelJawGripper
     from jaxwork.sim.ring import RingShell, measure_ring, ring_deflection
+    from jaxwork.sim.scene import IMPRATIO
 
     b = ParallelJawGripper().pad_width
     started, rows = time.perf_counter(), []
@@ -49,7 +50,7 @@ def main():
               "formula": "delta = (pi/4 - 2/pi) F R^3 / (E' I), I = b t^3 / 12, E' = E / (1 - nu^2)",
               "tolerance": TOLERANCE, "worst_relative_error_by_sections": {str(k): v for k, v in worst.items()},
               "within_tolerance_by_sections": {str(k): v <= TOLERANCE for k, v in worst.items()},
-              "rows": rows, "wall_s": time.perf_counter() - started, "mujoco": mujoco.__version__,
+              "impratio": IMPRATIO, "rows": rows, "wall_s": time.perf_counter() - started, "mujoco": mujoco.__version__,
               "python": platform.python_version(), "device": "cpu, 2 cores shared"}
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(result, indent=1))
