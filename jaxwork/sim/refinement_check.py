@@ -112,9 +112,10 @@ def _rate(successes: int, trials: int) -> dict:
 def summarize(folder, *, resamples: int = 2000, seed: int = 0) -> list[dict]:
     """Success rates of starts and refined grasps per object and task (and over all), Wilson 95 % intervals, and
     the paired difference (refined − start) with a bootstrap 95 % interval over grasps (a grasp's executions and
-    its two variants are resampled together)."""
+    its two variants are resampled together). Trials whose squeeze did not settle (not lifted, no outcome:
+    ``settled`` false and ``held`` None, `trials.run_trial`) are left out."""
     rows = [json.loads(line) for line in (Path(folder) / "trials.jsonl").read_text().splitlines() if line.strip()]
-    rows = [r for r in rows if "success" in r]
+    rows = [r for r in rows if "success" in r and not (r.get("settled") is False and r.get("held") is None)]
     if not rows:
         raise JaxworkError(f"No finished trials in {folder}.")
     rng = np.random.default_rng(seed)
