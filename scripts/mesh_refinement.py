@@ -82,6 +82,7 @@ def main(argv=None):
     import mujoco
 
     from jaxwork.sim.acquisition import plan_probes
+    from jaxwork.sim.scene import IMPRATIO
     from jaxwork.sim.runner import plan_grasps, pose_to_params
 
     coarse = _shell("oracle")
@@ -123,7 +124,7 @@ def main(argv=None):
         "label_changes": {f: flips(f) for f in ("success", "held", "intact", "recovered", "spilled", "success_old",
                                                 "recovered_strain_proxy")},
         "outcome_measures": {f: measure(f) for f in ("peak_strain", "residual", "max_volume_loss", "squeeze")},
-        "probes": probes_out, "trials": trials_out, "wall_s": time.perf_counter() - started,
+        "impratio": IMPRATIO, "probes": probes_out, "trials": trials_out, "wall_s": time.perf_counter() - started,
         "mujoco": mujoco.__version__, "python": platform.python_version(), "device": "cpu, 2 cores shared",
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
