@@ -121,7 +121,9 @@ def squeeze(scene: Scene, force: float, *, closing_speed: float = 0.05, max_time
     hand's centre is held by the table's friction against the difference of the pads' forces (up to 10 % of the
     force on the stored data's light cups), and the lesser pad alone may never reach 95 %. Along the closing axis,
     not the normal force: on a slanted or curved wall (a vase) part of the grip is carried by friction, and the
-    normal forces stayed at 93 % of the force with the jaws still.
+    normal forces stayed at 93 % of the force with the jaws still. A squeeze that stalls with one pad on the wall
+    (too weak to push the cup to the hand's centre over the table: that pad carries both jaws' force) has
+    settled too, without contact (``L_s`` NaN): the trial lifts it and the cup stays behind, as it would.
 
     ``L_s`` is NaN when the pads never both touched the wall.
     """
@@ -135,8 +137,7 @@ def squeeze(scene: Scene, force: float, *, closing_speed: float = 0.05, max_time
         if math.isnan(L_s) and np.all(forces > CONTACT_FORCE):
             L_s = scene.opening()
         history.append(scene.opening())
-        if (not math.isnan(L_s) and len(history) > window and forces.min() > CONTACT_FORCE
-                and abs(history[-1] - history[-1 - window]) < SETTLE_TOLERANCE
+        if (len(history) > window and abs(history[-1] - history[-1 - window]) < SETTLE_TOLERANCE
                 and scene.grip_forces().mean() > SETTLE_FORCE * force):
             settled = True
             break
