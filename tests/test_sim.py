@@ -303,8 +303,8 @@ def test_an_off_centre_lift_of_a_full_cup_drops_and_a_centred_one_holds():
 @pytest.mark.sim
 def test_an_off_centre_lift_of_a_full_bottle_drops_and_a_centred_one_holds():
     """The same for a sealed bottle with 0.5 kg resting on its bottom, closed on its body. At μ 0.3 the bottle's
-    line contacts (the pad's 36 mm along the body) resist about the weight's moment, 0.11 N m, so it held off centre
-    once friction no longer crept (`scene.IMPRATIO`, issue 38); at μ 0.2 they resist two thirds of it."""
+    line contacts (the pad's 36 mm along the body) resist about the weight's moment, 0.11 N m by a hand estimate,
+    so it held off centre once friction no longer crept (`scene.IMPRATIO`, issue 38); at μ 0.2, two thirds of it."""
     from jaxwork.sim import parse_object_spec
 
     scene = Scene(parse_object_spec("bottle:name=full,wall=0.0008,mass=0.05,fill=0.5,friction=0.2,rings=10"))
