@@ -82,8 +82,8 @@ def main(argv=None):
     import mujoco
 
     from jaxwork.sim.acquisition import plan_probes
-    from jaxwork.sim.scene import IMPRATIO
     from jaxwork.sim.runner import plan_grasps, pose_to_params
+    from jaxwork.sim.scene import IMPRATIO
 
     coarse = _shell("oracle")
     probes = plan_probes(coarse, np.array(PROBE_HEIGHTS), np.zeros(len(PROBE_HEIGHTS)))

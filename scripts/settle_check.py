@@ -60,8 +60,16 @@ def main(argv=None):
 
     from jaxwork.gripper import ROTATION_STD, TRANSLATION_STD
     from jaxwork.sim import parse_object_spec
-    from jaxwork.sim.acquisition import (SETTLE_FORCE, SETTLE_TOLERANCE, SETTLE_WINDOW, SQUEEZE_TIME,
-                                         default_probes, measure, plan_probes, squeeze)
+    from jaxwork.sim.acquisition import (
+        SETTLE_FORCE,
+        SETTLE_TOLERANCE,
+        SETTLE_WINDOW,
+        SQUEEZE_TIME,
+        default_probes,
+        measure,
+        plan_probes,
+        squeeze,
+    )
     from jaxwork.sim.runner import PLANNED_RANGE, draw_execution, plan_grasps
     from jaxwork.sim.scene import Scene
 
@@ -70,7 +78,8 @@ def main(argv=None):
     started = time.perf_counter()
     chosen = specs(args.specs, args.seed)
     if args.specs_from:
-        chosen = list(dict.fromkeys(r["spec"] for r in json.loads(Path(args.specs_from).read_text())["rows"]["squeezes"]))
+        earlier = json.loads(Path(args.specs_from).read_text())["rows"]["squeezes"]
+        chosen = list(dict.fromkeys(r["spec"] for r in earlier))
     for spec in chosen:
         shell = parse_object_spec(spec)
         scene = Scene(shell)

@@ -61,8 +61,9 @@ def main(argv=None) -> int:
         if args.settled_only:
             dataset = dataset.only_settled()
         labels = dataset.labels()
+        why = "simulation errors" + (" or unsettled squeezes" if args.settled_only else "")
         print(f"{dataset.path}: {len(dataset)} trials ({int(labels.sum())} successes) on "
-              f"{len(dataset.objects)} objects, {dataset.skipped} skipped for simulation errors{' or unsettled squeezes' if args.settled_only else ''}; "
+              f"{len(dataset.objects)} objects, {dataset.skipped} skipped for {why}; "
               f"{args.perturbations} perturbations, {args.folds}-fold cross-validated thresholds")
         scores = score_dataset(dataset, num_perturbations=args.perturbations, seed=args.seed,
                                max_force=args.max_force, progress=not args.no_progress)
