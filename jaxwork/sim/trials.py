@@ -125,9 +125,9 @@ def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: st
 
     Keys: ``success``, ``held``, ``intact``, ``recovered``, ``spilled``, ``contact`` (both pads touched),
     ``L_s``, ``L_e``, ``squeeze`` (``L_s − L_e``), ``settled``, ``settle_time`` (s), ``slip`` (m), ``turn`` (deg),
-    ``lifted`` (m the cup's lowest point rose), ``max_volume_loss``, ``peak_strain``, ``residual`` (m, after the release),
-    ``penetration`` (deepest pad-wall overlap after the squeeze, m), ``start_overlap`` (pads overlapping the
-    wall before closing), ``healthy`` (no NaN or runaway), ``sim_time``, ``wall_s``, ``solver_warnings``
+    ``lifted`` (m the cup's lowest point rose), ``max_volume_loss``, ``peak_strain``, ``residual`` (m, after the
+    release), ``penetration`` (deepest pad-wall overlap after the squeeze, m), ``start_overlap`` (pads overlapping
+    the wall before closing), ``healthy`` (no NaN or runaway), ``sim_time``, ``wall_s``, ``solver_warnings``
     (MuJoCo warnings raised, e.g. an ill-conditioned solve on a crushed wall).
     """
     if task not in TASK_NAMES:
