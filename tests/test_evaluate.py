@@ -468,6 +468,14 @@ def test_evaluate_command_prints_the_table_and_json_last_and_writes_the_roc(scor
     assert roc.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_evaluate_command_settled_only_keeps_rows_without_the_field(scored, capsys):
+    """``--settled-only`` leaves out ``settled: false`` rows; rows without the field (older data) stay."""
+    dataset, _ = scored
+    assert evaluate.main([str(dataset.path), "--settled-only", "--perturbations", "2", "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert "| all | 16 |" in out and "skipped for simulation errors or unsettled squeezes" in out
+
+
 def test_evaluate_command_missing_dataset_is_one_sentence_and_exit_2_in_process(tmp_path, capsys):
     assert evaluate.main([str(tmp_path / "missing"), "--json"]) == 2
     captured = capsys.readouterr()
