@@ -36,10 +36,10 @@ SETTLE_WINDOW = 0.02  # s
 SETTLE_FORCE = 0.95  # the pads' mean normal force must reach this fraction of the commanded force to be settled
 SQUEEZE_TIME = 3.0
 """The longest a squeeze may take to settle (s), for trials and acquisition alike. Measured (issue 38,
-`scripts/settle_check.py`): the jaws close at about 0.1 m/s each, so a crush through 60 mm of opening takes 0.5 s
-before the force is even reached, and a soft wall's creep (MuJoCo's regularised friction lets the pads' grip on
-the wall slip by a few tenths of a mm/s) falls under `SETTLE_TOLERANCE` only after a second or more; the old
-0.5 s left 742 of 1,020 stored squeezes unsettled."""
+`scripts/settle_check.py`, 48 squeezes and 24 closings across the families): the jaws close at about 0.1 m/s each,
+so a crush through most of the opening takes 0.5-0.7 s before it reaches its force; squeezes settled in 0.24 s
+(median), 1.26 s (95th percentile), 1.77 s at the longest, so 3 s leaves margin. The old 0.5 s left 742 of the
+1,020 stored squeezes unsettled (with the old rule: each pad's normal force, and `scene.IMPRATIO` 10)."""
 
 MAX_INCIDENCE = math.radians(30)
 """The steepest wall (its angle from the vertical, so the contact normal's from the closing axis) a pad may first
