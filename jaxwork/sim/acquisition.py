@@ -33,7 +33,7 @@ from .shell import CupShell
 CONTACT_FORCE = 0.1  # N per pad: first contact
 SETTLE_TOLERANCE = 1e-5  # m of opening change per `SETTLE_WINDOW` (0.5 mm/s): settled
 SETTLE_WINDOW = 0.02  # s
-SETTLE_FORCE = 0.95  # the pads' mean normal force must reach this fraction of the commanded force to be settled
+SETTLE_FORCE = 0.95  # the pads' mean force along the closing axis must reach this fraction of the commanded force
 SQUEEZE_TIME = 3.0
 """The longest a squeeze may take to settle (s), for trials and acquisition alike. Measured (issue 38,
 `scripts/settle_check.py`, 48 squeezes and 24 closings across the families): the jaws close at about 0.1 m/s each,
