@@ -267,12 +267,22 @@ def test_a_rim_squeeze_at_20_newtons_crushes_the_soft_cup(rim_squeeze):
 
 
 @pytest.mark.sim
-def test_a_released_dent_does_not_recover(rim_squeeze):
-    """MuJoCo's wall is elastic: released, it springs back within a millimetre; the dent stays because the
-    wall strained past PET's yield (the yield proxy of `jaxwork.sim.trials`)."""
+def test_a_released_crushed_wall_springs_back_and_counts_as_recovered(rim_squeeze):
+    """MuJoCo's wall is elastic: released, it springs back within a millimetre, which is what ``recovered`` asks
+    (issue 38); the peak strain, past PET's yield on this crush, is recorded but no longer part of the label (on
+    centimetre edges it depends on the mesh)."""
     scene, out = rim_squeeze
-    assert out["residual"] <= trials.MAX_RESIDUAL, out
-    assert out["peak_strain"] > scene.shell.yield_strain and not out["recovered"], out
+    assert out["residual"] <= trials.MAX_RESIDUAL and out["recovered"], out
+    assert out["peak_strain"] > scene.shell.yield_strain, out
+
+
+@pytest.mark.sim
+def test_a_squeeze_that_does_not_settle_is_not_lifted():
+    """A trial lifts only from a settled squeeze; one that does not settle in time is recorded unlabelled."""
+    scene = Scene(CupShell())
+    out = run_trial(scene, side_grasp_pose(0.06, 0.0), 0.085, "lift", squeeze_time=0.02)
+    assert out["settled"] is False and out["held"] is None and out["spilled"] is None and not out["success"], out
+    assert out["sim_time"] < 0.05 and out["settle_time"] == pytest.approx(0.02, abs=0.003), out
 
 
 @pytest.mark.sim
@@ -292,10 +302,12 @@ def test_an_off_centre_lift_of_a_full_cup_drops_and_a_centred_one_holds():
 
 @pytest.mark.sim
 def test_an_off_centre_lift_of_a_full_bottle_drops_and_a_centred_one_holds():
-    """The same for a sealed bottle with 0.5 kg resting on its bottom, closed on its body."""
+    """The same for a sealed bottle with 0.5 kg resting on its bottom, closed on its body. At μ 0.3 the bottle's
+    line contacts (the pad's 36 mm along the body) resist about the weight's moment, 0.11 N m by a hand estimate,
+    so it held off centre once friction no longer crept (`scene.IMPRATIO`, issue 38); at μ 0.2, two thirds of it."""
     from jaxwork.sim import parse_object_spec
 
-    scene = Scene(parse_object_spec("bottle:name=full,wall=0.0008,mass=0.05,fill=0.5,friction=0.3,rings=10"))
+    scene = Scene(parse_object_spec("bottle:name=full,wall=0.0008,mass=0.05,fill=0.5,friction=0.2,rings=10"))
     centred = side_grasp_pose(0.06, 0.0)
     off_centre = centred.copy()
     off_centre[1, 3] = 0.02

@@ -118,6 +118,12 @@ class Dataset:
         false (rows without the field count as settled)."""
         return np.array([row.get("settled") is not False for row in self.rows], dtype=bool)
 
+    def only_settled(self) -> Dataset:
+        """This dataset without the rows whose squeeze did not settle (`settled`), counted in ``skipped``."""
+        keep = self.settled()
+        return dataclasses.replace(self, rows=[row for row, k in zip(self.rows, keep, strict=True) if k],
+                                   skipped=self.skipped + int((~keep).sum()))
+
     def planned_grasps(self) -> np.ndarray:
         """The planned grasp of every row as an integer code ``(n,)``: rows of one object with the same planned
         pose and opening (the repeated executions of one grasp, whatever the task) share it."""

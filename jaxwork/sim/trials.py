@@ -13,17 +13,26 @@ Success (the label) needs all of:
   relative to the hand since the squeeze settled, and it is off the table;
 - **intact**: the volume enclosed by the wall and its rim never shrank by more than `MAX_VOLUME_LOSS`
   (10 %) during the trial: a wall pressed that far is near buckling (see the note below);
-- **recovered**: the released wall springs back to within `MAX_RESIDUAL` of its rest shape (after the best
-  rigid fit) and its peak strain (`Scene.wall_strain`) stayed below the shell's ``yield_strain``. MuJoCo's wall
-  is elastic and always springs back (see the note below), so a dent that stays is the yield proxy: PET creases
-  for good past its yield strain;
-- **not spilled**: the content (the shell's ``fill_level``, a fraction of the cup's volume) stayed inside:
-  the squeeze never took more than ``1 - fill_level`` of the volume (the content is the paper's wet towels,
-  which do not pour when the cup tilts, so the tilt is not counted). With the default 0.9 this is the
-  ``intact`` bound; a fuller cup spills first. A sealed bottle (`surface.BottleShell`) has the same bound on its
-  internal volume: its content cannot compress, so a squeeze that takes more than the headspace forces the cap.
+- **recovered** (the paper's "returned into its original shape when the grasp force is released"): the
+  released wall springs back to within `MAX_RESIDUAL` (1 mm) of its rest shape after the best rigid fit
+  (`residual_deformation`). This converges under mesh refinement (issue 38: `scripts/mesh_refinement.py`); the
+  elastic wall fails it only when it stays buckled, or when the simulation broke down. The peak strain
+  (`Scene.wall_strain`, ``peak_strain`` in the row) is recorded but no longer part of the label: averaged over
+  centimetre edges it is a property of the mesh (it grows as the edges shrink), not of the cup; the stored
+  datasets' ``recovered`` (until issue 38) also required ``peak_strain <= yield_strain``;
+- **not spilled** (the paper's "content is not dislodged", which it measured by a balloon's inflation): the
+  content fills ``fill_level`` of the cup's volume, so the squeeze displaces content past the rim (or, in a
+  sealed bottle, forces the cap) once it takes more than the headroom ``1 - fill_level`` of the volume. The
+  content is the paper's wet towels, which do not pour when the cup tilts, so the tilt is not counted. The fill
+  level is the object's own (drawn with its spec in `shell.FAMILIES`' ``fill_level`` range, 0.85-0.98, so a
+  spill happens at 2-15 % volume loss, mostly before the ``intact`` bound); the stored datasets' objects all
+  have 0.9, which makes their ``spilled`` the same as not ``intact``.
 
-The stored dataset's trials predate the release and carry only ``held`` and ``intact``.
+A trial whose squeeze does not settle within `acquisition.SQUEEZE_TIME` is not lifted: its row says
+``settled: false`` and carries no ``held``, ``recovered`` or ``spilled`` (None), and ``success`` false only
+because a row needs a boolean; `jaxwork.evaluate` leaves it out of every accuracy (``--keep-unsettled`` judges it too).
+
+The 270-trial dataset's trials predate the release and carry only ``held`` and ``intact``.
 
 Everything measured is returned, not just the label.
 """
@@ -41,7 +50,7 @@ import numpy as np
 from ..errors import JaxworkError
 from ..tasks import TASK_NAMES
 from . import scene as scene_module
-from .acquisition import squeeze
+from .acquisition import SQUEEZE_TIME, squeeze
 from .scene import Scene
 
 MAX_SLIP = 0.010  # m
@@ -89,16 +98,36 @@ def release(scene: Scene, duration: float = RELEASE_TIME) -> float:
         scene.model.opt.gravity[:] = gravity
 
 
+def _unsettled(scene, L_s, L_e, settle_time, volume_loss, strain, start_overlap, started, warnings_before) -> dict:
+    """The row of a trial whose squeeze did not settle within `acquisition.SQUEEZE_TIME`: no lift, no outcome
+    (``held``, ``recovered``, ``spilled`` None; ``success`` false only because a row needs a boolean:
+    `jaxwork.evaluate.Dataset.settled` leaves it out)."""
+    max_loss = float(max(volume_loss))
+    return {
+        "success": False, "held": None, "intact": bool(max_loss <= MAX_VOLUME_LOSS), "recovered": None,
+        "spilled": None, "peak_strain": float(max(strain)), "residual": None, "contact": not math.isnan(L_s),
+        "L_s": None if math.isnan(L_s) else float(L_s), "L_e": float(L_e),
+        "squeeze": None if math.isnan(L_s) else float(L_s - L_e), "settled": False, "settle_time": settle_time,
+        "slip": None, "turn": None, "lifted": None, "max_volume_loss": max_loss,
+        "penetration": float(scene.penetration()), "start_overlap": bool(start_overlap),
+        "healthy": bool(scene.healthy()), "sim_time": float(scene.data.time), "wall_s": time.perf_counter() - started,
+        "solver_warnings": len(scene_module.WARNINGS) - warnings_before,
+    }
+
+
 def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: str = "lift", *,
               squeeze_force: float = 20.0, lift_time: float = 0.3, rotate_time: float = 0.4,
-              hold_time: float = 0.1, chunk: float = 0.001) -> dict:
+              hold_time: float = 0.1, chunk: float = 0.001, squeeze_time: float = SQUEEZE_TIME) -> dict:
     """Run one trial; returns the outcome and what was measured (lengths in m, volumes as fractions).
 
+    The squeeze must settle within ``squeeze_time`` (`acquisition.squeeze`) or the trial stops there, unlabelled
+    (``settled`` false, ``held``, ``recovered``, ``spilled`` None).
+
     Keys: ``success``, ``held``, ``intact``, ``recovered``, ``spilled``, ``contact`` (both pads touched),
-    ``L_s``, ``L_e``, ``squeeze`` (``L_s − L_e``), ``settled``, ``slip`` (m), ``turn`` (deg), ``lifted`` (m the
-    cup's lowest point rose), ``max_volume_loss``, ``peak_strain``, ``residual`` (m, after the release),
-    ``penetration`` (deepest pad-wall overlap after the squeeze, m), ``start_overlap`` (pads overlapping the
-    wall before closing), ``healthy`` (no NaN or runaway), ``sim_time``, ``wall_s``, ``solver_warnings``
+    ``L_s``, ``L_e``, ``squeeze`` (``L_s − L_e``), ``settled``, ``settle_time`` (s), ``slip`` (m), ``turn`` (deg),
+    ``lifted`` (m the cup's lowest point rose), ``max_volume_loss``, ``peak_strain``, ``residual`` (m, after the
+    release), ``penetration`` (deepest pad-wall overlap after the squeeze, m), ``start_overlap`` (pads overlapping
+    the wall before closing), ``healthy`` (no NaN or runaway), ``sim_time``, ``wall_s``, ``solver_warnings``
     (MuJoCo warnings raised, e.g. an ill-conditioned solve on a crushed wall).
     """
     if task not in TASK_NAMES:
@@ -114,8 +143,11 @@ def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: st
         volume_loss.append(1.0 - scene.enclosed_volume() / scene.rest_volume)
         strain.append(scene.wall_strain())
 
-    L_s, L_e, settled = squeeze(scene, squeeze_force, max_time=0.5)
+    times: list = []
+    L_s, L_e, settled = squeeze(scene, squeeze_force, times=times, max_time=squeeze_time)
     track()
+    if not settled:  # the lift starts only from a settled squeeze: no label, `evaluate` leaves the trial out
+        return _unsettled(scene, L_s, L_e, times[0], volume_loss, strain, start_overlap, started, warnings_before)
     contact = not math.isnan(L_s)
     penetration = scene.penetration()
     reference = _relative(scene)
@@ -162,7 +194,7 @@ def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: st
     intact = bool(max_loss <= MAX_VOLUME_LOSS)
     residual = release(scene) if healthy else float("nan")
     healthy = healthy and scene.healthy()
-    recovered = bool(healthy and residual <= MAX_RESIDUAL and peak_strain <= scene.shell.yield_strain)
+    recovered = bool(healthy and residual <= MAX_RESIDUAL)
     spilled = bool(max_loss > 1.0 - scene.shell.fill_level)
     return {
         "success": bool(held and intact and recovered and not spilled), "held": held, "intact": intact,
@@ -170,6 +202,7 @@ def run_trial(scene: Scene, T_object_gripper: np.ndarray, width: float, task: st
         "residual": None if math.isnan(residual) else residual, "contact": contact,
         "L_s": None if math.isnan(L_s) else float(L_s), "L_e": float(L_e),
         "squeeze": None if math.isnan(L_s) else float(L_s - L_e), "settled": bool(settled),
+        "settle_time": times[0],
         "slip": slip, "turn": turn, "lifted": lifted, "max_volume_loss": max_loss,
         "penetration": float(penetration), "start_overlap": bool(start_overlap), "healthy": bool(healthy),
         "sim_time": float(scene.data.time), "wall_s": time.perf_counter() - started,
