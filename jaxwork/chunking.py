@@ -3,7 +3,9 @@
 A batch's rows are spread over the local devices (`row_devices`, `row_mesh`, `shard_rows`, `per_device`). A
 compiled program has one shape, so work on ``n`` rows runs in chunks of one size (`map_in_chunks`): the last
 chunk is padded with copies of its last row (`pad_rows`; a valid input, so no NaN) and the padding is dropped
-from the results. `prefetched` overlaps host work with the device's.
+from the results. `prefetched` overlaps host work with the device's. `bucket` rounds an object-dependent size
+(triangle clusters, stiffness points, grasps per chunk) up to one of a few sizes, so that many objects share
+few compiled shapes.
 """
 
 from __future__ import annotations
@@ -50,6 +52,15 @@ def per_device(fn, mesh: jax.sharding.Mesh | None, split: tuple[bool, ...]):
     whole = jax.sharding.PartitionSpec()
     return jax.shard_map(fn, mesh=mesh, in_specs=tuple(ROWS if rows else whole for rows in split), out_specs=ROWS,
                          check_vma=False)
+
+
+def bucket(n: int, least: int = 1) -> int:
+    """The smallest size ``≥ max(n, least)`` of the form ``2^k`` or ``3 · 2^k`` (1, 2, 3, 4, 6, 8, 12, 16, 24, …):
+    steps of at most 1.5×, so a padded array is at most 50 % (on average about 20 %) larger than its contents,
+    and the sizes up to ``N`` number about ``2 log2 N``."""
+    n = max(int(n), int(least), 1)
+    power = 1 << (n - 1).bit_length()  # the smallest power of two >= n
+    return 3 * power // 4 if power >= 4 and 3 * power // 4 >= n else power
 
 
 def pad_rows(tree, size: int):

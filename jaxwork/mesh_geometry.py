@@ -86,6 +86,30 @@ class MeshGeometry:
         fields = ("triangles", "cluster_centers", "cluster_radii", "group_centers", "group_radii")
         return dataclasses.replace(self, **{f: jnp.asarray(getattr(self, f), dtype) for f in fields})
 
+    def padded(self, num_groups: int, max_groups: int | None = None, max_clusters: int | None = None
+               ) -> MeshGeometry:
+        """The same geometry with ``num_groups ≥ N_g`` groups and, where given, larger gather budgets, so that
+        meshes of different sizes share compiled shapes (`jaxwork.chunking.bucket`). Padding groups hold
+        padding clusters (radius −1, no valid triangle) that never meet a pad and are never a host hit, so
+        every patch is that of the geometry itself; larger budgets gather more of the clusters that meet a pad,
+        which changes only a patch that set `ContactPatch.culling_overflow` under the smaller ones."""
+        extra = num_groups - self.group_centers.shape[0]
+        if extra < 0:
+            raise JaxworkError(f"Cannot pad a geometry of {self.group_centers.shape[0]} groups to {num_groups}.")
+        G = self.group_size
+
+        def grow(x, rows, fill):
+            x = np.asarray(x)
+            return jnp.asarray(np.concatenate([x, np.full((rows,) + x.shape[1:], fill, x.dtype)])) if rows else x
+
+        return dataclasses.replace(
+            self, triangles=grow(self.triangles, extra * G, 0), valid=grow(self.valid, extra * G, False),
+            cluster_centers=grow(self.cluster_centers, extra * G, 0), cluster_radii=grow(self.cluster_radii,
+                                                                                          extra * G, -1),
+            group_centers=grow(self.group_centers, extra, 0), group_radii=grow(self.group_radii, extra, -1),
+            max_groups=max(self.max_groups, min(max_groups or 0, num_groups)),
+            max_clusters=max(self.max_clusters, min(max_clusters or 0, num_groups * G)))
+
     def with_backend(self, backend: str) -> MeshGeometry:
         """The same geometry with patches found by ``backend`` (one of `BACKENDS`)."""
         _check_backend(backend, has_host_scene=self.host_scene is not None)

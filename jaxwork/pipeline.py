@@ -20,7 +20,7 @@ import jaxlie
 import numpy as np
 
 from ._numerics import safe_norm
-from .chunking import map_in_chunks
+from .chunking import bucket, map_in_chunks
 from .contact import ContactPatch, MeshGeometry, baked_geometry, grasp_patches
 from .errors import JaxworkError
 from .friction import DEFAULT_FRICTION, ScrewTwists, sample_screw_twists
@@ -101,12 +101,16 @@ def check_friction(friction) -> float:
 def build_setup(obj, disturbances, tangents, *, gripper: ParallelJawGripper | None = None,
                 friction: float = DEFAULT_FRICTION, num_twists: int = 128, quality: QualitySpec | None = None,
                 solver_options: SolverOptions | None = None, epsilon: float = DEFAULT_EPSILON,
-                acquisition_force: float = ACQUISITION_FORCE, dtype=jnp.float32, hits_as_data: bool = True) -> Setup:
+                acquisition_force: float = ACQUISITION_FORCE, dtype=jnp.float32, hits_as_data: bool = True,
+                buckets: bool = False) -> Setup:
     """The `Setup` of ``obj`` (an `objects.ObjectModel`) for the task wrenches ``disturbances`` ``(T, 6)`` and the
     perturbation twists ``tangents`` ``(K, 6)``, in ``dtype`` (host side, once per object and settings).
     ``hits_as_data``: the caller computes the host's pad hits itself (`contact.grasp_hits`) and passes them to
     `contacts` (scoring); ``False`` keeps the host scene, whose hits the compiled stage then asks the host for
-    (refinement, whose poses are only known inside its step)."""
+    (refinement, whose poses are only known inside its step). ``buckets``: the object's shapes (the baked
+    mesh's groups, the stiffness map's locations, the raster's gather budgets) padded up to `bucket_shapes`'
+    sizes, so that a run over many objects compiles a bounded number of programs; the values stay the
+    object's own (`mesh_geometry.MeshGeometry.padded`, `stiffness.StiffnessMap.padded`)."""
     gripper = gripper or ParallelJawGripper()
     quality = quality or QualitySpec()
     if not isinstance(quality, QualitySpec):
@@ -118,17 +122,37 @@ def build_setup(obj, disturbances, tangents, *, gripper: ParallelJawGripper | No
     # The compiled stages get the host's hits, not its Embree scene: a static field that compares by identity,
     # which made every new object (even of the same mesh) compile the contacts again.
     if hits_as_data and geometry.uses_host:
-        geometry = dataclasses.replace(geometry, host_scene=None)
+        # The compiled stages read only the triangles the host's hits name: the raster's budgets (static fields
+        # that differ from mesh to mesh) are not used, and set alike so that they do not split the programs.
+        geometry = dataclasses.replace(geometry, host_scene=None, max_groups=1, max_clusters=1, candidates=1)
+    stiffness_map = obj.stiffness
+    if buckets:
+        geometry, stiffness_map = bucket_shapes(geometry, stiffness_map)
 
     def array(x):
         return jnp.asarray(x, dtype)
 
     return Setup(geometry=geometry, twists=sample_screw_twists(num_twists, dtype=dtype),
-                 stiffness_map=jax.tree.map(array, obj.stiffness), tangents=array(tangents),
+                 stiffness_map=jax.tree.map(array, stiffness_map), tangents=array(tangents),
                  disturbances=array(disturbances), center_of_mass=array(obj.center_of_mass), friction=array(friction),
                  max_force=array(gripper.max_force), least_force=array(gripper.min_force), epsilon=array(epsilon),
                  norm=norm.astype(dtype), gripper=gripper, quality=quality,
                  solver_options=solver_options or SolverOptions())
+
+
+LEAST_STIFFNESS_POINTS = 8
+"""The smallest stiffness-map size `bucket_shapes` pads to (a uniform map has one location)."""
+
+
+def bucket_shapes(geometry: MeshGeometry, stiffness_map: StiffnessMap) -> tuple[MeshGeometry, StiffnessMap]:
+    """``geometry`` and ``stiffness_map`` with every object-dependent size rounded up to `chunking.bucket`'s
+    sizes (``2^k`` or ``3 · 2^k``): the baked mesh's groups (and so its clusters and triangles), the raster's
+    gather budgets ``K_g`` and ``K``, and the map's locations (at least `LEAST_STIFFNESS_POINTS`). Padding
+    changes no value (`MeshGeometry.padded`, `StiffnessMap.padded`)."""
+    num_groups = geometry.group_centers.shape[0]
+    geometry = geometry.padded(bucket(num_groups), max_groups=bucket(geometry.max_groups),
+                               max_clusters=bucket(geometry.max_clusters))
+    return geometry, stiffness_map.padded(bucket(len(stiffness_map), LEAST_STIFFNESS_POINTS))
 
 
 def perturbation_tangents(key, num_perturbations: int, translation_std: float = TRANSLATION_STD,

@@ -9,8 +9,11 @@ whatever ``N`` is, and shows a progress bar on runs longer than a couple of seco
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+import threading
+import time
 from collections.abc import Sequence
 from functools import partial
 
@@ -20,7 +23,7 @@ import numpy as np
 from tqdm import tqdm
 
 from . import pipeline
-from .chunking import pad_rows, per_device, prefetched, row_devices, row_mesh, shard_rows
+from .chunking import bucket, pad_rows, per_device, prefetched, row_devices, row_mesh, shard_rows
 from .contact import baked_geometry, grasp_hits, grasp_patches
 from .errors import JaxworkError
 from .friction import DEFAULT_FRICTION
@@ -203,10 +206,19 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
                 num_twists: int = 128, solver_options: SolverOptions | None = None,
                 quality: QualitySpec | None = None, epsilon: float = DEFAULT_EPSILON,
                 acquisition_force: float = ACQUISITION_FORCE, dtype=None, chunk_size: int = 1024,
-                progress: bool | None = None, devices=None) -> dict[str, Scores]:
+                progress: bool | None = None, devices=None, buckets: bool = False,
+                timings: dict | None = None) -> dict[str, Scores]:
     """`score` for several tasks at once: the perturbed contacts are computed once and shared by all task
     poses (identical poses are solved once). Returns ``{task.name: Scores}`` in the order given (names must
-    differ)."""
+    differ).
+
+    ``buckets``: pad the object's shapes and the chunk's grasp count to a few sizes (`pipeline.bucket_shapes`,
+    `chunking.bucket`), so that scoring many objects compiles a bounded number of programs; the scores are the
+    same. ``timings``: a dict that receives the seconds spent on ``setup`` (the set-up and the baked mesh),
+    ``hits`` (the host's pad hits, in a worker thread beside the device's work), ``device`` (the compiled
+    steps; with asynchronous dispatch their wait shows under ``transfer``) and ``transfer`` (results back to
+    the host), each added to what it holds."""
+    clock = _Clock(timings)
     tasks = list(tasks)
     if not tasks or not all(isinstance(t, Task) for t in tasks):
         raise JaxworkError("Give at least one jaxwork Task to score.")
@@ -224,11 +236,13 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
     # Tasks often share poses (lifting is the first pose of lifting-and-rotating): solve each wrench once.
     wanted = np.concatenate([t.disturbances(obj.mass) for t in tasks])
     unique, pose_index = np.unique(wanted, axis=0, return_inverse=True)
-    setup = pipeline.build_setup(obj, unique, tangents, gripper=gripper, friction=friction, num_twists=num_twists,
-                                 quality=quality, solver_options=solver_options, epsilon=epsilon,
-                                 acquisition_force=acquisition_force, dtype=dtype)
-    gripper, quality = setup.gripper, setup.quality
-    geometry = baked_geometry(obj, gripper).astype(dtype)  # with the host scene, for the hits
+    with clock("setup"):
+        setup = pipeline.build_setup(obj, unique, tangents, gripper=gripper, friction=friction,
+                                     num_twists=num_twists, quality=quality, solver_options=solver_options,
+                                     epsilon=epsilon, acquisition_force=acquisition_force, dtype=dtype,
+                                     buckets=buckets)
+        gripper, quality = setup.gripper, setup.quality
+        geometry = baked_geometry(obj, gripper).astype(dtype)  # with the host scene, for the hits
 
     pose_index = np.ravel(pose_index)
     task_poses = np.split(pose_index, np.cumsum([t.num_poses for t in tasks])[:-1])  # each task's columns
@@ -240,7 +254,9 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
     share = len(devices)
     most = max(share, chunk_size // K // share * share)
     per_chunk = -(-n // -(-n // most))
-    per_chunk = min(most, -(-per_chunk // math.lcm(16, share)) * math.lcm(16, share))
+    step = math.lcm(16, share)
+    blocks = -(-per_chunk // step)
+    per_chunk = min(most, (bucket(blocks) if buckets else blocks) * step)
     outs = []
     starts = range(0, n, per_chunk)
     bar = tqdm(starts, desc=f"scoring {n} grasps × {K} perturbations", unit="chunk", delay=2.0,
@@ -257,27 +273,30 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
         flat = _perturbed(part, setup.tangents)
         # The host's share (which triangles the pads meet) outside the compiled step, which the persistent
         # compilation cache can then keep; the next chunk's while this one's compiled steps run.
-        hits, nominal_hits = _host_hits(geometry, gripper, flat, part) if geometry.uses_host else (None, None)
+        with clock("hits"):
+            hits, nominal_hits = _host_hits(geometry, gripper, flat, part) if geometry.uses_host else (None, None)
         hits, nominal_hits = shard_rows((hits, nominal_hits), devices)
         return start, part, flat, hits, nominal_hits
 
     for start, part, flat, hits, nominal_hits in prefetched(prepare, bar):
         keep = min(per_chunk, n - start)
-        contacts, nominal = _contacts(setup, part, flat, hits, nominal_hits, mesh=mesh)
-        problems = _problems(setup, contacts)
-        work_result = None
-        if quality.exact:  # the convex minimal-work problem itself, per contact pair and task pose
-            work_result = solve_problems(problems, setup.solver_options,
-                                         compliance=pipeline.problem_compliance(setup, contacts),
-                                         epsilon=setup.epsilon)
-        out = _outcomes(setup, contacts, solve_problems(problems, setup.solver_options), work_result)
-        out = out.per_grasp(K)
-        # Each task's qualities per chunk, in the chunk's compiled shape (not once over all n, which would
-        # compile a program per batch size).
-        qualities = {task.name: chunk_qualities(*(getattr(out, k)[:, :, poses] for k in OUTCOMES), setup.norm,
-                                                spec=quality)
-                     for task, poses in zip(tasks, task_poses, strict=True)}
-        outs.append(jax.tree.map(lambda x, keep=keep: np.asarray(x)[:keep], (out, nominal, qualities)))
+        with clock("device"):
+            contacts, nominal = _contacts(setup, part, flat, hits, nominal_hits, mesh=mesh)
+            problems = _problems(setup, contacts)
+            work_result = None
+            if quality.exact:  # the convex minimal-work problem itself, per contact pair and task pose
+                work_result = solve_problems(problems, setup.solver_options,
+                                             compliance=pipeline.problem_compliance(setup, contacts),
+                                             epsilon=setup.epsilon)
+            out = _outcomes(setup, contacts, solve_problems(problems, setup.solver_options), work_result)
+            out = out.per_grasp(K)
+            # Each task's qualities per chunk, in the chunk's compiled shape (not once over all n, which would
+            # compile a program per batch size).
+            qualities = {task.name: chunk_qualities(*(getattr(out, k)[:, :, poses] for k in OUTCOMES),
+                                                    setup.norm, spec=quality)
+                         for task, poses in zip(tasks, task_poses, strict=True)}
+        with clock("transfer"):
+            outs.append(jax.tree.map(lambda x, keep=keep: np.asarray(x)[:keep], (out, nominal, qualities)))
     bar.close()
     out, nominal, qualities = jax.tree.map(lambda *xs: np.concatenate(xs), *outs)
 
@@ -298,6 +317,30 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
             resisted=pick(out.resisted), solver_result=pick(out.solver_result),
             task_name=task.name, normalization=norm, quality=quality, gripper=gripper)
     return results
+
+
+class _Clock:
+    """``with clock(stage):`` adds the block's seconds to ``timings[stage]`` (nothing when ``timings`` is None);
+    safe to use from the prefetch thread."""
+
+    def __init__(self, timings: dict | None):
+        self.timings = timings
+
+    @contextlib.contextmanager
+    def __call__(self, stage: str):
+        if self.timings is None:
+            yield
+            return
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            seconds = time.perf_counter() - start
+            with _CLOCK_LOCK:
+                self.timings[stage] = self.timings.get(stage, 0.0) + seconds
+
+
+_CLOCK_LOCK = threading.Lock()
 
 
 def score(obj, grasps: Grasp, task: Task | str = "lift", **kwargs) -> Scores:

@@ -93,6 +93,21 @@ class StiffnessMap:
         """Validated map from `locations: (S, 3)` (m) and `values: (S,)` or `(S, 1)` (N/m)."""
         return _validated(locations, values, power, "the stiffness map")
 
+    def padded(self, size: int) -> StiffnessMap:
+        """Host side: the same map with ``size ≥ S`` locations, so that maps of different sizes share compiled
+        shapes (`jaxwork.chunking.bucket`). A padding row repeats the first location with stiffness 0, which no
+        measured map holds (values are validated positive): it carries no weight, so the interpolation and its
+        gradient are those of the map itself."""
+        locations, stiffness = np.asarray(self.locations), np.asarray(self.stiffness)
+        extra = size - len(stiffness)
+        if extra < 0:
+            raise JaxworkError(f"Cannot pad a stiffness map of {len(stiffness)} locations to {size}.")
+        if extra == 0:
+            return self
+        return StiffnessMap(locations=np.concatenate([locations, np.repeat(locations[:1], extra, axis=0)]),
+                            stiffness=np.concatenate([stiffness, np.zeros(extra, stiffness.dtype)]),
+                            power=self.power)
+
     def validate_on_mesh(self, mesh, tolerance: float = 0.003) -> None:
         """Raise `JaxworkError` unless every location lies within `tolerance` (m) of `mesh`'s surface."""
         import trimesh
@@ -123,11 +138,13 @@ class StiffnessMap:
         stiffness = jnp.asarray(self.stiffness).astype(dtype)
 
         rigid = stiffness >= RIGID_THRESHOLD
-        compliance = jnp.where(rigid, 0.0, 1.0 / jnp.where(rigid, 1.0, stiffness))
+        padding = stiffness <= 0  # `padded`'s rows: no weight
+        compliance = jnp.where(rigid | padding, 0.0, 1.0 / jnp.where(rigid | padding, 1.0, stiffness))
         d = safe_norm(point[None, :] - locations, axis=-1)  # (S,), gradient 0 (not NaN) at d = 0
         # d0^p * w = 1 / ((d/d0)^p + 1) lies in (0, 1]: the same normalised weights without 1/d0^p overflow.
-        weights = 1.0 / ((d / REGULARISING_DISTANCE) ** self.power + 1.0)
-        return jnp.sum(weights * compliance) / jnp.sum(weights)
+        weights = jnp.where(padding, 0.0, 1.0 / ((d / REGULARISING_DISTANCE) ** self.power + 1.0))
+        total = _padding_invariant_sum(jnp.stack([weights * compliance, weights]))
+        return total[0] / total[1]
 
     def stiffness_at(self, point: jax.Array) -> jax.Array:
         """Interpolated stiffness `1 / compliance` (N/m) at `point: (3,)`, at most `RIGID_STIFFNESS_VALUE`."""
@@ -152,6 +169,22 @@ class StiffnessMap:
         rigid = s >= RIGID_THRESHOLD
         soft = f"{s[~rigid].min():.4g}-{s[~rigid].max():.4g} N/m" if np.any(~rigid) else "none"
         return f"StiffnessMap(S={len(s)}, soft={soft}, rigid={int(rigid.sum())}, power={self.power:g})"
+
+
+def _padding_invariant_sum(x: jax.Array) -> jax.Array:
+    """Sums over the last axis of ``x`` ``(…, S)``, the same to the bit for ``x`` with zeros appended: ``S`` is
+    padded with zeros to a power of two and halved pairwise (elementwise adds, which no compiler reassociates
+    across the axis). XLA's own reduction may group a longer row's terms differently under the fast-math
+    options (`runtime.CPU_COMPILER_OPTIONS`), so a map padded by `StiffnessMap.padded` would interpolate to a
+    last-bit different value."""
+    size = x.shape[-1]
+    width = 1 << max(0, size - 1).bit_length()
+    if width > size:
+        x = jnp.concatenate([x, jnp.zeros(x.shape[:-1] + (width - size,), x.dtype)], axis=-1)
+    while width > 1:
+        width //= 2
+        x = x[..., :width] + x[..., width:]
+    return x[..., 0]
 
 
 # ---------------------------------------------------------------------------------------------------------
