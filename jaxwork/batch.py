@@ -25,6 +25,7 @@ import json
 import os
 import platform
 import subprocess
+import tempfile
 import time
 from pathlib import Path
 
@@ -256,56 +257,132 @@ def _table(job: ObjectJob, results: dict, obj):
     return pa.table({k: np.concatenate(v) for k, v in columns.items()})
 
 
-def score_object(job: ObjectJob, out_dir, *, dtype: str = "float32", progress: bool = True) -> dict:
-    """Score one manifest row and write its file (atomically), or its failure record. Returns a summary:
-    ``name``, ``status`` (``"done"`` or ``"failed"``), ``reason``, ``grasps``, ``evaluations``, ``seconds``."""
-    import jax.numpy as jnp
-    import pyarrow.parquet as pq
+STAGES = ("load", "stiffness", "bake", "sample", "setup", "hits", "device", "transfer", "write")
+"""Where an object's time goes, in a summary's ``timings`` (seconds): reading and repairing the mesh, its stiffness
+map, baking the mesh for the pads, sampling grasps (with their collision checks), the scoring set-up, the host's
+pad hits, the compiled steps, results back to the host, and building and writing its file. In a run in this
+process, loading to sampling run ahead in a host thread and writing in another (`run_batch`), hits in scoring's
+own thread: ``waited`` is the time the scoring thread waited for the object to be ready."""
 
+
+@dataclasses.dataclass
+class _Prepared:
+    """An object made ready on the host for scoring: its model, grasps, gripper and tasks."""
+
+    job: ObjectJob
+    settings: dict
+    obj: object
+    grasps: object
+    gripper: object
+    tasks: list
+    timings: dict
+
+
+def _failure(job: ObjectJob, settings: dict, error: JaxworkError, out_dir, timings: dict) -> dict:
+    _write_json(failure_path(out_dir, job.name), {"name": job.name, "row": job.row, "reason": str(error),
+                                                  "settings": settings})
+    object_path(out_dir, job.name).unlink(missing_ok=True)  # an earlier run's file of this row no longer stands
+    return {"name": job.name, "status": "failed", "reason": str(error), "grasps": 0, "evaluations": 0,
+            "seconds": sum(timings.values()), "gripper": job.gripper, "timings": timings}
+
+
+def prepare_object(job: ObjectJob, dtype: str = "float32") -> _Prepared:
+    """Host side, before scoring: load and check the mesh and its stiffness map, bake the mesh for the gripper's
+    pads, sample (or read) the grasps. Raises `JaxworkError` (one sentence) for a row that cannot be scored."""
     from . import objects
+    from .contact import baked_geometry
     from .grasp_formats import read_grasps
     from .gripper import ParallelJawGripper, load_gripper
     from .sampling import no_grasp_fits, sample_grasps
-    from .scoring import score_tasks
     from .tasks import Task
 
-    start = time.perf_counter()
+    timings: dict[str, float] = {}
     settings = job_settings(job, dtype)
-    path, failed = object_path(out_dir, job.name), failure_path(out_dir, job.name)
+    gripper = load_gripper(job.gripper) if job.gripper else ParallelJawGripper()
+    start = time.perf_counter()
+    obj = objects.load_object(job.mesh, mass=job.mass, stiffness=job.stiffness, name=job.name, timings=timings)
+    timings["load"] = time.perf_counter() - start - timings.get("stiffness", 0.0)
+    if isinstance(job.grasps, str):
+        grasp_set = read_grasps(job.grasps, gripper=gripper if job.gripper else None)
+        grasps, gripper = grasp_set.grasps(), grasp_set.gripper
+    start = time.perf_counter()
+    baked_geometry(obj, gripper)  # kept with the object for scoring
+    timings["bake"] = time.perf_counter() - start
+    if not isinstance(job.grasps, str):
+        start = time.perf_counter()
+        grasps = sample_grasps(obj, job.grasps, seed=job.seed, friction=job.friction, gripper=gripper)
+        timings["sample"] = time.perf_counter() - start
+        if grasps.width.shape[0] == 0:
+            raise no_grasp_fits(job.name)
+    tasks = [Task.named(t) for t in job.tasks]
+    return _Prepared(job=job, settings=settings, obj=obj, grasps=grasps, gripper=gripper, tasks=tasks,
+                     timings=timings)
+
+
+def _score_prepared(prepared: _Prepared, dtype: str, progress: bool) -> dict:
+    import jax.numpy as jnp
+
+    from .scoring import score_tasks
+
+    job = prepared.job
+    return score_tasks(prepared.obj, prepared.grasps, prepared.tasks, friction=job.friction,
+                       num_perturbations=job.perturbations, seed=job.seed, dtype=jnp.dtype(dtype),
+                       progress=progress, gripper=prepared.gripper, buckets=True, timings=prepared.timings)
+
+
+def _write_object(prepared: _Prepared, results: dict, out_dir, *, waited: float = 0.0, compiles: int = 0) -> dict:
+    """Write a scored object's file (whole or not at all) and return its summary; a file that cannot be
+    written (a full disk, an unwritable folder) is a `JaxworkError`."""
+    import pyarrow.parquet as pq
+
+    job, timings = prepared.job, prepared.timings
+    start = time.perf_counter()
+    path = object_path(out_dir, job.name)
+    table = _table(job, results, prepared.obj)
+    table = table.replace_schema_metadata({b"jaxwork.settings": json.dumps(prepared.settings).encode()})
     try:
-        gripper = load_gripper(job.gripper) if job.gripper else ParallelJawGripper()
-        obj = objects.load_object(job.mesh, mass=job.mass, stiffness=job.stiffness, name=job.name)
-        if isinstance(job.grasps, str):
-            grasp_set = read_grasps(job.grasps, gripper=gripper if job.gripper else None)
-            grasps, gripper = grasp_set.grasps(), grasp_set.gripper
-        else:
-            grasps = sample_grasps(obj, job.grasps, seed=job.seed, friction=job.friction, gripper=gripper)
-            if grasps.width.shape[0] == 0:
-                raise no_grasp_fits(job.name)
-        tasks = [Task.named(t) for t in job.tasks]
-        results = score_tasks(obj, grasps, tasks, friction=job.friction, num_perturbations=job.perturbations,
-                              seed=job.seed, dtype=jnp.dtype(dtype), progress=progress, gripper=gripper)
-    except JaxworkError as error:
-        _write_json(failed, {"name": job.name, "row": job.row, "reason": str(error), "settings": settings})
-        path.unlink(missing_ok=True)  # an earlier run's file of this row no longer stands for it
-        return {"name": job.name, "status": "failed", "reason": str(error), "grasps": 0, "evaluations": 0,
-                "seconds": time.perf_counter() - start, "gripper": job.gripper}
-    table = _table(job, results, obj)
-    table = table.replace_schema_metadata({b"jaxwork.settings": json.dumps(settings).encode()})
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_open(path, binary=True, what="object file") as f:
-        pq.write_table(table, f)
-    failed.unlink(missing_ok=True)
-    n = grasps.width.shape[0]
-    evaluations = sum(n * max(job.perturbations, 1) * t.num_poses for t in tasks)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_open(path, binary=True, what="object file") as f:
+            pq.write_table(table, f)
+        failure_path(out_dir, job.name).unlink(missing_ok=True)
+    except OSError as e:
+        raise _write_error(path, e) from None
+    timings["write"] = time.perf_counter() - start
+    n = prepared.grasps.width.shape[0]
+    evaluations = sum(n * max(job.perturbations, 1) * t.num_poses for t in prepared.tasks)
     return {"name": job.name, "status": "done", "reason": None, "grasps": int(n), "evaluations": int(evaluations),
-            "seconds": time.perf_counter() - start, "gripper": gripper.describe()}
+            "seconds": sum(timings.values()), "gripper": prepared.gripper.describe(),
+            "timings": {**timings, "waited": waited}, "compiles": compiles}
+
+
+def _write_error(path, error: OSError) -> JaxworkError:
+    reason = error.strerror or type(error).__name__
+    return JaxworkError(f"Cannot write {path} ({reason}); the files already written are whole.")
+
+
+def score_object(job: ObjectJob, out_dir, *, dtype: str = "float32", progress: bool = True) -> dict:
+    """Score one manifest row and write its file (atomically), or its failure record: `prepare_object`, scoring
+    (`scoring.score_tasks` with ``buckets=True``), the file, one after another. Returns a summary: ``name``,
+    ``status`` (``"done"`` or ``"failed"``), ``reason``, ``grasps``, ``evaluations``, ``seconds``, ``timings``
+    (`STAGES`) and ``compiles`` (programs compiled or loaded for it, `runtime.compile_counts`)."""
+    from .runtime import compile_counts
+
+    before = compile_counts()["programs"]
+    try:
+        prepared = prepare_object(job, dtype)
+        results = _score_prepared(prepared, dtype, progress)
+    except JaxworkError as error:
+        return _failure(job, job_settings(job, dtype), error, out_dir, {})
+    return _write_object(prepared, results, out_dir, compiles=compile_counts()["programs"] - before)
 
 
 def _write_json(path: Path, record: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_open(path, what="record") as f:
-        json.dump(record, f, indent=1)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_open(path, what="record") as f:
+            json.dump(record, f, indent=1)
+    except OSError as e:
+        raise _write_error(path, e) from None
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -322,23 +399,35 @@ def _ray_score(job, out_dir, dtype):
     return score_object(job, out_dir, dtype=dtype, progress=False)
 
 
+PREFETCH = 2
+"""Objects a run in this process prepares ahead of the one being scored (`run_batch`), and finished objects
+that may wait for their file to be written."""
+
+
 def run_batch(manifest, out_dir, *, dtype: str = "float32", ray_address: str | None = None,
-              ray_workers: int | None = None, progress: bool = True) -> dict:
+              ray_workers: int | None = None, progress: bool = True, prefetch: int = PREFETCH) -> dict:
     """Score every row of ``manifest`` into ``out_dir`` (see the module docstring); returns the run record
     (also written to ``out_dir/run.json``), whose ``failed`` count says whether any row failed.
 
-    ``ray_address``: ``None`` scores in this process, one object after another (each over every local device);
-    ``"local"`` starts a local Ray cluster with ``ray_workers`` CPUs (default: all); anything else is the
-    address of a running cluster (``ray.init(address=...)``)."""
+    ``ray_address``: ``None`` scores in this process, one object after another over every local device, while
+    a host thread prepares the next ``prefetch`` objects (`prepare_object`: load, bake, sample) and another
+    writes the finished ones; ``"local"`` starts a local Ray cluster with ``ray_workers`` CPUs (default: all);
+    anything else is the address of a running cluster (``ray.init(address=...)``). Every object's shapes are
+    padded to a few sizes (`scoring.score_tasks` with ``buckets=True``), so the run compiles a bounded number
+    of programs; the record's ``compile`` counts them (`runtime.compile_counts`, this process's).
+
+    Raises:
+        JaxworkError: the manifest cannot be read, or the output folder cannot be written (an unwritable
+            folder, a full disk): the files already written stay whole.
+    """
     from tqdm import tqdm
+
+    from .runtime import compile_counts
 
     rows = read_manifest(manifest)
     out_dir = Path(out_dir)
-    try:
-        (out_dir / "objects").mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise JaxworkError(f"Cannot make the output folder {out_dir} ({type(e).__name__}).") from None
-    started = time.time()
+    _check_writable(out_dir)
+    started, compiles = time.time(), compile_counts()
     summaries: dict[str, dict] = {}
     todo = []
     for row in rows:
@@ -352,18 +441,87 @@ def run_batch(manifest, out_dir, *, dtype: str = "float32", ray_address: str | N
     bar = tqdm(total=len(todo), desc=f"scoring {len(todo)} of {len(rows)} objects", unit="object",
                disable=not progress or not todo)
     if ray_address is None:
-        for job in todo:
-            bar.set_postfix_str(job.name)
-            summaries[job.name] = score_object(job, out_dir, dtype=dtype, progress=progress)
-            bar.update()
+        finished = _run_here(todo, out_dir, dtype, progress, max(1, int(prefetch)))
     else:
-        for summary in _run_on_ray(todo, out_dir, dtype, ray_address, ray_workers):
-            summaries[summary["name"]] = summary
-            bar.update()
+        finished = _run_on_ray(todo, out_dir, dtype, ray_address, ray_workers)
+    for summary in finished:
+        summaries[summary["name"]] = summary
+        bar.set_postfix_str(summary["name"])
+        bar.update()
     bar.close()
+    after = compile_counts()
     record = _run_record(manifest, out_dir, dtype, ray_address, rows, summaries, time.time() - started)
+    record["compile"] = {k: after[k] - compiles[k] for k in after}
     _write_json(out_dir / "run.json", record)
     return record
+
+
+def _check_writable(out_dir: Path) -> None:
+    """The output folders made, a leftover temporary file of a killed run removed, and a file written and
+    removed in each, or one sentence saying why not (before anything is scored)."""
+    for folder in (out_dir / "objects", out_dir / "failed"):
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            for stale in folder.glob(".*.tmp"):  # `io.atomic_open`'s, of a run killed while writing
+                stale.unlink(missing_ok=True)
+            with tempfile.NamedTemporaryFile(dir=folder, prefix=".probe.", suffix=".tmp"):
+                pass
+        except OSError as e:
+            raise JaxworkError(f"Cannot write to the output folder {folder} "
+                               f"({e.strerror or type(e).__name__}).") from None
+
+
+def _run_here(jobs, out_dir, dtype, progress, prefetch):
+    """Score ``jobs`` in this process, in order: a host thread prepares up to ``prefetch`` objects ahead while
+    this thread scores, and a writer thread writes the finished ones (at most ``prefetch`` waiting), so that
+    the devices do not wait for the host. Yields each object's summary as its file is written."""
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .runtime import compile_counts
+
+    def prepare(job):
+        try:
+            return prepare_object(job, dtype)
+        except JaxworkError as error:
+            return error
+
+    host = ThreadPoolExecutor(1, thread_name_prefix="jaxwork-prepare")
+    writer = ThreadPoolExecutor(1, thread_name_prefix="jaxwork-write")
+    queue, ahead, writes = iter(jobs), deque(), deque()
+    try:
+        def fill():
+            while len(ahead) < prefetch:
+                job = next(queue, None)
+                if job is None:
+                    return
+                ahead.append((job, host.submit(prepare, job)))
+
+        fill()
+        while ahead:
+            job, future = ahead.popleft()
+            start = time.perf_counter()
+            prepared = future.result()
+            waited = time.perf_counter() - start
+            fill()
+            if isinstance(prepared, JaxworkError):
+                writes.append(writer.submit(_failure, job, job_settings(job, dtype), prepared, out_dir, {}))
+            else:
+                before = compile_counts()["programs"]
+                try:
+                    results = _score_prepared(prepared, dtype, progress)
+                except JaxworkError as error:
+                    writes.append(writer.submit(_failure, job, prepared.settings, error, out_dir, prepared.timings))
+                else:
+                    writes.append(writer.submit(_write_object, prepared, results, out_dir, waited=waited,
+                                                compiles=compile_counts()["programs"] - before))
+            while writes and (writes[0].done() or len(writes) > prefetch):
+                yield writes.popleft().result()  # a write's error ends the run
+        while writes:
+            yield writes.popleft().result()
+    finally:
+        host.shutdown(wait=True, cancel_futures=True)
+        writer.shutdown(wait=True)  # files in flight are finished (each whole or not at all)
 
 
 def _run_on_ray(jobs, out_dir, dtype, address, workers):
@@ -374,15 +532,30 @@ def _run_on_ray(jobs, out_dir, dtype, address, workers):
     if not jobs:
         return
     if not ray.is_initialized():
+        env = _worker_environment(local=address == "local")
         if address == "local":
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, runtime_env={"env_vars": env})
         else:
-            ray.init(address=address, log_to_driver=False)
+            ray.init(address=address, log_to_driver=False, runtime_env={"env_vars": env})
     remote = ray.remote(num_cpus=1, max_retries=0)(_ray_score)
     pending = [remote.remote(job, str(out_dir), dtype) for job in jobs]
     while pending:
         done, pending = ray.wait(pending, num_returns=1)
         yield ray.get(done[0])
+
+
+def _worker_environment(local: bool) -> dict[str, str]:
+    """What a Ray worker takes from this process's environment: XLA's flags (so that its programs are this
+    process's) and the compilation cache's folder (`runtime.CACHE_ENV`; on a local cluster this process's
+    folder, so that every worker loads what one compiled; on another cluster only where it is set, a folder
+    every node can reach, else each node keeps its own default)."""
+    from .runtime import CACHE_ENV, default_cache_dir
+
+    env = {k: os.environ[k] for k in ("XLA_FLAGS", CACHE_ENV) if k in os.environ}
+    if local:
+        folder = default_cache_dir()
+        env[CACHE_ENV] = str(folder) if folder is not None else "off"
+    return env
 
 
 def _run_record(manifest, out_dir, dtype, ray_address, rows, summaries, seconds) -> dict:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import time
 import warnings
 from pathlib import Path
 
@@ -71,6 +72,7 @@ def load_object(
     name: str | None = None,
     repair: bool = True,
     stiffness_tolerance: float = 0.003,
+    timings: dict | None = None,
 ) -> ObjectModel:
     """Load, check and (if `repair`) fix a mesh, and attach mass, centre of mass and stiffness.
 
@@ -89,6 +91,8 @@ def load_object(
             A mesh that stays open is an error only when its volume is needed (mass from `density`), else
             a warning.
         stiffness_tolerance: largest distance (m) of a stiffness location from the surface.
+        timings: a dict that receives the seconds spent on the stiffness map (``"stiffness"``: reading it and
+            checking it against the mesh), for `jaxwork.batch`'s breakdown.
 
     Raises:
         JaxworkError: on any bad input, in one sentence naming the file (or "the mesh") and the problem.
@@ -118,8 +122,11 @@ def load_object(
     else:
         com = np.asarray(mesh.centroid, dtype=np.float64)  # area-weighted: the volume is undefined
 
+    start = time.perf_counter()
     smap = _stiffness_map(stiffness, mesh)
     smap.validate_on_mesh(mesh, tolerance=stiffness_tolerance)
+    if timings is not None:
+        timings["stiffness"] = timings.get("stiffness", 0.0) + time.perf_counter() - start
     return ObjectModel(name=name or default_name, mesh=mesh, mass=mass, center_of_mass=com, stiffness=smap)
 
 

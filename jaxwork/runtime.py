@@ -15,11 +15,15 @@ line and the benchmarks turn it on; a user's script may, right after ``import ja
 `use_compilation_cache`: JAX's persistent compilation cache, so that a second run with the same shapes loads
 its programs from disk instead of compiling them again (tracing still happens). The command line turns it on;
 ``JAXWORK_CACHE`` moves it (a folder) or turns it off (``off``).
+
+`compile_counts`: how many XLA programs this process has compiled, and how many of them came from the
+persistent cache, from JAX's monitoring events (for the batch run's record and its benchmark).
 """
 
 from __future__ import annotations
 
 import os
+import threading
 from pathlib import Path
 
 import jax
@@ -97,3 +101,39 @@ def use_compilation_cache(path=None) -> Path | None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return folder
+
+
+_BACKEND_COMPILE = "/jax/core/compile/backend_compile_duration"  # every program XLA is asked for (cache hits too)
+_CACHE_HIT = "/jax/compilation_cache/cache_hits"
+_COUNTS = {"programs": 0, "cache_hits": 0, "compile_s": 0.0}
+_COUNTS_LOCK = threading.Lock()
+_LISTENING: list[bool] = []
+
+
+def _on_duration(event: str, seconds: float, **_) -> None:
+    if event == _BACKEND_COMPILE:
+        with _COUNTS_LOCK:
+            _COUNTS["programs"] += 1
+            _COUNTS["compile_s"] += seconds
+
+
+def _on_event(event: str, **_) -> None:
+    if event == _CACHE_HIT:
+        with _COUNTS_LOCK:
+            _COUNTS["cache_hits"] += 1
+
+
+def compile_counts() -> dict:
+    """This process's compiled programs so far, counted from the first call on (it registers JAX monitoring
+    listeners once): ``programs`` (every program JAX handed to XLA: each jit shape, and each small op run
+    eagerly on a new shape), ``cache_hits`` (of those, loaded from the persistent compilation cache),
+    ``compiled`` (the rest, compiled here) and ``compile_s`` (their seconds, loading included). Take the
+    difference of two calls for what happened between them."""
+    with _COUNTS_LOCK:
+        if not _LISTENING:
+            jax.monitoring.register_event_duration_secs_listener(_on_duration)
+            jax.monitoring.register_event_listener(_on_event)
+            _LISTENING.append(True)
+        counts = dict(_COUNTS)
+    counts["compiled"] = counts["programs"] - counts["cache_hits"]
+    return counts

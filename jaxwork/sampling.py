@@ -19,6 +19,7 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from .chunking import bucket
 from .contact import INSIDE_REACH
 from .errors import JaxworkError
 from .friction import DEFAULT_FRICTION
@@ -356,9 +357,14 @@ def sample_grasps(obj, num: int, seed: int = 0, gripper: ParallelJawGripper | No
     if not isinstance(mesh, trimesh.Trimesh):
         raise JaxworkError(f"obj must be an objects.ObjectModel with a trimesh mesh, got {type(obj).__name__}.")
     poses, widths, _ = sample_antipodal_grasps(mesh, num, gripper, friction, seed)
-    # jaxlie may promote float32 to float64 under jax_enable_x64: cast the parameters back.
-    pose = jaxlie.SE3.from_matrix(jnp.asarray(poses, dtype))
-    return Grasp(jaxlie.SE3(pose.wxyz_xyz.astype(dtype)), jnp.asarray(widths, dtype))
+    # jaxlie's conversion runs op by op, each op compiled for its shape: the poses are padded to a few row
+    # counts (`chunking.bucket`; rows are converted independently) so that samples of many sizes share them,
+    # and cut back on the host. jaxlie may promote float32 to float64 under jax_enable_x64: cast back.
+    n = len(poses)
+    padded = np.concatenate([poses, np.repeat(poses[-1:], bucket(n) - n, axis=0)]) if n else poses
+    pose = jaxlie.SE3.from_matrix(jnp.asarray(padded, dtype))
+    params = np.asarray(pose.wxyz_xyz.astype(dtype))[:n]
+    return Grasp(jaxlie.SE3(jnp.asarray(params)), jnp.asarray(widths, dtype))
 
 
 def se3_exp(tangents: np.ndarray) -> np.ndarray:
