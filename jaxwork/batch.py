@@ -444,11 +444,13 @@ def run_batch(manifest, out_dir, *, dtype: str = "float32", ray_address: str | N
         finished = _run_here(todo, out_dir, dtype, progress, max(1, int(prefetch)))
     else:
         finished = _run_on_ray(todo, out_dir, dtype, ray_address, ray_workers)
-    for summary in finished:
-        summaries[summary["name"]] = summary
-        bar.set_postfix_str(summary["name"])
-        bar.update()
-    bar.close()
+    try:
+        for summary in finished:
+            summaries[summary["name"]] = summary
+            bar.set_postfix_str(summary["name"])
+            bar.update()
+    finally:
+        bar.close()
     after = compile_counts()
     record = _run_record(manifest, out_dir, dtype, ray_address, rows, summaries, time.time() - started)
     record["compile"] = {k: after[k] - compiles[k] for k in after}
