@@ -52,10 +52,9 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import add_device_argument, code_version, emit, environment, use_device  # noqa: E402
-
 import numpy as np  # noqa: E402
 import trimesh  # noqa: E402
+from _common import add_device_argument, code_version, emit, environment, use_device  # noqa: E402
 
 import jaxwork as jw  # noqa: E402
 from jaxwork import batch  # noqa: E402

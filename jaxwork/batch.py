@@ -11,9 +11,16 @@ stiffness map, no grasp that fits) is recorded in ``DIR/failed/NAME.json`` with 
 the other rows go on. ``DIR/run.json`` records the run: package versions, commit, settings, and each object's
 status. ``pyarrow.dataset.dataset(DIR / "objects")`` (or pandas, or DuckDB) reads every object as one table.
 
+In this process a host thread prepares the next objects (`prepare_object`: load, bake, sample) while one
+scores and a writer thread writes the finished ones, so that the devices do not wait for the host; every
+object's shapes are padded to a few sizes (`pipeline.bucket_shapes`, `chunking.bucket`) so that a run over many
+different meshes compiles a bounded number of programs, counted in ``run.json`` (``compile``). Each object's
+summary says where its time went (``timings``, `STAGES`). A folder that cannot be written (or a full disk) is
+a `JaxworkError` in one sentence, with the files already written whole.
+
 With Ray (`run_batch` with ``ray_address``; the ``ray`` install extra) each object is one Ray task; a worker
 process keeps its compiled programs for the next object, and every worker shares the persistent compilation
-cache.
+cache (the driver's ``JAXWORK_CACHE`` and ``XLA_FLAGS`` go to the workers).
 """
 
 from __future__ import annotations
@@ -293,6 +300,7 @@ def prepare_object(job: ObjectJob, dtype: str = "float32") -> _Prepared:
     from .contact import baked_geometry
     from .grasp_formats import read_grasps
     from .gripper import ParallelJawGripper, load_gripper
+    from .mesh_geometry import host_hits_by_default
     from .sampling import no_grasp_fits, sample_grasps
     from .tasks import Task
 
@@ -306,7 +314,7 @@ def prepare_object(job: ObjectJob, dtype: str = "float32") -> _Prepared:
         grasp_set = read_grasps(job.grasps, gripper=gripper if job.gripper else None)
         grasps, gripper = grasp_set.grasps(), grasp_set.gripper
     start = time.perf_counter()
-    baked_geometry(obj, gripper)  # kept with the object for scoring
+    baked_geometry(obj, gripper, calibrate=not host_hits_by_default())  # kept with the object for scoring
     timings["bake"] = time.perf_counter() - start
     if not isinstance(job.grasps, str):
         start = time.perf_counter()
@@ -461,7 +469,7 @@ def run_batch(manifest, out_dir, *, dtype: str = "float32", ray_address: str | N
 def _check_writable(out_dir: Path) -> None:
     """The output folders made, a leftover temporary file of a killed run removed, and a file written and
     removed in each, or one sentence saying why not (before anything is scored)."""
-    for folder in (out_dir / "objects", out_dir / "failed"):
+    for folder in (out_dir, out_dir / "objects", out_dir / "failed"):
         try:
             folder.mkdir(parents=True, exist_ok=True)
             for stale in folder.glob(".*.tmp"):  # `io.atomic_open`'s, of a run killed while writing
@@ -540,7 +548,10 @@ def _run_on_ray(jobs, out_dir, dtype, address, workers):
         else:
             ray.init(address=address, log_to_driver=False, runtime_env={"env_vars": env})
     remote = ray.remote(num_cpus=1, max_retries=0)(_ray_score)
-    pending = [remote.remote(job, str(out_dir), dtype) for job in jobs]
+    # The first object alone: the programs it compiles go to the compilation cache, from which the other
+    # workers then load them rather than all compiling the same ones at once.
+    yield ray.get(remote.remote(jobs[0], str(out_dir), dtype))
+    pending = [remote.remote(job, str(out_dir), dtype) for job in jobs[1:]]
     while pending:
         done, pending = ray.wait(pending, num_returns=1)
         yield ray.get(done[0])

@@ -450,11 +450,25 @@ def bake_mesh(mesh: trimesh.Trimesh, gripper: ParallelJawGripper | None = None, 
 _BAKED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # object → {gripper: MeshGeometry}
 
 
-def baked_geometry(obj, gripper: ParallelJawGripper | None = None) -> MeshGeometry:
+def baked_geometry(obj, gripper: ParallelJawGripper | None = None, calibrate: bool = True) -> MeshGeometry:
     """`bake_mesh` of ``obj.mesh`` (an `objects.ObjectModel`) for ``gripper`` (default `ParallelJawGripper()`),
-    baked once per object and gripper and kept as long as the object lives."""
+    baked once per object and gripper and kept as long as the object lives.
+
+    ``calibrate=False`` skips the calibration of the raster's gather budgets (two thirds of the baking time)
+    and gathers every group and cluster instead (exact, with no culling, but slow on the raster): for a geometry
+    whose hits the host finds (`host_hits_by_default`), which never reads them. A calibrated geometry baked
+    before serves it too."""
     gripper = gripper or ParallelJawGripper()
     per_gripper = _BAKED.setdefault(obj, {})
-    if gripper not in per_gripper:
-        per_gripper[gripper] = bake_mesh(obj.mesh, gripper)
-    return per_gripper[gripper]
+    found = per_gripper.get(gripper)
+    if found is None or (calibrate and not found[1]):
+        every = None if calibrate else 1 << 30
+        found = per_gripper[gripper] = (bake_mesh(obj.mesh, gripper, max_groups=every, max_clusters=every),
+                                        calibrate)
+    return found[0]
+
+
+def host_hits_by_default() -> bool:
+    """Whether a geometry of the default ``"auto"`` backend finds its hits on the host here (Embree is installed
+    and JAX's default backend is the CPU): then its raster budgets need no calibration."""
+    return EMBREE_AVAILABLE and jax.default_backend() == "cpu"

@@ -26,6 +26,7 @@ from .errors import JaxworkError
 from .friction import DEFAULT_FRICTION, ScrewTwists, sample_screw_twists
 from .gripper import ROTATION_STD, TRANSLATION_STD, Grasp, ParallelJawGripper, sample_perturbations
 from .limit_surface import LimitSurface, batch_limit_surfaces, grasp_limit_surfaces
+from .mesh_geometry import host_hits_by_default
 from .metrics import (
     ACQUISITION_FORCE,
     DEFAULT_EPSILON,
@@ -118,7 +119,7 @@ def build_setup(obj, disturbances, tangents, *, gripper: ParallelJawGripper | No
     friction = check_friction(friction)
     norm = Normalization.for_object(np.asarray(obj.stiffness.stiffness), gripper.max_force, 2, epsilon,
                                     acquisition_force)
-    geometry = baked_geometry(obj, gripper).astype(dtype)
+    geometry = baked_geometry(obj, gripper, calibrate=not host_hits_by_default()).astype(dtype)
     # The compiled stages get the host's hits, not its Embree scene: a static field that compares by identity,
     # which made every new object (even of the same mesh) compile the contacts again.
     if hits_as_data and geometry.uses_host:

@@ -36,6 +36,7 @@ from .gripper import (
     as_grasp_batch,
 )
 from .io import write_table
+from .mesh_geometry import host_hits_by_default
 from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, Qualities, QualitySpec, grasp_qualities
 from .runtime import CPU_COMPILER_OPTIONS
 from .solver import SolverOptions, solve_problems
@@ -242,7 +243,8 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
                                      epsilon=epsilon, acquisition_force=acquisition_force, dtype=dtype,
                                      buckets=buckets)
         gripper, quality = setup.gripper, setup.quality
-        geometry = baked_geometry(obj, gripper).astype(dtype)  # with the host scene, for the hits
+        geometry = baked_geometry(obj, gripper, calibrate=not host_hits_by_default()).astype(dtype)  # with the
+        # host scene, for the hits
 
     pose_index = np.ravel(pose_index)
     task_poses = np.split(pose_index, np.cumsum([t.num_poses for t in tasks])[:-1])  # each task's columns
@@ -278,17 +280,20 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
         hits, nominal_hits = shard_rows((hits, nominal_hits), devices)
         return start, part, flat, hits, nominal_hits
 
+    # The stages after the contacts read neither the mesh nor the map: without them, their programs do not
+    # depend on the object's shapes.
+    rest = dataclasses.replace(setup, geometry=None, stiffness_map=None)
     for start, part, flat, hits, nominal_hits in prefetched(prepare, bar):
         keep = min(per_chunk, n - start)
         with clock("device"):
             contacts, nominal = _contacts(setup, part, flat, hits, nominal_hits, mesh=mesh)
-            problems = _problems(setup, contacts)
+            problems = _problems(rest, contacts)
             work_result = None
             if quality.exact:  # the convex minimal-work problem itself, per contact pair and task pose
                 work_result = solve_problems(problems, setup.solver_options,
-                                             compliance=pipeline.problem_compliance(setup, contacts),
+                                             compliance=pipeline.problem_compliance(rest, contacts),
                                              epsilon=setup.epsilon)
-            out = _outcomes(setup, contacts, solve_problems(problems, setup.solver_options), work_result)
+            out = _outcomes(rest, contacts, solve_problems(problems, setup.solver_options), work_result)
             out = out.per_grasp(K)
             # Each task's qualities per chunk, in the chunk's compiled shape (not once over all n, which would
             # compile a program per batch size).
