@@ -229,12 +229,23 @@ def contacts(setup: Setup, grasps: Grasp, hits=None) -> Contacts:
     """Patches, limit surfaces, compliance and separation of a flat batch of grasps ``(B,)``; ``hits`` from
     `contact.grasp_hits` where the host finds them. For a whole batch under ``jit`` (the friction stage groups
     the batch's patches by size, `limit_surface.batch_limit_surfaces`)."""
+    return with_compliance(setup.stiffness_map, contact_geometry(setup, grasps, hits))
+
+
+def contact_geometry(setup: Setup, grasps: Grasp, hits=None) -> Contacts:
+    """`contacts` without the stiffness map: its ``compliance`` is a placeholder (zeros) that `with_compliance`
+    fills in (scoring compiles the two apart, so that the contact program does not depend on the map's size)."""
     patches = jax.vmap(lambda g, h: grasp_patches(setup.geometry, setup.gripper, g, h))(grasps, hits)
     surfaces = batch_limit_surfaces(patches, setup.twists, setup.friction)
     centers = surfaces.center
-    compliance = jax.vmap(jax.vmap(setup.stiffness_map.compliance_at))(centers)
-    return Contacts(patches=patches, surfaces=surfaces, compliance=compliance,
+    return Contacts(patches=patches, surfaces=surfaces, compliance=jnp.zeros(centers.shape[:2], centers.dtype),
                     separation=safe_norm(centers[:, 0] - centers[:, 1]))
+
+
+def with_compliance(stiffness_map: StiffnessMap, contacts: Contacts) -> Contacts:
+    """``contacts`` with the compliance ``1 / s`` of ``stiffness_map`` at each centre of pressure."""
+    compliance = jax.vmap(jax.vmap(stiffness_map.compliance_at))(contacts.surfaces.center)
+    return dataclasses.replace(contacts, compliance=compliance)
 
 
 def problems(setup: Setup, contacts: Contacts):

@@ -160,10 +160,10 @@ _perturbed = jax.jit(pipeline.perturbed)
 
 @partial(jax.jit, static_argnames=("mesh",), compiler_options=CPU_COMPILER_OPTIONS)
 def _contacts(setup: pipeline.Setup, grasps: Grasp, flat: Grasp, hits=None, nominal_hits=None, *, mesh=None):
-    """`pipeline.contacts` of the perturbed grasps ``flat`` ``(G·K,)``, and the nominal grasps' ``(G,)`` centres
-    of pressure and stiffness. With a ``mesh`` (`chunking.row_mesh`) each device computes its own rows' contacts
-    on its own: the friction stage groups a batch's patches by size, which partitioned as one global program
-    would exchange data between the devices."""
+    """`pipeline.contact_geometry` of the perturbed grasps ``flat`` ``(G·K,)``, and the nominal grasps' ``(G,)``
+    centres of pressure (`_stiffness` adds the stiffness map's values). With a ``mesh`` (`chunking.row_mesh`)
+    each device computes its own rows' contacts on its own: the friction stage groups a batch's patches by
+    size, which partitioned as one global program would exchange data between the devices."""
     local = per_device(_local_contacts, mesh, split=(False, True, True, True, True))
     return local(setup, grasps, flat, hits, nominal_hits)
 
@@ -172,8 +172,16 @@ def _local_contacts(setup, grasps, flat, hits, nominal_hits):
     # The nominal pose is not among the perturbations: its patches alone (no friction fit) give the contacts.
     nominal = jax.vmap(lambda g, h: grasp_patches(setup.geometry, setup.gripper, g, h).center_of_pressure)(
         grasps, nominal_hits)  # (G, 2, 3)
-    return pipeline.contacts(setup, flat, hits), dict(
-        contact_points=nominal, contact_stiffness=jax.vmap(jax.vmap(setup.stiffness_map.stiffness_at))(nominal))
+    return pipeline.contact_geometry(setup, flat, hits), nominal
+
+
+@jax.jit
+def _stiffness(stiffness_map, contacts: pipeline.Contacts, nominal):
+    """The compliance at the contacts (`pipeline.with_compliance`) and the stiffness at the nominal grasps'
+    centres ``(G, 2, 3)``: a program of its own, so that the contact program's code does not depend on the
+    stiffness map's size (padded maps then give the same bits, `pipeline.bucket_shapes`)."""
+    return pipeline.with_compliance(stiffness_map, contacts), dict(
+        contact_points=nominal, contact_stiffness=jax.vmap(jax.vmap(stiffness_map.stiffness_at))(nominal))
 
 
 _problems = jax.jit(pipeline.problems)
@@ -283,10 +291,12 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
     # The stages after the contacts read neither the mesh nor the map: without them, their programs do not
     # depend on the object's shapes.
     rest = dataclasses.replace(setup, geometry=None, stiffness_map=None)
+    geometric = dataclasses.replace(setup, stiffness_map=None)
     for start, part, flat, hits, nominal_hits in prefetched(prepare, bar):
         keep = min(per_chunk, n - start)
         with clock("device"):
-            contacts, nominal = _contacts(setup, part, flat, hits, nominal_hits, mesh=mesh)
+            contacts, nominal = _contacts(geometric, part, flat, hits, nominal_hits, mesh=mesh)
+            contacts, nominal = _stiffness(setup.stiffness_map, contacts, nominal)
             problems = _problems(rest, contacts)
             work_result = None
             if quality.exact:  # the convex minimal-work problem itself, per contact pair and task pose
