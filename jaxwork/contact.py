@@ -176,12 +176,24 @@ class PadHits:
         has_front: the sample has such a triangle, ``(*, P)``.
         inside: the sample starts inside the object, ``(*, P)``.
         overflow: some ray crossed more than `MAX_CROSSINGS` back faces, ``(*,)``.
+        front: the winning triangles' nine coordinate rows (`MeshGeometry.triangles`' ``v0``, ``e1``, ``e2``),
+            gathered on the host (`with_front_triangles`), ``(*, P, 9)``; or None, and the patch gathers them from
+            the geometry. With them a compiled patch reads no part of the mesh, so its program does not depend
+            on the mesh's size.
     """
 
     winner: jax.Array
     has_front: jax.Array
     inside: jax.Array
     overflow: jax.Array
+    front: jax.Array | None = None
+
+    def with_front_triangles(self, geometry: MeshGeometry) -> PadHits:
+        """Host side: these hits with `front` gathered from ``geometry``'s triangles (an exact copy)."""
+        triangles, winner = np.asarray(geometry.triangles), np.asarray(self.winner)
+        cluster_size = triangles.shape[2]
+        front = triangles[winner // cluster_size, :, winner % cluster_size]  # (*, P, 9)
+        return dataclasses.replace(self, front=jnp.asarray(front))
 
 
 def host_first_hits(geometry: MeshGeometry, gripper: ParallelJawGripper, origin: jax.Array, rows: jax.Array,
@@ -205,8 +217,11 @@ def host_first_hits(geometry: MeshGeometry, gripper: ParallelJawGripper, origin:
 
 def _host_patch(geometry, gripper, jaw, origin, rows, travel_max, hits: PadHits) -> ContactPatch:
     """One jaw's patch from its host hits ``hits`` (fields ``(P,)``, ``()``): the winning triangles' exact depth."""
-    cluster_size = geometry.triangles.shape[2]
-    block = geometry.triangles[hits.winner // cluster_size, :, hits.winner % cluster_size]  # (P, 9)
+    if hits.front is not None:
+        block = hits.front  # (P, 9)
+    else:
+        cluster_size = geometry.triangles.shape[2]
+        block = geometry.triangles[hits.winner // cluster_size, :, hits.winner % cluster_size]  # (P, 9)
     front = _pad_triangles([block[:, i] for i in range(9)], origin, rows)
     return _reach_window(front, hits.has_front, hits.inside, origin, rows, travel_max, gripper, jaw,
                          culling_overflow=hits.overflow)
@@ -439,7 +454,7 @@ def grasp_patches(geometry: MeshGeometry, gripper: ParallelJawGripper, grasp: Gr
                   hits: PadHits | None = None) -> ContactPatch:
     """Both jaws' patches for one grasp, stacked along a leading jaw axis: fields ``(2, ...)``. With the host
     backend both jaws' hits come from one host call, or from ``hits`` (fields ``(2, P)``, `grasp_hits`)."""
-    if geometry.uses_host or hits is not None:
+    if hits is not None or geometry.uses_host:
         origins, rows, travel_max = grasp_pad_frames(grasp)
         if hits is None:
             hits = host_first_hits(geometry, gripper, origins, rows, travel_max)

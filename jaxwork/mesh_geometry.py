@@ -84,7 +84,13 @@ class MeshGeometry:
     def astype(self, dtype) -> MeshGeometry:
         """The same geometry with floating arrays in ``dtype``."""
         fields = ("triangles", "cluster_centers", "cluster_radii", "group_centers", "group_radii")
-        return dataclasses.replace(self, **{f: jnp.asarray(getattr(self, f), dtype) for f in fields})
+
+        def cast(x):
+            if isinstance(x, jax.core.Tracer) or jnp.dtype(x.dtype) == jnp.dtype(dtype):
+                return jnp.asarray(x, dtype)
+            return jnp.asarray(np.asarray(x).astype(dtype))  # on the host: no program per mesh size
+
+        return dataclasses.replace(self, **{f: cast(getattr(self, f)) for f in fields})
 
     def padded(self, num_groups: int, max_groups: int | None = None, max_clusters: int | None = None
                ) -> MeshGeometry:

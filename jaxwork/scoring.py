@@ -200,7 +200,7 @@ def chunk_qualities(total_force, work_done, resisted, squeeze, norm: Normalizati
 def _host_hits(geometry, gripper, flat: Grasp, nominal: Grasp):
     """`contact.grasp_hits` of the perturbed and the nominal grasps of a chunk, in one host call."""
     both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), flat, nominal)
-    hits = grasp_hits(geometry, gripper, both)
+    hits = grasp_hits(geometry, gripper, both).with_front_triangles(geometry)
     split = flat.width.shape[0]
     return jax.tree.map(lambda x: x[:split], hits), jax.tree.map(lambda x: x[split:], hits)
 
@@ -291,7 +291,8 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
     # The stages after the contacts read neither the mesh nor the map: without them, their programs do not
     # depend on the object's shapes.
     rest = dataclasses.replace(setup, geometry=None, stiffness_map=None)
-    geometric = dataclasses.replace(setup, stiffness_map=None)
+    # With the host's hits (and their triangles) as data the contact program reads no part of the mesh either.
+    geometric = dataclasses.replace(setup, stiffness_map=None, geometry=None if geometry.uses_host else setup.geometry)
     for start, part, flat, hits, nominal_hits in prefetched(prepare, bar):
         keep = min(per_chunk, n - start)
         with clock("device"):

@@ -174,5 +174,12 @@ def test_ray_writes_the_local_table(tmp_path, cup_mesh):
     a, b = (_read(tmp_path / d).sort_values(["object", "task", "grasp"]).reset_index(drop=True)
             for d in ("local", "ray"))
     assert list(a.columns) == list(b.columns) and len(a) == len(b) == 3 * 2 * 8
-    # The workers compile with this process's XLA flags (`batch` passes them on): the same table, to the bit.
-    assert a.equals(b)
+    # Ray's workers compile their own programs (with this process's XLA flags, but without the tests' float64
+    # switch, which changes how the host's arrays reach float32), so float32 rounding may differ: forces to
+    # the float32 solver's accuracy (1e-3), the verdicts exactly.
+    np.testing.assert_array_equal(b.q_r, a.q_r)
+    for column in a.columns:
+        if a[column].dtype.kind == "f":
+            np.testing.assert_allclose(b[column], a[column], rtol=1e-3, atol=1e-6, err_msg=column)
+        else:
+            assert (a[column] == b[column]).all(), column

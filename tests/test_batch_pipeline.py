@@ -97,7 +97,7 @@ def test_meshes_of_other_sizes_in_one_bucket_compile_nothing_new(tmp_path):
     from jaxwork.runtime import compile_counts
 
     rows, shapes = [], set()
-    for i, (sections, grasps) in enumerate(((40, 20), (44, 23), (46, 27))):
+    for i, (sections, grasps) in enumerate(((40, 17), (44, 20), (46, 23))):  # grasps: one bucket (24)
         mesh = thin_cup_mesh(0.0, 0.09, 0.028, 0.034, 0.0006, sections=sections)
         path = tmp_path / f"cup{i}.obj"
         mesh.export(path)
