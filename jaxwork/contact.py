@@ -193,7 +193,7 @@ class PadHits:
         triangles, winner = np.asarray(geometry.triangles), np.asarray(self.winner)
         cluster_size = triangles.shape[2]
         front = triangles[winner // cluster_size, :, winner % cluster_size]  # (*, P, 9)
-        return dataclasses.replace(self, front=jnp.asarray(front))
+        return dataclasses.replace(self, front=jax.device_put(front))
 
 
 def host_first_hits(geometry: MeshGeometry, gripper: ParallelJawGripper, origin: jax.Array, rows: jax.Array,

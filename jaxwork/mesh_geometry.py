@@ -88,7 +88,7 @@ class MeshGeometry:
         def cast(x):
             if isinstance(x, jax.core.Tracer) or jnp.dtype(x.dtype) == jnp.dtype(dtype):
                 return jnp.asarray(x, dtype)
-            return jnp.asarray(np.asarray(x).astype(dtype))  # on the host: no program per mesh size
+            return jax.device_put(np.asarray(x).astype(dtype))  # on the host: no program per mesh size
 
         return dataclasses.replace(self, **{f: cast(getattr(self, f)) for f in fields})
 
@@ -106,7 +106,7 @@ class MeshGeometry:
 
         def grow(x, rows, fill):
             x = np.asarray(x)
-            return jnp.asarray(np.concatenate([x, np.full((rows,) + x.shape[1:], fill, x.dtype)])) if rows else x
+            return jax.device_put(np.concatenate([x, np.full((rows,) + x.shape[1:], fill, x.dtype)])) if rows else x
 
         return dataclasses.replace(
             self, triangles=grow(self.triangles, extra * G, 0), valid=grow(self.valid, extra * G, False),
@@ -439,12 +439,13 @@ def bake_mesh(mesh: trimesh.Trimesh, gripper: ParallelJawGripper | None = None, 
     rows = np.concatenate([tri[:, :, 0], tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0]], axis=-1)
     triangles = rows.transpose(0, 2, 1)
     return MeshGeometry(
-        triangles=jnp.asarray(triangles),
-        valid=jnp.asarray(valid),
-        cluster_centers=jnp.asarray(cluster_spheres[0]),
-        cluster_radii=jnp.asarray(cluster_spheres[1]),
-        group_centers=jnp.asarray(group_spheres[0]),
-        group_radii=jnp.asarray(group_spheres[1]),
+        # Transfers, not jnp.asarray (which compiles a small program per new shape in jax 0.10).
+        triangles=jax.device_put(triangles),
+        valid=jax.device_put(valid),
+        cluster_centers=jax.device_put(cluster_spheres[0]),
+        cluster_radii=jax.device_put(cluster_spheres[1]),
+        group_centers=jax.device_put(group_spheres[0]),
+        group_radii=jax.device_put(group_spheres[1]),
         max_groups=max_groups,
         max_clusters=int(min(max_clusters, max_groups * group_size)),
         candidates=candidates,

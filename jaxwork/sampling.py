@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import warnings
 
+import jax
 import jax.numpy as jnp
 import jaxlie
 import numpy as np
@@ -364,7 +365,8 @@ def sample_grasps(obj, num: int, seed: int = 0, gripper: ParallelJawGripper | No
     padded = np.concatenate([poses, np.repeat(poses[-1:], bucket(n) - n, axis=0)]) if n else poses
     pose = jaxlie.SE3.from_matrix(jnp.asarray(padded, dtype))
     params = np.asarray(pose.wxyz_xyz.astype(dtype))[:n]
-    return Grasp(jaxlie.SE3(jnp.asarray(params)), jnp.asarray(widths, dtype))
+    # Transfers (jnp.asarray of a numpy array compiles a small program per new shape in jax 0.10).
+    return Grasp(jaxlie.SE3(jax.device_put(params)), jax.device_put(np.asarray(widths).astype(jnp.dtype(dtype))))
 
 
 def se3_exp(tangents: np.ndarray) -> np.ndarray:

@@ -318,17 +318,19 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
 
     norm = Normalization.for_object(np.asarray(obj.stiffness.stiffness), gripper.max_force, 2, epsilon,
                                     acquisition_force)
+    # To the device by transfers (`jax.device_put`): jnp.asarray of a numpy array compiles a small program per
+    # new shape (jax 0.10's `lax.stage`), one per result field for every grasp count.
     results = {}
     for task, poses in zip(tasks, task_poses, strict=True):
         def pick(x, poses=poses):
-            return jnp.asarray(x[:, :, poses])
+            return jax.device_put(x[:, :, poses])
 
-        q: Qualities = jax.tree.map(jnp.asarray, qualities[task.name])
+        q: Qualities = jax.tree.map(jax.device_put, qualities[task.name])
         results[task.name] = Scores(
             grasps=grasps, q_r=q.q_r, q_f=q.q_f, q_w=q.q_w, pose_q_r=q.pose_q_r, pose_q_f=q.pose_q_f,
             pose_q_w=q.pose_q_w, resisted_fraction=q.resisted_fraction, expected_force=q.expected_force,
-            expected_work=q.expected_work, contact_points=jnp.asarray(nominal["contact_points"]),
-            contact_stiffness=jnp.asarray(nominal["contact_stiffness"]), forces=pick(out.forces),
+            expected_work=q.expected_work, contact_points=jax.device_put(nominal["contact_points"]),
+            contact_stiffness=jax.device_put(nominal["contact_stiffness"]), forces=pick(out.forces),
             total_force=pick(out.total_force), work=pick(out.work), squeeze=pick(out.squeeze),
             resisted=pick(out.resisted), solver_result=pick(out.solver_result),
             task_name=task.name, normalization=norm, quality=quality, gripper=gripper)
