@@ -84,7 +84,37 @@ class MeshGeometry:
     def astype(self, dtype) -> MeshGeometry:
         """The same geometry with floating arrays in ``dtype``."""
         fields = ("triangles", "cluster_centers", "cluster_radii", "group_centers", "group_radii")
-        return dataclasses.replace(self, **{f: jnp.asarray(getattr(self, f), dtype) for f in fields})
+
+        def cast(x):
+            if isinstance(x, jax.core.Tracer) or jnp.dtype(x.dtype) == jnp.dtype(dtype):
+                return jnp.asarray(x, dtype)
+            return jax.device_put(np.asarray(x).astype(dtype))  # on the host: no program per mesh size
+
+        return dataclasses.replace(self, **{f: cast(getattr(self, f)) for f in fields})
+
+    def padded(self, num_groups: int, max_groups: int | None = None, max_clusters: int | None = None
+               ) -> MeshGeometry:
+        """The same geometry with ``num_groups ≥ N_g`` groups and, where given, larger gather budgets, so that
+        meshes of different sizes share compiled shapes (`jaxwork.chunking.bucket`). Padding groups hold
+        padding clusters (radius −1, no valid triangle) that never meet a pad and are never a host hit, so
+        every patch is that of the geometry itself; larger budgets gather more of the clusters that meet a pad,
+        which changes only a patch that set `ContactPatch.culling_overflow` under the smaller ones."""
+        extra = num_groups - self.group_centers.shape[0]
+        if extra < 0:
+            raise JaxworkError(f"Cannot pad a geometry of {self.group_centers.shape[0]} groups to {num_groups}.")
+        G = self.group_size
+
+        def grow(x, rows, fill):
+            x = np.asarray(x)
+            return jax.device_put(np.concatenate([x, np.full((rows,) + x.shape[1:], fill, x.dtype)])) if rows else x
+
+        return dataclasses.replace(
+            self, triangles=grow(self.triangles, extra * G, 0), valid=grow(self.valid, extra * G, False),
+            cluster_centers=grow(self.cluster_centers, extra * G, 0), cluster_radii=grow(self.cluster_radii,
+                                                                                          extra * G, -1),
+            group_centers=grow(self.group_centers, extra, 0), group_radii=grow(self.group_radii, extra, -1),
+            max_groups=max(self.max_groups, min(max_groups or 0, num_groups)),
+            max_clusters=max(self.max_clusters, min(max_clusters or 0, num_groups * G)))
 
     def with_backend(self, backend: str) -> MeshGeometry:
         """The same geometry with patches found by ``backend`` (one of `BACKENDS`)."""
@@ -409,12 +439,13 @@ def bake_mesh(mesh: trimesh.Trimesh, gripper: ParallelJawGripper | None = None, 
     rows = np.concatenate([tri[:, :, 0], tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0]], axis=-1)
     triangles = rows.transpose(0, 2, 1)
     return MeshGeometry(
-        triangles=jnp.asarray(triangles),
-        valid=jnp.asarray(valid),
-        cluster_centers=jnp.asarray(cluster_spheres[0]),
-        cluster_radii=jnp.asarray(cluster_spheres[1]),
-        group_centers=jnp.asarray(group_spheres[0]),
-        group_radii=jnp.asarray(group_spheres[1]),
+        # Transfers, not jnp.asarray (which compiles a small program per new shape in jax 0.10).
+        triangles=jax.device_put(triangles),
+        valid=jax.device_put(valid),
+        cluster_centers=jax.device_put(cluster_spheres[0]),
+        cluster_radii=jax.device_put(cluster_spheres[1]),
+        group_centers=jax.device_put(group_spheres[0]),
+        group_radii=jax.device_put(group_spheres[1]),
         max_groups=max_groups,
         max_clusters=int(min(max_clusters, max_groups * group_size)),
         candidates=candidates,
@@ -426,11 +457,25 @@ def bake_mesh(mesh: trimesh.Trimesh, gripper: ParallelJawGripper | None = None, 
 _BAKED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # object → {gripper: MeshGeometry}
 
 
-def baked_geometry(obj, gripper: ParallelJawGripper | None = None) -> MeshGeometry:
+def baked_geometry(obj, gripper: ParallelJawGripper | None = None, calibrate: bool = True) -> MeshGeometry:
     """`bake_mesh` of ``obj.mesh`` (an `objects.ObjectModel`) for ``gripper`` (default `ParallelJawGripper()`),
-    baked once per object and gripper and kept as long as the object lives."""
+    baked once per object and gripper and kept as long as the object lives.
+
+    ``calibrate=False`` skips the calibration of the raster's gather budgets (two thirds of the baking time)
+    and gathers every group and cluster instead (exact, with no culling, but slow on the raster): for a geometry
+    whose hits the host finds (`host_hits_by_default`), which never reads them. A calibrated geometry baked
+    before serves it too."""
     gripper = gripper or ParallelJawGripper()
     per_gripper = _BAKED.setdefault(obj, {})
-    if gripper not in per_gripper:
-        per_gripper[gripper] = bake_mesh(obj.mesh, gripper)
-    return per_gripper[gripper]
+    found = per_gripper.get(gripper)
+    if found is None or (calibrate and not found[1]):
+        every = None if calibrate else 1 << 30
+        found = per_gripper[gripper] = (bake_mesh(obj.mesh, gripper, max_groups=every, max_clusters=every),
+                                        calibrate)
+    return found[0]
+
+
+def host_hits_by_default() -> bool:
+    """Whether a geometry of the default ``"auto"`` backend finds its hits on the host here (Embree is installed
+    and JAX's default backend is the CPU): then its raster budgets need no calibration."""
+    return EMBREE_AVAILABLE and jax.default_backend() == "cpu"

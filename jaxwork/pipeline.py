@@ -20,12 +20,13 @@ import jaxlie
 import numpy as np
 
 from ._numerics import safe_norm
-from .chunking import map_in_chunks
+from .chunking import bucket, map_in_chunks
 from .contact import ContactPatch, MeshGeometry, baked_geometry, grasp_patches
 from .errors import JaxworkError
 from .friction import DEFAULT_FRICTION, ScrewTwists, sample_screw_twists
 from .gripper import ROTATION_STD, TRANSLATION_STD, Grasp, ParallelJawGripper, sample_perturbations
 from .limit_surface import LimitSurface, batch_limit_surfaces, grasp_limit_surfaces
+from .mesh_geometry import host_hits_by_default
 from .metrics import (
     ACQUISITION_FORCE,
     DEFAULT_EPSILON,
@@ -101,12 +102,16 @@ def check_friction(friction) -> float:
 def build_setup(obj, disturbances, tangents, *, gripper: ParallelJawGripper | None = None,
                 friction: float = DEFAULT_FRICTION, num_twists: int = 128, quality: QualitySpec | None = None,
                 solver_options: SolverOptions | None = None, epsilon: float = DEFAULT_EPSILON,
-                acquisition_force: float = ACQUISITION_FORCE, dtype=jnp.float32, hits_as_data: bool = True) -> Setup:
+                acquisition_force: float = ACQUISITION_FORCE, dtype=jnp.float32, hits_as_data: bool = True,
+                buckets: bool = False) -> Setup:
     """The `Setup` of ``obj`` (an `objects.ObjectModel`) for the task wrenches ``disturbances`` ``(T, 6)`` and the
     perturbation twists ``tangents`` ``(K, 6)``, in ``dtype`` (host side, once per object and settings).
     ``hits_as_data``: the caller computes the host's pad hits itself (`contact.grasp_hits`) and passes them to
     `contacts` (scoring); ``False`` keeps the host scene, whose hits the compiled stage then asks the host for
-    (refinement, whose poses are only known inside its step)."""
+    (refinement, whose poses are only known inside its step). ``buckets``: the object's shapes (the baked
+    mesh's groups, the stiffness map's locations, the raster's gather budgets) padded up to `bucket_shapes`'
+    sizes, so that a run over many objects compiles a bounded number of programs; the values stay the
+    object's own (`mesh_geometry.MeshGeometry.padded`, `stiffness.StiffnessMap.padded`)."""
     gripper = gripper or ParallelJawGripper()
     quality = quality or QualitySpec()
     if not isinstance(quality, QualitySpec):
@@ -114,21 +119,41 @@ def build_setup(obj, disturbances, tangents, *, gripper: ParallelJawGripper | No
     friction = check_friction(friction)
     norm = Normalization.for_object(np.asarray(obj.stiffness.stiffness), gripper.max_force, 2, epsilon,
                                     acquisition_force)
-    geometry = baked_geometry(obj, gripper).astype(dtype)
+    geometry = baked_geometry(obj, gripper, calibrate=not host_hits_by_default()).astype(dtype)
     # The compiled stages get the host's hits, not its Embree scene: a static field that compares by identity,
     # which made every new object (even of the same mesh) compile the contacts again.
     if hits_as_data and geometry.uses_host:
-        geometry = dataclasses.replace(geometry, host_scene=None)
+        # The compiled stages read only the triangles the host's hits name: the raster's budgets (static fields
+        # that differ from mesh to mesh) are not used, and set alike so that they do not split the programs.
+        geometry = dataclasses.replace(geometry, host_scene=None, max_groups=1, max_clusters=1, candidates=1)
+    stiffness_map = obj.stiffness
+    if buckets:
+        geometry, stiffness_map = bucket_shapes(geometry, stiffness_map)
 
     def array(x):
         return jnp.asarray(x, dtype)
 
     return Setup(geometry=geometry, twists=sample_screw_twists(num_twists, dtype=dtype),
-                 stiffness_map=jax.tree.map(array, obj.stiffness), tangents=array(tangents),
+                 stiffness_map=jax.tree.map(array, stiffness_map), tangents=array(tangents),
                  disturbances=array(disturbances), center_of_mass=array(obj.center_of_mass), friction=array(friction),
                  max_force=array(gripper.max_force), least_force=array(gripper.min_force), epsilon=array(epsilon),
                  norm=norm.astype(dtype), gripper=gripper, quality=quality,
                  solver_options=solver_options or SolverOptions())
+
+
+LEAST_STIFFNESS_POINTS = 8
+"""The smallest stiffness-map size `bucket_shapes` pads to (a uniform map has one location)."""
+
+
+def bucket_shapes(geometry: MeshGeometry, stiffness_map: StiffnessMap) -> tuple[MeshGeometry, StiffnessMap]:
+    """``geometry`` and ``stiffness_map`` with every object-dependent size rounded up to `chunking.bucket`'s
+    sizes (``2^k`` or ``3 · 2^k``): the baked mesh's groups (and so its clusters and triangles), the raster's
+    gather budgets ``K_g`` and ``K``, and the map's locations (at least `LEAST_STIFFNESS_POINTS`). Padding
+    changes no value (`MeshGeometry.padded`, `StiffnessMap.padded`)."""
+    num_groups = geometry.group_centers.shape[0]
+    geometry = geometry.padded(bucket(num_groups), max_groups=bucket(geometry.max_groups),
+                               max_clusters=bucket(geometry.max_clusters))
+    return geometry, stiffness_map.padded(bucket(len(stiffness_map), LEAST_STIFFNESS_POINTS))
 
 
 def perturbation_tangents(key, num_perturbations: int, translation_std: float = TRANSLATION_STD,
@@ -204,12 +229,23 @@ def contacts(setup: Setup, grasps: Grasp, hits=None) -> Contacts:
     """Patches, limit surfaces, compliance and separation of a flat batch of grasps ``(B,)``; ``hits`` from
     `contact.grasp_hits` where the host finds them. For a whole batch under ``jit`` (the friction stage groups
     the batch's patches by size, `limit_surface.batch_limit_surfaces`)."""
+    return with_compliance(setup.stiffness_map, contact_geometry(setup, grasps, hits))
+
+
+def contact_geometry(setup: Setup, grasps: Grasp, hits=None) -> Contacts:
+    """`contacts` without the stiffness map: its ``compliance`` is a placeholder (zeros) that `with_compliance`
+    fills in (scoring compiles the two apart, so that the contact program does not depend on the map's size)."""
     patches = jax.vmap(lambda g, h: grasp_patches(setup.geometry, setup.gripper, g, h))(grasps, hits)
     surfaces = batch_limit_surfaces(patches, setup.twists, setup.friction)
     centers = surfaces.center
-    compliance = jax.vmap(jax.vmap(setup.stiffness_map.compliance_at))(centers)
-    return Contacts(patches=patches, surfaces=surfaces, compliance=compliance,
+    return Contacts(patches=patches, surfaces=surfaces, compliance=jnp.zeros(centers.shape[:2], centers.dtype),
                     separation=safe_norm(centers[:, 0] - centers[:, 1]))
+
+
+def with_compliance(stiffness_map: StiffnessMap, contacts: Contacts) -> Contacts:
+    """``contacts`` with the compliance ``1 / s`` of ``stiffness_map`` at each centre of pressure."""
+    compliance = jax.vmap(jax.vmap(stiffness_map.compliance_at))(contacts.surfaces.center)
+    return dataclasses.replace(contacts, compliance=compliance)
 
 
 def problems(setup: Setup, contacts: Contacts):

@@ -9,8 +9,11 @@ whatever ``N`` is, and shows a progress bar on runs longer than a couple of seco
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+import threading
+import time
 from collections.abc import Sequence
 from functools import partial
 
@@ -20,7 +23,7 @@ import numpy as np
 from tqdm import tqdm
 
 from . import pipeline
-from .chunking import pad_rows, per_device, prefetched, row_devices, row_mesh, shard_rows
+from .chunking import bucket, pad_rows, per_device, prefetched, row_devices, row_mesh, shard_rows
 from .contact import baked_geometry, grasp_hits, grasp_patches
 from .errors import JaxworkError
 from .friction import DEFAULT_FRICTION
@@ -33,6 +36,7 @@ from .gripper import (
     as_grasp_batch,
 )
 from .io import write_table
+from .mesh_geometry import host_hits_by_default
 from .metrics import ACQUISITION_FORCE, DEFAULT_EPSILON, Normalization, Qualities, QualitySpec, grasp_qualities
 from .runtime import CPU_COMPILER_OPTIONS
 from .solver import SolverOptions, solve_problems
@@ -156,10 +160,10 @@ _perturbed = jax.jit(pipeline.perturbed)
 
 @partial(jax.jit, static_argnames=("mesh",), compiler_options=CPU_COMPILER_OPTIONS)
 def _contacts(setup: pipeline.Setup, grasps: Grasp, flat: Grasp, hits=None, nominal_hits=None, *, mesh=None):
-    """`pipeline.contacts` of the perturbed grasps ``flat`` ``(G·K,)``, and the nominal grasps' ``(G,)`` centres
-    of pressure and stiffness. With a ``mesh`` (`chunking.row_mesh`) each device computes its own rows' contacts
-    on its own: the friction stage groups a batch's patches by size, which partitioned as one global program
-    would exchange data between the devices."""
+    """`pipeline.contact_geometry` of the perturbed grasps ``flat`` ``(G·K,)``, and the nominal grasps' ``(G,)``
+    centres of pressure (`_stiffness` adds the stiffness map's values). With a ``mesh`` (`chunking.row_mesh`)
+    each device computes its own rows' contacts on its own: the friction stage groups a batch's patches by
+    size, which partitioned as one global program would exchange data between the devices."""
     local = per_device(_local_contacts, mesh, split=(False, True, True, True, True))
     return local(setup, grasps, flat, hits, nominal_hits)
 
@@ -168,8 +172,16 @@ def _local_contacts(setup, grasps, flat, hits, nominal_hits):
     # The nominal pose is not among the perturbations: its patches alone (no friction fit) give the contacts.
     nominal = jax.vmap(lambda g, h: grasp_patches(setup.geometry, setup.gripper, g, h).center_of_pressure)(
         grasps, nominal_hits)  # (G, 2, 3)
-    return pipeline.contacts(setup, flat, hits), dict(
-        contact_points=nominal, contact_stiffness=jax.vmap(jax.vmap(setup.stiffness_map.stiffness_at))(nominal))
+    return pipeline.contact_geometry(setup, flat, hits), nominal
+
+
+@jax.jit
+def _stiffness(stiffness_map, contacts: pipeline.Contacts, nominal):
+    """The compliance at the contacts (`pipeline.with_compliance`) and the stiffness at the nominal grasps'
+    centres ``(G, 2, 3)``: a program of its own, so that the contact program's code does not depend on the
+    stiffness map's size (padded maps then give the same bits, `pipeline.bucket_shapes`)."""
+    return pipeline.with_compliance(stiffness_map, contacts), dict(
+        contact_points=nominal, contact_stiffness=jax.vmap(jax.vmap(stiffness_map.stiffness_at))(nominal))
 
 
 _problems = jax.jit(pipeline.problems)
@@ -188,7 +200,7 @@ def chunk_qualities(total_force, work_done, resisted, squeeze, norm: Normalizati
 def _host_hits(geometry, gripper, flat: Grasp, nominal: Grasp):
     """`contact.grasp_hits` of the perturbed and the nominal grasps of a chunk, in one host call."""
     both = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), flat, nominal)
-    hits = grasp_hits(geometry, gripper, both)
+    hits = grasp_hits(geometry, gripper, both).with_front_triangles(geometry)
     split = flat.width.shape[0]
     return jax.tree.map(lambda x: x[:split], hits), jax.tree.map(lambda x: x[split:], hits)
 
@@ -203,10 +215,19 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
                 num_twists: int = 128, solver_options: SolverOptions | None = None,
                 quality: QualitySpec | None = None, epsilon: float = DEFAULT_EPSILON,
                 acquisition_force: float = ACQUISITION_FORCE, dtype=None, chunk_size: int = 1024,
-                progress: bool | None = None, devices=None) -> dict[str, Scores]:
+                progress: bool | None = None, devices=None, buckets: bool = False,
+                timings: dict | None = None) -> dict[str, Scores]:
     """`score` for several tasks at once: the perturbed contacts are computed once and shared by all task
     poses (identical poses are solved once). Returns ``{task.name: Scores}`` in the order given (names must
-    differ)."""
+    differ).
+
+    ``buckets``: pad the object's shapes and the chunk's grasp count to a few sizes (`pipeline.bucket_shapes`,
+    `chunking.bucket`), so that scoring many objects compiles a bounded number of programs; the scores are the
+    same. ``timings``: a dict that receives the seconds spent on ``setup`` (the set-up and the baked mesh),
+    ``hits`` (the host's pad hits, in a worker thread beside the device's work), ``device`` (the compiled
+    steps; with asynchronous dispatch their wait shows under ``transfer``) and ``transfer`` (results back to
+    the host), each added to what it holds."""
+    clock = _Clock(timings)
     tasks = list(tasks)
     if not tasks or not all(isinstance(t, Task) for t in tasks):
         raise JaxworkError("Give at least one jaxwork Task to score.")
@@ -224,11 +245,14 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
     # Tasks often share poses (lifting is the first pose of lifting-and-rotating): solve each wrench once.
     wanted = np.concatenate([t.disturbances(obj.mass) for t in tasks])
     unique, pose_index = np.unique(wanted, axis=0, return_inverse=True)
-    setup = pipeline.build_setup(obj, unique, tangents, gripper=gripper, friction=friction, num_twists=num_twists,
-                                 quality=quality, solver_options=solver_options, epsilon=epsilon,
-                                 acquisition_force=acquisition_force, dtype=dtype)
-    gripper, quality = setup.gripper, setup.quality
-    geometry = baked_geometry(obj, gripper).astype(dtype)  # with the host scene, for the hits
+    with clock("setup"):
+        setup = pipeline.build_setup(obj, unique, tangents, gripper=gripper, friction=friction,
+                                     num_twists=num_twists, quality=quality, solver_options=solver_options,
+                                     epsilon=epsilon, acquisition_force=acquisition_force, dtype=dtype,
+                                     buckets=buckets)
+        gripper, quality = setup.gripper, setup.quality
+        geometry = baked_geometry(obj, gripper, calibrate=not host_hits_by_default()).astype(dtype)  # with the
+        # host scene, for the hits
 
     pose_index = np.ravel(pose_index)
     task_poses = np.split(pose_index, np.cumsum([t.num_poses for t in tasks])[:-1])  # each task's columns
@@ -240,7 +264,9 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
     share = len(devices)
     most = max(share, chunk_size // K // share * share)
     per_chunk = -(-n // -(-n // most))
-    per_chunk = min(most, -(-per_chunk // math.lcm(16, share)) * math.lcm(16, share))
+    step = math.lcm(16, share)
+    blocks = -(-per_chunk // step)
+    per_chunk = min(most, (bucket(blocks) if buckets else blocks) * step)
     outs = []
     starts = range(0, n, per_chunk)
     bar = tqdm(starts, desc=f"scoring {n} grasps × {K} perturbations", unit="chunk", delay=2.0,
@@ -257,47 +283,82 @@ def score_tasks(obj, grasps: Grasp, tasks: Sequence[Task], *, gripper: ParallelJ
         flat = _perturbed(part, setup.tangents)
         # The host's share (which triangles the pads meet) outside the compiled step, which the persistent
         # compilation cache can then keep; the next chunk's while this one's compiled steps run.
-        hits, nominal_hits = _host_hits(geometry, gripper, flat, part) if geometry.uses_host else (None, None)
+        with clock("hits"):
+            hits, nominal_hits = _host_hits(geometry, gripper, flat, part) if geometry.uses_host else (None, None)
         hits, nominal_hits = shard_rows((hits, nominal_hits), devices)
         return start, part, flat, hits, nominal_hits
 
+    # The stages after the contacts read neither the mesh nor the map: without them, their programs do not
+    # depend on the object's shapes.
+    rest = dataclasses.replace(setup, geometry=None, stiffness_map=None)
+    # With the host's hits (and their triangles) as data the contact program reads no part of the mesh either.
+    geometric = dataclasses.replace(setup, stiffness_map=None, geometry=None if geometry.uses_host else setup.geometry)
     for start, part, flat, hits, nominal_hits in prefetched(prepare, bar):
         keep = min(per_chunk, n - start)
-        contacts, nominal = _contacts(setup, part, flat, hits, nominal_hits, mesh=mesh)
-        problems = _problems(setup, contacts)
-        work_result = None
-        if quality.exact:  # the convex minimal-work problem itself, per contact pair and task pose
-            work_result = solve_problems(problems, setup.solver_options,
-                                         compliance=pipeline.problem_compliance(setup, contacts),
-                                         epsilon=setup.epsilon)
-        out = _outcomes(setup, contacts, solve_problems(problems, setup.solver_options), work_result)
-        out = out.per_grasp(K)
-        # Each task's qualities per chunk, in the chunk's compiled shape (not once over all n, which would
-        # compile a program per batch size).
-        qualities = {task.name: chunk_qualities(*(getattr(out, k)[:, :, poses] for k in OUTCOMES), setup.norm,
-                                                spec=quality)
-                     for task, poses in zip(tasks, task_poses, strict=True)}
-        outs.append(jax.tree.map(lambda x, keep=keep: np.asarray(x)[:keep], (out, nominal, qualities)))
+        with clock("device"):
+            contacts, nominal = _contacts(geometric, part, flat, hits, nominal_hits, mesh=mesh)
+            contacts, nominal = _stiffness(setup.stiffness_map, contacts, nominal)
+            problems = _problems(rest, contacts)
+            work_result = None
+            if quality.exact:  # the convex minimal-work problem itself, per contact pair and task pose
+                work_result = solve_problems(problems, setup.solver_options,
+                                             compliance=pipeline.problem_compliance(rest, contacts),
+                                             epsilon=setup.epsilon)
+            out = _outcomes(rest, contacts, solve_problems(problems, setup.solver_options), work_result)
+            out = out.per_grasp(K)
+            # Each task's qualities per chunk, in the chunk's compiled shape (not once over all n, which would
+            # compile a program per batch size).
+            qualities = {task.name: chunk_qualities(*(getattr(out, k)[:, :, poses] for k in OUTCOMES),
+                                                    setup.norm, spec=quality)
+                         for task, poses in zip(tasks, task_poses, strict=True)}
+        with clock("transfer"):
+            outs.append(jax.tree.map(lambda x, keep=keep: np.asarray(x)[:keep], (out, nominal, qualities)))
     bar.close()
     out, nominal, qualities = jax.tree.map(lambda *xs: np.concatenate(xs), *outs)
 
     norm = Normalization.for_object(np.asarray(obj.stiffness.stiffness), gripper.max_force, 2, epsilon,
                                     acquisition_force)
+    # To the device by transfers (`jax.device_put`): jnp.asarray of a numpy array compiles a small program per
+    # new shape (jax 0.10's `lax.stage`), one per result field for every grasp count.
     results = {}
     for task, poses in zip(tasks, task_poses, strict=True):
         def pick(x, poses=poses):
-            return jnp.asarray(x[:, :, poses])
+            return jax.device_put(x[:, :, poses])
 
-        q: Qualities = jax.tree.map(jnp.asarray, qualities[task.name])
+        q: Qualities = jax.tree.map(jax.device_put, qualities[task.name])
         results[task.name] = Scores(
             grasps=grasps, q_r=q.q_r, q_f=q.q_f, q_w=q.q_w, pose_q_r=q.pose_q_r, pose_q_f=q.pose_q_f,
             pose_q_w=q.pose_q_w, resisted_fraction=q.resisted_fraction, expected_force=q.expected_force,
-            expected_work=q.expected_work, contact_points=jnp.asarray(nominal["contact_points"]),
-            contact_stiffness=jnp.asarray(nominal["contact_stiffness"]), forces=pick(out.forces),
+            expected_work=q.expected_work, contact_points=jax.device_put(nominal["contact_points"]),
+            contact_stiffness=jax.device_put(nominal["contact_stiffness"]), forces=pick(out.forces),
             total_force=pick(out.total_force), work=pick(out.work), squeeze=pick(out.squeeze),
             resisted=pick(out.resisted), solver_result=pick(out.solver_result),
             task_name=task.name, normalization=norm, quality=quality, gripper=gripper)
     return results
+
+
+class _Clock:
+    """``with clock(stage):`` adds the block's seconds to ``timings[stage]`` (nothing when ``timings`` is None);
+    safe to use from the prefetch thread."""
+
+    def __init__(self, timings: dict | None):
+        self.timings = timings
+
+    @contextlib.contextmanager
+    def __call__(self, stage: str):
+        if self.timings is None:
+            yield
+            return
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            seconds = time.perf_counter() - start
+            with _CLOCK_LOCK:
+                self.timings[stage] = self.timings.get(stage, 0.0) + seconds
+
+
+_CLOCK_LOCK = threading.Lock()
 
 
 def score(obj, grasps: Grasp, task: Task | str = "lift", **kwargs) -> Scores:
