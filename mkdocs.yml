@@ -46,6 +46,8 @@ nav:
   - Your own gripper, grasps and object: byo.md
   - The physics oracle: oracle.md
   - Evaluation: evaluation.md
+  - "Protocol: does any metric predict?": protocol.md
+  - "Protocol: ACRONYM's mug": protocol-acronym-mug.md
   - Benchmarks: benchmarks.md
   - API reference:
       - Overview: api/index.md
