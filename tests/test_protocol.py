@@ -18,7 +18,8 @@ def _script():
 
 def test_the_protocol_lists_the_objects_the_script_draws(tmp_path):
     text = (ROOT / "docs" / "protocol.md").read_text()
-    listed = re.search(r"<!-- specs -->\n```text\n(.*?)\n```", text, re.S).group(1).splitlines()
+    drawn_section = text[text.index("## The drawn objects"):]
+    listed = re.search(r"```text\n(.*?)\n```", drawn_section, re.S).group(1).splitlines()
     drawn = [spec.replace(f"{tmp_path.resolve()}/", "DIR/") for spec in _script().specs(tmp_path)]
     assert drawn == listed and len(drawn) == 12
     assert str(_script().SEED) in text.replace(",", "").replace("_", "")
