@@ -413,6 +413,7 @@ def scored(tmp_path_factory, cup, grasps):
     return dataset, evaluate.score_dataset(dataset, num_perturbations=2, progress=False)
 
 
+@pytest.mark.slow  # the `scored` fixture scores a dataset (about 20 s)
 def test_score_dataset_scatters_each_object_groups_scores_back_to_its_rows(scored):
     dataset, scores = scored
     # The rows carry no ``intact`` flag, so the oracle's ceiling is absent; object_identity is no stored score.
@@ -457,6 +458,7 @@ def test_score_dataset_scatters_each_object_groups_scores_back_to_its_rows(score
     assert np.all(scores["q_f"][1::2] <= scores["q_f"][0::2] + 1e-6) and np.any(scores["q_f"][1::2] < 1)
 
 
+@pytest.mark.slow  # the `scored` fixture scores a dataset (about 20 s)
 def test_evaluate_command_prints_the_table_and_json_last_and_writes_the_roc(scored, tmp_path, capsys):
     dataset, scores = scored
     roc = tmp_path / "roc.png"
@@ -493,6 +495,7 @@ sys.exit(code)
 """
 
 
+@pytest.mark.slow  # the `scored` fixture scores a dataset (about 20 s)
 def test_stored_scores_recompute_every_table_without_jax(scored, capsys):
     """``--write-scores`` stores each trial's scores beside the trials; ``--from-scores``, in a process where JAX
     cannot be imported, prints the same JSON as the run that scored."""
