@@ -14,22 +14,27 @@ from pathlib import Path
 import numpy as np
 
 
-def vase_mid_surface(height=100.0, sections=20, rings=14):
-    """An open vase of revolution (mm): 26 mm radius at the foot, bulging to 36 mm at 5/8 of the height, 32 mm at
-    the rim; a bottom disc (centre and a half-radius ring) and ``rings`` rings up the wall."""
+def revolution_mid_surface(radii: np.ndarray, heights: np.ndarray, sections: int = 20):
+    """An open surface of revolution (mm): a bottom disc (centre and a half-radius ring), then one ring per
+    ``(radius, height)``; returns ``(vertices, faces)``."""
     theta = np.arange(sections) * 2 * np.pi / sections
     ring = np.stack([np.cos(theta), np.sin(theta)], axis=1)
-    zs = np.linspace(0.0, height, rings)
-    radius = 26.0 + 10.0 * np.sin(0.8 * np.pi * zs / height)
-    rings_xyz = [np.column_stack([0.5 * radius[0] * ring, np.zeros(sections)])]
-    rings_xyz += [np.column_stack([r * ring, np.full(sections, z)]) for r, z in zip(radius, zs, strict=True)]
-    vertices = np.concatenate([[[0.0, 0.0, 0.0]], *rings_xyz])
+    rings = [np.column_stack([0.5 * radii[0] * ring, np.zeros(sections)])]
+    rings += [np.column_stack([r * ring, np.full(sections, z)]) for r, z in zip(radii, heights, strict=True)]
+    vertices = np.concatenate([[[0.0, 0.0, 0.0]], *rings])
     nxt = (np.arange(sections) + 1) % sections
     faces = [np.column_stack([np.zeros(sections, int), 1 + nxt, 1 + np.arange(sections)])]
-    for k in range(len(rings_xyz) - 1):
+    for k in range(len(rings) - 1):
         a, b = 1 + k * sections + np.arange(sections), 1 + k * sections + nxt
         faces += [np.column_stack([a, b, b + sections]), np.column_stack([a, b + sections, a + sections])]
     return vertices, np.concatenate(faces)
+
+
+def vase_mid_surface(height=100.0, sections=20, rings=14):
+    """An open vase of revolution (mm): 26 mm radius at the foot, bulging to 36 mm at 5/8 of the height, 32 mm at
+    the rim; a bottom disc (centre and a half-radius ring) and ``rings`` rings up the wall."""
+    zs = np.linspace(0.0, height, rings)
+    return revolution_mid_surface(26.0 + 10.0 * np.sin(0.8 * np.pi * zs / height), zs, sections)
 
 
 OBJECTS = {

@@ -20,6 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from oracle_objects import revolution_mid_surface  # noqa: E402  (the oracle's vase uses it too)
+
 SEED = 20261222
 """The seed of the draw, stated in the protocol before any trial."""
 
@@ -34,22 +37,6 @@ BUILD = ["--grasps", "15", "--repeats", "5", "--tasks", "lift,lift-rotate", "--a
          "--seed", "38", "--pinches"]
 """Per object: 15 planned grasps by region (rim pinches allowed), 5 noisy executions each, both tasks, the 20 N
 arm: 150 trials an object, 1,800 in all."""
-
-
-def revolution_mid_surface(radii: np.ndarray, heights: np.ndarray, sections: int = 20):
-    """An open surface of revolution (mm): a bottom disc (centre and a half-radius ring), then one ring per
-    ``(radius, height)``; returns ``(vertices, faces)``."""
-    theta = np.arange(sections) * 2 * np.pi / sections
-    ring = np.stack([np.cos(theta), np.sin(theta)], axis=1)
-    rings = [np.column_stack([0.5 * radii[0] * ring, np.zeros(sections)])]
-    rings += [np.column_stack([r * ring, np.full(sections, z)]) for r, z in zip(radii, heights, strict=True)]
-    vertices = np.concatenate([[[0.0, 0.0, 0.0]], *rings])
-    nxt = (np.arange(sections) + 1) % sections
-    faces = [np.column_stack([np.zeros(sections, int), 1 + nxt, 1 + np.arange(sections)])]
-    for k in range(len(rings) - 1):
-        a, b = 1 + k * sections + np.arange(sections), 1 + k * sections + nxt
-        faces += [np.column_stack([a, b, b + sections]), np.column_stack([a, b + sections, a + sections])]
-    return vertices, np.concatenate(faces)
 
 
 def profile(kind: str, rng: np.random.Generator):
